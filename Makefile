@@ -1,0 +1,53 @@
+# Two commands on a fresh machine: `make demo` and `make test`. Each bootstraps what it needs.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed-stamp
+FMU     := build/ScaraPlant.fmu
+export PYTHONDONTWRITEBYTECODE := 1
+
+.PHONY: all demo test lint typecheck unit fmu venv bench stability clean prereqs
+
+all: test
+
+prereqs:
+	@command -v $(PY) >/dev/null 2>&1 || { echo "error: $(PY) not found: install Python >= 3.11 (apt-get install python3 python3-venv)"; exit 1; }
+	@$(PY) -c 'import sys; sys.exit(sys.version_info < (3, 11))' || { echo "error: $(PY) is older than 3.11: install Python >= 3.11"; exit 1; }
+	@$(PY) -c 'import venv, ensurepip' >/dev/null 2>&1 || { echo "error: Python's venv module is missing: apt-get install python3-venv"; exit 1; }
+	@command -v cc >/dev/null 2>&1 || command -v gcc >/dev/null 2>&1 || { echo "error: no C compiler: apt-get install gcc"; exit 1; }
+
+$(STAMP): pyproject.toml | prereqs
+	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	@touch $@
+
+venv: $(STAMP)
+
+fmu: $(STAMP)
+	$(BIN)/leadthrough fmu build
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+typecheck: $(STAMP)
+	$(BIN)/mypy contracts services plant_fmu bench
+
+unit: $(STAMP) fmu
+	$(BIN)/python -m pytest -q
+
+test: lint typecheck unit
+
+demo: $(STAMP) fmu
+	$(BIN)/leadthrough demo
+
+stability: $(STAMP)
+	$(BIN)/leadthrough check-stability --deploy deploy/single-host.yaml
+	$(BIN)/leadthrough check-stability --deploy deploy/two-host.yaml
+
+bench: $(STAMP) fmu
+	$(BIN)/python bench/cores.py
+
+clean:
+	rm -rf build out .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,43 @@
+"""Write a benchmark's figures into README.md between ``<!-- bench:NAME -->`` markers."""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import re
+from pathlib import Path
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def machine_line() -> str:
+    """Date, CPU count and Python version of this run."""
+    cpu = platform.processor() or platform.machine()
+    return (
+        f"_Measured {datetime.date.today().isoformat()} on {os.cpu_count()} cores ({cpu}), "
+        f"Python {platform.python_version()}._"
+    )
+
+
+def update_readme(name: str, body: str, readme: Path = README) -> None:
+    """Replace the text between ``<!-- bench:name -->`` and ``<!-- /bench:name -->`` with ``body``."""
+    text = readme.read_text(encoding="utf-8")
+    start, end = f"<!-- bench:{name} -->", f"<!-- /bench:{name} -->"
+    block = f"{start}\n{body.rstrip()}\n\n{machine_line()}\n{end}"
+    pat = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
+    if pat.search(text):
+        text = pat.sub(lambda _: block, text)
+    else:
+        text = text.rstrip() + "\n\n" + block + "\n"
+    readme.write_text(text, encoding="utf-8")
+
+
+def percentiles_us(samples_s: list[float]) -> tuple[float, float]:
+    """(median, p99) of durations given in seconds, returned in microseconds."""
+    s = sorted(samples_s)
+    if not s:
+        return float("nan"), float("nan")
+    med = s[len(s) // 2]
+    p99 = s[min(len(s) - 1, int(0.99 * len(s)))]
+    return med * 1e6, p99 * 1e6

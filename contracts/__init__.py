@@ -1,0 +1,40 @@
+"""Message contracts: the one source of truth for what the services exchange.
+
+``contracts.messages`` holds the pydantic models, ``contracts.keys`` the Zenoh key
+expressions, ``contracts.schemas/`` the exported JSON Schemas (checked in; a test fails
+when they drift from the models).
+"""
+
+from contracts.keys import Keys
+from contracts.messages import (
+    MESSAGES,
+    SCHEMA_VERSION,
+    DampingCommand,
+    Event,
+    ForceSample,
+    HandCommand,
+    JointSetpoint,
+    Message,
+    MotorCommand,
+    PlantState,
+    PlantStatus,
+    PlantTruth,
+    decode,
+)
+
+__all__ = [
+    "MESSAGES",
+    "SCHEMA_VERSION",
+    "DampingCommand",
+    "Event",
+    "ForceSample",
+    "HandCommand",
+    "JointSetpoint",
+    "Keys",
+    "Message",
+    "MotorCommand",
+    "PlantState",
+    "PlantStatus",
+    "PlantTruth",
+    "decode",
+]

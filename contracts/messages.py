@@ -1,0 +1,162 @@
+"""Pydantic v2 models of every message on the bus (JSON on the wire).
+
+All floats are finite (NaN and inf are rejected with "Input should be a finite number").
+Joint vectors share one length; validated with ``context={"dof": n}`` they must have
+exactly ``n`` entries. Cartesian vectors are planar (x, y). Every message carries
+``schema_version``, a cycle sequence number ``seq`` and a time ``time`` [s] (plant time
+unless the field says otherwise). Units are SI: rad, rad/s, m, m/s, N, N*m, N*s/m.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, model_validator
+
+SCHEMA_VERSION = 1
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+JointVec = Annotated[list[Finite], Field(min_length=1, max_length=16)]
+Vec2 = Annotated[tuple[Finite, Finite], Field(description="planar (x, y)")]
+
+T = TypeVar("T", bound="Message")
+
+
+class Message(BaseModel):
+    """Common header: schema version, cycle sequence number, time [s]."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    joint_fields: ClassVar[tuple[str, ...]] = ()
+
+    schema_version: Literal[1] = SCHEMA_VERSION
+    seq: Annotated[int, Field(ge=0)]
+    time: Finite
+
+    @model_validator(mode="after")
+    def _joint_lengths(self, info: ValidationInfo) -> Message:
+        lengths = {name: len(getattr(self, name)) for name in self.joint_fields}
+        if len(set(lengths.values())) > 1:
+            raise ValueError(f"joint vectors differ in length: {lengths}")
+        ctx = info.context if isinstance(info.context, dict) else {}
+        dof = ctx.get("dof")
+        if dof is not None:
+            for name, n in lengths.items():
+                if n != dof:
+                    raise ValueError(f"{name} has {n} entries, the robot has {dof} joints")
+        return self
+
+
+class PlantStatus(BaseModel):
+    """Plant status bits."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    enabled: bool = False
+    brake: bool = True
+    estop: bool = False
+    watchdog: bool = False
+    fault: bool = False
+    end_stop: bool = False
+    deadline_misses: Annotated[int, Field(ge=0)] = 0
+
+
+class PlantTruth(BaseModel):
+    """Simulation ground truth (FMU plant only), for logging and tests."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    ee: Vec2  # tool-point position [m]
+    contact_force: Vec2  # hand force on the tool, base frame [N]
+    qd: list[Finite]  # exact joint velocities [rad/s]
+
+
+class PlantState(Message):
+    """State k of the plant, published each cycle: the clock of the whole loop.
+
+    q [rad] from the encoders, qd [rad/s] estimated by the plant side, force_raw [N] in the
+    force-sensor (tool) frame, before taring.
+    """
+
+    joint_fields: ClassVar[tuple[str, ...]] = ("q", "qd")
+    q: JointVec
+    qd: JointVec
+    force_raw: Vec2
+    status: PlantStatus = PlantStatus()
+    source: Literal["fmu", "board"]
+    truth: PlantTruth | None = None
+
+
+class ForceSample(Message):
+    """Operator force [N] in the base frame, tared and filtered; invalid samples carry zero force."""
+
+    force: Vec2
+    valid: bool
+    taring: bool = False
+
+
+class DampingCommand(Message):
+    """Supervisor output: dexterity kappa [-], Cartesian damping b_c [N*s/m], joint damping b_j [N*m*s/rad]."""
+
+    joint_fields: ClassVar[tuple[str, ...]] = ("b_j", "joint_zones")
+    kappa: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
+    b_c: NonNeg
+    b_j: Annotated[list[NonNeg], Field(min_length=1, max_length=16)]
+    singular_zone: bool
+    joint_zones: Annotated[list[bool], Field(min_length=1, max_length=16)]
+
+
+class JointSetpoint(Message):
+    """Desired joint motion q_des [rad], qd_des [rad/s]; ``mode`` says who drives it."""
+
+    joint_fields: ClassVar[tuple[str, ...]] = ("q_des", "qd_des")
+    q_des: JointVec
+    qd_des: JointVec
+    mode: Literal["guiding", "replay", "hold"] = "guiding"
+
+
+class MotorCommand(Message):
+    """Joint torques [N*m] answering PlantState ``seq``; ``enable`` False means torque off."""
+
+    joint_fields: ClassVar[tuple[str, ...]] = ("torque",)
+    torque: JointVec
+    enable: bool
+    brake: bool = False
+
+
+class HandCommand(Message):
+    """Simulated operator's hand anchor: position [m], velocity [m/s], engaged (gripping)."""
+
+    anchor: Vec2
+    anchor_velocity: Vec2
+    engaged: bool
+
+
+class Event(Message):
+    """Something worth a line in the log: zone entry/exit, watchdog, fault, invalid input."""
+
+    kind: Literal[
+        "zone_entered",
+        "zone_left",
+        "watchdog",
+        "fault",
+        "invalid_input",
+        "deadline_miss",
+        "started",
+        "stopped",
+    ]
+    service: Annotated[str, Field(min_length=1, max_length=64)]
+    zone: str | None = None
+    value: Finite | None = None
+    detail: Annotated[str, Field(max_length=1000)] = ""
+
+
+MESSAGES: dict[str, type[Message]] = {
+    m.__name__: m
+    for m in (PlantState, ForceSample, DampingCommand, JointSetpoint, MotorCommand, HandCommand, Event)
+}
+
+
+def decode(model: type[T], payload: bytes | bytearray | memoryview | str, dof: int | None = None) -> T:
+    """Validate a JSON payload as ``model``; raises pydantic.ValidationError on any problem."""
+    context: dict[str, Any] | None = {"dof": dof} if dof is not None else None
+    data = payload if isinstance(payload, str | bytes | bytearray) else bytes(payload)
+    return model.model_validate_json(data, context=context)

@@ -1,0 +1,77 @@
+# Controller gains and supervisor rule bases for the FUM SCARA.
+#   [paper]      taken from the paper;   [assumption] our choice, with the reason beside it.
+# Units: SI (kg, N*s/m, N*m/rad, s); joint membership breakpoints are in degrees.
+
+impedance:
+  mass: [25.0, 25.0]               # [paper] Table 2, kg (x, y)
+  damping: [125.0, 125.0]          # [paper] Table 2, N*s/m (x, y); stiffness 0
+  supervisor_enabled: true         # false = conventional impedance control (the baseline)
+  dls_epsilon: 0.02                # [assumption] m/rad: J^-1 is damped below this sigma_min
+  joint_damping_cartesian_max: 2000.0  # [assumption] N*s/m bound on J^-T B_j J^-1
+  max_speed: 0.5                   # [assumption] m/s, reduced hand-guiding speed (ISO 10218-1 style)
+  force_deadband: 0.5              # [assumption] N, ~10x the filtered noise: no drift at rest
+  force_timeout: 0.020             # s: an older force sample counts as zero force
+  damping_timeout: 0.020           # s: an older damping command -> the supervisors' maximum
+  safety:
+    enabled: true                  # hard layer beyond the paper; off in the baseline
+    kappa_min: 0.025               # [assumption] |q2| >= 7 deg; below the FLC's lower band
+    joint_margin_deg: 0.0          # setpoint limit = the joint range itself
+    brake_decel: 20.0              # [assumption] rad/s^2, braking towards a bound
+
+supervisor:
+  # Singularity FLC (paper Fig. 5-6): input kappa = sigma_min/sigma_max, output x250 -> B_c.
+  # Bands [assumption]: lower 0.04 (q2 ~ 11 deg), upper 0.12 (q2 ~ 33 deg). The critical zone
+  # starts early enough that, at the reduced speed, 250 N*s/m of extra damping is felt for
+  # about 20 deg of elbow travel before the lower band, and ends well inside the usable
+  # workspace (kappa = 0.17 at 45 deg) so normal teaching never triggers it.
+  singularity:
+    gain: 250.0                    # [paper] N*s/m
+    sets:
+      low:  {shape: ramp_down, points: [0.04, 0.12]}
+      high: {shape: ramp_up,   points: [0.04, 0.12]}
+    rules:
+      - {if: low,  then: 1.0}      # dexterity low  -> damping high
+      - {if: high, then: 0.0}      # dexterity high -> damping low
+  # Joint FLCs (paper Fig. 7-9): input theta in degrees, output x25 -> B_j.
+  # Zones [paper]: extra damping past +-90 deg (joint 1) and +-105 deg (joint 2), full at the range end.
+  joints:
+    - gain: 25.0                   # [paper] N*m*s/rad
+      sets:
+        NL: {shape: ramp_down, points: [-110.0, -90.0]}
+        M:  {shape: trapezoid, points: [-110.0, -90.0, 90.0, 110.0]}
+        PH: {shape: ramp_up,   points: [90.0, 110.0]}
+      rules:
+        - {if: NL, then: 1.0}
+        - {if: M,  then: 0.0}
+        - {if: PH, then: 1.0}
+    - gain: 25.0                   # [paper] N*m*s/rad
+      sets:
+        NL: {shape: ramp_down, points: [-130.0, -105.0]}
+        M:  {shape: trapezoid, points: [-130.0, -105.0, 105.0, 130.0]}
+        PH: {shape: ramp_up,   points: [105.0, 130.0]}
+      rules:
+        - {if: NL, then: 1.0}
+        - {if: M,  then: 0.0}
+        - {if: PH, then: 1.0}
+
+position:
+  # [assumption] PID per joint, scaled from a 1 kHz reference design (crossover ~100 rad/s)
+  # to each joint's worst-case inertia (rotor reflected + max M_ii); verified by check-stability.
+  joints:
+    - {kp: 6000.0, ki: 40000.0, kd: 120.0, tau_d: 0.0008, ff_velocity: 1.0, ff_acceleration: 0.0}
+    - {kp: 900.0,  ki: 6000.0,  kd: 18.0,  tau_d: 0.0008, ff_velocity: 0.5, ff_acceleration: 0.0}
+  velocity_filter_tau: 0.002       # s
+  setpoint_timeout: 0.020          # s: an older setpoint -> hold the measured position
+
+sensor:
+  cutoff_hz: 30.0                  # [assumption] each of two first-order stages; hand motion < 5 Hz
+  tare_samples: 200                # samples averaged at start-up as the bias (0.2 s at 1 kHz)
+
+stability:
+  # Required margins for `leadthrough check-stability` (see docs).
+  gain_margin_db: 6.0
+  phase_margin_deg: 45.0
+  delay_margin_factor: 2.0         # delay margin >= this x the declared latency
+  disk_margin: 0.4
+  hand_stiffness: [0.0, 2000.0]    # N/m range of the operator's arm
+  hand_damping: 20.0               # N*s/m

@@ -1,0 +1,24 @@
+# Two hosts: `rt` runs the servo loop next to the robot, `supervisory` the hand-guiding layer.
+# Both can run on one machine (different ports), which is how the tests run it.
+robot: robots/fum_scara.yaml
+gains: gains.yaml
+plant: fmu
+mode: lockstep
+rates: {plant: 1000, sensor: 1000, supervisor: 1000, impedance: 1000, position: 1000}
+latency:                   # [s]; links that cross hosts carry a LAN hop (~1 ms budget)
+  plant_position: 0.0003
+  position_plant: 0.0003
+  plant_sensor: 0.0003
+  sensor_impedance: 0.0010
+  supervisor_impedance: 0.0003
+  impedance_position: 0.0010
+timeouts: {command_stale: 0.010, lockstep_wait: 2.0}
+restart: {max_restarts: 5, backoff_s: 0.2, backoff_max_s: 5.0}
+scouting_multicast: false
+hosts:
+  rt:
+    router: {listen: ["tcp/127.0.0.1:7447"]}
+    services: [plant, position, sensor]
+  supervisory:
+    router: {listen: ["tcp/127.0.0.1:7448"], connect: ["tcp/127.0.0.1:7447"]}
+    services: [supervisor, impedance, operator, recorder]

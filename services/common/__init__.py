@@ -1,0 +1,1 @@
+"""Pieces shared by every service: configuration loading and the robot model."""

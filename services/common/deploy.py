@@ -1,0 +1,132 @@
+"""Deploy files (``deploy/*.yaml``): which host runs which service, with which plant and timing.
+
+Paths inside a deploy file (robot, gains) are relative to the deploy file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from services.common.config import DEPLOY_DIR, ConfigError, load_model
+
+ServiceName = Literal["plant", "sensor", "supervisor", "impedance", "position", "operator", "recorder"]
+SERVICES: tuple[str, ...] = ("plant", "sensor", "supervisor", "impedance", "position", "operator", "recorder")
+Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+DEFAULT_DEPLOY = DEPLOY_DIR / "single-host.yaml"
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RouterConfig(_Strict):
+    """The host's Zenoh router: endpoints it listens on and other routers it connects to."""
+
+    listen: list[str] = Field(min_length=1)
+    connect: list[str] = []
+
+
+class HostConfig(_Strict):
+    """One host: its router and the services it runs."""
+
+    router: RouterConfig
+    services: list[ServiceName]
+
+
+class RestartPolicy(_Strict):
+    """How the launcher restarts a crashed service: at most ``max_restarts``, backoff doubling [s]."""
+
+    max_restarts: Annotated[int, Field(ge=0)] = 5
+    backoff_s: NonNeg = 0.2
+    backoff_max_s: NonNeg = 5.0
+
+
+class Rates(_Strict):
+    """Per-service rates [Hz]; each must divide the plant rate."""
+
+    plant: Pos = 1000.0
+    sensor: Pos = 1000.0
+    supervisor: Pos = 1000.0
+    impedance: Pos = 1000.0
+    position: Pos = 1000.0
+
+
+class Latency(_Strict):
+    """Declared one-way transport latency of each link [s] (what the stability check assumes)."""
+
+    plant_position: NonNeg = 0.0003
+    position_plant: NonNeg = 0.0003
+    plant_sensor: NonNeg = 0.0003
+    sensor_impedance: NonNeg = 0.0003
+    supervisor_impedance: NonNeg = 0.0003
+    impedance_position: NonNeg = 0.0003
+
+
+class Timeouts(_Strict):
+    """Watchdogs [s]: plant without commands, lockstep wait for command k."""
+
+    command_stale: Pos = 0.010
+    lockstep_wait: Pos = 2.0
+
+
+class Deploy(_Strict):
+    """A whole deployment."""
+
+    robot: str = "robots/fum_scara.yaml"
+    gains: str = "gains.yaml"
+    plant: Literal["fmu", "board"] = "fmu"
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    rates: Rates = Rates()
+    latency: Latency = Latency()
+    timeouts: Timeouts = Timeouts()
+    restart: RestartPolicy = RestartPolicy()
+    scouting_multicast: bool = False
+    hosts: dict[str, HostConfig] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _check(self) -> Deploy:
+        seen: dict[str, str] = {}
+        for host, h in self.hosts.items():
+            for s in h.services:
+                if s in seen:
+                    raise ValueError(f"service {s} is placed on both {seen[s]} and {host}")
+                seen[s] = host
+        missing = [s for s in SERVICES if s not in seen and s not in ("operator", "recorder")]
+        if missing:
+            raise ValueError(f"no host runs {', '.join(missing)}")
+        for name in ("sensor", "supervisor", "impedance", "position"):
+            r = getattr(self.rates, name)
+            ratio = self.rates.plant / r
+            if abs(ratio - round(ratio)) > 1e-9:
+                raise ValueError(f"rates.{name} = {r} Hz does not divide the plant rate {self.rates.plant} Hz")
+        return self
+
+    def host_of(self, service: str) -> str:
+        """Name of the host that runs ``service``."""
+        for host, h in self.hosts.items():
+            if service in h.services:
+                return host
+        raise KeyError(service)
+
+
+class LoadedDeploy:
+    """A deploy file with its paths resolved."""
+
+    def __init__(self, path: Path, deploy: Deploy) -> None:
+        self.path = path
+        self.deploy = deploy
+        self.robot_path = (path.parent / deploy.robot).resolve()
+        self.gains_path = (path.parent / deploy.gains).resolve()
+        for field, p in (("robot", self.robot_path), ("gains", self.gains_path)):
+            if not p.is_file():
+                raise ConfigError(f"{path}: {field}: no such file {p}")
+
+
+def load_deploy(path: Path | str = DEFAULT_DEPLOY) -> LoadedDeploy:
+    """Load and validate a deploy file (errors name the file and the field)."""
+    p = Path(path).resolve()
+    return LoadedDeploy(p, load_model(p, Deploy))

@@ -1,0 +1,286 @@
+"""Impedance core: the operator's force becomes a joint setpoint (paper eq. 6, Fig. 10).
+
+Control law, per cycle of length ``dt`` [s]::
+
+    M_d dv/dt + (B_d + B_c I + J^-T B_j J^-1) v = F_e,   dX_d/dt = v
+
+Discretisation: backward (implicit) Euler on the velocity,
+``(M_d/dt + B) v+ = M_d/dt v + F_e``, then ``X_d+ = X_d + dt v+``. It is unconditionally
+stable and never overshoots for any damping ``B >= 0``; explicit Euler would go unstable once
+``dt B / M_d > 2``, which the mapped joint damping can reach near a singularity. At 1 kHz with
+``M_d/B_d = 0.2 s`` its time constant is 0.25 % long and its steady velocity ``F/B`` exact.
+
+``J^-1`` in the joint-damping map is a damped least-squares inverse (Maciejewski-Klein
+damping: ``lambda^2 = eps^2 - sigma_min^2`` when ``sigma_min < eps``), and the mapped matrix is
+further bounded to ``joint_damping_cartesian_max`` [N*s/m], so neither blows up near the
+singularity.
+
+Safety layer (beyond the paper): the joint setpoint stays inside the joint ranges and on the
+safe side of ``kappa_min`` (for a 2-link arm, a bound on |q2|). Approaching a bound, the joint
+velocity towards it is limited to ``sqrt(2 a d)`` (``d`` distance left, ``a`` braking
+deceleration), so the boundary is reached, not crossed; motion away from it is never limited.
+
+Fail safe: a force sample older than ``force_timeout`` counts as zero force (the arm
+decelerates); a damping command older than ``damping_timeout`` is replaced by the largest
+damping the supervisors can command.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from services.common.robot import fk2, ik2, jac2
+
+Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+class SafetyConfig(BaseModel):
+    """Hard setpoint limits: kappa floor, joint-range margin [deg], braking deceleration [rad/s^2]."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    enabled: bool = True
+    kappa_min: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.025
+    joint_margin_deg: NonNeg = 0.0
+    brake_decel: Pos = 20.0
+
+
+class ImpedanceConfig(BaseModel):
+    """Desired impedance (paper Table 2) and the numerical and fail-safe settings."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    mass: tuple[Pos, Pos] = (25.0, 25.0)
+    damping: tuple[Pos, Pos] = (125.0, 125.0)
+    supervisor_enabled: bool = True
+    dls_epsilon: Pos = 0.02
+    joint_damping_cartesian_max: Pos = 2000.0
+    max_speed: Pos = 0.5
+    force_deadband: NonNeg = 0.5
+    force_timeout: Pos = 0.020
+    damping_timeout: Pos = 0.020
+    safety: SafetyConfig = SafetyConfig()
+
+
+@dataclass(frozen=True, slots=True)
+class ImpedanceInput:
+    """One cycle's inputs.
+
+    t: cycle time [s]; q: measured joint angles [rad]; force: base-frame operator force [N];
+    force_valid / force_time [s]: validity and timestamp of that sample; b_c [N*s/m], b_j
+    [N*m*s/rad], damping_time [s]: the latest supervisor command (damping_time < 0: none yet);
+    engaged: False holds X_d at the measured pose and re-initialises on re-engagement.
+    """
+
+    t: float
+    q: tuple[float, float]
+    force: tuple[float, float]
+    force_valid: bool
+    force_time: float
+    b_c: float = 0.0
+    b_j: tuple[float, float] = (0.0, 0.0)
+    damping_time: float = -1.0
+    engaged: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class ImpedanceOutput:
+    """Setpoint q_des [rad], qd_des [rad/s]; X_d [m], V_d [m/s]; effective damping and flags."""
+
+    q_des: tuple[float, float]
+    qd_des: tuple[float, float]
+    x_des: tuple[float, float]
+    v_des: tuple[float, float]
+    damping: tuple[float, float, float, float]  # total B, row-major [N*s/m]
+    force_stale: bool
+    damping_stale: bool
+    limited: tuple[bool, bool, bool]  # joint1 range, joint2 range, kappa floor
+
+
+class Impedance:
+    """Admittance integrator with fuzzy damping inputs and a hard safety layer (2-link arm).
+
+    ``q_min``/``q_max``: joint ranges [rad]; ``q2_kappa_min``: |q2| [rad] at ``kappa_min``;
+    ``b_c_max``/``b_j_max``: the supervisors' largest outputs, used when they fall silent.
+    """
+
+    def __init__(
+        self,
+        config: ImpedanceConfig,
+        lengths: tuple[float, float],
+        q_min: tuple[float, float],
+        q_max: tuple[float, float],
+        q2_kappa_min: float,
+        b_c_max: float,
+        b_j_max: tuple[float, float],
+    ) -> None:
+        self.cfg = config
+        self.l1, self.l2 = lengths
+        m = math.radians(config.safety.joint_margin_deg)
+        self.lo = (q_min[0] + m, q_min[1] + m)
+        self.hi = (q_max[0] - m, q_max[1] - m)
+        self.q2_kmin = q2_kappa_min
+        self.b_c_max = b_c_max
+        self.b_j_max = b_j_max
+        self._init = False
+        self.x = (0.0, 0.0)
+        self.v = (0.0, 0.0)
+        self.q = (0.0, 0.0)
+        self.elbow = 1.0
+
+    def reset(self) -> None:
+        """Forget the state: the next step starts again from the measured pose."""
+        self._init = False
+
+    def joint_bounds(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The setpoint box the safety layer enforces on the current elbow branch [rad]."""
+        lo2, hi2 = self.lo[1], self.hi[1]
+        if self.cfg.safety.enabled:
+            if self.elbow > 0:
+                lo2 = max(lo2, self.q2_kmin)
+            else:
+                hi2 = min(hi2, -self.q2_kmin)
+        return (self.lo[0], self.hi[0]), (lo2, hi2)
+
+    def _start(self, q: tuple[float, float]) -> None:
+        self.q = (q[0], q[1])
+        self.x = fk2(q[0], q[1], self.l1, self.l2)
+        self.v = (0.0, 0.0)
+        self.elbow = 1.0 if q[1] >= 0.0 else -1.0
+        self._init = True
+
+    def step(self, inp: ImpedanceInput, dt: float) -> ImpedanceOutput:
+        """Advance the desired motion by ``dt`` [s] and return the joint setpoint."""
+        cfg = self.cfg
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be a positive finite time step, got {dt}")
+        if not self._init or not inp.engaged:
+            self._start(inp.q)
+        # --- inputs, with fail-safe substitutions
+        force_stale = (inp.t - inp.force_time) > cfg.force_timeout
+        fx, fy = inp.force
+        if force_stale or not inp.force_valid or not inp.engaged or not (math.isfinite(fx) and math.isfinite(fy)):
+            fx = fy = 0.0
+        else:
+            n = math.hypot(fx, fy)
+            db = cfg.force_deadband
+            s = 0.0 if n <= db else (n - db) / n
+            fx, fy = fx * s, fy * s
+        damping_stale = False
+        if cfg.supervisor_enabled:
+            damping_stale = inp.damping_time < 0 or (inp.t - inp.damping_time) > cfg.damping_timeout
+            if damping_stale:
+                b_c, b_j1, b_j2 = self.b_c_max, self.b_j_max[0], self.b_j_max[1]
+            else:
+                b_c, b_j1, b_j2 = inp.b_c, inp.b_j[0], inp.b_j[1]
+        else:
+            b_c = b_j1 = b_j2 = 0.0
+        # --- total damping B = B_d + B_c I + J^-T B_j J^-1  (J at the current setpoint)
+        b11 = cfg.damping[0] + b_c
+        b22 = cfg.damping[1] + b_c
+        b12 = 0.0
+        if b_j1 > 0.0 or b_j2 > 0.0:
+            c11, c12, c22 = self._mapped_joint_damping(b_j1, b_j2)
+            b11 += c11
+            b12 += c12
+            b22 += c22
+        # --- backward Euler: (M/dt + B) v+ = M/dt v + F
+        m1 = cfg.mass[0] / dt
+        m2 = cfg.mass[1] / dt
+        a11, a12, a22 = m1 + b11, b12, m2 + b22
+        r1 = m1 * self.v[0] + fx
+        r2 = m2 * self.v[1] + fy
+        det = a11 * a22 - a12 * a12  # > 0: M/dt + B is symmetric positive definite
+        vx = (a22 * r1 - a12 * r2) / det
+        vy = (a11 * r2 - a12 * r1) / det
+        sp = math.hypot(vx, vy)
+        if sp > cfg.max_speed:
+            vx, vy = vx * cfg.max_speed / sp, vy * cfg.max_speed / sp
+        xc = (self.x[0] + dt * vx, self.x[1] + dt * vy)
+        # --- to joint space, keeping the elbow branch
+        q1c, q2c = ik2(xc[0], xc[1], self.l1, self.l2, self.elbow)
+        q1c = self.q[0] + _wrap(q1c - self.q[0])
+        limited = (False, False, False)
+        if cfg.safety.enabled:
+            (q1c, q2c), limited = self._limit((q1c, q2c), dt)
+            x_new = fk2(q1c, q2c, self.l1, self.l2)
+        else:
+            x_new = xc
+        qd = ((q1c - self.q[0]) / dt, (q2c - self.q[1]) / dt)
+        self.v = ((x_new[0] - self.x[0]) / dt, (x_new[1] - self.x[1]) / dt)
+        self.x = x_new
+        self.q = (q1c, q2c)
+        return ImpedanceOutput(
+            self.q, qd, self.x, self.v, (b11, b12, b12, b22), force_stale, damping_stale, limited
+        )
+
+    def _mapped_joint_damping(self, b1: float, b2: float) -> tuple[float, float, float]:
+        """J^-T diag(b1, b2) J^-1 with a damped least-squares J^-1, bounded [N*s/m]."""
+        j11, j12, j21, j22 = jac2(self.q[0], self.q[1], self.l1, self.l2)
+        # SVD-free DLS for 2x2: J^+ = J^T (J J^T + lam^2 I)^-1
+        f = j11 * j11 + j12 * j12 + j21 * j21 + j22 * j22
+        d = j11 * j22 - j12 * j21
+        smin2 = 0.5 * (f - math.sqrt(max(f * f - 4.0 * d * d, 0.0)))
+        eps2 = self.cfg.dls_epsilon**2
+        lam2 = eps2 - smin2 if smin2 < eps2 else 0.0
+        # A = J J^T + lam2 I
+        a11 = j11 * j11 + j12 * j12 + lam2
+        a12 = j11 * j21 + j12 * j22
+        a22 = j21 * j21 + j22 * j22 + lam2
+        da = a11 * a22 - a12 * a12
+        i11, i12, i22 = a22 / da, -a12 / da, a11 / da
+        # P = J^+ = J^T A^-1 (2x2): rows = joints, cols = Cartesian axes
+        p11 = j11 * i11 + j21 * i12
+        p12 = j11 * i12 + j21 * i22
+        p21 = j12 * i11 + j22 * i12
+        p22 = j12 * i12 + j22 * i22
+        # C = P^T diag(b) P
+        c11 = b1 * p11 * p11 + b2 * p21 * p21
+        c12 = b1 * p11 * p12 + b2 * p21 * p22
+        c22 = b1 * p12 * p12 + b2 * p22 * p22
+        # bound the largest eigenvalue (C is symmetric positive semidefinite)
+        tr = c11 + c22
+        lmax = 0.5 * (tr + math.sqrt(max((c11 - c22) ** 2 + 4.0 * c12 * c12, 0.0)))
+        cap = self.cfg.joint_damping_cartesian_max
+        if lmax > cap:
+            k = cap / lmax
+            c11, c12, c22 = c11 * k, c12 * k, c22 * k
+        return c11, c12, c22
+
+    def _limit(
+        self, qc: tuple[float, float], dt: float
+    ) -> tuple[tuple[float, float], tuple[bool, bool, bool]]:
+        """Brake towards and clamp at the safe joint box; return the limited q and which bound acted."""
+        acc = self.cfg.safety.brake_decel
+        bounds = self.joint_bounds()
+        out: list[float] = []
+        sides: list[int] = []  # -1 lower bound acted, +1 upper, 0 none
+        for qi, qn, (lo, hi) in zip(self.q, qc, bounds, strict=True):
+            v = (qn - qi) / dt
+            vmax = math.sqrt(2.0 * acc * max(hi - qi, 0.0))
+            vmin = -math.sqrt(2.0 * acc * max(qi - lo, 0.0))
+            side = 0
+            if v > vmax:
+                v, side = vmax, 1
+            elif v < vmin:
+                v, side = vmin, -1
+            qn = qi + v * dt
+            # clamp into the box; a setpoint already outside may only move back in
+            if qn > hi and qn > qi:
+                qn, side = max(hi, qi), 1
+            elif qn < lo and qn < qi:
+                qn, side = min(lo, qi), -1
+            out.append(qn)
+            sides.append(side)
+        floor_side = -1 if self.elbow > 0 else 1
+        floor_active = self.q2_kmin > (self.lo[1] if self.elbow > 0 else -self.hi[1])
+        kappa_hit = floor_active and sides[1] == floor_side
+        return (out[0], out[1]), (sides[0] != 0, sides[1] != 0 and not kappa_hit, kappa_hit)
+
+
+def _wrap(a: float) -> float:
+    """Wrap an angle difference into (-pi, pi] [rad]."""
+    return math.atan2(math.sin(a), math.cos(a))

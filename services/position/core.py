@@ -1,0 +1,155 @@
+"""Position controller core: per-joint PID with filtered derivative (the "industrial controller").
+
+Per joint ``i``, each cycle of length ``dt`` [s]::
+
+    e      = q_des - q                                     [rad]
+    D      = (tau_d D- + kd (e - e-)) / (tau_d + dt)       backward-Euler filtered derivative
+    I     += ki e dt      (only while unsaturated or unwinding: conditional anti-windup)
+    tau    = sat(kp e + I + D + ff_v qd_des + ff_a qdd_des, +-torque_max)   [N*m]
+
+``kd s / (tau_d s + 1)`` is the derivative with its filter; the stability check models exactly
+this discrete law. The joint velocity estimate is the encoder difference through a first-order
+filter (``velocity_filter_tau``), reported for logging.
+
+Fail safe: a setpoint older than ``setpoint_timeout`` [s] is replaced by "hold the measured
+position at the moment it went stale, zero velocity"; a non-finite input or output gives zero
+torque with ``enable`` off. Pure: no I/O, no clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+class JointGains(BaseModel):
+    """PID gains of one joint: kp [N*m/rad], ki [N*m/(rad*s)], kd [N*m*s/rad], tau_d [s], feedforward."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    kp: NonNeg
+    ki: NonNeg
+    kd: NonNeg
+    tau_d: Pos = 0.0008
+    ff_velocity: NonNeg = 0.0
+    ff_acceleration: NonNeg = 0.0
+
+
+class PositionConfig(BaseModel):
+    """Position loop settings shared by all joints."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    joints: list[JointGains] = Field(min_length=1)
+    velocity_filter_tau: Pos = 0.002
+    setpoint_timeout: Pos = 0.020
+
+
+@dataclass(frozen=True, slots=True)
+class PositionInput:
+    """t [s]; q measured [rad]; q_des [rad], qd_des [rad/s] and setpoint_time [s] (< 0: none yet)."""
+
+    t: float
+    q: tuple[float, ...]
+    q_des: tuple[float, ...]
+    qd_des: tuple[float, ...]
+    setpoint_time: float
+    enable: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class PositionOutput:
+    """Torque per joint [N*m], enable, the estimated velocity [rad/s] and status flags."""
+
+    torque: tuple[float, ...]
+    enable: bool
+    qd_est: tuple[float, ...]
+    holding: bool
+    saturated: tuple[bool, ...]
+    fault: bool
+
+
+class PositionController:
+    """PID position loop for ``n`` joints with torque limits ``torque_max`` [N*m]."""
+
+    def __init__(self, config: PositionConfig, torque_max: tuple[float, ...]) -> None:
+        if len(torque_max) != len(config.joints):
+            raise ValueError(f"{len(config.joints)} joint gains but {len(torque_max)} torque limits")
+        self.cfg = config
+        self.g = tuple(config.joints)
+        self.tmax = tuple(torque_max)
+        self.n = len(self.g)
+        self.reset()
+
+    def reset(self) -> None:
+        """Clear integrators, filters and the hold target."""
+        n = self.n
+        self._i = [0.0] * n
+        self._d = [0.0] * n
+        self._e_prev: list[float] | None = None
+        self._q_prev: list[float] | None = None
+        self._qd_des_prev: list[float] | None = None
+        self._qd = [0.0] * n
+        self._hold: tuple[float, ...] | None = None
+
+    def step(self, inp: PositionInput, dt: float) -> PositionOutput:
+        """One control cycle of length ``dt`` [s]; returns the joint torques."""
+        n = self.n
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be a positive finite time step, got {dt}")
+        if len(inp.q) != n or len(inp.q_des) != n or len(inp.qd_des) != n:
+            raise ValueError(f"q, q_des and qd_des must have {n} entries")
+        zero = (0.0,) * n
+        if not all(math.isfinite(x) for x in inp.q):
+            self.reset()
+            return PositionOutput(zero, False, zero, False, (False,) * n, True)
+        stale = inp.setpoint_time < 0 or (inp.t - inp.setpoint_time) > self.cfg.setpoint_timeout
+        setpoint_bad = not all(math.isfinite(x) for x in (*inp.q_des, *inp.qd_des))
+        if stale or setpoint_bad:
+            if self._hold is None:
+                self._hold = tuple(inp.q)
+            q_des, qd_des = self._hold, zero
+        else:
+            self._hold = None
+            q_des, qd_des = inp.q_des, inp.qd_des
+        # velocity estimate from encoder differences
+        a = dt / (self.cfg.velocity_filter_tau + dt)
+        if self._q_prev is not None:
+            for i in range(n):
+                self._qd[i] += a * ((inp.q[i] - self._q_prev[i]) / dt - self._qd[i])
+        self._q_prev = list(inp.q)
+        if not inp.enable:
+            self.reset()
+            self._q_prev = list(inp.q)
+            return PositionOutput(zero, False, zero, self._hold is not None, (False,) * n, False)
+        e = [q_des[i] - inp.q[i] for i in range(n)]
+        e_prev = self._e_prev if self._e_prev is not None else e
+        qd_prev = self._qd_des_prev if self._qd_des_prev is not None else list(qd_des)
+        torque = []
+        sat = []
+        for i in range(n):
+            g = self.g[i]
+            self._d[i] = (g.tau_d * self._d[i] + g.kd * (e[i] - e_prev[i])) / (g.tau_d + dt)
+            ff = g.ff_velocity * qd_des[i] + g.ff_acceleration * (qd_des[i] - qd_prev[i]) / dt
+            u_noi = g.kp * e[i] + self._d[i] + ff
+            i_new = self._i[i] + g.ki * e[i] * dt
+            u = u_noi + i_new
+            tm = self.tmax[i]
+            s = u > tm or u < -tm
+            # conditional integration: keep the new integral unless it pushes further into saturation
+            if not s or (u > tm and e[i] < 0) or (u < -tm and e[i] > 0):
+                self._i[i] = i_new
+            u = u_noi + self._i[i]
+            u = tm if u > tm else (-tm if u < -tm else u)
+            torque.append(u)
+            sat.append(s)
+        self._e_prev = e
+        self._qd_des_prev = list(qd_des)
+        if not all(math.isfinite(x) for x in torque):
+            self.reset()
+            return PositionOutput(zero, False, zero, False, (False,) * n, True)
+        return PositionOutput(tuple(torque), True, tuple(self._qd), self._hold is not None, tuple(sat), False)

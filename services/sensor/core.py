@@ -1,0 +1,83 @@
+"""Sensor core: raw tool-frame force -> tared, filtered, base-frame force sample.
+
+Steps per sample: reject non-finite or out-of-range readings (``range`` [N] per axis) as
+invalid; average the first ``tare_samples`` valid readings as the bias (the operator does not
+touch the handle while the service starts); subtract it; rotate by the tool angle
+``q1 + ... + qn`` into the base frame; low-pass with a critically damped 2nd-order filter at
+``cutoff_hz`` (two first-order stages with that corner, discretised exactly). An invalid sample reports zero
+force and does not update the filter. Pure: no I/O, no clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class SensorConfig(BaseModel):
+    """Force-processing settings: filter cutoff [Hz] of each stage, tare length [samples]."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    cutoff_hz: Pos = 30.0
+    tare_samples: Annotated[int, Field(ge=0)] = 200
+
+
+@dataclass(frozen=True, slots=True)
+class ForceOutput:
+    """Base-frame force [N], validity, and whether the tare is still being collected."""
+
+    force: tuple[float, float]
+    valid: bool
+    taring: bool
+
+
+class ForceProcessor:
+    """Stateful force pipeline for one 2-axis sensor with measuring range ``range_n`` [N]."""
+
+    def __init__(self, config: SensorConfig, range_n: float) -> None:
+        self.cfg = config
+        self.range = range_n
+        self.reset()
+
+    def reset(self) -> None:
+        """Start again: new tare, empty filter."""
+        self._n = 0
+        self._sum = [0.0, 0.0]
+        self.bias = (0.0, 0.0)
+        self._s1 = [0.0, 0.0]
+        self._s2 = [0.0, 0.0]
+        self._primed = False
+
+    def step(self, raw: tuple[float, float], q: tuple[float, ...], dt: float) -> ForceOutput:
+        """Process one raw reading ``raw`` [N, tool frame] at joint angles ``q`` [rad]."""
+        r = self.range
+        fx, fy = raw
+        if not (
+            math.isfinite(fx) and math.isfinite(fy) and abs(fx) <= r and abs(fy) <= r
+        ) or not all(math.isfinite(a) for a in q):
+            return ForceOutput((0.0, 0.0), False, self._n < self.cfg.tare_samples)
+        if self._n < self.cfg.tare_samples:
+            self._sum[0] += fx
+            self._sum[1] += fy
+            self._n += 1
+            self.bias = (self._sum[0] / self._n, self._sum[1] / self._n)
+            return ForceOutput((0.0, 0.0), True, True)
+        fx -= self.bias[0]
+        fy -= self.bias[1]
+        phi = math.fsum(q)
+        c, s = math.cos(phi), math.sin(phi)
+        bx, by = c * fx - s * fy, s * fx + c * fy
+        if not self._primed:
+            self._s1 = [bx, by]
+            self._s2 = [bx, by]
+            self._primed = True
+        a = 1.0 - math.exp(-2.0 * math.pi * self.cfg.cutoff_hz * dt)
+        for i, u in enumerate((bx, by)):
+            self._s1[i] += a * (u - self._s1[i])
+            self._s2[i] += a * (self._s1[i] - self._s2[i])
+        return ForceOutput((self._s2[0], self._s2[1]), True, False)

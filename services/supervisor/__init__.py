@@ -1,0 +1,1 @@
+"""Fuzzy supervisor service: dexterity and joint-zone damping (paper section 3)."""
