@@ -47,7 +47,7 @@ stability: $(STAMP)
 	$(BIN)/leadthrough check-stability --deploy deploy/two-host.yaml
 
 bench: $(STAMP) fmu
-	$(BIN)/python bench/cores.py
+	$(BIN)/python -m bench.cores
 
 clean:
 	rm -rf build out .pytest_cache .mypy_cache .ruff_cache

@@ -13,7 +13,7 @@ from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, model_validator
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION: Literal[1] = 1
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -150,8 +150,7 @@ class Event(Message):
 
 
 MESSAGES: dict[str, type[Message]] = {
-    m.__name__: m
-    for m in (PlantState, ForceSample, DampingCommand, JointSetpoint, MotorCommand, HandCommand, Event)
+    m.__name__: m for m in (PlantState, ForceSample, DampingCommand, JointSetpoint, MotorCommand, HandCommand, Event)
 }
 
 

@@ -66,7 +66,10 @@ def load_gains(path: Path | str = DEFAULT_GAINS) -> Gains:
 
 def check_compatible(robot: RobotConfig, gains: Gains, gains_path: Path | str = "gains") -> None:
     """Raise :class:`ConfigError` when the gains do not fit the robot (joint counts)."""
-    for field, n in (("supervisor.joints", len(gains.supervisor.joints)), ("position.joints", len(gains.position.joints))):
+    for field, n in (
+        ("supervisor.joints", len(gains.supervisor.joints)),
+        ("position.joints", len(gains.position.joints)),
+    ):
         if n != robot.dof:
             raise ConfigError(f"{gains_path}: {field}: has {n} entries but robot {robot.name} has {robot.dof} joints")
     if robot.dof != 2:
@@ -115,4 +118,3 @@ def make_cores(robot: RobotConfig | None = None, gains: Gains | None = None) -> 
         impedance=make_impedance(arm, gains, sup),
         position=PositionController(gains.position, tuple(j.motor.torque_max for j in robot.joints)),
     )
-

@@ -253,9 +253,14 @@ def jac2(q1: float, q2: float, l1: float, l2: float) -> tuple[float, float, floa
 
 
 def kappa2(q2: float, l1: float, l2: float) -> float:
-    """Dexterity sigma_min/sigma_max of a 2-link arm; depends on q2 only."""
-    j11, j12, j21, j22 = jac2(0.0, q2, l1, l2)
-    return kappa_of(j11, j12, j21, j22)
+    """Dexterity sigma_min/sigma_max of a 2-link arm; depends on q2 only.
+
+    With J evaluated at q1 = 0: |J|_F^2 = l1^2 + 2 l2^2 + 2 l1 l2 cos q2, |det J| = l1 l2 |sin q2|.
+    """
+    f = l1 * l1 + 2.0 * l2 * l2 + 2.0 * l1 * l2 * math.cos(q2)
+    d = l1 * l2 * abs(math.sin(q2))
+    smax2 = 0.5 * (f + math.sqrt(max(f * f - 4.0 * d * d, 0.0)))
+    return math.sqrt(d * d / (smax2 * smax2)) if smax2 > 0.0 else 0.0
 
 
 def kappa_of(j11: float, j12: float, j21: float, j22: float) -> float:

@@ -65,7 +65,7 @@ class ImpedanceConfig(BaseModel):
     safety: SafetyConfig = SafetyConfig()
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ImpedanceInput:
     """One cycle's inputs.
 
@@ -86,7 +86,7 @@ class ImpedanceInput:
     engaged: bool = True
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ImpedanceOutput:
     """Setpoint q_des [rad], qd_des [rad/s]; X_d [m], V_d [m/s]; effective damping and flags."""
 
@@ -159,10 +159,15 @@ class Impedance:
             raise ValueError(f"dt must be a positive finite time step, got {dt}")
         if not self._init or not inp.engaged:
             self._start(inp.q)
+        if not inp.engaged:
+            b = cfg.damping
+            return ImpedanceOutput(
+                self.q, (0.0, 0.0), self.x, (0.0, 0.0), (b[0], 0.0, 0.0, b[1]), False, False, (False, False, False)
+            )
         # --- inputs, with fail-safe substitutions
         force_stale = (inp.t - inp.force_time) > cfg.force_timeout
         fx, fy = inp.force
-        if force_stale or not inp.force_valid or not inp.engaged or not (math.isfinite(fx) and math.isfinite(fy)):
+        if force_stale or not inp.force_valid or not (math.isfinite(fx) and math.isfinite(fy)):
             fx = fy = 0.0
         else:
             n = math.hypot(fx, fy)
@@ -204,18 +209,15 @@ class Impedance:
         q1c, q2c = ik2(xc[0], xc[1], self.l1, self.l2, self.elbow)
         q1c = self.q[0] + _wrap(q1c - self.q[0])
         limited = (False, False, False)
-        if cfg.safety.enabled:
-            (q1c, q2c), limited = self._limit((q1c, q2c), dt)
+        x_new = xc
+        if cfg.safety.enabled and not self._inside((q1c, q2c), dt):
+            (q1c, q2c), limited = self._limit((q1c, q2c), xc, dt)
             x_new = fk2(q1c, q2c, self.l1, self.l2)
-        else:
-            x_new = xc
         qd = ((q1c - self.q[0]) / dt, (q2c - self.q[1]) / dt)
         self.v = ((x_new[0] - self.x[0]) / dt, (x_new[1] - self.x[1]) / dt)
         self.x = x_new
         self.q = (q1c, q2c)
-        return ImpedanceOutput(
-            self.q, qd, self.x, self.v, (b11, b12, b12, b22), force_stale, damping_stale, limited
-        )
+        return ImpedanceOutput(self.q, qd, self.x, self.v, (b11, b12, b12, b22), force_stale, damping_stale, limited)
 
     def _mapped_joint_damping(self, b1: float, b2: float) -> tuple[float, float, float]:
         """J^-T diag(b1, b2) J^-1 with a damped least-squares J^-1, bounded [N*s/m]."""
@@ -250,35 +252,58 @@ class Impedance:
             c11, c12, c22 = c11 * k, c12 * k, c22 * k
         return c11, c12, c22
 
-    def _limit(
-        self, qc: tuple[float, float], dt: float
-    ) -> tuple[tuple[float, float], tuple[bool, bool, bool]]:
-        """Brake towards and clamp at the safe joint box; return the limited q and which bound acted."""
-        acc = self.cfg.safety.brake_decel
-        bounds = self.joint_bounds()
-        out: list[float] = []
-        sides: list[int] = []  # -1 lower bound acted, +1 upper, 0 none
-        for qi, qn, (lo, hi) in zip(self.q, qc, bounds, strict=True):
+    def _inside(self, qc: tuple[float, float], dt: float) -> bool:
+        """True when the step to ``qc`` needs no limiting (the common case: a fast exit)."""
+        two_a = 2.0 * self.cfg.safety.brake_decel
+        for (lo, hi), qi, qn in zip(self.joint_bounds(), self.q, qc, strict=True):
             v = (qn - qi) / dt
-            vmax = math.sqrt(2.0 * acc * max(hi - qi, 0.0))
-            vmin = -math.sqrt(2.0 * acc * max(qi - lo, 0.0))
-            side = 0
-            if v > vmax:
-                v, side = vmax, 1
-            elif v < vmin:
-                v, side = vmin, -1
-            qn = qi + v * dt
-            # clamp into the box; a setpoint already outside may only move back in
-            if qn > hi and qn > qi:
-                qn, side = max(hi, qi), 1
-            elif qn < lo and qn < qi:
-                qn, side = min(lo, qi), -1
-            out.append(qn)
-            sides.append(side)
+            if v >= 0.0:
+                if qn > hi or v * v > two_a * (hi - qi):
+                    return False
+            elif qn < lo or v * v > two_a * (qi - lo):
+                return False
+        return True
+
+    def _limit(
+        self, qc: tuple[float, float], xc: tuple[float, float], dt: float
+    ) -> tuple[tuple[float, float], tuple[bool, bool, bool]]:
+        """Brake towards and clamp at the safe joint box; return the limited q and which bound acted.
+
+        Joint 2 is limited first; if it was, joint 1 is re-solved so the tool keeps the polar
+        angle of the candidate point ``xc`` (the nearest point the limited elbow can reach),
+        then joint 1 is limited in turn.
+        """
+        bounds = self.joint_bounds()
+        q2, side2 = self._limit_joint(self.q[1], qc[1], bounds[1], dt)
+        q1c = qc[0]
+        if side2:
+            q1c = math.atan2(xc[1], xc[0]) - math.atan2(self.l2 * math.sin(q2), self.l1 + self.l2 * math.cos(q2))
+            q1c = self.q[0] + _wrap(q1c - self.q[0])
+        q1, side1 = self._limit_joint(self.q[0], q1c, bounds[0], dt)
         floor_side = -1 if self.elbow > 0 else 1
         floor_active = self.q2_kmin > (self.lo[1] if self.elbow > 0 else -self.hi[1])
-        kappa_hit = floor_active and sides[1] == floor_side
-        return (out[0], out[1]), (sides[0] != 0, sides[1] != 0 and not kappa_hit, kappa_hit)
+        kappa_hit = floor_active and side2 == floor_side
+        return (q1, q2), (side1 != 0, side2 != 0 and not kappa_hit, kappa_hit)
+
+    def _limit_joint(self, qi: float, qn: float, bounds: tuple[float, float], dt: float) -> tuple[float, int]:
+        """Limit one joint's step from ``qi`` to ``qn`` [rad]; side -1/+1 says which bound acted."""
+        lo, hi = bounds
+        acc = self.cfg.safety.brake_decel
+        v = (qn - qi) / dt
+        vmax = math.sqrt(2.0 * acc * max(hi - qi, 0.0))
+        vmin = -math.sqrt(2.0 * acc * max(qi - lo, 0.0))
+        side = 0
+        if v > vmax:
+            v, side = vmax, 1
+        elif v < vmin:
+            v, side = vmin, -1
+        qn = qi + v * dt
+        # clamp into the box; a setpoint already outside may only move back in
+        if qn > hi and qn > qi:
+            qn, side = max(hi, qi), 1
+        elif qn < lo and qn < qi:
+            qn, side = min(lo, qi), -1
+        return qn, side
 
 
 def _wrap(a: float) -> float:

@@ -49,7 +49,7 @@ class PositionConfig(BaseModel):
     setpoint_timeout: Pos = 0.020
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class PositionInput:
     """t [s]; q measured [rad]; q_des [rad], qd_des [rad/s] and setpoint_time [s] (< 0: none yet)."""
 
@@ -61,7 +61,7 @@ class PositionInput:
     enable: bool = True
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class PositionOutput:
     """Torque per joint [N*m], enable, the estimated velocity [rad/s] and status flags."""
 
@@ -82,6 +82,10 @@ class PositionController:
         self.cfg = config
         self.g = tuple(config.joints)
         self.tmax = tuple(torque_max)
+        self._k = tuple(
+            (g.kp, g.ki, g.kd, g.tau_d, g.ff_velocity, g.ff_acceleration, tm)
+            for g, tm in zip(self.g, self.tmax, strict=True)
+        )
         self.n = len(self.g)
         self.reset()
 
@@ -92,7 +96,7 @@ class PositionController:
         self._d = [0.0] * n
         self._e_prev: list[float] | None = None
         self._q_prev: list[float] | None = None
-        self._qd_des_prev: list[float] | None = None
+        self._qd_des_prev: tuple[float, ...] | None = None
         self._qd = [0.0] * n
         self._hold: tuple[float, ...] | None = None
 
@@ -104,11 +108,11 @@ class PositionController:
         if len(inp.q) != n or len(inp.q_des) != n or len(inp.qd_des) != n:
             raise ValueError(f"q, q_des and qd_des must have {n} entries")
         zero = (0.0,) * n
-        if not all(math.isfinite(x) for x in inp.q):
+        if not math.isfinite(sum(inp.q)):
             self.reset()
             return PositionOutput(zero, False, zero, False, (False,) * n, True)
         stale = inp.setpoint_time < 0 or (inp.t - inp.setpoint_time) > self.cfg.setpoint_timeout
-        setpoint_bad = not all(math.isfinite(x) for x in (*inp.q_des, *inp.qd_des))
+        setpoint_bad = not math.isfinite(sum(inp.q_des) + sum(inp.qd_des))
         if stale or setpoint_bad:
             if self._hold is None:
                 self._hold = tuple(inp.q)
@@ -128,28 +132,27 @@ class PositionController:
             return PositionOutput(zero, False, zero, self._hold is not None, (False,) * n, False)
         e = [q_des[i] - inp.q[i] for i in range(n)]
         e_prev = self._e_prev if self._e_prev is not None else e
-        qd_prev = self._qd_des_prev if self._qd_des_prev is not None else list(qd_des)
+        qd_prev = self._qd_des_prev if self._qd_des_prev is not None else qd_des
         torque = []
         sat = []
-        for i in range(n):
-            g = self.g[i]
-            self._d[i] = (g.tau_d * self._d[i] + g.kd * (e[i] - e_prev[i])) / (g.tau_d + dt)
-            ff = g.ff_velocity * qd_des[i] + g.ff_acceleration * (qd_des[i] - qd_prev[i]) / dt
-            u_noi = g.kp * e[i] + self._d[i] + ff
-            i_new = self._i[i] + g.ki * e[i] * dt
+        for i, (kp, ki, kd, tau_d, ffv, ffa, tm) in enumerate(self._k):
+            ei = e[i]
+            d = (tau_d * self._d[i] + kd * (ei - e_prev[i])) / (tau_d + dt)
+            self._d[i] = d
+            u_noi = kp * ei + d + ffv * qd_des[i] + ffa * (qd_des[i] - qd_prev[i]) / dt
+            i_new = self._i[i] + ki * ei * dt
             u = u_noi + i_new
-            tm = self.tmax[i]
             s = u > tm or u < -tm
             # conditional integration: keep the new integral unless it pushes further into saturation
-            if not s or (u > tm and e[i] < 0) or (u < -tm and e[i] > 0):
+            if not s or (u > tm and ei < 0) or (u < -tm and ei > 0):
                 self._i[i] = i_new
             u = u_noi + self._i[i]
             u = tm if u > tm else (-tm if u < -tm else u)
             torque.append(u)
             sat.append(s)
         self._e_prev = e
-        self._qd_des_prev = list(qd_des)
-        if not all(math.isfinite(x) for x in torque):
+        self._qd_des_prev = qd_des
+        if not math.isfinite(sum(torque)):
             self.reset()
             return PositionOutput(zero, False, zero, False, (False,) * n, True)
         return PositionOutput(tuple(torque), True, tuple(self._qd), self._hold is not None, tuple(sat), False)

@@ -27,7 +27,7 @@ class SensorConfig(BaseModel):
     tare_samples: Annotated[int, Field(ge=0)] = 200
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ForceOutput:
     """Base-frame force [N], validity, and whether the tare is still being collected."""
 
@@ -57,9 +57,9 @@ class ForceProcessor:
         """Process one raw reading ``raw`` [N, tool frame] at joint angles ``q`` [rad]."""
         r = self.range
         fx, fy = raw
-        if not (
-            math.isfinite(fx) and math.isfinite(fy) and abs(fx) <= r and abs(fy) <= r
-        ) or not all(math.isfinite(a) for a in q):
+        if not (math.isfinite(fx) and math.isfinite(fy) and abs(fx) <= r and abs(fy) <= r) or not all(
+            math.isfinite(a) for a in q
+        ):
             return ForceOutput((0.0, 0.0), False, self._n < self.cfg.tare_samples)
         if self._n < self.cfg.tare_samples:
             self._sum[0] += fx

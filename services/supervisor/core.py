@@ -14,7 +14,7 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.common.robot import jac2, kappa_of
+from services.common.robot import kappa2
 from services.supervisor.fuzzy import RuleBase, TakagiSugeno
 
 
@@ -32,7 +32,7 @@ class SupervisorConfig(BaseModel):
         return min(pts), max(pts)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ZoneEvent:
     """A critical zone was entered or left: ``zone`` is 'singularity' or 'joint<i>' (1-based)."""
 
@@ -41,7 +41,7 @@ class ZoneEvent:
     value: float  # kappa [-] or theta [rad] at the transition
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class SupervisorOutput:
     """One supervisor step: kappa [-], B_c [N*s/m], B_j [N*m*s/rad], zone flags and events."""
 
@@ -79,21 +79,26 @@ class Supervisor:
         """Evaluate both supervisors at joint angles ``q`` [rad] (length = number of joints)."""
         if len(q) != len(self.joint):
             raise ValueError(f"q has {len(q)} entries, the supervisor has {len(self.joint)} joints")
-        if not all(math.isfinite(a) for a in q):
-            raise ValueError(f"q must be finite, got {q}")
-        kappa = kappa_of(*jac2(q[0], q[1], self.l1, self.l2))
+        for a in q:
+            if not math.isfinite(a):
+                raise ValueError(f"q must be finite, got {q}")
+        kappa = kappa2(q[1], self.l1, self.l2)
         b_c = self.sing(kappa)
-        b_j = tuple(f(math.degrees(a)) for f, a in zip(self.joint, q, strict=True))
+        thr = self._thr
         events: list[ZoneEvent] = []
-        sz = b_c > self._thr
+        sz = b_c > thr
         if sz != self._sing_zone:
             events.append(ZoneEvent("singularity", sz, kappa))
             self._sing_zone = sz
+        b_j = []
         zones = []
-        for i, (b, a) in enumerate(zip(b_j, q, strict=True)):
-            z = b > self._thr
+        for i, f in enumerate(self.joint):
+            a = q[i]
+            b = f(math.degrees(a))
+            z = b > thr
             if z != self._joint_zone[i]:
                 events.append(ZoneEvent(f"joint{i + 1}", z, a))
                 self._joint_zone[i] = z
+            b_j.append(b)
             zones.append(z)
-        return SupervisorOutput(kappa, b_c, b_j, sz, tuple(zones), tuple(events))
+        return SupervisorOutput(kappa, b_c, tuple(b_j), sz, tuple(zones), tuple(events))

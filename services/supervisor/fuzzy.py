@@ -9,11 +9,12 @@ Membership shapes (breakpoints in the input's units):
 * ``triangle [a, b, c]``: 0 at a, 1 at b, 0 at c
 * ``trapezoid [a, b, c, d]``: 0 at a, 1 from b to c, 0 at d
 
-The evaluation is scalar Python: a handful of comparisons beats numpy's call overhead here.
 """
 
 from __future__ import annotations
 
+import itertools
+from bisect import bisect_right
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -108,24 +109,44 @@ class RuleBase(BaseModel):
 
 
 class TakagiSugeno:
-    """Evaluates a :class:`RuleBase`: ``y = gain * sum(mu_i b_i) / sum(mu_i)`` (eq. 4)."""
+    """Evaluates a :class:`RuleBase`: ``y = gain * sum(mu_i b_i) / sum(mu_i)`` (eq. 4).
 
-    __slots__ = ("_rules", "gain", "max_output")
+    Between consecutive breakpoints every membership is linear in x, so eq. (4) is a ratio of
+    two linear functions there. The constructor tabulates (num_slope, num_offset, den_slope,
+    den_offset) per segment; a call is a bisection plus four multiplications, exact to
+    rounding, and several times faster than evaluating each membership function.
+    """
+
+    __slots__ = ("_coef", "_xs", "gain", "max_output")
 
     def __init__(self, base: RuleBase) -> None:
-        self._rules = tuple((base.sets[r.if_], r.then) for r in base.rules)
+        rules = [(base.sets[r.if_], r.then) for r in base.rules]
         self.gain = base.gain
-        self.max_output = base.gain * max(max(b for _, b in self._rules), 0.0)
+        self.max_output = base.gain * max(max(b for _, b in rules), 0.0)
+        xs = sorted({p for mf, _ in rules for p in mf.points})
+        self._xs = xs
+        # segment i covers (xs[i-1], xs[i]); segment 0 is x <= xs[0], the last x >= xs[-1]
+        coef: list[tuple[float, float, float, float]] = []
+        edges = [xs[0] - 1.0, *xs, xs[-1] + 1.0]
+        for lo, hi in itertools.pairwise(edges):
+            n_lo = sum(mf(lo) * b for mf, b in rules)
+            n_hi = sum(mf(hi) * b for mf, b in rules)
+            d_lo = sum(mf(lo) for mf, _ in rules)
+            d_hi = sum(mf(hi) for mf, _ in rules)
+            ns, ds = (n_hi - n_lo) / (hi - lo), (d_hi - d_lo) / (hi - lo)
+            coef.append((ns, n_lo - ns * lo, ds, d_lo - ds * lo))
+        self._coef = coef
 
     def normalised(self, x: float) -> float:
-        """Eq. (4) before the gain; x is clamped to finite by the caller."""
-        num = 0.0
-        den = 0.0
-        for mf, b in self._rules:
-            mu = mf(x)
-            num += mu * b
-            den += mu
-        return num / den
+        """Eq. (4) before the gain, for a finite input ``x``."""
+        xs = self._xs
+        if x <= xs[0]:
+            ns, no, ds, do = self._coef[0]
+        elif x >= xs[-1]:
+            ns, no, ds, do = self._coef[-1]
+        else:
+            ns, no, ds, do = self._coef[bisect_right(xs, x)]
+        return (ns * x + no) / (ds * x + do)
 
     def __call__(self, x: float) -> float:
         """Scaled output ``gain * y(x)``."""

@@ -1,0 +1,85 @@
+"""Config files: bad values are refused with the file and the field named."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from services.common.config import ConfigError
+from services.common.deploy import load_deploy
+from services.common.gains import DEFAULT_GAINS, load_gains
+from services.common.robot import DEFAULT_ROBOT, load_robot
+
+
+def _write(tmp: Path, name: str, data: object) -> Path:
+    p = tmp / name
+    p.write_text(yaml.safe_dump(data), encoding="utf-8")
+    return p
+
+
+def test_shipped_files_load() -> None:
+    assert load_robot().dof == 2
+    assert load_gains().impedance.mass == (25.0, 25.0)
+    for f in ("single-host.yaml", "two-host.yaml"):
+        load_deploy(DEFAULT_ROBOT.parents[1] / f)
+
+
+def test_negative_mass_names_file_and_field(tmp_path: Path) -> None:
+    data = yaml.safe_load(DEFAULT_ROBOT.read_text())
+    data["links"][1]["mass"] = -1.0
+    p = _write(tmp_path, "bad_robot.yaml", data)
+    with pytest.raises(ConfigError) as e:
+        load_robot(p)
+    assert str(p) in str(e.value) and "links[1].mass" in str(e.value)
+
+
+def test_critical_zone_outside_range_refused(tmp_path: Path) -> None:
+    data = yaml.safe_load(DEFAULT_ROBOT.read_text())
+    data["joints"][0]["critical_deg"] = [-120.0, 90.0]
+    with pytest.raises(ConfigError, match=r"joints\[0\]"):
+        load_robot(_write(tmp_path, "r.yaml", data))
+
+
+def test_gains_typo_and_nan(tmp_path: Path) -> None:
+    data = yaml.safe_load(DEFAULT_GAINS.read_text())
+    data["impedance"]["masss"] = 3
+    with pytest.raises(ConfigError, match=r"impedance\.masss: Extra inputs"):
+        load_gains(_write(tmp_path, "g.yaml", data))
+    data = yaml.safe_load(DEFAULT_GAINS.read_text())
+    data["position"]["joints"][0]["kp"] = float("nan")
+    with pytest.raises(ConfigError, match=r"position\.joints\[0\]\.kp"):
+        load_gains(_write(tmp_path, "g2.yaml", data))
+
+
+def test_fuzzy_gap_refused(tmp_path: Path) -> None:
+    data = yaml.safe_load(DEFAULT_GAINS.read_text())
+    data["supervisor"]["joints"][0]["sets"]["M"]["points"] = [-80.0, -70.0, 70.0, 80.0]
+    with pytest.raises(ConfigError, match="no rule fires"):
+        load_gains(_write(tmp_path, "g.yaml", data))
+
+
+def test_unreadable_and_invalid_yaml(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_robot(tmp_path / "missing.yaml")
+    p = tmp_path / "broken.yaml"
+    p.write_text("links: [1, 2\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_robot(p)
+
+
+def test_deploy_service_on_two_hosts(tmp_path: Path) -> None:
+    data = yaml.safe_load((DEFAULT_ROBOT.parents[1] / "two-host.yaml").read_text())
+    data["hosts"]["supervisory"]["services"].append("plant")
+    data["robot"] = str(DEFAULT_ROBOT)
+    data["gains"] = str(DEFAULT_GAINS)
+    with pytest.raises(ConfigError, match="plant is placed on both"):
+        load_deploy(_write(tmp_path, "d.yaml", data))
+
+
+def test_deploy_missing_robot_file(tmp_path: Path) -> None:
+    data = yaml.safe_load((DEFAULT_ROBOT.parents[1] / "single-host.yaml").read_text())
+    p = _write(tmp_path, "d.yaml", data)  # relative robot path does not exist beside it
+    with pytest.raises(ConfigError, match="robot: no such file"):
+        load_deploy(p)

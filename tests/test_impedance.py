@@ -1,0 +1,183 @@
+"""Impedance core: admittance dynamics, damping inputs, fail-safe and the safety layer."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.common.gains import Gains, make_impedance
+from services.common.robot import PlanarArm, fk2, kappa2
+from services.impedance.core import Impedance, ImpedanceInput, ImpedanceOutput
+
+DT = 0.001
+
+
+def _imp(arm: PlanarArm, gains: Gains, **changes: object) -> Impedance:
+    safety = gains.impedance.safety.model_copy(update=changes.pop("safety", {}))  # type: ignore[arg-type]
+    cfg = gains.impedance.model_copy(update={"force_deadband": 0.0, "safety": safety, **changes})
+    return make_impedance(arm, gains.model_copy(update={"impedance": cfg}))
+
+
+def _run(
+    imp: Impedance,
+    q0: tuple[float, float],
+    force: tuple[float, float] | list[tuple[float, float]],
+    n: int,
+    b_c: float = 0.0,
+    b_j: tuple[float, float] = (0.0, 0.0),
+    t0: float = 0.0,
+    stale_force_after: float | None = None,
+    damping: bool = True,
+) -> list[ImpedanceOutput]:
+    outs = []
+    for k in range(n):
+        t = t0 + k * DT
+        f = force[k] if isinstance(force, list) else force
+        ft = t if stale_force_after is None or t < stale_force_after else stale_force_after
+        outs.append(
+            imp.step(
+                ImpedanceInput(
+                    t=t,
+                    q=q0,
+                    force=f,
+                    force_valid=True,
+                    force_time=ft,
+                    b_c=b_c,
+                    b_j=b_j,
+                    damping_time=t if damping else -1.0,
+                ),
+                DT,
+            )
+        )
+    return outs
+
+
+Q0 = (0.0, math.radians(90))
+
+
+def test_steady_velocity_and_time_constant(arm: PlanarArm, gains: Gains) -> None:
+    imp = _imp(arm, gains)
+    f, m, b = 10.0, 25.0, 125.0
+    outs = _run(imp, Q0, (f, 0.0), 2000)
+    vx = np.array([o.v_des[0] for o in outs])
+    assert vx[-1] == pytest.approx(f / b, rel=0.01)
+    k63 = int(np.argmax(vx >= (1 - math.exp(-1)) * f / b))
+    assert (k63 + 1) * DT == pytest.approx(m / b, rel=0.01)
+    assert max(abs(o.v_des[1]) for o in outs) < 1e-9
+
+
+def test_more_damping_slows_by_expected_factor(arm: PlanarArm, gains: Gains) -> None:
+    slow = _run(_imp(arm, gains), Q0, (10.0, 0.0), 1200, b_c=250.0)
+    assert slow[-1].v_des[0] == pytest.approx(10.0 / 375.0, rel=0.01)  # B_d + B_c = 375
+    fast = _run(_imp(arm, gains), Q0, (10.0, 0.0), 1200, b_c=0.0)
+    assert fast[-1].v_des[0] / slow[-1].v_des[0] == pytest.approx(3.0, rel=0.01)
+
+
+def test_setpoint_stays_put_without_force(arm: PlanarArm, gains: Gains) -> None:
+    outs = _run(_imp(arm, gains), Q0, (0.0, 0.0), 500)
+    np.testing.assert_allclose(outs[-1].q_des, Q0, atol=1e-12)
+    np.testing.assert_allclose(outs[-1].x_des, fk2(*Q0, *arm.lengths), atol=1e-12)
+
+
+def test_deadband_removes_small_forces(arm: PlanarArm, gains: Gains) -> None:
+    imp = make_impedance(arm, gains)  # shipped deadband 0.5 N
+    outs = _run(imp, Q0, (0.3, -0.2), 500)
+    np.testing.assert_allclose(outs[-1].q_des, Q0, atol=1e-12)
+
+
+def test_joint_damping_mapping_matches_numpy(arm: PlanarArm, gains: Gains) -> None:
+    imp = _imp(arm, gains)
+    _run(imp, Q0, (0.0, 0.0), 1)
+    c = imp._mapped_joint_damping(10.0, 20.0)
+    jinv = np.linalg.inv(arm.jacobian(np.array(Q0)))
+    ref = jinv.T @ np.diag([10.0, 20.0]) @ jinv
+    np.testing.assert_allclose([c[0], c[1], c[2]], [ref[0, 0], ref[0, 1], ref[1, 1]], rtol=1e-9)
+
+
+def test_mapped_joint_damping_bounded_near_singularity(arm: PlanarArm, gains: Gains) -> None:
+    imp = _imp(arm, gains, safety={"enabled": False})
+    _run(imp, (0.0, 1e-4), (0.0, 0.0), 1)
+    c11, c12, c22 = imp._mapped_joint_damping(25.0, 25.0)
+    lmax = 0.5 * (c11 + c22 + math.sqrt((c11 - c22) ** 2 + 4 * c12 * c12))
+    assert lmax <= gains.impedance.joint_damping_cartesian_max * (1 + 1e-9)
+    assert all(math.isfinite(v) for v in (c11, c12, c22))
+
+
+def test_stale_force_decelerates(arm: PlanarArm, gains: Gains) -> None:
+    imp = _imp(arm, gains)
+    outs = _run(imp, Q0, (10.0, 0.0), 2000, stale_force_after=1.0)
+    v_at_loss = outs[1000 + int(gains.impedance.force_timeout / DT)].v_des[0]
+    assert outs[1200].force_stale
+    v_end = outs[-1].v_des[0]
+    assert v_end < v_at_loss * math.exp(-0.9 * 125.0 / 25.0 * 0.95)  # decays with tau = M/B
+    assert all(outs[k + 1].v_des[0] <= outs[k].v_des[0] + 1e-12 for k in range(1030, 1999))
+
+
+def test_silent_supervisor_means_maximum_damping(arm: PlanarArm, gains: Gains) -> None:
+    imp = _imp(arm, gains)
+    outs = _run(imp, Q0, (10.0, 0.0), 3000, damping=False)
+    assert outs[-1].damping_stale
+    assert outs[-1].damping[0] >= 125.0 + 250.0  # never less than B_d + B_c,max
+    assert outs[-1].v_des[0] <= 10.0 / 375.0 * 1.001
+
+
+def test_nan_or_invalid_force_moves_nothing(arm: PlanarArm, gains: Gains) -> None:
+    imp = _imp(arm, gains)
+    for f, valid in (((float("nan"), 0.0), True), ((50.0, 0.0), False)):
+        o = imp.step(ImpedanceInput(t=0.0, q=Q0, force=f, force_valid=valid, force_time=0.0), DT)
+        assert o.v_des == (0.0, 0.0) and all(math.isfinite(v) for v in o.q_des)
+
+
+def test_safety_holds_at_joint_range_and_releases(arm: PlanarArm, gains: Gains) -> None:
+    imp = _imp(arm, gains)
+    q0 = (math.radians(100), math.radians(60))
+    # push tangentially in +q1 direction, hard, for 3 s
+    j = arm.jacobian(np.array(q0))
+    push = tuple(80.0 * j[:, 0] / np.linalg.norm(j[:, 0]))
+    outs = _run(imp, q0, (float(push[0]), float(push[1])), 3000)
+    q1max = max(o.q_des[0] for o in outs)
+    assert q1max <= arm.q_max[0] + 1e-12
+    assert outs[-1].q_des[0] == pytest.approx(arm.q_max[0], abs=1e-6)  # boundary reached
+    assert outs[-1].limited[0]
+    # pull back: it moves away at once
+    back = _run(imp, q0, (-float(push[0]), -float(push[1])), 200, t0=3.0)
+    assert back[-1].q_des[0] < arm.q_max[0] - math.radians(1.0)
+
+
+def test_safety_holds_at_kappa_min_and_releases(arm: PlanarArm, gains: Gains) -> None:
+    imp = _imp(arm, gains)
+    q0 = (0.0, math.radians(40))
+    x0 = np.array(fk2(*q0, *arm.lengths))
+    out_dir = x0 / np.linalg.norm(x0)
+    outs = _run(imp, q0, (float(80 * out_dir[0]), float(80 * out_dir[1])), 4000)  # stubborn radial push
+    kmin = gains.impedance.safety.kappa_min
+    kap = [kappa2(o.q_des[1], *arm.lengths) for o in outs]
+    assert min(kap) >= kmin * (1 - 1e-9)
+    assert min(kap) == pytest.approx(kmin, rel=1e-3)  # reached, not crossed
+    assert outs[-1].limited[2]
+    back = _run(imp, q0, (float(-20 * out_dir[0]), float(-20 * out_dir[1])), 300, t0=4.0)
+    assert kappa2(back[-1].q_des[1], *arm.lengths) > 2 * kmin
+
+
+def test_baseline_without_safety_reaches_singularity(arm: PlanarArm, gains: Gains) -> None:
+    imp = _imp(arm, gains, supervisor_enabled=False, safety={"enabled": False})
+    q0 = (0.0, math.radians(40))
+    x0 = np.array(fk2(*q0, *arm.lengths))
+    d = x0 / np.linalg.norm(x0)
+    outs = _run(imp, q0, (float(40 * d[0]), float(40 * d[1])), 3000, b_c=250.0)
+    assert outs[-1].damping[0] == pytest.approx(125.0)  # supervisor outputs ignored
+    assert min(kappa2(o.q_des[1], *arm.lengths) for o in outs) < 0.01
+
+
+def test_not_engaged_follows_measured_pose(arm: PlanarArm, gains: Gains) -> None:
+    imp = _imp(arm, gains)
+    q = (0.2, 1.0)
+    o = imp.step(ImpedanceInput(t=0.0, q=q, force=(30.0, 0.0), force_valid=True, force_time=0.0, engaged=False), DT)
+    assert o.q_des == q and o.v_des == (0.0, 0.0)
+
+
+def test_bad_dt_rejected(arm: PlanarArm, gains: Gains) -> None:
+    with pytest.raises(ValueError, match="dt"):
+        _imp(arm, gains).step(ImpedanceInput(t=0.0, q=Q0, force=(0, 0), force_valid=True, force_time=0.0), 0.0)
