@@ -1,0 +1,9 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<fmiBuildDescription fmiVersion="3.0">
+  <BuildConfiguration modelIdentifier="ScaraPlant" description="shared library, no function prefix">
+    <SourceFileSet language="C99">
+      <SourceFile name="model.c"/>
+      <SourceFile name="fmi3Functions.c"/>
+    </SourceFileSet>
+  </BuildConfiguration>
+</fmiBuildDescription>
