@@ -32,6 +32,7 @@ class StabilityRequirements(BaseModel):
     phase_margin_deg: NonNeg = 45.0
     delay_margin_factor: NonNeg = 2.0
     disk_margin: NonNeg = 0.4
+    hand_phase_margin_deg: NonNeg = 25.0
     hand_stiffness: tuple[NonNeg, NonNeg] = (0.0, 2000.0)
     hand_damping: NonNeg = 20.0
 
