@@ -83,6 +83,7 @@ typedef struct {
     double a1, a2, a3, jr1, jr2;
     double stop_lo[2], stop_hi[2];
     double quantum[2];
+    double viscous[2], coulomb[2], brake_torque[2], inv_vs;
 } ModelData;
 
 #endif

@@ -147,6 +147,14 @@ static void gauss2(uint64_t s[4], double *z0, double *z1) {
 
 /* ------------------------------------------------------------------ dynamics */
 
+/* tanh from one exp (glibc's exp is several times cheaper than its tanh);
+ * absolute error below 3e-16, which is what the friction torque needs */
+static double smooth_sign(double x) {
+    if (x > 20.0) return 1.0;
+    if (x < -20.0) return -1.0;
+    return 1.0 - 2.0 / (exp(2.0 * x) + 1.0);
+}
+
 /* Inputs held over one communication step. */
 typedef struct {
     double tau_m[2];       /* motor torque after enable and saturation [N*m] */
@@ -171,6 +179,8 @@ static void hand_force(const ModelData *d, const Held *u, const double x[4], dou
     F[1] = K * (u->ph[1] + u->vh[1] * s - py) + B * (u->vh[1] - vy);
 }
 
+static double clamp(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }
+
 static void derivatives(const ModelData *d, const Held *u, const double x[4], double s, double dx[4]) {
     const double q[2] = {x[0], x[1]}, qd[2] = {x[2], x[3]};
     const double c2 = cos(q[1]), s2 = sin(q[1]);
@@ -182,20 +192,21 @@ static void derivatives(const ModelData *d, const Held *u, const double x[4], do
         u->tau_m[0] + h * (2.0 * qd[0] * qd[1] + qd[1] * qd[1]), /* - C(q, qd) qd */
         u->tau_m[1] - h * qd[0] * qd[0],
     };
-    const double vs = d->r[vr_friction_smoothing_velocity];
     const double K = d->r[vr_end_stop_stiffness], B = d->r[vr_end_stop_damping];
     for (int j = 0; j < 2; j++) {
-        const double visc = d->r[j ? vr_joint2_viscous : vr_joint1_viscous];
-        const double coul = d->r[j ? vr_joint2_coulomb : vr_joint1_coulomb];
-        tau[j] -= visc * qd[j];
-        if (coul != 0.0) tau[j] -= coul * tanh(qd[j] / vs);
+        tau[j] -= d->viscous[j] * qd[j];
+        if (d->coulomb[j] != 0.0) tau[j] -= d->coulomb[j] * smooth_sign(qd[j] * d->inv_vs);
         /* end stops push only while penetrating, never pull */
-        if (q[j] > d->stop_hi[j]) tau[j] -= fmax(K * (q[j] - d->stop_hi[j]) + B * qd[j], 0.0);
-        else if (q[j] < d->stop_lo[j]) tau[j] += fmax(K * (d->stop_lo[j] - q[j]) - B * qd[j], 0.0);
+        if (q[j] > d->stop_hi[j]) {
+            const double f = K * (q[j] - d->stop_hi[j]) + B * qd[j];
+            if (f > 0.0) tau[j] -= f;
+        } else if (q[j] < d->stop_lo[j]) {
+            const double f = K * (d->stop_lo[j] - q[j]) - B * qd[j];
+            if (f > 0.0) tau[j] += f;
+        }
         if (u->brake) {
-            const double tmax = d->r[j ? vr_joint2_brake_torque : vr_joint1_brake_torque];
             const double tb = -d->r[vr_brake_stiffness] * (q[j] - d->q_lock[j]) - d->r[vr_brake_damping] * qd[j];
-            tau[j] += fmin(fmax(tb, -tmax), tmax);
+            tau[j] += clamp(tb, -d->brake_torque[j], d->brake_torque[j]);
         }
     }
     if (u->hand) {
@@ -205,11 +216,11 @@ static void derivatives(const ModelData *d, const Held *u, const double x[4], do
         tau[0] += (-l1 * s1 - l2 * s12) * F[0] + (l1 * c1 + l2 * c12) * F[1]; /* J^T F */
         tau[1] += -l2 * s12 * F[0] + l2 * c12 * F[1];
     }
-    const double det = m11 * m22 - m12 * m12;
+    const double inv_det = 1.0 / (m11 * m22 - m12 * m12);
     dx[0] = qd[0];
     dx[1] = qd[1];
-    dx[2] = (m22 * tau[0] - m12 * tau[1]) / det;
-    dx[3] = (m11 * tau[1] - m12 * tau[0]) / det;
+    dx[2] = (m22 * tau[0] - m12 * tau[1]) * inv_det;
+    dx[3] = (m11 * tau[1] - m12 * tau[0]) * inv_det;
 }
 
 static void rk4(const ModelData *d, const Held *u, double x[4], double s, double h) {
@@ -228,7 +239,7 @@ static void hold_inputs(ModelData *d, Held *u) {
     const bool enable = d->b[vb_enable];
     for (int j = 0; j < 2; j++) {
         const double tmax = d->r[j ? vr_joint2_torque_max : vr_joint1_torque_max];
-        u->tau_m[j] = enable ? fmin(fmax(d->r[vr_torque_1 + j], -tmax), tmax) : 0.0;
+        u->tau_m[j] = enable ? clamp(d->r[vr_torque_1 + j], -tmax, tmax) : 0.0;
     }
     u->brake = d->b[vb_brake];
     u->hand = d->b[vb_hand_engaged];
@@ -268,8 +279,8 @@ static void compute_outputs(ModelData *d, const Held *u, double s) {
     const double std = r[vr_force_sensor_noise_std], lim = r[vr_force_sensor_range];
     const double fx = c12 * F[0] + s12 * F[1] + r[vr_force_sensor_bias_x] + std * z0;
     const double fy = -s12 * F[0] + c12 * F[1] + r[vr_force_sensor_bias_y] + std * z1;
-    r[vr_force_sensor_x] = fmin(fmax(fx, -lim), lim);
-    r[vr_force_sensor_y] = fmin(fmax(fy, -lim), lim);
+    r[vr_force_sensor_x] = clamp(fx, -lim, lim);
+    r[vr_force_sensor_y] = clamp(fy, -lim, lim);
     d->b[vb_brake_engaged] = u->brake;
 }
 
@@ -287,6 +298,12 @@ void model_initialize(ModelData *d) {
     d->stop_hi[0] = d->r[vr_joint1_q_max] + d->r[vr_joint1_end_stop_offset];
     d->stop_lo[1] = d->r[vr_joint2_q_min] - d->r[vr_joint2_end_stop_offset];
     d->stop_hi[1] = d->r[vr_joint2_q_max] + d->r[vr_joint2_end_stop_offset];
+    for (int j = 0; j < 2; j++) {
+        d->viscous[j] = d->r[j ? vr_joint2_viscous : vr_joint1_viscous];
+        d->coulomb[j] = d->r[j ? vr_joint2_coulomb : vr_joint1_coulomb];
+        d->brake_torque[j] = d->r[j ? vr_joint2_brake_torque : vr_joint1_brake_torque];
+    }
+    d->inv_vs = 1.0 / d->r[vr_friction_smoothing_velocity];
     d->quantum[0] = 2.0 * PI / ((double)d->encoder_counts[0] * n1);
     d->quantum[1] = 2.0 * PI / ((double)d->encoder_counts[1] * n2);
     d->x[0] = d->r[vr_q1_start];
@@ -311,7 +328,7 @@ static void brake_slip(ModelData *d, const Held *u) {
     if (!u->brake) return;
     const double kb = d->r[vr_brake_stiffness];
     for (int j = 0; j < 2; j++) {
-        const double tmax = d->r[j ? vr_joint2_brake_torque : vr_joint1_brake_torque];
+        const double tmax = d->brake_torque[j];
         const double e = d->x[j] - d->q_lock[j];
         if (kb * fabs(e) > tmax) d->q_lock[j] = d->x[j] - copysign(tmax / kb, e); /* slipping */
     }

@@ -1,0 +1,366 @@
+"""Python wrapper of the ScaraPlant FMU: instantiate, set every parameter from the robot YAML, step.
+
+``ScaraFMU.step`` is the 1 kHz path: the value-reference and value arrays are ctypes arrays
+allocated once, and the FMI functions are called through their own ctypes function pointers
+(five calls: set Float64 and Boolean inputs, doStep, get Float64 and Boolean outputs).
+Everything else goes through fmpy's ``FMU3Slave``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import shutil
+import tempfile
+import threading
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final
+
+from services.common.robot import RobotConfig
+
+FMI_OK_OR_WARNING: Final = 1
+
+# Value references, as in plant_fmu/ScaraPlant/modelDescription.xml (checked by the tests).
+VR_TIME: Final = 0
+VR_INPUTS_F64: Final = (41, 42, 43, 44, 45, 46)  # torque_1/2, hand_anchor_x/y, hand_velocity_x/y
+VR_OUTPUTS_F64: Final = (VR_TIME, *range(47, 61))  # time, q1 ... torque_applied_2
+VR_INPUTS_BOOL: Final = (100, 101, 102)  # enable, brake, hand_engaged
+VR_OUTPUTS_BOOL: Final = (103, 104, 105)  # end_stop_1, end_stop_2, brake_engaged
+
+# FMU3Slave construction changes the working directory for a moment: serialise it.
+_LOAD_LOCK = threading.Lock()
+
+
+@dataclass(frozen=True, slots=True)
+class PlantInputs:
+    """Inputs held over one step.
+
+    torque: motor torque commands, joint side [N*m] (saturated at torque_max in the plant);
+    enable: motor power (False gives zero motor torque); brake: holding brakes on both joints;
+    hand_anchor: the operator's hand position at the step start, base frame [m];
+    hand_velocity: its velocity [m/s] (the anchor moves with it during the step);
+    hand_engaged: the hand spring-damper acts on the tool point.
+    """
+
+    torque: tuple[float, float] = (0.0, 0.0)
+    enable: bool = False
+    brake: bool = False
+    hand_anchor: tuple[float, float] = (0.0, 0.0)
+    hand_velocity: tuple[float, float] = (0.0, 0.0)
+    hand_engaged: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class PlantOutputs:
+    """Plant outputs at the end of a step.
+
+    t [s]; q: encoder angles (quantised) [rad]; q_true [rad] and qd [rad/s]: truth;
+    force_sensor: hand force in the tool frame (x along link 2) with bias and noise [N];
+    ee: tool point, base frame [m]; contact_force: hand force on the tool point, base frame [N];
+    end_stop: joint was past an end stop during the step; brake_engaged: the brakes act;
+    torque_applied: motor torque after enable and saturation, joint side [N*m].
+    """
+
+    t: float
+    q: tuple[float, float]
+    q_true: tuple[float, float]
+    qd: tuple[float, float]
+    force_sensor: tuple[float, float]
+    ee: tuple[float, float]
+    contact_force: tuple[float, float]
+    end_stop: tuple[bool, bool]
+    brake_engaged: bool
+    torque_applied: tuple[float, float]
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class PlantState:
+    """An opaque saved FMU state, valid only for the :class:`ScaraFMU` that made it."""
+
+    handle: Any
+    owner: int
+
+
+# A frozen dataclass's __init__ sets each field through object.__setattr__ (about 2.6 us for
+# PlantOutputs on the reference machine); writing the slots through their descriptors halves it.
+_S = [PlantOutputs.__dict__[name].__set__ for name in PlantOutputs.__slots__]
+_new_object = object.__new__
+
+
+def _make_outputs(r: list[float], b: list[bool]) -> PlantOutputs:
+    """PlantOutputs from the Float64 outputs ``r`` (time first) and Boolean outputs ``b``."""
+    o: PlantOutputs = _new_object(PlantOutputs)
+    s = _S
+    s[0](o, r[0])
+    s[1](o, (r[1], r[2]))
+    s[2](o, (r[3], r[4]))
+    s[3](o, (r[5], r[6]))
+    s[4](o, (r[7], r[8]))
+    s[5](o, (r[9], r[10]))
+    s[6](o, (r[11], r[12]))
+    s[7](o, (b[0], b[1]))
+    s[8](o, b[2])
+    s[9](o, (r[13], r[14]))
+    return o
+
+
+def robot_parameters(robot: RobotConfig) -> dict[str, float | int]:
+    """Every FMU parameter that the robot YAML defines, by FMU variable name, in SI units (rad)."""
+    if robot.dof != 2:
+        raise ValueError(f"ScaraPlant is a 2-joint arm, robot {robot.name!r} has {robot.dof} joints")
+    p: dict[str, float | int] = {}
+    for i, link in enumerate(robot.links, 1):
+        p[f"link{i}_length"] = link.length
+        p[f"link{i}_mass"] = link.mass
+        p[f"link{i}_com"] = link.com
+        p[f"link{i}_inertia"] = link.inertia
+    for i, joint in enumerate(robot.joints, 1):
+        p[f"joint{i}_q_min"] = math.radians(joint.range_deg[0])
+        p[f"joint{i}_q_max"] = math.radians(joint.range_deg[1])
+        p[f"joint{i}_end_stop_offset"] = math.radians(joint.end_stop_offset_deg)
+        p[f"joint{i}_rotor_inertia"] = joint.motor.rotor_inertia
+        p[f"joint{i}_gear_ratio"] = joint.motor.gear_ratio
+        p[f"joint{i}_torque_max"] = joint.motor.torque_max
+        p[f"joint{i}_encoder_counts"] = joint.motor.encoder_counts_per_rev
+        p[f"joint{i}_viscous"] = joint.friction.viscous
+        p[f"joint{i}_coulomb"] = joint.friction.coulomb
+    p["end_stop_stiffness"] = robot.end_stop.stiffness
+    p["end_stop_damping"] = robot.end_stop.damping
+    p["friction_smoothing_velocity"] = robot.friction_smoothing_velocity
+    p["force_sensor_range"] = robot.force_sensor.range
+    p["force_sensor_noise_std"] = robot.force_sensor.noise_std
+    p["force_sensor_bias_x"] = robot.force_sensor.bias[0]
+    p["force_sensor_bias_y"] = robot.force_sensor.bias[1]
+    p["hand_stiffness"] = robot.hand.stiffness
+    p["hand_damping"] = robot.hand.damping
+    return p
+
+
+class ScaraFMU:
+    """The ScaraPlant FMU, instantiated and initialised from a :class:`RobotConfig`.
+
+    Parameters come from ``robot`` (the YAML is the single source of truth); ``seed`` seeds
+    the force-sensor noise, ``q0`` [rad] is the start pose, ``solver_step`` [s] the internal
+    RK4 step. ``overrides`` sets further FMU parameters by name (e.g. ``brake_stiffness``),
+    applied after those from the robot. Bad values raise :class:`ValueError` naming the
+    parameter. Use as a context manager or call :meth:`close`.
+    """
+
+    def __init__(
+        self,
+        robot: RobotConfig,
+        *,
+        seed: int = 0,
+        q0: tuple[float, float] = (0.0, 0.0),
+        solver_step: float = 1e-4,
+        fmu_path: Path | None = None,
+        overrides: Mapping[str, float | int] | None = None,
+    ) -> None:
+        from fmpy import extract, read_model_description
+        from fmpy.fmi3 import FMU3Slave
+
+        if fmu_path is None:
+            from plant_fmu.build import build_fmu
+
+            fmu_path = build_fmu()
+        self._closed = False
+        self._fmu: Any = None
+        self._states: dict[int, PlantState] = {}
+        self._messages: list[str] = []
+        self._tmp = Path(tempfile.mkdtemp(prefix="scaraplant-"))
+        try:
+            md = read_model_description(str(fmu_path))
+            self._vars = {v.name: v for v in md.modelVariables}
+            extract(str(fmu_path), unzipdir=self._tmp)
+            with _LOAD_LOCK:
+                fmu = FMU3Slave(
+                    guid=md.guid,
+                    unzipDirectory=str(self._tmp),
+                    modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="ScaraPlant",
+                )
+            self._fmu = fmu
+            self._log_cb = self._on_log  # keep a reference for the C side
+            fmu.instantiate(logMessage=self._log_cb)
+            params: dict[str, float | int] = {
+                **robot_parameters(robot),
+                "solver_step": solver_step,
+                "q1_start": q0[0],
+                "q2_start": q0[1],
+                "seed": seed,
+                **(overrides or {}),
+            }
+            for name, value in params.items():
+                self._set_parameter(name, value)
+            self._call_checked("initialization", lambda: fmu.enterInitializationMode(startTime=0.0))
+            self._call_checked("initialization", fmu.exitInitializationMode)
+            self._setup_fast_path()
+        except BaseException:
+            self.close()
+            raise
+
+    # ------------------------------------------------------------------ setup helpers
+    def _on_log(self, env: object, status: int, category: bytes, message: bytes) -> None:
+        self._messages.append(message.decode("utf-8", "replace"))
+        del self._messages[:-20]
+
+    def _last_message(self) -> str:
+        return self._messages[-1] if self._messages else "no message from the FMU"
+
+    def _call_checked(self, what: str, fn: Callable[[], object]) -> None:
+        from fmpy.fmi1 import FMICallException
+
+        try:
+            fn()
+        except FMICallException as e:
+            raise ValueError(f"ScaraPlant refused the {what}: {self._last_message()}") from e
+
+    def _set_parameter(self, name: str, value: float | int) -> None:
+        var = self._vars.get(name)
+        if var is None or var.causality != "parameter":
+            raise ValueError(f"ScaraPlant has no parameter {name!r}")
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"parameter {name} must be a number, got {value!r}")
+        fmu = self._fmu
+        setters: dict[str, Callable[[list[int], list[Any]], object]] = {
+            "Float64": fmu.setFloat64,
+            "Int32": fmu.setInt32,
+            "UInt64": fmu.setUInt64,
+        }
+        if var.type != "Float64" and (not float(value).is_integer() or (var.type == "UInt64" and value < 0)):
+            raise ValueError(f"parameter {name} = {value!r} is refused: must be a {var.type} integer")
+        v: float | int = float(value) if var.type == "Float64" else int(value)
+        self._call_checked(f"parameter {name} = {value!r}", lambda: setters[var.type]([var.valueReference], [v]))
+
+    def _setup_fast_path(self) -> None:
+        dll = self._fmu.dll
+        # Fresh function pointers without argtypes (fmpy's carry argtypes, whose per-call
+        # conversions cost more than the C model): every argument is a ready ctypes object.
+        self._set_f64 = dll["fmi3SetFloat64"]
+        self._set_bool = dll["fmi3SetBoolean"]
+        self._get_f64 = dll["fmi3GetFloat64"]
+        self._get_bool = dll["fmi3GetBoolean"]
+        self._do_step = dll["fmi3DoStep"]
+        for f in (self._set_f64, self._set_bool, self._get_f64, self._get_bool, self._do_step):
+            f.restype = ctypes.c_int
+        u32, f64, b8 = ctypes.c_uint32, ctypes.c_double, ctypes.c_bool
+        self._inst = ctypes.c_void_p(self._fmu.component)
+        self._vr_in_f = (u32 * 6)(*VR_INPUTS_F64)
+        self._vr_in_b = (u32 * 3)(*VR_INPUTS_BOOL)
+        self._vr_out_f = (u32 * 15)(*VR_OUTPUTS_F64)
+        self._vr_out_b = (u32 * 3)(*VR_OUTPUTS_BOOL)
+        self._in_f = (f64 * 6)()
+        self._in_b = (b8 * 3)()
+        self._out_f = (f64 * 15)()
+        self._out_b = (b8 * 3)()
+        self._n6, self._n3, self._n15 = ctypes.c_size_t(6), ctypes.c_size_t(3), ctypes.c_size_t(15)
+        self._t_arg, self._dt_arg, self._true = f64(), f64(), b8(True)
+        self._flags = [ctypes.pointer(b8()) for _ in range(3)]
+        self._last_t = ctypes.pointer(f64())
+        self._bool_inputs: tuple[bool, bool, bool] | None = None  # last Boolean inputs set
+        self._read_outputs()
+
+    # ------------------------------------------------------------------ stepping
+    def _read_outputs(self) -> PlantOutputs:
+        inst = self._inst
+        if self._get_f64(inst, self._vr_out_f, self._n15, self._out_f, self._n15) > FMI_OK_OR_WARNING:
+            raise RuntimeError(f"fmi3GetFloat64 failed: {self._last_message()}")
+        if self._get_bool(inst, self._vr_out_b, self._n3, self._out_b, self._n3) > FMI_OK_OR_WARNING:
+            raise RuntimeError(f"fmi3GetBoolean failed: {self._last_message()}")
+        r = self._out_f[:]
+        b = self._out_b[:]
+        self._time = r[0]
+        return _make_outputs(r, b)
+
+    def step(self, dt: float, inp: PlantInputs) -> PlantOutputs:
+        """Hold ``inp`` for ``dt`` [s], advance the plant and return its outputs at the new time."""
+        inst = self._inst
+        fin = self._in_f
+        fin[0], fin[1] = inp.torque
+        fin[2], fin[3] = inp.hand_anchor
+        fin[4], fin[5] = inp.hand_velocity
+        if self._set_f64(inst, self._vr_in_f, self._n6, fin, self._n6) > FMI_OK_OR_WARNING:
+            raise RuntimeError(f"fmi3SetFloat64 failed: {self._last_message()}")
+        flags = (inp.enable, inp.brake, inp.hand_engaged)
+        if flags != self._bool_inputs:  # the FMU keeps its inputs: set the switches only when they change
+            fb = self._in_b
+            fb[0], fb[1], fb[2] = flags
+            if self._set_bool(inst, self._vr_in_b, self._n3, fb, self._n3) > FMI_OK_OR_WARNING:
+                raise RuntimeError(f"fmi3SetBoolean failed: {self._last_message()}")
+            self._bool_inputs = flags
+        self._t_arg.value = self._time
+        self._dt_arg.value = dt
+        e, t, r = self._flags
+        if self._do_step(inst, self._t_arg, self._dt_arg, self._true, e, t, r, self._last_t) > FMI_OK_OR_WARNING:
+            raise RuntimeError(f"fmi3DoStep failed: {self._last_message()}")
+        return self._read_outputs()
+
+    def outputs(self) -> PlantOutputs:
+        """The outputs at the current time (without stepping)."""
+        return self._read_outputs()
+
+    @property
+    def time(self) -> float:
+        """Current FMU time [s]."""
+        return self._time
+
+    @property
+    def solver_steps(self) -> int:
+        """Internal RK4 steps taken since initialization."""
+        return int(self._fmu.getInt64([self._vars["solver_steps"].valueReference])[0])
+
+    def get_real(self, name: str) -> float:
+        """Any Float64 variable by name (parameters in SI units)."""
+        return float(self._fmu.getFloat64([self._vars[name].valueReference])[0])
+
+    # ------------------------------------------------------------------ FMU state
+    def get_state(self) -> PlantState:
+        """Save the complete FMU state (restore with :meth:`set_state`, release with :meth:`free_state`)."""
+        s = PlantState(self._fmu.getFMUState(), id(self))
+        self._states[id(s)] = s
+        return s
+
+    def set_state(self, s: PlantState) -> None:
+        """Restore a state saved by :meth:`get_state` of this instance (bit-identical)."""
+        self._own(s)
+        self._fmu.setFMUState(s.handle)
+        self._bool_inputs = None  # the restored state has its own inputs
+        self._read_outputs()
+
+    def free_state(self, s: PlantState) -> None:
+        """Release a saved state."""
+        self._own(s)
+        self._fmu.freeFMUState(s.handle)
+        del self._states[id(s)]
+
+    def _own(self, s: PlantState) -> None:
+        if s.owner != id(self) or id(s) not in self._states:
+            raise ValueError("this state was not saved by this ScaraFMU (or was freed)")
+
+    # ------------------------------------------------------------------ clean-up
+    def close(self) -> None:
+        """Free the instance, unload the library and delete the extracted files."""
+        if self._closed:
+            return
+        self._closed = True
+        fmu = self._fmu
+        if fmu is not None and fmu.component:
+            for s in list(self._states.values()):
+                fmu.freeFMUState(s.handle)
+            self._states.clear()
+            fmu.freeInstance()  # also unloads the library
+        elif fmu is not None:
+            fmu.freeLibrary()
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def __enter__(self) -> ScaraFMU:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        if not getattr(self, "_closed", True):
+            self.close()
