@@ -57,7 +57,9 @@ class PlantStatus(BaseModel):
     watchdog: bool = False
     fault: bool = False
     end_stop: bool = False
+    enabling: bool = False  # the handle's enabling switch is held (FMU: the hand is engaged)
     deadline_misses: Annotated[int, Field(ge=0)] = 0
+    command_timeouts: Annotated[int, Field(ge=0)] = 0
 
 
 class PlantTruth(BaseModel):

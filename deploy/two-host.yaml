@@ -15,6 +15,7 @@ latency:                   # [s]; links that cross hosts carry a LAN hop (~1 ms 
 timeouts: {command_stale: 0.010, lockstep_wait: 2.0}
 restart: {max_restarts: 5, backoff_s: 0.2, backoff_max_s: 5.0}
 scouting_multicast: false
+setpoint_delay_cycles: 2   # position at cycle k uses the setpoint computed from state k-2 (pipelined chain)
 hosts:
   rt:
     router: {listen: ["tcp/127.0.0.1:7447"]}

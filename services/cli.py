@@ -42,6 +42,25 @@ def _check_stability(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _up(args: argparse.Namespace) -> int:
+    from services.launcher import up
+    from services.options import run_options
+
+    return up(args.deploy, args.host or None, run_options(args))
+
+
+def _status(args: argparse.Namespace) -> int:
+    from services.launcher import status
+
+    return status(args.deploy, args.host)
+
+
+def _router(args: argparse.Namespace) -> int:
+    from services.run import run_router
+
+    return run_router(args.deploy, args.host)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with all subcommands."""
     p = argparse.ArgumentParser(prog="leadthrough", description=__doc__)
@@ -57,6 +76,25 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--seconds", type=float, default=4.0, help="simulated time [s]")
     g.add_argument("--supervisor", choices=["on", "off"], default="on")
     g.set_defaults(func=_guide)
+
+    from services.common.deploy import DEFAULT_DEPLOY
+    from services.options import add_run_arguments
+
+    u = sub.add_parser("up", help="start a host's router and services; restart crashed ones; stop on Ctrl-C")
+    u.add_argument("deploy", nargs="?", default=str(DEFAULT_DEPLOY), help="deploy YAML (default: single-host)")
+    u.add_argument("--host", action="append", help="host(s) of the deploy file to run (default: all)")
+    add_run_arguments(u)
+    u.set_defaults(func=_up)
+
+    st = sub.add_parser("status", help="list the live services of a deploy")
+    st.add_argument("deploy", nargs="?", default=str(DEFAULT_DEPLOY))
+    st.add_argument("--host", default=None, help="host whose router to ask (default: the first)")
+    st.set_defaults(func=_status)
+
+    r = sub.add_parser("router", help="run one host's Zenoh router")
+    r.add_argument("deploy", nargs="?", default=str(DEFAULT_DEPLOY))
+    r.add_argument("--host", required=True)
+    r.set_defaults(func=_router)
 
     d = sub.add_parser("demo", help="the main job (what `make demo` runs)")
     d.set_defaults(func=_demo)

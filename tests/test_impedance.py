@@ -105,14 +105,30 @@ def test_mapped_joint_damping_bounded_near_singularity(arm: PlanarArm, gains: Ga
     assert all(math.isfinite(v) for v in (c11, c12, c22))
 
 
-def test_stale_force_decelerates(arm: PlanarArm, gains: Gains) -> None:
+def test_stale_force_stops_the_setpoint(arm: PlanarArm, gains: Gains) -> None:
     imp = _imp(arm, gains)
-    outs = _run(imp, Q0, (10.0, 0.0), 2000, stale_force_after=1.0)
-    v_at_loss = outs[1000 + int(gains.impedance.force_timeout / DT)].v_des[0]
-    assert outs[1200].force_stale
-    v_end = outs[-1].v_des[0]
-    assert v_end < v_at_loss * math.exp(-0.9 * 125.0 / 25.0 * 0.95)  # decays with tau = M/B
-    assert all(outs[k + 1].v_des[0] <= outs[k].v_des[0] + 1e-12 for k in range(1030, 1999))
+    outs = _run(imp, Q0, (10.0, 0.0), 1100, stale_force_after=1.0)
+    k_stale = next(k for k, o in enumerate(outs) if o.force_stale)
+    assert k_stale - 1000 in (round(gains.impedance.force_timeout / DT), round(gains.impedance.force_timeout / DT) + 1)
+    assert outs[k_stale].stopping
+    v_before = outs[k_stale - 1].v_des[0]
+    assert v_before == pytest.approx(10.0 / 125.0, rel=0.02)
+    # at rest (< 1 mm/s) within 30 ms of detection, i.e. 50 ms after the last sample
+    assert abs(outs[k_stale + 30].v_des[0]) < 1e-3
+    assert all(outs[k + 1].v_des[0] <= outs[k].v_des[0] + 1e-12 for k in range(k_stale, 1099))
+
+
+def test_released_enabling_switch_stops(arm: PlanarArm, gains: Gains) -> None:
+    imp = _imp(arm, gains)
+    _run(imp, Q0, (10.0, 0.0), 500)
+    o = None
+    for k in range(30):
+        t = 0.5 + k * DT
+        o = imp.step(
+            ImpedanceInput(t=t, q=Q0, force=(10.0, 0.0), force_valid=True, force_time=t, damping_time=t, enabling=False),
+            DT,
+        )
+    assert o is not None and o.stopping and abs(o.v_des[0]) < 1e-3
 
 
 def test_silent_supervisor_means_maximum_damping(arm: PlanarArm, gains: Gains) -> None:

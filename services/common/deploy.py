@@ -85,6 +85,7 @@ class Deploy(_Strict):
     timeouts: Timeouts = Timeouts()
     restart: RestartPolicy = RestartPolicy()
     scouting_multicast: bool = False
+    setpoint_delay_cycles: Annotated[int, Field(ge=1, le=20)] = 2
     hosts: dict[str, HostConfig] = Field(min_length=1)
 
     @model_validator(mode="after")

@@ -20,9 +20,11 @@ safe side of ``kappa_min`` (for a 2-link arm, a bound on |q2|). Approaching a bo
 velocity towards it is limited to ``sqrt(2 a d)`` (``d`` distance left, ``a`` braking
 deceleration), so the boundary is reached, not crossed; motion away from it is never limited.
 
-Fail safe: a force sample older than ``force_timeout`` counts as zero force (the arm
-decelerates); a damping command older than ``damping_timeout`` is replaced by the largest
-damping the supervisors can command.
+Fail safe: a force sample older than ``force_timeout``, or a released enabling switch, counts
+as zero force and adds ``stop_damping`` [N*s/m], so the setpoint comes to rest within a few
+``M_d / stop_damping``; a damping command older than ``damping_timeout`` is replaced by the
+largest damping the supervisors can command. While the plant is not ``engaged`` (torque off or
+brake on) the setpoint follows the measured pose, so re-enabling causes no jump.
 """
 
 from __future__ import annotations
@@ -62,6 +64,7 @@ class ImpedanceConfig(BaseModel):
     force_deadband: NonNeg = 0.5
     force_timeout: Pos = 0.020
     damping_timeout: Pos = 0.020
+    stop_damping: Pos = 5000.0
     safety: SafetyConfig = SafetyConfig()
 
 
@@ -72,7 +75,8 @@ class ImpedanceInput:
     t: cycle time [s]; q: measured joint angles [rad]; force: base-frame operator force [N];
     force_valid / force_time [s]: validity and timestamp of that sample; b_c [N*s/m], b_j
     [N*m*s/rad], damping_time [s]: the latest supervisor command (damping_time < 0: none yet);
-    engaged: False holds X_d at the measured pose and re-initialises on re-engagement.
+    engaged: False (plant disabled or braked) makes X_d follow the measured pose;
+    enabling: the handle's enabling switch; released means stop.
     """
 
     t: float
@@ -84,6 +88,7 @@ class ImpedanceInput:
     b_j: tuple[float, float] = (0.0, 0.0)
     damping_time: float = -1.0
     engaged: bool = True
+    enabling: bool = True
 
 
 @dataclass(slots=True)
@@ -98,6 +103,7 @@ class ImpedanceOutput:
     force_stale: bool
     damping_stale: bool
     limited: tuple[bool, bool, bool]  # joint1 range, joint2 range, kappa floor
+    stopping: bool = False  # force stale or enabling switch released
 
 
 class Impedance:
@@ -166,8 +172,9 @@ class Impedance:
             )
         # --- inputs, with fail-safe substitutions
         force_stale = (inp.t - inp.force_time) > cfg.force_timeout
+        stopping = force_stale or not inp.enabling
         fx, fy = inp.force
-        if force_stale or not inp.force_valid or not (math.isfinite(fx) and math.isfinite(fy)):
+        if stopping or not inp.force_valid or not (math.isfinite(fx) and math.isfinite(fy)):
             fx = fy = 0.0
         else:
             n = math.hypot(fx, fy)
@@ -186,6 +193,9 @@ class Impedance:
         # --- total damping B = B_d + B_c I + J^-T B_j J^-1  (J at the current setpoint)
         b11 = cfg.damping[0] + b_c
         b22 = cfg.damping[1] + b_c
+        if stopping:
+            b11 += cfg.stop_damping
+            b22 += cfg.stop_damping
         b12 = 0.0
         if b_j1 > 0.0 or b_j2 > 0.0:
             c11, c12, c22 = self._mapped_joint_damping(b_j1, b_j2)
@@ -217,7 +227,9 @@ class Impedance:
         self.v = ((x_new[0] - self.x[0]) / dt, (x_new[1] - self.x[1]) / dt)
         self.x = x_new
         self.q = (q1c, q2c)
-        return ImpedanceOutput(self.q, qd, self.x, self.v, (b11, b12, b12, b22), force_stale, damping_stale, limited)
+        return ImpedanceOutput(
+            self.q, qd, self.x, self.v, (b11, b12, b12, b22), force_stale, damping_stale, limited, stopping
+        )
 
     def _mapped_joint_damping(self, b1: float, b2: float) -> tuple[float, float, float]:
         """J^-T diag(b1, b2) J^-1 with a damped least-squares J^-1, bounded [N*s/m]."""

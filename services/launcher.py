@@ -1,0 +1,210 @@
+"""``leadthrough up``: start a host's router and services as child processes and keep them up.
+
+Per host: the router first (its port must accept connections), then the services (recorder
+first so it sees cycle 0; the plant waits for everyone's liveliness token anyway). A crashed
+service is restarted after a backoff that doubles up to ``restart.backoff_max_s``, at most
+``restart.max_restarts`` times. When the plant finishes its ``--duration`` the run is over:
+everything is stopped and ``up`` exits 0. Ctrl-C or SIGTERM stops everything cleanly
+(SIGTERM to each child, SIGKILL after a grace period).
+"""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+import types
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from services.common.deploy import LoadedDeploy, load_deploy
+from services.options import RunOptions
+from services.runtime import Shutdown, session_config
+
+GRACE = 1.5  # s between SIGTERM and SIGKILL
+ORDER = ("recorder", "sensor", "supervisor", "impedance", "position", "operator", "plant")
+
+
+@dataclass
+class Child:
+    """One supervised process."""
+
+    name: str
+    host: str
+    argv: list[str]
+    proc: subprocess.Popen[bytes] | None = None
+    restarts: int = 0
+    next_start: float = 0.0
+    started_at: float = 0.0
+    history: list[int] = field(default_factory=list)  # exit codes
+
+    @property
+    def label(self) -> str:
+        """``host/name``."""
+        return f"{self.host}/{self.name}"
+
+
+def _port_open(endpoint: str, timeout: float) -> bool:
+    """Wait until a ``tcp/HOST:PORT`` endpoint accepts connections."""
+    _, _, rest = endpoint.partition("/")
+    host, _, port = rest.rpartition(":")
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+class Launcher:
+    """Supervises the routers and services of the chosen hosts of a deploy file."""
+
+    def __init__(self, deploy: LoadedDeploy, hosts: list[str] | None, opts: RunOptions, quiet: bool = False) -> None:
+        self.deploy = deploy
+        d = deploy.deploy
+        self.hosts = hosts or list(d.hosts)
+        for h in self.hosts:
+            if h not in d.hosts:
+                raise SystemExit(f"{deploy.path}: hosts: no host named {h!r}; hosts are {', '.join(d.hosts)}")
+        self.opts = opts
+        self.quiet = quiet
+        base = [sys.executable, "-m", "services.run"]
+        self.routers = [
+            Child("router", h, [*base, "router", "--deploy", str(deploy.path), "--host", h]) for h in self.hosts
+        ]
+        self.services: list[Child] = []
+        for h in self.hosts:
+            for name in sorted(d.hosts[h].services, key=ORDER.index):
+                argv = [*base, name, "--deploy", str(deploy.path), "--host", h, *opts.to_args()]
+                self.services.append(Child(name, h, argv))
+        self._stopping = False
+
+    def say(self, text: str) -> None:
+        """A status line on stderr."""
+        if not self.quiet:
+            print(f"[up] {text}", file=sys.stderr, flush=True)
+
+    def _spawn(self, c: Child) -> None:
+        c.proc = subprocess.Popen(c.argv, cwd=Path.cwd(), stdin=subprocess.DEVNULL)
+        c.started_at = time.monotonic()
+        self.say(f"started {c.label} pid={c.proc.pid}")
+
+    def start(self) -> None:
+        """Start the routers (waiting for their ports), then the services."""
+        for r in self.routers:
+            self._spawn(r)
+            ep = self.deploy.deploy.hosts[r.host].router.listen[0]
+            if not _port_open(ep, 10.0):
+                raise RuntimeError(f"router of {r.host} did not open {ep}")
+        for c in self.services:
+            self._spawn(c)
+
+    def poll(self) -> int | None:
+        """Restart crashed services; return an exit code once the run is over, else None."""
+        pol = self.deploy.deploy.restart
+        now = time.monotonic()
+        for c in self.routers + self.services:
+            if c.proc is None:
+                if now >= c.next_start:
+                    self._spawn(c)
+                continue
+            code = c.proc.poll()
+            if code is None:
+                continue
+            c.history.append(code)
+            c.proc = None
+            if c.name == "plant" and code == 0:
+                self.say(f"{c.label} finished the run")
+                return 0
+            if c.restarts >= pol.max_restarts:
+                self.say(f"{c.label} exited with {code}; restarted {c.restarts} times already: giving up")
+                return 1
+            backoff = min(pol.backoff_s * 2**c.restarts, pol.backoff_max_s)
+            c.restarts += 1
+            c.next_start = now + backoff
+            self.say(f"{c.label} exited with {code}; restart {c.restarts} in {backoff:.2f} s")
+        return None
+
+    def stop(self) -> None:
+        """SIGTERM every child (services first, routers last), SIGKILL what outlives the grace period."""
+        if self._stopping:
+            return
+        self._stopping = True
+        for group in (self.services, self.routers):
+            live = [c for c in group if c.proc is not None and c.proc.poll() is None]
+            for c in live:
+                assert c.proc is not None
+                c.proc.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + GRACE
+            for c in live:
+                assert c.proc is not None
+                try:
+                    c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    self.say(f"{c.label} ignored SIGTERM: killing")
+                    c.proc.kill()
+                    c.proc.wait()
+        self.say("stopped")
+
+    def pids(self) -> dict[str, int]:
+        """Live child pids by label."""
+        return {c.label: c.proc.pid for c in self.routers + self.services if c.proc is not None}
+
+    def run(self) -> int:
+        """Start, supervise until the run ends or a signal arrives, stop; return the exit code."""
+
+        def _raise(signum: int, frame: types.FrameType | None) -> None:
+            raise Shutdown(0)
+
+        signal.signal(signal.SIGTERM, _raise)
+        signal.signal(signal.SIGINT, _raise)
+        code = 0
+        try:
+            self.start()
+            while True:
+                res = self.poll()
+                if res is not None:
+                    code = res
+                    break
+                time.sleep(0.02)
+        except Shutdown:
+            code = 0
+        finally:
+            self.stop()
+        return code
+
+
+def up(deploy_path: str, hosts: list[str] | None, opts: RunOptions) -> int:
+    """``leadthrough up``."""
+    return Launcher(load_deploy(deploy_path), hosts, opts).run()
+
+
+def status(deploy_path: str, host: str | None) -> int:
+    """``leadthrough status``: list the live services (their liveliness tokens) of the deploy's robot."""
+    from contracts import Keys
+    from services.common.robot import load_robot
+
+    deploy = load_deploy(deploy_path)
+    h = host or next(iter(deploy.deploy.hosts))
+    keys = Keys(load_robot(deploy.robot_path).name)
+    conf = session_config(deploy, h, mode="client")
+    try:
+        with zenoh.open(conf) as s:
+            live = sorted(
+                str(r.ok.key_expr).rsplit("/", 1)[-1]
+                for r in s.liveliness().get(keys.all_alive, timeout=1.0)
+                if r.ok is not None
+            )
+    except zenoh.ZError as exc:
+        print(f"status: cannot reach the router of {h}: {exc}", file=sys.stderr)
+        return 1
+    expected = [s for hh in deploy.deploy.hosts.values() for s in hh.services]
+    for name in expected:
+        print(f"{name:11s} {'up' if name in live else 'DOWN'}")
+    return 0 if all(name in live for name in expected) else 1

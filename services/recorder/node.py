@@ -1,0 +1,43 @@
+"""Recorder node: every topic of the robot into one MCAP file (``--record PATH``)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from services.common.deploy import SERVICES
+from services.options import RunOptions
+from services.recorder.mcap_file import RunWriter, topic_types
+from services.runtime import Node
+
+
+def run(node: Node, opts: RunOptions) -> None:
+    """Record until shut down; the file is finished on SIGTERM/SIGINT."""
+    path = Path(opts.record or f"out/runs/run-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    types = topic_types(node.keys, SERVICES)
+    writer = RunWriter(path)
+    node.log(f"recording to {path}")
+    for key in types:
+        node.subscribe(key, None)
+    bad = 0
+    try:
+        while node.running:
+            item = node.next_raw(0.1)
+            if item is None:
+                continue
+            key, payload = item
+            type_name = types.get(key)
+            if type_name is None:
+                continue
+            try:
+                head = json.loads(payload)
+                t_ns = int(float(head["time"]) * 1e9)
+                seq = int(head["seq"])
+            except (ValueError, KeyError, TypeError):
+                bad += 1  # unreadable: not recorded (the receiving service reports it)
+                continue
+            writer.write(key, type_name, payload, t_ns, seq)
+    finally:
+        writer.finish()
+        node.log(f"wrote {writer.count} messages to {path} ({bad} unreadable skipped)")

@@ -1,0 +1,71 @@
+"""Entry point of one service process: ``python -m services.run NAME --deploy F --host H [run options]``.
+
+NAME is a service of the deploy file, or ``router`` for the host's Zenoh router.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from collections.abc import Callable, Sequence
+
+import zenoh
+
+from services.common.config import ConfigError
+from services.common.deploy import SERVICES, load_deploy
+from services.options import RunOptions, add_run_arguments, run_options
+from services.runtime import Node, Shutdown, install_signal_handlers, session_config
+
+Runner = Callable[[Node, RunOptions], None]
+
+
+def run_router(deploy_path: str, host: str) -> int:
+    """Run the host's Zenoh router (a Python session in router mode) until SIGTERM/SIGINT."""
+    deploy = load_deploy(deploy_path)
+    install_signal_handlers()
+    try:
+        with zenoh.open(session_config(deploy, host, mode="router")):
+            print(
+                f"[router] {host}: listening on {deploy.deploy.hosts[host].router.listen}", file=sys.stderr, flush=True
+            )
+            while True:
+                time.sleep(1.0)
+    except Shutdown:
+        return 0
+
+
+def run_service(name: str, deploy_path: str, host: str, opts: RunOptions) -> int:
+    """Run service ``name`` until it finishes (the plant, with a duration) or is shut down."""
+    if name not in SERVICES:
+        raise SystemExit(f"unknown service {name!r}; services are {', '.join(SERVICES)}")
+    runner: Runner = importlib.import_module(f"services.{name}.node").run
+    deploy = load_deploy(deploy_path)
+    try:
+        with Node(name, deploy, host) as node:
+            runner(node, opts)
+    except Shutdown:
+        pass
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse arguments and run one service or the router."""
+    p = argparse.ArgumentParser(prog="python -m services.run", description=__doc__)
+    p.add_argument("name", help="service name, or 'router'")
+    p.add_argument("--deploy", required=True)
+    p.add_argument("--host", required=True)
+    add_run_arguments(p)
+    a = p.parse_args(argv)
+    try:
+        if a.name == "router":
+            return run_router(a.deploy, a.host)
+        return run_service(a.name, a.deploy, a.host, run_options(a))
+    except ConfigError as exc:
+        print(f"{a.name}: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,236 @@
+"""The thin part every service shares: Zenoh session, inbox, publishing, shutdown.
+
+A node is a short loop over its inputs (dora-rs style)::
+
+    with Node("sensor", deploy, host) as node:
+        node.subscribe(node.keys.plant_state, PlantState)
+        while node.running:
+            msg = node.next(timeout=0.1)      # (key, message) or None; bad payloads are counted
+            ...
+            node.publish(node.keys.force, sample)
+
+Subscriptions push raw payloads from Zenoh's callback thread into one queue; decoding (and
+so validation) happens in the node's own thread, where a malformed message is dropped,
+counted, and reported as an ``invalid_input`` Event, never raised. SIGTERM and SIGINT become
+SystemExit, so the ``with`` block always undeclares and closes the session (a process that
+exits with a callback subscriber still declared hangs: zenoh-python issue 434).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import sys
+import time
+import types
+from collections import Counter
+from typing import Any, TypeVar
+
+import zenoh
+from pydantic import BaseModel, ValidationError
+
+from contracts import Event, Keys, Message, decode
+from services.common.deploy import LoadedDeploy
+from services.common.gains import Gains, check_compatible, load_gains
+from services.common.robot import RobotConfig, load_robot
+
+M = TypeVar("M", bound=Message)
+
+
+class Shutdown(SystemExit):
+    """Raised in the main thread by SIGTERM/SIGINT."""
+
+
+def install_signal_handlers() -> None:
+    """Turn SIGTERM and SIGINT into :class:`Shutdown` so ``with``/``finally`` blocks run."""
+
+    def _raise(signum: int, frame: types.FrameType | None) -> None:
+        raise Shutdown(0)
+
+    signal.signal(signal.SIGTERM, _raise)
+    signal.signal(signal.SIGINT, _raise)
+
+
+def _endpoint_host(endpoint: str) -> str:
+    """``tcp/127.0.0.1:7447`` -> ``tcp/127.0.0.1``."""
+    proto, _, rest = endpoint.partition("/")
+    host = rest.rsplit(":", 1)[0]
+    return f"{proto}/{host}"
+
+
+def session_config(deploy: LoadedDeploy, host: str, mode: str = "peer") -> zenoh.Config:
+    """Zenoh config for a service (``peer``, connecting to its host's router) or a ``router``."""
+    d = deploy.deploy
+    if host not in d.hosts:
+        raise KeyError(f"{deploy.path}: hosts: no host named {host!r}; hosts are {sorted(d.hosts)}")
+    router = d.hosts[host].router
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", json.dumps(d.scouting_multicast))
+    if mode == "router":
+        c.insert_json5("listen/endpoints", json.dumps(router.listen))
+        c.insert_json5("connect/endpoints", json.dumps(router.connect))
+    else:
+        c.insert_json5("connect/endpoints", json.dumps(router.listen))
+        if mode == "peer":
+            c.insert_json5("listen/endpoints", json.dumps([f"{_endpoint_host(router.listen[0])}:0"]))
+    return c
+
+
+class Node:
+    """A service's connection to the bus: session, liveliness token, inbox and counters."""
+
+    def __init__(self, name: str, deploy: LoadedDeploy, host: str) -> None:
+        self.name = name
+        self.deploy = deploy
+        self.host = host
+        self.robot: RobotConfig = load_robot(deploy.robot_path)
+        self.gains: Gains = load_gains(deploy.gains_path)
+        check_compatible(self.robot, self.gains, deploy.gains_path)
+        self.keys = Keys(self.robot.name)
+        self.dof = self.robot.dof
+        self.running = True
+        self.dropped: Counter[str] = Counter()
+        self._inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        self._types: dict[str, type[Message]] = {}
+        self._session: zenoh.Session | None = None
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._subs: list[zenoh.Subscriber[Any]] = []
+        self._token: zenoh.LivelinessToken | None = None
+        self._event_seq = 0
+
+    # ---------------------------------------------------------------- lifecycle
+    def __enter__(self) -> Node:
+        install_signal_handlers()
+        self._session = zenoh.open(session_config(self.deploy, self.host))
+        self._token = self._session.liveliness().declare_token(self.keys.alive(self.name))
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (idempotent)."""
+        self.running = False
+        for s in self._subs:
+            s.undeclare()
+        self._subs.clear()
+        for p in self._pubs.values():
+            p.undeclare()
+        self._pubs.clear()
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The open Zenoh session."""
+        if self._session is None:
+            raise RuntimeError("node is not open: use it in a `with` block")
+        return self._session
+
+    # ---------------------------------------------------------------- I/O
+    def subscribe(self, key: str, model: type[Message] | None) -> None:
+        """Route samples on ``key`` into the inbox, to be decoded as ``model`` (None: raw bytes)."""
+        if model is not None:
+            self._types[key] = model
+        inbox = self._inbox
+
+        def _cb(sample: zenoh.Sample) -> None:
+            inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+        self._subs.append(self.session.declare_subscriber(key, _cb))
+
+    def next_raw(self, timeout: float) -> tuple[str, bytes] | None:
+        """Next raw (key, payload) from the inbox, or None after ``timeout`` [s]."""
+        try:
+            return self._inbox.get(timeout=timeout) if timeout > 0 else self._inbox.get_nowait()
+        except queue.Empty:
+            return None
+
+    def next(self, timeout: float) -> tuple[str, Message] | None:
+        """Next decoded (key, message), or None after ``timeout`` [s]; invalid payloads are dropped."""
+        deadline = time.monotonic() + timeout
+        while True:
+            item = self.next_raw(max(0.0, deadline - time.monotonic()))
+            if item is None:
+                return None
+            key, payload = item
+            msg = self.decode(key, payload)
+            if msg is not None:
+                return key, msg
+            if time.monotonic() >= deadline:
+                return None
+
+    def decode(self, key: str, payload: bytes) -> Message | None:
+        """Validate ``payload`` for ``key``; on failure count it, publish an Event and return None."""
+        model = self._types.get(key)
+        if model is None:
+            return None
+        try:
+            return decode(model, payload, dof=self.dof if model.joint_fields else None)
+        except ValidationError as exc:
+            self.dropped[key] += 1
+            first = exc.errors()[0]
+            loc = ".".join(str(p) for p in first["loc"])
+            detail = f"{key}: {model.__name__}: {loc}: {first['msg']} (dropped {self.dropped[key]})"
+            self.event("invalid_input", detail=detail[:1000])
+            return None
+
+    def publisher(self, key: str) -> zenoh.Publisher:
+        """A real-time, express, blocking-congestion publisher for ``key`` (cached)."""
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(
+                key,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                priority=zenoh.Priority.REAL_TIME,
+                express=True,
+            )
+            self._pubs[key] = pub
+        return pub
+
+    def publish(self, key: str, msg: BaseModel) -> None:
+        """Publish a message as JSON on ``key``."""
+        self.publisher(key).put(msg.model_dump_json())
+
+    def put_raw(self, key: str, payload: bytes | str) -> None:
+        """Publish raw bytes (tests and tools only)."""
+        self.publisher(key).put(payload)
+
+    def event(self, kind: str, *, seq: int | None = None, t: float = 0.0, **fields: Any) -> None:
+        """Publish an Event from this service."""
+        self._event_seq += 1
+        ev = Event.model_validate(
+            {"seq": self._event_seq if seq is None else seq, "time": t, "kind": kind, "service": self.name, **fields}
+        )
+        self.publish(self.keys.events(self.name), ev)
+
+    def log(self, text: str) -> None:
+        """One line to stderr, prefixed with the service name."""
+        print(f"[{self.name}] {text}", file=sys.stderr, flush=True)
+
+
+def wait_alive(node: Node, services: list[str], timeout: float) -> list[str]:
+    """Wait until every service in ``services`` holds its liveliness token; return those missing."""
+    deadline = time.monotonic() + timeout
+    missing = list(services)
+    while missing and time.monotonic() < deadline and node.running:
+        live = set()
+        for reply in node.session.liveliness().get(node.keys.all_alive, timeout=0.5):
+            if reply.ok is not None:
+                live.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+        missing = [s for s in services if s not in live]
+        if missing:
+            time.sleep(0.05)
+    return missing
+
+
+def pid_tag() -> str:
+    """``pid=<n>`` for logs."""
+    return f"pid={os.getpid()}"

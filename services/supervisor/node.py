@@ -1,0 +1,40 @@
+"""Supervisor node: PlantState k -> DampingCommand k, plus an Event per zone entry or exit."""
+
+from __future__ import annotations
+
+from contracts import DampingCommand, PlantState
+from services.options import RunOptions
+from services.runtime import Node
+from services.supervisor.core import Supervisor
+
+
+def run(node: Node, opts: RunOptions) -> None:
+    """Serve until shut down."""
+    k = node.keys
+    d = node.deploy.deploy
+    every = round(d.rates.plant / d.rates.supervisor)
+    l1, l2 = node.robot.links[0].length, node.robot.links[1].length
+    sup = Supervisor(node.gains.supervisor, (l1, l2))
+    node.subscribe(k.plant_state, PlantState)
+    while node.running:
+        item = node.next(0.1)
+        if item is None or not isinstance(item[1], PlantState):
+            continue
+        st = item[1]
+        if st.seq % every:
+            continue
+        out = sup.step(tuple(st.q))
+        node.publish(
+            k.damping,
+            DampingCommand(
+                seq=st.seq,
+                time=st.time,
+                kappa=min(max(out.kappa, 0.0), 1.0),
+                b_c=out.b_c,
+                b_j=list(out.b_j),
+                singular_zone=out.singular_zone,
+                joint_zones=list(out.joint_zones),
+            ),
+        )
+        for e in out.events:
+            node.event("zone_entered" if e.entered else "zone_left", seq=st.seq, t=st.time, zone=e.zone, value=e.value)
