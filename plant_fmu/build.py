@@ -34,10 +34,10 @@ def source_hash() -> str:
     """SHA-256 over the source FMU's files, this script and the target platform."""
     import fmpy
 
-    h = hashlib.sha256(fmpy.platform_tuple.encode())
-    for path in [*_source_files(), Path(__file__).resolve()]:
-        h.update(path.relative_to(REPO_ROOT).as_posix().encode() + b"\0")
-        h.update(path.read_bytes() + b"\0")
+    h = hashlib.sha256(fmpy.platform_tuple.encode() + b"\0" + Path(__file__).read_bytes())
+    for path in _source_files():
+        h.update(b"\0" + path.relative_to(SOURCE_DIR).as_posix().encode() + b"\0")
+        h.update(path.read_bytes())
     return h.hexdigest()
 
 
