@@ -15,14 +15,20 @@ from services.common.config import ConfigError
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 from services.common.gains import load_gains
 from services.common.robot import load_robot
-from services.stability.check import Report, run_check, worst_cases
+from services.stability.check import Grid, Report, run_check, worst_cases
 from services.stability.report import as_json, table
 
 
 def check_files(
-    deploy: Path | str | None = None, gains: Path | str | None = None, robot: Path | str | None = None
+    deploy: Path | str | None = None,
+    gains: Path | str | None = None,
+    robot: Path | str | None = None,
+    grid: Grid | None = None,
 ) -> Report:
-    """Run the check on files (``None``: the deploy file's robot and gains; the default deploy file)."""
+    """Run the check on files (``None``: the deploy file's robot and gains; the default deploy file).
+
+    ``grid``: sampling density (default :class:`~services.stability.check.Grid`).
+    """
     loaded = load_deploy(deploy if deploy is not None else DEFAULT_DEPLOY)
     gains_path = Path(gains).resolve() if gains is not None else loaded.gains_path
     robot_path = Path(robot).resolve() if robot is not None else loaded.robot_path
@@ -30,7 +36,7 @@ def check_files(
     r = load_robot(robot_path)
     inputs = {"deploy": str(loaded.path), "gains": str(gains_path), "robot": str(robot_path)}
     try:
-        return run_check(r, g, loaded.deploy, inputs=inputs)
+        return run_check(r, g, loaded.deploy, grid=grid, inputs=inputs)
     except ConfigError:
         raise
     except (ValueError, ArithmeticError, np_linalg_error()) as exc:

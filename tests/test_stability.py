@@ -1,0 +1,257 @@
+"""The stability check: shipped gains pass, bad inputs fail in the right loop, reference margins."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import control as ct
+import numpy as np
+import pytest
+import scipy.signal
+import yaml
+
+from services.cli import main
+from services.common.config import DEPLOY_DIR
+from services.stability import models
+from services.stability.check import Grid
+from services.stability.cli import check_files
+from services.stability.margins import disk_margin, frequency_grid, loop_margins, response
+
+# NOTES reference case (python-control 0.10.2 section)
+J, B, KP, KI, KD, WF, DT = 0.01, 0.1, 64.8, 626.0, 1.19, 1257.0, 1e-3
+
+
+def _write_variant(
+    tmp_path: Path, gains: dict[str, Any] | None = None, latency: dict[str, float] | None = None
+) -> Path:
+    """A deploy file in tmp_path with the shipped robot, and gains/latency overridden (nested keys)."""
+    g = yaml.safe_load((DEPLOY_DIR / "gains.yaml").read_text())
+    for path, value in (gains or {}).items():
+        node = g
+        *head, last = path.split(".")
+        for key in head:
+            node = node[int(key)] if isinstance(node, list) else node.setdefault(key, {})
+        node[int(last) if isinstance(node, list) else last] = value
+    d = yaml.safe_load((DEPLOY_DIR / "single-host.yaml").read_text())
+    d["robot"] = str(DEPLOY_DIR / "robots" / "fum_scara.yaml")
+    d["gains"] = "gains.yaml"
+    d["latency"].update(latency or {})
+    (tmp_path / "gains.yaml").write_text(yaml.safe_dump(g))
+    (tmp_path / "deploy.yaml").write_text(yaml.safe_dump(d))
+    return tmp_path / "deploy.yaml"
+
+
+COARSE = Grid(inertias=3, configurations=3, stiffness=3, damping=2)
+
+
+def _failing(deploy: Path) -> set[tuple[str, str]]:
+    return {(r.loop, r.metric) for r in check_files(deploy, grid=COARSE).rows if not r.passed}
+
+
+# ---------------------------------------------------------------------- shipped files
+
+
+@pytest.mark.parametrize("name", ["single-host.yaml", "two-host.yaml"])
+def test_shipped_gains_pass(name: str, capsys: pytest.CaptureFixture[str]) -> None:
+    t0 = time.perf_counter()
+    assert main(["check-stability", "--deploy", str(DEPLOY_DIR / name)]) == 0
+    assert time.perf_counter() - t0 < 20.0
+    out = capsys.readouterr().out
+    for loop in ("servo joint 1", "servo joint 2", "hand guiding"):
+        assert loop in out
+    assert "FAIL" not in out
+
+
+def test_json_and_plots(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["check-stability", "--json", "--plots", str(tmp_path / "plots")])
+    data = json.loads(capsys.readouterr().out)
+    assert code == 0 and data["passed"] is True
+    metrics = {(r["loop"], r["metric"]) for r in data["rows"]}
+    assert ("hand guiding", "phase margin") in metrics and ("servo joint 2", "delay margin") in metrics
+    pngs = sorted(p.name for p in (tmp_path / "plots").glob("*.png"))
+    assert "servo-joint-1-bode.png" in pngs and "hand-guiding-nyquist.png" in pngs
+    assert all((tmp_path / "plots" / p).stat().st_size > 5000 for p in pngs)
+
+
+# ---------------------------------------------------------------------- bad inputs, right loop named
+
+
+def test_derivative_gain_too_high_fails_servo_loop(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    deploy = _write_variant(tmp_path, {"position.joints.0.kd": 300.0})
+    failing = _failing(deploy)
+    assert ("servo joint 1", "gain margin") in failing and ("servo joint 1", "phase margin") in failing
+    assert not any(loop == "servo joint 2" for loop, _ in failing)
+    assert main(["check-stability", "--deploy", str(deploy)]) == 1
+    assert "FAIL: servo joint 1 gain margin" in capsys.readouterr().out
+
+
+def test_low_virtual_mass_against_stiff_hand_fails_hand_loop(tmp_path: Path) -> None:
+    stiff = {"stability.hand_stiffness": [0.0, 5000.0]}
+    # the shipped 25 kg keeps a 6 dB gain margin against a 5000 N/m hand, 1 kg does not
+    assert ("hand guiding", "gain margin") not in _failing(_write_variant(tmp_path, stiff))
+    low = _failing(_write_variant(tmp_path, {**stiff, "impedance.mass": [1.0, 1.0]}))
+    assert ("hand guiding", "gain margin") in low
+    assert all(loop == "hand guiding" for loop, _ in low)
+    # stiffer still, the light admittance is unstable outright
+    unstable = _failing(
+        _write_variant(tmp_path, {"stability.hand_stiffness": [0.0, 10000.0], "impedance.mass": [1.0, 1.0]})
+    )
+    assert ("hand guiding", "closed-loop |pole| max") in unstable
+
+
+def test_latency_beyond_delay_margin_fails_servo_loop(tmp_path: Path) -> None:
+    report = check_files(_write_variant(tmp_path, latency={"plant_position": 0.004}), grid=COARSE)
+    rows = {(r.loop, r.metric): r for r in report.rows}
+    dm = rows[("servo joint 1", "delay margin")]
+    assert not dm.passed and dm.value < dm.required
+    assert not rows[("servo joint 2", "delay margin")].passed
+    assert all(r.passed for r in report.rows if r.loop == "hand guiding" and r.metric != "delay margin")
+
+
+# ---------------------------------------------------------------------- invalid input: exit 2
+
+
+def test_invalid_field_exits_2_naming_file_and_field(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    deploy = _write_variant(tmp_path, {"position.joints.1.kp": -5.0})
+    assert main(["check-stability", "--deploy", str(deploy)]) == 2
+    err = capsys.readouterr().err
+    assert str(tmp_path / "gains.yaml") in err and "position.joints[1].kp" in err
+
+
+def test_reversed_hand_range_and_missing_file_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    deploy = _write_variant(tmp_path, {"stability.hand_stiffness": [2000.0, 0.0]})
+    assert main(["check-stability", "--deploy", str(deploy)]) == 2
+    assert "stability.hand_stiffness" in capsys.readouterr().err
+    assert main(["check-stability", "--deploy", str(tmp_path / "nope.yaml")]) == 2
+    assert "nope.yaml" in capsys.readouterr().err
+    assert main(["check-stability", "--robot", str(tmp_path / "robot.yaml")]) == 2
+    assert "robot.yaml" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------- reference margins
+
+
+def _tustin_pid() -> ct.TransferFunction:
+    td = 1.0 / WF
+    cont = ct.tf([KD + KP * td, KP + KI * td, KI], [td, 1.0, 0.0])
+    return ct.c2d(cont, DT, "tustin")
+
+
+def test_notes_reference_case() -> None:
+    """NOTES: GM 15.6 dB, PM 54.7 deg, w_c 129.5 rad/s, delay margin 7.37 ms; 8 extra samples destabilise.
+
+    Those figures are for a Tustin-discretised PID (checked here); the position core's law
+    (backward-Euler integral and derivative) has about 3 deg less phase margin, asserted below
+    so that the difference is documented, not hidden.
+    """
+    plant = models.joint_plant(J, B, DT, DT)[0, 0]  # ZOH + one computation sample
+    loop = ct.ss(_tustin_pid()) * plant
+    m = loop_margins(loop)
+    assert m.gain_margin_db == pytest.approx(15.6, abs=0.05)
+    assert m.phase_margin_deg == pytest.approx(54.7, abs=0.05)
+    assert m.crossover == pytest.approx(129.5, abs=0.1)
+    assert m.delay_margin == pytest.approx(7.37e-3, abs=0.01e-3)
+    for extra, stable in ((7, True), (8, False)):
+        delayed = models.delay_chain(extra, DT) * loop
+        assert loop_margins(delayed).stable is stable
+    coded = loop_margins(models.servo_loop(J, B, KP, KI, KD, 1.0 / WF, DT, DT))
+    assert coded.phase_margin_deg == pytest.approx(51.36, abs=0.05)
+    assert coded.gain_margin_db == pytest.approx(14.81, abs=0.05)
+
+
+def test_servo_loop_matches_independent_scipy_response() -> None:
+    """The as-coded loop equals scipy's ZOH plant times the PID difference equation evaluated at z."""
+    delay = 1.6e-3
+    loop = models.servo_loop(J, B, KP, KI, KD, 1.0 / WF, DT, delay)
+    # independent: ZOH at DT/10 with an integer delay of 16 fine samples is the same sampled system
+    fine = DT / 10
+    num, den, _ = scipy.signal.cont2discrete(([1.0], [J, B, 0.0]), fine, method="zoh")
+    w = np.geomspace(1.0, 0.9 * math.pi / DT, 200)
+    # a coarse ZOH input is a fine input held for 10 samples: hold filter sum_{i<10} z_f^-i
+    shift = round(delay / fine)
+
+    def held(wk: np.ndarray) -> np.ndarray:
+        zk = np.exp(1j * wk * fine)
+        _, p_f = scipy.signal.freqz(np.ravel(num), den, worN=wk * fine)
+        return np.asarray(p_f * sum(zk**-i for i in range(10)) * zk**-shift)
+
+    # sampling the fine output every 10th sample folds the 10 aliases: (1/10) sum_k H(w + k 2 pi / DT)
+    p = sum(held(w + k * 2 * math.pi / DT) for k in range(10)) / 10
+    z = np.exp(1j * w * DT)
+    td = 1.0 / WF
+    c = KP + KI * DT * z / (z - 1) + KD * (z - 1) / ((td + DT) * z - td)
+    np.testing.assert_allclose(response(loop, w), c * p, rtol=1e-6)
+    ref = ct.stability_margins(ct.frd(c * p, w), returnall=True)
+    m = loop_margins(loop)
+    assert m.phase_margin_deg == pytest.approx(float(np.min(ref[1])), abs=0.05)
+    assert m.gain_margin_db == pytest.approx(20 * math.log10(float(np.min(ref[0][ref[0] > 1]))), abs=0.05)
+
+
+def test_fractional_delay_plant_matches_fine_simulation() -> None:
+    """joint_plant with a 1.37-sample input delay reproduces a fine-step simulation of the held torque."""
+    delay = 1.37e-3
+    sysd = models.joint_plant(0.2, 0.5, DT, delay)
+    rng = np.random.default_rng(1)
+    u = rng.normal(size=60)
+    _, y = ct.forced_response(sysd, T=np.arange(60) * DT, U=u)
+    fine = DT / 100
+    a = np.array([[0.0, 1.0], [0.0, -0.5 / 0.2]])
+    b = np.array([[0.0], [1.0 / 0.2]])
+    phi, gam = models.zoh_integrals(a, b, fine)
+    x = np.zeros(2)
+    shift = round(delay / fine)
+    u_fine = np.concatenate([np.zeros(shift), np.repeat(u, 100)])
+    q = []
+    for k in range(60 * 100):
+        if k % 100 == 0:
+            q.append(x[0])
+        x = phi @ x + gam[:, 0] * u_fine[k]
+    np.testing.assert_allclose(y[0], q, rtol=1e-9, atol=1e-12)
+
+
+def test_disk_margin_matches_python_control() -> None:
+    loop = models.servo_loop(1.0, 1.0, 3600.0, 30000.0, 108.0, 8e-4, DT, 1.6e-3)
+    w = frequency_grid(DT)
+    dm, _, _ = ct.disk_margins(loop, w)
+    assert disk_margin(response(loop, w)) == pytest.approx(float(np.min(dm)), rel=1e-9)
+    assert loop_margins(loop).disk_margin == pytest.approx(float(np.min(dm)), rel=1e-9)
+
+
+def test_low_frequency_phase_crossing_is_seen() -> None:
+    """PID on 1/(J s^2 + b s) with J/b > kp/ki crosses -180 deg at low frequency: a gain-reduction margin."""
+    m = loop_margins(models.servo_loop(1.325, 1.0, 3600.0, 30000.0, 108.0, 8e-4, DT, 1.6e-3))
+    assert any(g < 0 for g in m.gain_margins_db) and any(g > 0 for g in m.gain_margins_db)
+    assert m.gain_margin_db == min(abs(g) for g in m.gain_margins_db)
+
+
+def test_component_models_match_core_difference_equations() -> None:
+    """Filter, admittance and Thiran delay against the cores' recursions run sample by sample."""
+    from services.sensor.core import ForceProcessor, SensorConfig
+
+    n = 50
+    f_in = np.sin(np.arange(n) * 0.3) * 10.0
+    proc = ForceProcessor(SensorConfig(cutoff_hz=30.0, tare_samples=0), 200.0)
+    proc.step((0.0, 0.0), (0.0, 0.0), DT)  # primes the filter at zero
+    core = [proc.step((float(f), 0.0), (0.0, 0.0), DT).force[0] for f in f_in]
+    _, y = ct.forced_response(models.force_filter(30.0, DT), T=np.arange(n) * DT, U=f_in)
+    np.testing.assert_allclose(y, core, rtol=1e-9, atol=1e-12)
+    # admittance: (M/dt + B) v+ = M/dt v + F, x+ = x + dt v+
+    m_d, b_d = 25.0, 125.0
+    v = x = 0.0
+    xs = []
+    for f in f_in:
+        v = (m_d / DT * v + f) / (m_d / DT + b_d)
+        x += DT * v
+        xs.append(x)
+    _, y = ct.forced_response(models.admittance(m_d, b_d, DT), T=np.arange(n) * DT, U=f_in)
+    np.testing.assert_allclose(y, xs, rtol=1e-9, atol=1e-15)
+    # fractional delay: unit gain, group delay ~ the requested samples at low frequency
+    fd = models.fractional_delay(1.9, DT)
+    w = np.array([1.0, 10.0])
+    h = response(fd, w)
+    np.testing.assert_allclose(np.abs(h), 1.0, rtol=1e-12)
+    np.testing.assert_allclose(-np.angle(h) / (w * DT), 1.9, rtol=1e-3)
