@@ -28,6 +28,7 @@ import math
 import numpy as np
 import pytest
 
+import plant_fmu.plant as fmu_plant
 from services.common.deploy import load_deploy
 from services.common.gains import load_gains
 from services.common.robot import PlanarArm, load_robot
@@ -35,8 +36,6 @@ from services.position.core import PositionConfig, PositionController, PositionI
 from services.stability import models
 from services.stability.check import servo_delay
 from services.stability.margins import loop_margins, response
-
-fmu_plant = pytest.importorskip("plant_fmu.plant")
 
 DT = 0.001
 V_BIAS = 0.3  # rad/s
