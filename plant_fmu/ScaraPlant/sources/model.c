@@ -162,18 +162,15 @@ typedef struct {
     double ph[2], vh[2];   /* hand anchor at the step start [m] and its velocity [m/s] */
 } Held;
 
-/* Hand force [N] in the base frame at state x, elapsed time s [s] into the step. */
-static void hand_force(const ModelData *d, const Held *u, const double x[4], double s, double F[2],
-                       double *s1, double *c1, double *s12, double *c12) {
+/* Hand force [N] in the base frame at state x, elapsed time s [s] into the step, given the
+ * sines and cosines of q1 and q1 + q2. */
+static void hand_force(const ModelData *d, const Held *u, const double x[4], double s, double s1, double c1,
+                       double s12, double c12, double F[2]) {
     const double l1 = d->r[vr_link1_length], l2 = d->r[vr_link2_length];
-    *s1 = sin(x[0]);
-    *c1 = cos(x[0]);
-    *s12 = sin(x[0] + x[1]);
-    *c12 = cos(x[0] + x[1]);
-    const double px = l1 * *c1 + l2 * *c12, py = l1 * *s1 + l2 * *s12;
+    const double px = l1 * c1 + l2 * c12, py = l1 * s1 + l2 * s12;
     /* tool-point velocity J qd */
-    const double vx = -(l1 * *s1 + l2 * *s12) * x[2] - l2 * *s12 * x[3];
-    const double vy = (l1 * *c1 + l2 * *c12) * x[2] + l2 * *c12 * x[3];
+    const double vx = -(l1 * s1 + l2 * s12) * x[2] - l2 * s12 * x[3];
+    const double vy = (l1 * c1 + l2 * c12) * x[2] + l2 * c12 * x[3];
     const double K = d->r[vr_hand_stiffness], B = d->r[vr_hand_damping];
     F[0] = K * (u->ph[0] + u->vh[0] * s - px) + B * (u->vh[0] - vx);
     F[1] = K * (u->ph[1] + u->vh[1] * s - py) + B * (u->vh[1] - vy);
@@ -210,8 +207,10 @@ static void derivatives(const ModelData *d, const Held *u, const double x[4], do
         }
     }
     if (u->hand) {
-        double F[2], s1, c1, s12, c12;
-        hand_force(d, u, x, s, F, &s1, &c1, &s12, &c12);
+        const double s1 = sin(q[0]), c1 = cos(q[0]);
+        const double s12 = s1 * c2 + c1 * s2, c12 = c1 * c2 - s1 * s2; /* angle sum: no more trig */
+        double F[2];
+        hand_force(d, u, x, s, s1, c1, s12, c12, F);
         const double l1 = d->r[vr_link1_length], l2 = d->r[vr_link2_length];
         tau[0] += (-l1 * s1 - l2 * s12) * F[0] + (l1 * c1 + l2 * c12) * F[1]; /* J^T F */
         tau[1] += -l2 * s12 * F[0] + l2 * c12 * F[1];
@@ -259,9 +258,9 @@ static void hold_inputs(ModelData *d, Held *u) {
 static void compute_outputs(ModelData *d, const Held *u, double s) {
     double *r = d->r;
     const double *x = d->x;
-    double F[2] = {0.0, 0.0}, s1, c1, s12, c12;
-    hand_force(d, u, x, s, F, &s1, &c1, &s12, &c12);
-    if (!u->hand) F[0] = F[1] = 0.0;
+    const double s1 = sin(x[0]), c1 = cos(x[0]), s12 = sin(x[0] + x[1]), c12 = cos(x[0] + x[1]);
+    double F[2] = {0.0, 0.0};
+    if (u->hand) hand_force(d, u, x, s, s1, c1, s12, c12, F);
     const double l1 = r[vr_link1_length], l2 = r[vr_link2_length];
     for (int j = 0; j < 2; j++) {
         r[vr_q1 + j] = floor(x[j] / d->quantum[j]) * d->quantum[j]; /* encoder count * quantum */
