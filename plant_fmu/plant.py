@@ -260,14 +260,20 @@ class ScaraFMU:
         self._flags = [ctypes.pointer(b8()) for _ in range(3)]
         self._last_t = ctypes.pointer(f64())
         self._bool_inputs: tuple[bool, bool, bool] | None = None  # last Boolean inputs set
+        # argument tuples of the five calls (star-unpacking beats attribute look-ups)
+        inst = self._inst
+        self._a_set_f = (inst, self._vr_in_f, self._n6, self._in_f, self._n6)
+        self._a_set_b = (inst, self._vr_in_b, self._n3, self._in_b, self._n3)
+        self._a_step = (inst, self._t_arg, self._dt_arg, self._true, *self._flags, self._last_t)
+        self._a_get_f = (inst, self._vr_out_f, self._n15, self._out_f, self._n15)
+        self._a_get_b = (inst, self._vr_out_b, self._n3, self._out_b, self._n3)
         self._read_outputs()
 
     # ------------------------------------------------------------------ stepping
     def _read_outputs(self) -> PlantOutputs:
-        inst = self._inst
-        if self._get_f64(inst, self._vr_out_f, self._n15, self._out_f, self._n15) > FMI_OK_OR_WARNING:
+        if self._get_f64(*self._a_get_f) > FMI_OK_OR_WARNING:
             raise RuntimeError(f"fmi3GetFloat64 failed: {self._last_message()}")
-        if self._get_bool(inst, self._vr_out_b, self._n3, self._out_b, self._n3) > FMI_OK_OR_WARNING:
+        if self._get_bool(*self._a_get_b) > FMI_OK_OR_WARNING:
             raise RuntimeError(f"fmi3GetBoolean failed: {self._last_message()}")
         r = self._out_f[:]
         b = self._out_b[:]
@@ -276,24 +282,22 @@ class ScaraFMU:
 
     def step(self, dt: float, inp: PlantInputs) -> PlantOutputs:
         """Hold ``inp`` for ``dt`` [s], advance the plant and return its outputs at the new time."""
-        inst = self._inst
         fin = self._in_f
         fin[0], fin[1] = inp.torque
         fin[2], fin[3] = inp.hand_anchor
         fin[4], fin[5] = inp.hand_velocity
-        if self._set_f64(inst, self._vr_in_f, self._n6, fin, self._n6) > FMI_OK_OR_WARNING:
+        if self._set_f64(*self._a_set_f) > FMI_OK_OR_WARNING:
             raise RuntimeError(f"fmi3SetFloat64 failed: {self._last_message()}")
         flags = (inp.enable, inp.brake, inp.hand_engaged)
         if flags != self._bool_inputs:  # the FMU keeps its inputs: set the switches only when they change
             fb = self._in_b
             fb[0], fb[1], fb[2] = flags
-            if self._set_bool(inst, self._vr_in_b, self._n3, fb, self._n3) > FMI_OK_OR_WARNING:
+            if self._set_bool(*self._a_set_b) > FMI_OK_OR_WARNING:
                 raise RuntimeError(f"fmi3SetBoolean failed: {self._last_message()}")
             self._bool_inputs = flags
         self._t_arg.value = self._time
         self._dt_arg.value = dt
-        e, t, r = self._flags
-        if self._do_step(inst, self._t_arg, self._dt_arg, self._true, e, t, r, self._last_t) > FMI_OK_OR_WARNING:
+        if self._do_step(*self._a_step) > FMI_OK_OR_WARNING:
             raise RuntimeError(f"fmi3DoStep failed: {self._last_message()}")
         return self._read_outputs()
 
