@@ -180,6 +180,18 @@ def _c_model_us(p: ScaraFMU, repeats: int = 15) -> float:
     return percentiles_us(samples)[0]
 
 
+def _ctypes_call_us(n: int = 100_000) -> float:
+    """Median cost [us] of one argument-less ctypes call (libc getpid): the floor per FMI call."""
+    getpid = ctypes.CDLL(None).getpid
+    samples = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            getpid()
+        samples.append((time.perf_counter() - t0) / n)
+    return percentiles_us(samples)[0]
+
+
 def main() -> None:
     """Measure and report."""
     ap = argparse.ArgumentParser(description=__doc__)
@@ -233,6 +245,10 @@ def main() -> None:
     lines.append(
         f"{args.n} steps per path in {args.rounds} interleaved rounds; target: ScaraFMU.step ≤ 10 µs median "
         "and ≤ 1.5 × the raw call."
+    )
+    lines.append(
+        f"One argument-less ctypes call costs {_ctypes_call_us():.2f} µs on this machine, so five FMI calls plus the "
+        "C model set the floor (bare ctypes row)."
     )
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     lines.append(f"Load average during the run: {load:.1f} (other work on the machine inflates p99).")
