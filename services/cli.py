@@ -61,6 +61,12 @@ def _router(args: argparse.Namespace) -> int:
     return run_router(args.deploy, args.host)
 
 
+def _board_emulator(args: argparse.Namespace) -> int:
+    from services.board.cli import run_cli
+
+    return run_cli(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with all subcommands."""
     p = argparse.ArgumentParser(prog="leadthrough", description=__doc__)
@@ -95,6 +101,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("deploy", nargs="?", default=str(DEFAULT_DEPLOY))
     r.add_argument("--host", required=True)
     r.set_defaults(func=_router)
+
+    from services.board.cli import add_arguments as add_board_emulator_arguments
+
+    be = sub.add_parser("board-emulator", help="the robot's board, emulated on the ScaraPlant FMU (UDP)")
+    add_board_emulator_arguments(be)
+    be.set_defaults(func=_board_emulator)
 
     d = sub.add_parser("demo", help="the main job (what `make demo` runs)")
     d.set_defaults(func=_demo)

@@ -58,3 +58,18 @@ hand:
   # The operator's hand as a spring-damper between the hand anchor and the tool point.
   stiffness: 1000.0           # [assumption] N/m, relaxed grip (human arm 200-2000 N/m)
   damping: 20.0               # [assumption] N*s/m
+
+board:
+  # The robot's I/O board (plant: board; docs/board-protocol.md): counts <-> SI units.
+  # Encoder counts per motor revolution and gear ratios are joints[i].motor's, so one joint
+  # revolution is encoder_counts_per_rev * gear_ratio counts; q = sign * (counts - offset) * 2 pi / that.
+  encoder_sign: [1, -1]                 # [assumption] joint 2's encoder is mounted reversed
+  encoder_offset_counts: [12000, -3500] # [assumption] count reading at q = 0 (from homing)
+  dac_scale: [0.002, 0.001]             # [assumption] N*m joint side per DAC count (16-bit DAC,
+                                        #   full scale +-65.5 / +-32.8 N*m, above torque_max)
+  dac_max_counts: 32767                 # [assumption] signed 16-bit DAC
+  force_matrix:                         # [assumption] N per ADC count, F = M (adc - offset);
+    - [0.008, 0.0001]                   #   16-bit ADC, +-262 N full scale, 1 % cross-talk
+    - [-0.00008, 0.008]
+  force_offset_counts: [40, -25]        # [assumption] ADC reading at zero force (electrical zero)
+  adc_max_counts: 32767                 # [assumption] signed 16-bit ADC

@@ -73,6 +73,14 @@ class Timeouts(_Strict):
     lockstep_wait: Pos = 2.0
 
 
+class BoardConfig(_Strict):
+    """Where the robot's board is (``plant: board``): its UDP ``HOST:PORT``; ``emulator``: it is
+    the FMU-backed board emulator, so the gateway also sends it the simulated hand."""
+
+    address: Annotated[str, Field(pattern=r"^[^\s:]+:[0-9]{1,5}$")] = "127.0.0.1:47210"
+    emulator: bool = True
+
+
 class Deploy(_Strict):
     """A whole deployment."""
 
@@ -87,6 +95,7 @@ class Deploy(_Strict):
     scouting_multicast: bool = False
     setpoint_delay_cycles: Annotated[int, Field(ge=1, le=20)] = 2
     hosts: dict[str, HostConfig] = Field(min_length=1)
+    board: BoardConfig | None = None  # plant: board only (default: BoardConfig())
 
     @model_validator(mode="after")
     def _check(self) -> Deploy:

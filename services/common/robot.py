@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -103,6 +103,35 @@ class HandConfig(_Strict):
     damping: NonNeg
 
 
+class BoardCalibration(_Strict):
+    """The robot board's calibration: its integer counts <-> SI units (see docs/board-protocol.md).
+
+    Counts per motor revolution and gear ratios are ``joints[i].motor``'s; here per joint:
+    encoder direction (+1/-1) and the count reading at q = 0; the DAC torque scale
+    [N*m joint side per count] and its limit [counts]; the force sensor's calibration
+    matrix [N per ADC count] (F = force_matrix @ (adc - force_offset_counts)) and its ADC
+    limit [counts].
+    """
+
+    encoder_sign: list[Literal[-1, 1]] = Field(min_length=1)
+    encoder_offset_counts: list[int] = Field(min_length=1)
+    dac_scale: list[Pos] = Field(min_length=1)
+    dac_max_counts: Annotated[int, Field(gt=0, le=32767)] = 32767
+    force_matrix: tuple[tuple[Finite, Finite], tuple[Finite, Finite]]
+    force_offset_counts: tuple[int, int] = (0, 0)
+    adc_max_counts: Annotated[int, Field(gt=0, le=2**31 - 1)] = 32767
+
+    @model_validator(mode="after")
+    def _consistent(self) -> BoardCalibration:
+        n = {len(self.encoder_sign), len(self.encoder_offset_counts), len(self.dac_scale)}
+        if len(n) != 1:
+            raise ValueError("encoder_sign, encoder_offset_counts and dac_scale must have one entry per joint")
+        (a, b), (c, d) = self.force_matrix
+        if abs(a * d - b * c) <= 1e-300:
+            raise ValueError("force_matrix must be invertible")
+        return self
+
+
 class RobotConfig(_Strict):
     """Everything about the robot that the services, the FMU and the stability check share."""
 
@@ -113,11 +142,19 @@ class RobotConfig(_Strict):
     friction_smoothing_velocity: Pos
     force_sensor: ForceSensorConfig
     hand: HandConfig
+    board: BoardCalibration | None = None  # the real robot's board (plant: board)
 
     @model_validator(mode="after")
     def _same_dof(self) -> RobotConfig:
         if len(self.links) != len(self.joints):
             raise ValueError(f"links has {len(self.links)} entries but joints has {len(self.joints)}")
+        return self
+
+    @model_validator(mode="after")
+    def _board_dof(self) -> RobotConfig:
+        if self.board is not None and len(self.board.encoder_sign) != len(self.joints):
+            n = len(self.board.encoder_sign)
+            raise ValueError(f"board calibration has {n} joints, the robot {len(self.joints)}")
         return self
 
     @property

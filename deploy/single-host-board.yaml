@@ -1,0 +1,26 @@
+# Everything on one machine, like single-host.yaml, with the board plant: the gateway talks to the
+# robot's board over UDP (docs/board-protocol.md). Without the robot, start the emulator first:
+#   leadthrough board-emulator --deploy deploy/single-host-board.yaml
+robot: robots/fum_scara.yaml
+gains: gains.yaml
+plant: board               # the board gateway; the board (or its emulator) at board.address
+mode: lockstep             # lockstep (deterministic, as fast as it goes) | realtime (1 kHz wall clock)
+rates: {plant: 1000, sensor: 1000, supervisor: 1000, impedance: 1000, position: 1000}
+latency:                   # declared one-way link latencies [s], used by check-stability
+  plant_position: 0.0003
+  position_plant: 0.0003
+  plant_sensor: 0.0003
+  sensor_impedance: 0.0003
+  supervisor_impedance: 0.0003
+  impedance_position: 0.0003
+timeouts: {command_stale: 0.010, lockstep_wait: 2.0}
+restart: {max_restarts: 5, backoff_s: 0.2, backoff_max_s: 5.0}
+scouting_multicast: false
+setpoint_delay_cycles: 2   # position at cycle k uses the setpoint computed from state k-2 (pipelined chain)
+hosts:
+  local:
+    router: {listen: ["tcp/127.0.0.1:7447"]}
+    services: [plant, sensor, supervisor, impedance, position, operator, recorder]
+board:
+  address: "127.0.0.1:47210"   # the board's UDP HOST:PORT
+  emulator: true               # the FMU-backed emulator: the gateway also sends it the simulated hand

@@ -1,0 +1,91 @@
+"""``leadthrough board-emulator``: options and entry point (light imports; the FMU loads on run)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import types
+from collections.abc import Sequence
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``board-emulator`` options."""
+    p.add_argument("--listen", default=None, help="UDP HOST:PORT to bind (default: the deploy file's board.address)")
+    p.add_argument("--deploy", default=None, help="deploy YAML: robot file, mode, board address (default: single-host)")
+    m = p.add_mutually_exclusive_group()
+    m.add_argument("--lockstep", dest="lockstep", action="store_true", default=None, help="one cycle per command")
+    m.add_argument("--realtime", dest="lockstep", action="store_false", help="1 kHz on the wall clock")
+    p.add_argument("--seed", type=int, default=0, help="FMU force-sensor noise seed")
+    p.add_argument("--q0", default=None, help="start pose Q1,Q2 [rad] (default: 0,1.2)")
+    p.add_argument("--lockstep-timeout", type=float, default=None, help="s of wall time (default: lockstep_wait + 0.5)")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this much board time [s]; 0 = never")
+    p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Run the emulator from parsed ``board-emulator`` arguments."""
+    from services.board.client import parse_address
+    from services.board.emulator import DEFAULT_Q0, BoardEmulator, Stop
+    from services.common.config import ConfigError
+    from services.common.deploy import DEFAULT_DEPLOY, load_deploy
+    from services.common.robot import load_robot
+
+    deploy = load_deploy(args.deploy or DEFAULT_DEPLOY)
+    d = deploy.deploy
+    try:
+        listen = parse_address(args.listen or (d.board.address if d.board else "127.0.0.1:47210"))
+        q0 = DEFAULT_Q0
+        if args.q0:
+            a, b = (float(x) for x in args.q0.split(","))
+            q0 = (a, b)
+    except ValueError as exc:
+        raise ConfigError(f"board-emulator: {exc}") from exc
+    lockstep = d.mode == "lockstep" if args.lockstep is None else bool(args.lockstep)
+    timeout = args.lockstep_timeout if args.lockstep_timeout is not None else d.timeouts.lockstep_wait + 0.5
+
+    def _stop(signum: int, frame: types.FrameType | None) -> None:
+        raise Stop(0)
+
+    emu = BoardEmulator(
+        load_robot(deploy.robot_path),
+        listen,
+        lockstep=lockstep,
+        seed=args.seed,
+        q0=q0,
+        lockstep_timeout=timeout,
+        quiet=args.quiet,
+    )
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+
+    def _estop(signum: int, frame: types.FrameType | None) -> None:
+        emu.pending_estop = signum == signal.SIGUSR1
+
+    signal.signal(signal.SIGUSR1, _estop)
+    signal.signal(signal.SIGUSR2, _estop)
+    try:
+        emu.run(args.duration)
+    except Stop:
+        pass
+    finally:
+        emu.close()
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m services.board.emulator``: the same as ``leadthrough board-emulator``."""
+    from services.common.config import ConfigError
+
+    p = argparse.ArgumentParser(prog="leadthrough board-emulator", description="The robot's board, emulated.")
+    add_arguments(p)
+    args = p.parse_args(argv)
+    try:
+        return run_cli(args)
+    except ConfigError as exc:
+        print(f"board-emulator: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

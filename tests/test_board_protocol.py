@@ -1,0 +1,215 @@
+"""Board protocol codec, the gateway's frame receiver (hypothesis fuzz) and the calibration."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+from services.board import protocol as P
+from services.board.calibration import Calibration
+from services.board.client import StateReceiver, parse_address
+from services.common.robot import BoardCalibration, RobotConfig
+
+u32 = st.integers(0, 2**32 - 1)
+i32 = st.integers(-(2**31), 2**31 - 1)
+i16 = st.integers(-(2**15), 2**15 - 1)
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+states = st.builds(
+    P.StateFrame,
+    seq=u32,
+    time_us=st.integers(0, 2**64 - 1),
+    cmd_ack=u32,
+    status=st.integers(0, P.STATUS_MASK),
+    encoders=st.tuples(i32, i32),
+    forces=st.tuples(i32, i32),
+)
+commands = st.builds(
+    P.CommandFrame, seq=u32, ack=u32, flags=st.integers(0, P.CMD_MASK), dac=st.lists(i16, min_size=1, max_size=16).map(tuple)
+)
+hands = st.builds(
+    P.HandFrame, seq=u32, for_state=u32, engaged=st.booleans(), anchor=st.tuples(finite, finite), velocity=st.tuples(finite, finite)
+)
+estops = st.builds(P.EstopFrame, seq=u32, pressed=st.booleans())
+frames = st.one_of(states, commands, hands, estops)
+
+
+def _reseal(body: bytes) -> bytes:
+    """Replace the CRC of a frame's bytes (to reach the checks behind the CRC)."""
+    return body[:-2] + struct.pack("<H", P.crc16(body[:-2]))
+
+
+def test_crc16_ccitt_false_check_value() -> None:
+    assert P.crc16(b"123456789") == 0x29B1
+
+
+def test_frame_sizes() -> None:
+    s = P.encode(P.StateFrame(1, 1000, 0, P.ST_ENABLED, (1, 2), (3, 4)))
+    assert len(s) == 42 == P.state_size(2, 2) and s[:4] == b"LT\x01\x01"
+    assert len(P.encode(P.CommandFrame(1, 0, P.CMD_ENABLE, (5, -5)))) == 22
+    assert len(P.encode(P.HandFrame(0, 0, True, (0.1, 0.2), (0.0, 0.0)))) == 48
+    assert len(P.encode(P.EstopFrame(0, True))) == 11
+
+
+@given(frames)
+def test_round_trip(f: P.Frame) -> None:
+    assert P.decode(P.encode(f)) == f
+
+
+@settings(max_examples=300)
+@given(st.binary(max_size=80))
+def test_random_bytes_never_crash_and_only_valid_frames_pass(data: bytes) -> None:
+    rx = StateReceiver(2)
+    f = rx.feed(data)
+    if f is None:
+        assert sum(rx.rejected.values()) == 1
+    else:
+        assert P.encode(f) == data  # accepted only if it is exactly a valid frame
+    try:
+        g = P.decode(data)
+    except P.FrameError as exc:
+        assert exc.reason in P.REASONS
+    else:
+        assert P.encode(g) == data
+
+
+@settings(max_examples=400)
+@given(states, st.data())
+def test_mutated_frames_are_rejected(f: P.StateFrame, data: st.DataObject) -> None:
+    """Any burst of up to 16 flipped bits, any truncation or extension is rejected, never raised."""
+    good = P.encode(f)
+    kind = data.draw(st.sampled_from(["burst", "truncate", "extend", "byte"]))
+    if kind == "burst":
+        start = data.draw(st.integers(0, len(good) * 8 - 1))
+        width = data.draw(st.integers(1, 16))
+        pattern = data.draw(st.integers(1, 2**width - 1)) | 1  # first bit of the burst flipped
+        n = int.from_bytes(good, "little") ^ ((pattern << start) & ((1 << (8 * len(good))) - 1))
+        bad = n.to_bytes(len(good), "little")
+    elif kind == "truncate":
+        bad = good[: data.draw(st.integers(0, len(good) - 1))]
+    elif kind == "extend":
+        bad = good + data.draw(st.binary(min_size=1, max_size=8))
+    else:
+        i = data.draw(st.integers(0, len(good) - 1))
+        b = data.draw(st.integers(0, 255).filter(lambda v: v != good[i]))
+        bad = good[:i] + bytes([b]) + good[i + 1 :]
+    if bad == good:
+        return
+    rx = StateReceiver(2)
+    assert rx.feed(bad) is None
+    assert sum(rx.rejected.values()) == 1
+    assert rx.feed(good) == f  # the receiver is still fine
+
+
+def test_rejection_reasons() -> None:
+    good = P.encode(P.StateFrame(7, 7000, 6, 0, (1, 2), (3, 4)))
+    rx = StateReceiver(2)
+    assert rx.feed(good[:5]) is None and rx.rejected["length"] == 1
+    assert rx.feed(b"XY" + good[2:]) is None and rx.rejected["magic"] == 1
+    assert rx.feed(good[:-1] + bytes([good[-1] ^ 1])) is None and rx.rejected["crc"] == 1
+    assert rx.feed(_reseal(good[:2] + b"\x02" + good[3:])) is None and rx.rejected["version"] == 1
+    assert rx.feed(P.encode(P.CommandFrame(1, 2, 0, (0, 0)))) is None and rx.rejected["type"] == 1
+    assert rx.feed(_reseal(good[:20] + b"\x80\x00" + good[22:])) is None and rx.rejected["value"] == 1
+    three = P.encode(P.StateFrame(8, 8000, 6, 0, (1, 2, 3), (3, 4)))
+    assert rx.feed(three) is None and rx.rejected["shape"] == 1
+    assert rx.feed(_reseal(good[:22] + b"\x03" + good[23:])) is None and rx.rejected["length"] == 2
+    assert rx.feed(good) is not None
+    assert rx.feed(good) is None and rx.rejected["duplicate"] == 1
+    assert rx.feed(P.encode(P.StateFrame(6, 6000, 6, 0, (1, 2), (3, 4)))) is None and rx.rejected["out_of_order"] == 1
+    assert rx.feed(P.encode(P.StateFrame(10, 10000, 6, 0, (1, 2), (3, 4)))) is not None
+    assert rx.lost == 2 and rx.accepted == 2
+    hand = P.encode(P.HandFrame(0, 0, True, (0.0, 0.0), (0.0, 0.0)))
+    with pytest.raises(P.FrameError) as e:
+        P.decode(_reseal(hand[:14] + struct.pack("<d", math.nan) + hand[22:]))
+    assert e.value.reason == "value"
+
+
+@given(st.lists(u32, max_size=60), u32)
+def test_sequence_filter_accepts_only_newer(seqs: list[int], start: int) -> None:
+    flt = P.SequenceFilter()
+    accepted: list[int] = []
+    for s in [start, *((start + x) % P.SEQ_MOD for x in seqs)]:
+        if flt.accept(s) == "ok":
+            if accepted:
+                assert 0 < P.seq_diff(s, accepted[-1])
+            accepted.append(s)
+    assert flt.accepted == len(accepted)
+    assert flt.accepted + flt.duplicate + flt.out_of_order == len(seqs) + 1
+
+
+def test_sequence_wraps() -> None:
+    flt = P.SequenceFilter()
+    assert flt.accept(2**32 - 1) == "ok"
+    assert flt.accept(0) == "ok" and flt.lost == 0
+    assert flt.accept(2**32 - 1) == "out_of_order"
+
+
+def test_parse_address() -> None:
+    assert parse_address("127.0.0.1:47210") == ("127.0.0.1", 47210)
+    for bad in ("127.0.0.1", ":1", "h:x", "h:70000"):
+        with pytest.raises(ValueError):
+            parse_address(bad)
+
+
+# ---------------------------------------------------------------------- calibration
+@given(st.tuples(st.integers(-400_000, 400_000), st.integers(-400_000, 400_000)))
+def test_encoder_counts_round_trip(robot: RobotConfig, counts: tuple[int, int]) -> None:
+    cal = Calibration.from_robot(robot)
+    assert cal.counts_from_q(cal.q_from_counts(counts)) == counts
+
+
+def test_encoder_matches_the_fmu_grid(robot: RobotConfig) -> None:
+    """The FMU's quantised angle survives counts and back bit for bit (sign and offset included)."""
+    cal = Calibration.from_robot(robot)
+    assert robot.board is not None and robot.board.encoder_sign == [1, -1]
+    for x in (0.0, 1.2, -1.9, 0.123456, 2.2):
+        q = tuple(math.floor(x / qq) * qq for qq in cal.quantum)
+        assert cal.q_from_counts(cal.counts_from_q(q)) == q
+
+
+@given(st.tuples(st.floats(-250, 250), st.floats(-250, 250)))
+def test_force_round_trip_within_quantisation(robot: RobotConfig, f: tuple[float, float]) -> None:
+    cal = Calibration.from_robot(robot)
+    g = cal.force_from_adc(cal.adc_from_force(f))
+    tol = cal.force_quantum()
+    assert abs(g[0] - f[0]) <= tol[0] + 1e-12 and abs(g[1] - f[1]) <= tol[1] + 1e-12
+
+
+def test_force_saturates_beyond_the_sensor_range(robot: RobotConfig) -> None:
+    cal = Calibration.from_robot(robot)
+    g = cal.force_from_adc(cal.adc_from_force((1e6, -1e6)))
+    assert abs(g[0]) > robot.force_sensor.range and abs(g[1]) > robot.force_sensor.range
+    assert cal.adc_from_force((math.nan, 0.0)) == (cal.adc_max, cal.adc_max)
+
+
+@given(st.tuples(st.floats(-60, 60), st.floats(-30, 30)))
+def test_torque_round_trip_within_half_a_count(robot: RobotConfig, t: tuple[float, float]) -> None:
+    cal = Calibration.from_robot(robot)
+    back = cal.torque_from_dac(cal.dac_from_torque(t))
+    for a, b, s in zip(back, t, cal.dac_scale, strict=True):
+        assert abs(a - b) <= s / 2 + 1e-12
+
+
+def test_torque_saturates_and_ignores_non_finite(robot: RobotConfig) -> None:
+    cal = Calibration.from_robot(robot)
+    assert cal.dac_from_torque((1e9, -1e9)) == (32767, -32767)
+    assert cal.dac_from_torque((math.inf, math.nan)) == (0, 0)
+
+
+def test_calibration_validation(robot: RobotConfig) -> None:
+    assert robot.board is not None
+    good = robot.board.model_dump()
+    with pytest.raises(ValidationError, match="one entry per joint"):
+        BoardCalibration.model_validate({**good, "dac_scale": [0.001]})
+    with pytest.raises(ValidationError, match="invertible"):
+        BoardCalibration.model_validate({**good, "force_matrix": [[1.0, 2.0], [2.0, 4.0]]})
+    three = {**good, "encoder_sign": [1, 1, 1], "encoder_offset_counts": [0, 0, 0], "dac_scale": [1.0, 1.0, 1.0]}
+    with pytest.raises(ValidationError, match="board calibration has 3 joints"):
+        RobotConfig.model_validate({**robot.model_dump(), "board": three})
+    no_board = RobotConfig.model_validate({**robot.model_dump(), "board": None})
+    assert Calibration.from_robot(no_board).dac_scale[0] == pytest.approx(60.0 / 32767)
