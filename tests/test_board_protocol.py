@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from services.board import protocol as P
+from services.board import protocol as P  # noqa: N812
 from services.board.calibration import Calibration
 from services.board.client import StateReceiver, parse_address
 from services.common.robot import BoardCalibration, RobotConfig
@@ -30,10 +30,19 @@ states = st.builds(
     forces=st.tuples(i32, i32),
 )
 commands = st.builds(
-    P.CommandFrame, seq=u32, ack=u32, flags=st.integers(0, P.CMD_MASK), dac=st.lists(i16, min_size=1, max_size=16).map(tuple)
+    P.CommandFrame,
+    seq=u32,
+    ack=u32,
+    flags=st.integers(0, P.CMD_MASK),
+    dac=st.lists(i16, min_size=1, max_size=16).map(tuple),
 )
 hands = st.builds(
-    P.HandFrame, seq=u32, for_state=u32, engaged=st.booleans(), anchor=st.tuples(finite, finite), velocity=st.tuples(finite, finite)
+    P.HandFrame,
+    seq=u32,
+    for_state=u32,
+    engaged=st.booleans(),
+    anchor=st.tuples(finite, finite),
+    velocity=st.tuples(finite, finite),
 )
 estops = st.builds(P.EstopFrame, seq=u32, pressed=st.booleans())
 frames = st.one_of(states, commands, hands, estops)
@@ -136,7 +145,7 @@ def test_sequence_filter_accepts_only_newer(seqs: list[int], start: int) -> None
     for s in [start, *((start + x) % P.SEQ_MOD for x in seqs)]:
         if flt.accept(s) == "ok":
             if accepted:
-                assert 0 < P.seq_diff(s, accepted[-1])
+                assert P.seq_diff(s, accepted[-1]) > 0
             accepted.append(s)
     assert flt.accepted == len(accepted)
     assert flt.accepted + flt.duplicate + flt.out_of_order == len(seqs) + 1
