@@ -10,6 +10,7 @@ everything is stopped and ``up`` exits 0. Ctrl-C or SIGTERM stops everything cle
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
 import subprocess
@@ -23,7 +24,7 @@ import zenoh
 
 from services.common.deploy import LoadedDeploy, load_deploy
 from services.options import RunOptions
-from services.runtime import Shutdown, session_config
+from services.runtime import RESTART_ENV, Shutdown, session_config
 
 GRACE = 1.5  # s between SIGTERM and SIGKILL
 ORDER = ("recorder", "sensor", "supervisor", "impedance", "position", "operator", "plant")
@@ -91,7 +92,8 @@ class Launcher:
             print(f"[up] {text}", file=sys.stderr, flush=True)
 
     def _spawn(self, c: Child) -> None:
-        c.proc = subprocess.Popen(c.argv, cwd=Path.cwd(), stdin=subprocess.DEVNULL)
+        env = {**os.environ, RESTART_ENV: str(c.restarts)}
+        c.proc = subprocess.Popen(c.argv, cwd=Path.cwd(), stdin=subprocess.DEVNULL, env=env)
         c.started_at = time.monotonic()
         self.say(f"started {c.label} pid={c.proc.pid}")
 

@@ -9,7 +9,8 @@ from dataclasses import dataclass
 @dataclass
 class RunOptions:
     """Per-run settings: plant duration [s] (0 = forever), recording path, operator scenario,
-    noise seed, initial joint angles [rad], supervisor on/off."""
+    noise seed, initial joint angles [rad], supervisor on/off, folder for state kept across
+    service restarts."""
 
     duration: float = 0.0
     record: str | None = None
@@ -17,6 +18,7 @@ class RunOptions:
     seed: int = 0
     q0: tuple[float, float] | None = None
     supervisor: bool = True
+    state_dir: str = "out/state"
 
     def to_args(self) -> list[str]:
         """Command-line form, parsed back by :func:`add_run_arguments`."""
@@ -52,6 +54,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed of the FMU plant")
     p.add_argument("--q0", type=_q0, default=None, help="initial joint angles Q1,Q2 [rad] (FMU plant)")
     p.add_argument("--supervisor", choices=["on", "off"], default="on", help="off: conventional impedance control")
+    p.add_argument("--state-dir", default="out/state", help="folder for state kept across service restarts")
 
 
 def run_options(ns: argparse.Namespace) -> RunOptions:
@@ -63,4 +66,5 @@ def run_options(ns: argparse.Namespace) -> RunOptions:
         seed=ns.seed,
         q0=ns.q0,
         supervisor=ns.supervisor == "on",
+        state_dir=ns.state_dir,
     )

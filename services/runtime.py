@@ -38,6 +38,9 @@ from services.common.robot import RobotConfig, load_robot
 
 M = TypeVar("M", bound=Message)
 
+#: Environment variable the launcher sets on a restarted service: how many times it restarted.
+RESTART_ENV = "LEADTHROUGH_RESTART"
+
 
 class Shutdown(SystemExit):
     """Raised in the main thread by SIGTERM/SIGINT."""
@@ -178,7 +181,10 @@ class Node:
             self.dropped[key] += 1
             first = exc.errors()[0]
             loc = ".".join(str(p) for p in first["loc"])
-            detail = f"{key}: {model.__name__}: {loc}: {first['msg']} (dropped {self.dropped[key]})"
+            n = self.dropped[key]
+            detail = f"{key}: {model.__name__}: {loc}: {first['msg']} (dropped {n})"
+            if n <= 10 or n % 1000 == 0:
+                self.log(f"dropped an invalid message: {detail}")
             self.event("invalid_input", detail=detail[:1000])
             return None
 

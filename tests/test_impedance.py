@@ -125,18 +125,22 @@ def test_released_enabling_switch_stops(arm: PlanarArm, gains: Gains) -> None:
     for k in range(30):
         t = 0.5 + k * DT
         o = imp.step(
-            ImpedanceInput(t=t, q=Q0, force=(10.0, 0.0), force_valid=True, force_time=t, damping_time=t, enabling=False),
+            ImpedanceInput(
+                t=t, q=Q0, force=(10.0, 0.0), force_valid=True, force_time=t, damping_time=t, enabling=False
+            ),
             DT,
         )
     assert o is not None and o.stopping and abs(o.v_des[0]) < 1e-3
 
 
-def test_silent_supervisor_means_maximum_damping(arm: PlanarArm, gains: Gains) -> None:
+def test_silent_supervisor_means_maximum_damping_and_stop(arm: PlanarArm, gains: Gains) -> None:
     imp = _imp(arm, gains)
-    outs = _run(imp, Q0, (10.0, 0.0), 3000, damping=False)
-    assert outs[-1].damping_stale
-    assert outs[-1].damping[0] >= 125.0 + 250.0  # never less than B_d + B_c,max
-    assert outs[-1].v_des[0] <= 10.0 / 375.0 * 1.001
+    moving = _run(imp, Q0, (10.0, 0.0), 1000)
+    assert moving[-1].v_des[0] > 0.07
+    outs = _run(imp, Q0, (10.0, 0.0), 60, t0=1.0, damping=False)
+    assert all(o.damping_stale and o.stopping for o in outs)
+    assert all(o.damping[0] >= 125.0 + 250.0 for o in outs)  # never less than B_d + B_c,max
+    assert abs(outs[30].v_des[0]) < 1e-3  # at rest within 30 ms
 
 
 def test_nan_or_invalid_force_moves_nothing(arm: PlanarArm, gains: Gains) -> None:

@@ -300,7 +300,7 @@ def test_end_stop_holds_the_joint_at_maximum_torque(
     o = outs[-1]
     past_stop = sign * (o.q_true[joint] - stop)
     assert o.end_stop[joint] and not o.end_stop[1 - joint]
-    assert 0.0 < past_stop < math.radians(1.0)
+    assert 0.0 < sign * (o.q_true[joint] - limit) < math.radians(1.0)  # within 1 deg past the range
     assert past_stop == pytest.approx(jc.motor.torque_max / robot.end_stop.stiffness, rel=0.02)
     assert abs(o.qd[joint]) < 1e-4
     assert not any(x.end_stop[joint] for x in outs[:20])

@@ -21,7 +21,7 @@ links:
 joints:
   - range_deg: [-110.0, 110.0]        # [paper] Table 1
     critical_deg: [-90.0, 90.0]       # [paper] section 3.3: extra damping past +-90 deg
-    end_stop_offset_deg: 1.0          # [assumption] hard stop this far past the range
+    end_stop_offset_deg: 0.5          # [assumption] hard stop this far past the range
     motor:
       rotor_inertia: 3.3e-5           # [assumption] kg*m^2, motor side (400 W AC servo class)
       gear_ratio: 100.0               # [assumption] harmonic drive
@@ -32,7 +32,7 @@ joints:
       coulomb: 2.0                    # [assumption] N*m, joint side
   - range_deg: [-130.0, 130.0]        # [paper] Table 1
     critical_deg: [-105.0, 105.0]     # [paper] section 3.3: extra damping past +-105 deg
-    end_stop_offset_deg: 1.0          # [assumption]
+    end_stop_offset_deg: 0.5          # [assumption]
     motor:
       rotor_inertia: 1.4e-5           # [assumption] kg*m^2 (200 W AC servo class)
       gear_ratio: 80.0                # [assumption] harmonic drive

@@ -20,11 +20,13 @@ safe side of ``kappa_min`` (for a 2-link arm, a bound on |q2|). Approaching a bo
 velocity towards it is limited to ``sqrt(2 a d)`` (``d`` distance left, ``a`` braking
 deceleration), so the boundary is reached, not crossed; motion away from it is never limited.
 
-Fail safe: a force sample older than ``force_timeout``, or a released enabling switch, counts
-as zero force and adds ``stop_damping`` [N*s/m], so the setpoint comes to rest within a few
-``M_d / stop_damping``; a damping command older than ``damping_timeout`` is replaced by the
-largest damping the supervisors can command. While the plant is not ``engaged`` (torque off or
-brake on) the setpoint follows the measured pose, so re-enabling causes no jump.
+Fail safe: a force sample older than ``force_timeout``, a damping command older than
+``damping_timeout`` or a released enabling switch stops the setpoint: zero force and
+``stop_damping`` [N*s/m] added, so it comes to rest within a few ``M_d / stop_damping``. A
+stale damping command is moreover replaced by the largest damping the supervisors can
+command, so the damping is never less than the supervisors would ask for. While the plant
+is not ``engaged`` (torque off or brake on) the setpoint follows the measured pose, so
+re-enabling causes no jump.
 """
 
 from __future__ import annotations
@@ -132,6 +134,7 @@ class Impedance:
         self.b_c_max = b_c_max
         self.b_j_max = b_j_max
         self._init = False
+        self._t_prev = -math.inf
         self.x = (0.0, 0.0)
         self.v = (0.0, 0.0)
         self.q = (0.0, 0.0)
@@ -163,8 +166,11 @@ class Impedance:
         cfg = self.cfg
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive finite time step, got {dt}")
-        if not self._init or not inp.engaged:
+        # not engaged, or not stepped for longer than the position loop's patience (it has
+        # been holding the measured pose): start again from the measured pose
+        if not self._init or not inp.engaged or inp.t - self._t_prev > cfg.force_timeout:
             self._start(inp.q)
+        self._t_prev = inp.t
         if not inp.engaged:
             b = cfg.damping
             return ImpedanceOutput(
@@ -172,7 +178,10 @@ class Impedance:
             )
         # --- inputs, with fail-safe substitutions
         force_stale = (inp.t - inp.force_time) > cfg.force_timeout
-        stopping = force_stale or not inp.enabling
+        damping_stale = cfg.supervisor_enabled and (
+            inp.damping_time < 0 or (inp.t - inp.damping_time) > cfg.damping_timeout
+        )
+        stopping = force_stale or damping_stale or not inp.enabling
         fx, fy = inp.force
         if stopping or not inp.force_valid or not (math.isfinite(fx) and math.isfinite(fy)):
             fx = fy = 0.0
@@ -181,9 +190,7 @@ class Impedance:
             db = cfg.force_deadband
             s = 0.0 if n <= db else (n - db) / n
             fx, fy = fx * s, fy * s
-        damping_stale = False
         if cfg.supervisor_enabled:
-            damping_stale = inp.damping_time < 0 or (inp.t - inp.damping_time) > cfg.damping_timeout
             if damping_stale:
                 b_c, b_j1, b_j2 = self.b_c_max, self.b_j_max[0], self.b_j_max[1]
             else:

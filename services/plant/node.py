@@ -7,7 +7,8 @@ operator's HandCommand k), then steps the plant by one period.
   deterministic and goes as fast as the chain answers. When a wait times out the plant goes
   on at wall-clock pace, applying the command watchdog, until commands return.
 * ``realtime``: steps on a wall-clock schedule at the plant rate; whatever arrived by the
-  deadline is applied and a late command k counts as a deadline miss.
+  deadline is applied and a late command k counts as a deadline miss; a cycle that starts
+  more than one period late resynchronises the schedule (an overrun) instead of bursting.
 
 In both modes the watchdog turns the motors off and engages the brake once the newest
 command is older than ``timeouts.command_stale`` of plant time.
@@ -107,7 +108,9 @@ def _loop(node: Node, plant: Plant, opts: RunOptions, dt: float, lockstep: bool)
     reading = plant.reading()
     seq = 0
     was_stale = False
-    t0 = start = time.monotonic()
+    start = time.monotonic()
+    tick = start  # wall time cycle `seq` began (realtime schedule / degraded lockstep pacing)
+    overruns = 0
     node.event("started", t=reading.t, detail=f"{plant.source} plant, {d.mode}, {d.rates.plant:g} Hz")
     while node.running and (n_end is None or seq <= n_end):
         node.publish(k.plant_state, _state(seq, reading, plant.source, misses, timeouts))
@@ -117,7 +120,7 @@ def _loop(node: Node, plant: Plant, opts: RunOptions, dt: float, lockstep: bool)
         if lockstep:
             deadline = time.monotonic() + (dt if degraded else d.timeouts.lockstep_wait)
         else:
-            deadline = t0 + (seq + 1) * dt - GUARD
+            deadline = tick + dt - GUARD
         while wd.last_seq < seq or (plant.needs_hand and hand_seq < seq):
             item = node.next(deadline - time.monotonic())
             if item is None:
@@ -130,15 +133,15 @@ def _loop(node: Node, plant: Plant, opts: RunOptions, dt: float, lockstep: bool)
             elif isinstance(msg, HandCommand) and msg.seq > hand_seq:
                 hand = HandInput(msg.anchor, msg.anchor_velocity, msg.engaged)
                 hand_seq, hand_time = msg.seq, msg.time
-        if wd.last_seq < seq:
+        if wd.last_seq < seq or (plant.needs_hand and hand_seq < seq):
             if lockstep:
                 if not degraded:
                     timeouts += 1
-                    node.event(
-                        "watchdog", seq=seq, t=reading.t, detail=f"no command for cycle {seq}: pacing on the wall clock"
-                    )
+                    what = "command" if wd.last_seq < seq else "hand command"
+                    detail = f"no {what} for cycle {seq}: pacing on the wall clock"
+                    node.event("watchdog", seq=seq, t=reading.t, detail=detail)
                 degraded = True
-            else:
+            elif wd.last_seq < seq:
                 misses += 1
         elif lockstep:
             degraded = False
@@ -152,11 +155,13 @@ def _loop(node: Node, plant: Plant, opts: RunOptions, dt: float, lockstep: bool)
         reading = plant.step(act, hand)
         seq += 1
         if not lockstep or degraded:
-            wait = t0 + seq * dt - time.monotonic()
+            tick += dt
+            wait = tick - time.monotonic()
             if wait > 0:
                 time.sleep(wait)
-            if degraded:
-                t0 = time.monotonic() - seq * dt
+            elif wait < -dt:  # more than a cycle behind: resynchronise instead of bursting
+                overruns += 1
+                tick = time.monotonic()
     node.publish(
         k.events(node.name),
         Event(
@@ -164,10 +169,10 @@ def _loop(node: Node, plant: Plant, opts: RunOptions, dt: float, lockstep: bool)
             time=reading.t,
             kind="stopped",
             service=node.name,
-            detail=f"cycles {seq}, deadline misses {misses}, command timeouts {timeouts}",
+            detail=f"cycles {seq}, deadline misses {misses}, overruns {overruns}, command timeouts {timeouts}",
         ),
     )
     node.log(
-        f"done: {seq} cycles, plant time {reading.t:.3f} s, deadline misses {misses}, "
+        f"done: {seq} cycles, plant time {reading.t:.3f} s, deadline misses {misses}, overruns {overruns}, "
         f"command timeouts {timeouts}, wall {time.monotonic() - start:.2f} s"
     )

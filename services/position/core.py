@@ -116,9 +116,12 @@ class PositionController:
         if stale or setpoint_bad:
             if self._hold is None:
                 self._hold = tuple(inp.q)
+                self._e_prev = None  # bumpless: no derivative kick from the target switch
             q_des, qd_des = self._hold, zero
         else:
-            self._hold = None
+            if self._hold is not None:
+                self._hold = None
+                self._e_prev = None
             q_des, qd_des = inp.q_des, inp.qd_des
         # velocity estimate from encoder differences
         a = dt / (self.cfg.velocity_filter_tau + dt)

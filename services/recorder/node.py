@@ -3,18 +3,23 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
 from services.common.deploy import SERVICES
 from services.options import RunOptions
 from services.recorder.mcap_file import RunWriter, topic_types
-from services.runtime import Node
+from services.runtime import RESTART_ENV, Node
 
 
 def run(node: Node, opts: RunOptions) -> None:
     """Record until shut down; the file is finished on SIGTERM/SIGINT."""
-    path = Path(opts.record or f"out/runs/run-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    base = Path(opts.record or f"out/runs/run-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    path = base
+    restart = int(os.environ.get(RESTART_ENV, "0"))
+    if restart:  # restarted by the launcher: keep what the killed recorder wrote, go on in a new part
+        path = base.with_name(f"{base.stem}.part{restart}{base.suffix}")
     types = topic_types(node.keys, SERVICES)
     writer = RunWriter(path)
     node.log(f"recording to {path}")

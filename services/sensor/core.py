@@ -1,8 +1,9 @@
 """Sensor core: raw tool-frame force -> tared, filtered, base-frame force sample.
 
 Steps per sample: reject non-finite or out-of-range readings (``range`` [N] per axis) as
-invalid; average the first ``tare_samples`` valid readings as the bias (the operator does not
-touch the handle while the service starts); subtract it; rotate by the tool angle
+invalid; average the first ``tare_samples`` valid readings taken while nobody holds the handle
+(enabling switch released) as the bias, or take a bias saved earlier (:meth:`set_bias`, e.g.
+after a restart while the operator holds on); subtract it; rotate by the tool angle
 ``q1 + ... + qn`` into the base frame; low-pass with a critically damped 2nd-order filter at
 ``cutoff_hz`` (two first-order stages with that corner, discretised exactly). An invalid sample reports zero
 force and does not update the filter. Pure: no I/O, no clock.
@@ -53,8 +54,21 @@ class ForceProcessor:
         self._s2 = [0.0, 0.0]
         self._primed = False
 
-    def step(self, raw: tuple[float, float], q: tuple[float, ...], dt: float) -> ForceOutput:
-        """Process one raw reading ``raw`` [N, tool frame] at joint angles ``q`` [rad]."""
+    def set_bias(self, bias: tuple[float, float]) -> None:
+        """Use a known bias [N, tool frame] instead of taring."""
+        self.bias = (float(bias[0]), float(bias[1]))
+        self._n = self.cfg.tare_samples
+
+    @property
+    def tared(self) -> bool:
+        """True once the bias is known."""
+        return self._n >= self.cfg.tare_samples
+
+    def step(self, raw: tuple[float, float], q: tuple[float, ...], dt: float, held: bool = False) -> ForceOutput:
+        """Process one raw reading ``raw`` [N, tool frame] at joint angles ``q`` [rad].
+
+        ``held``: the enabling switch is held (someone grips the handle): no tare samples then.
+        """
         r = self.range
         fx, fy = raw
         if not (math.isfinite(fx) and math.isfinite(fy) and abs(fx) <= r and abs(fy) <= r) or not all(
@@ -62,6 +76,8 @@ class ForceProcessor:
         ):
             return ForceOutput((0.0, 0.0), False, self._n < self.cfg.tare_samples)
         if self._n < self.cfg.tare_samples:
+            if held:  # cannot tare while the handle is gripped
+                return ForceOutput((0.0, 0.0), False, True)
             self._sum[0] += fx
             self._sum[1] += fy
             self._n += 1

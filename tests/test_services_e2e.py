@@ -1,0 +1,194 @@
+"""End to end: the real distributed system (launcher, router, seven service processes, real
+Zenoh, the real FMU) on the shipped deploy files."""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from contracts import Keys
+from services.common.deploy import load_deploy
+from services.common.gains import load_gains, make_impedance
+from services.common.robot import PlanarArm, fk2, load_robot
+from services.impedance.core import ImpedanceInput
+from services.runtime import session_config
+from tests.svc_util import DEPLOY, UpRun, alive, deploy_copy, events, kill_all, load_run, start_up
+
+pytestmark = pytest.mark.slow
+TOPICS = ("plant/state", "position/command", "operator/hand", "sensor/force", "supervisor/damping")
+DURATION = 5.0
+N = round(DURATION * 1000)
+
+
+def _run(deploy: Path, tmp: Path, *extra: str, timeout: float = 240.0) -> tuple[UpRun, dict[str, Any]]:
+    rec = tmp / "run.mcap"
+    deploy = deploy_copy(deploy, tmp) if deploy.parent == DEPLOY else deploy
+    run = start_up(deploy, "--duration", str(DURATION), "--record", str(rec), "--state-dir", str(tmp / "state"), *extra)
+    try:
+        code = run.wait(timeout)
+    finally:
+        kill_all(run)
+    assert code == 0, run.text
+    return run, load_run(rec)
+
+
+@pytest.fixture(scope="module")
+def lockstep(tmp_path_factory: pytest.TempPathFactory) -> tuple[UpRun, dict[str, Any]]:
+    return _run(DEPLOY / "single-host.yaml", tmp_path_factory.mktemp("lockstep"))
+
+
+def _contiguous(run: dict[str, Any], topic: str, last: int = N - 1) -> None:
+    """Every cycle from 0 to at least ``last`` is there, with no gap."""
+    seqs = sorted(run[topic])
+    gaps = sorted(set(range(seqs[-1] + 1)) - set(seqs))
+    assert seqs[0] == 0 and not gaps, f"{topic}: {len(seqs)} messages, gaps at {gaps[:10]}"
+    assert seqs[-1] >= last, f"{topic}: ends at {seqs[-1]}"
+
+
+def test_lockstep_no_cycle_lost(lockstep: tuple[UpRun, dict[str, Any]]) -> None:
+    _, run = lockstep
+    for topic in (*TOPICS, "impedance/setpoint"):
+        _contiguous(run, topic)
+    assert max(run["plant/state"]) == N
+
+
+def test_lockstep_node_reproduces_the_core(lockstep: tuple[UpRun, dict[str, Any]]) -> None:
+    """Feeding the recorded inputs to a fresh impedance core gives the recorded setpoints exactly."""
+    _, run = lockstep
+    arm = PlanarArm(load_robot())
+    imp = make_impedance(arm, load_gains())
+    st, fo, da, sp = run["plant/state"], run["sensor/force"], run["supervisor/damping"], run["impedance/setpoint"]
+    worst = 0.0
+    for c in range(N):
+        f, d, s = fo[c], da[c], st[c]
+        out = imp.step(
+            ImpedanceInput(
+                t=f["time"],
+                q=(s["q"][0], s["q"][1]),
+                force=tuple(f["force"]),
+                force_valid=f["valid"] and not f["taring"],
+                force_time=f["time"],
+                b_c=d["b_c"],
+                b_j=(d["b_j"][0], d["b_j"][1]),
+                damping_time=d["time"],
+                engaged=s["status"]["enabled"] and not s["status"]["brake"],
+                enabling=s["status"]["enabling"],
+            ),
+            0.001,
+        )
+        worst = max(worst, abs(out.q_des[0] - sp[c]["q_des"][0]), abs(out.q_des[1] - sp[c]["q_des"][1]))
+    assert worst < 1e-12
+
+
+def test_lockstep_follows_hand_with_predicted_lag(lockstep: tuple[UpRun, dict[str, Any]]) -> None:
+    _, run = lockstep
+    robot = load_robot()
+    gains = load_gains()
+    l1, l2 = robot.links[0].length, robot.links[1].length
+    st, hand, sp = run["plant/state"], run["operator/hand"], run["impedance/setpoint"]
+    moved = math.dist(st[0]["truth"]["ee"], st[2000]["truth"]["ee"])
+    assert moved > 0.05, "the arm did not follow the hand"
+    # servo: the tool tracks the impedance setpoint (used two cycles later) closely
+    track = [
+        math.dist(st[c]["truth"]["ee"], fk2(sp[c - 2]["q_des"][0], sp[c - 2]["q_des"][1], l1, l2))
+        for c in range(600, N - 1)
+    ]
+    assert max(track) < 2e-3
+    # admittance lag: at constant hand speed v the spring stretches by (B_d v + deadband) / K_h
+    lags, predicted = [], []
+    for c in range(600, N):
+        h = hand[c]
+        v = math.hypot(*h["anchor_velocity"])
+        if (
+            not h["engaged"]
+            or v == 0.0
+            or not all(hand[c - j]["anchor_velocity"] == h["anchor_velocity"] for j in (300, 600))
+        ):
+            continue  # not yet steady on this segment
+        lags.append(math.dist(h["anchor"], st[c]["truth"]["ee"]))
+        predicted.append((gains.impedance.damping[0] * v + gains.impedance.force_deadband) / robot.hand.stiffness)
+    assert len(lags) > 300
+    np.testing.assert_allclose(np.median(lags), np.median(predicted), rtol=0.15)
+
+
+def test_lockstep_shutdown_fast_and_clean(lockstep: tuple[UpRun, dict[str, Any]]) -> None:
+    up, _ = lockstep
+    assert up.marks["[up] stopped"] - up.marks["finished the run"] < 2.0
+    left = [(s, p) for s, pids in up.pids.items() for p in pids if alive(p)]
+    assert not left, f"processes left behind: {left}"
+
+
+def test_realtime_reports_misses(tmp_path: Path) -> None:
+    rt = deploy_copy(DEPLOY / "single-host.yaml", tmp_path, **{"mode: lockstep": "mode: realtime"})
+    up, run = _run(rt, tmp_path)
+    done = next(ln for ln in up.lines if "plant] done" in ln)
+    misses = int(done.split("deadline misses ")[1].split(",")[0])
+    print(f"realtime 5 s: {done}")
+    last = run["plant/state"][max(run["plant/state"])]
+    assert last["status"]["deadline_misses"] == misses
+    assert max(run["plant/state"]) == N
+    assert misses < N  # reported, and the loop kept running
+
+
+def test_two_host_on_one_machine(tmp_path: Path) -> None:
+    _, run = _run(DEPLOY / "two-host.yaml", tmp_path)
+    for topic in TOPICS:
+        _contiguous(run, topic)
+    assert math.dist(run["plant/state"][0]["truth"]["ee"], run["plant/state"][2000]["truth"]["ee"]) > 0.05
+
+
+def test_invalid_message_dropped_counted_reported(tmp_path: Path) -> None:
+    """Garbage on the force topic: the impedance drops and reports it, the run goes on."""
+    rec = tmp_path / "bad.mcap"
+    dep = deploy_copy(DEPLOY / "single-host.yaml", tmp_path)
+    up = start_up(dep, "--duration", "3", "--record", str(rec), "--state-dir", str(tmp_path))
+    try:
+        assert up.wait_for("started local/plant", 60)
+        deploy = load_deploy(dep)
+        keys = Keys(load_robot().name)
+        with zenoh.open(session_config(deploy, "local", mode="client")) as s:
+            states: list[int] = []
+            sub = s.declare_subscriber(keys.plant_state, lambda _: states.append(1))
+            deadline = time.monotonic() + 60
+            while len(states) < 50 and time.monotonic() < deadline:  # the loop is cycling
+                time.sleep(0.05)
+            sub.undeclare()
+            for payload in (
+                b"not json",
+                b'{"seq": 1, "time": "x"}',
+                b'{"seq": 5, "time": 0.0, "force": [NaN, 0], "valid": true}',
+            ):
+                s.put(keys.force, payload)
+            time.sleep(0.5)
+        assert up.wait(180) == 0, up.text
+    finally:
+        kill_all(up)
+    run = load_run(rec)
+    bad = [e for e in events(run) if e["kind"] == "invalid_input" and e["service"] == "impedance"]
+    assert len(bad) == 3, bad
+    assert "finite number" in bad[2]["detail"] and "(dropped 3)" in bad[2]["detail"]
+    assert max(run["plant/state"]) == 3000
+
+
+def test_sigterm_stops_everything(tmp_path: Path) -> None:
+    dep = deploy_copy(DEPLOY / "single-host.yaml", tmp_path)
+    up = start_up(dep, "--record", str(tmp_path / "x.mcap"), "--state-dir", str(tmp_path))
+    try:
+        assert up.wait_for("started local/plant", 60)
+        time.sleep(3.0)
+        t0 = time.monotonic()
+        up.proc.send_signal(signal.SIGTERM)
+        code = up.wait(10)
+        elapsed = time.monotonic() - t0
+    finally:
+        kill_all(up)
+    assert code == 0
+    assert elapsed < 2.0, f"shutdown took {elapsed:.2f} s"
+    assert not [p for pids in up.pids.values() for p in pids if alive(p)]

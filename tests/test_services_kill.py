@@ -1,0 +1,142 @@
+"""Kill test: SIGKILL each service but the plant, in turn, while the operator guides the arm.
+
+After each kill the arm must come to rest (or the brake engage) within 50 ms of plant time
+for as long as the service is down, the launcher must restart it, and guiding must resume
+with no setpoint jump larger than 1 mm.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from contracts import Keys
+from services.common.deploy import load_deploy
+from services.common.robot import fk2, jac2, load_robot
+from services.runtime import session_config
+from tests.svc_util import DEPLOY, UpRun, alive, deploy_copy, kill_all, load_run, start_up
+
+pytestmark = pytest.mark.slow
+
+# service -> the topic whose messages stop while it is dead
+VICTIMS = {
+    "sensor": "sensor/force",
+    "supervisor": "supervisor/damping",
+    "impedance": "impedance/setpoint",
+    "position": "position/command",
+    "operator": "operator/hand",
+    "recorder": None,
+}
+SCENARIO = """
+name: back_and_forth
+start_delay: 0.4
+hand_speed: 0.05
+hold: 0.2
+waypoints: [[-0.1, 0.0], [0.0, 0.0], [-0.1, 0.0], [0.0, 0.0], [-0.1, 0.0], [0.0, 0.0], [-0.1, 0.0], [0.0, 0.0]]
+"""
+REST_SPEED = 5e-3  # m/s: "at rest"
+HELD_SPEED = 15e-3  # m/s: held against a scripted operator who keeps pulling (guiding speed: 50 mm/s)
+
+
+def _tool_speed(st: dict[str, Any], l1: float, l2: float) -> float:
+    q, qd = st["q"], st["truth"]["qd"]
+    j11, j12, j21, j22 = jac2(q[0], q[1], l1, l2)
+    return math.hypot(j11 * qd[0] + j12 * qd[1], j21 * qd[0] + j22 * qd[1])
+
+
+def _wait_seq(seqs: list[int], target: int, up: UpRun, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while (not seqs or seqs[-1] < target) and time.monotonic() < deadline:
+        assert up.proc.poll() is None, up.text
+        time.sleep(0.02)
+    assert seqs and seqs[-1] >= target, f"plant stuck at {seqs[-1] if seqs else None}"
+
+
+def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
+    scen = tmp_path / "scenario.yaml"
+    scen.write_text(SCENARIO)
+    rec = tmp_path / "kill.mcap"
+    dep = deploy_copy(DEPLOY / "single-host.yaml", tmp_path)
+    up = start_up(
+        dep,
+        "--duration",
+        "16",
+        "--record",
+        str(rec),
+        "--scenario",
+        str(scen),
+        "--state-dir",
+        str(tmp_path / "state"),
+    )
+    kills: dict[str, int] = {}
+    try:
+        deploy = load_deploy(dep)
+        keys = Keys(load_robot().name)
+        seqs: list[int] = []
+        assert up.wait_for("started local/router", 30) and up.wait_for("listening", 30), up.text
+        with zenoh.open(session_config(deploy, "local", mode="client")) as s:
+            sub = s.declare_subscriber(
+                keys.plant_state, lambda smp: seqs.append(json.loads(smp.payload.to_bytes())["seq"])
+            )
+            target = 1500
+            for name in VICTIMS:
+                _wait_seq(seqs, target, up)
+                pid = up.pids[name][-1]
+                kills[name] = seqs[-1]
+                os.kill(pid, signal.SIGKILL)
+                deadline = time.monotonic() + 60
+                while len(up.pids.get(name, [])) < 2 and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                assert len(up.pids[name]) == 2, f"{name} was not restarted:\n{up.text}"
+                target = seqs[-1] + 2000
+            sub.undeclare()
+        assert up.wait(300) == 0, up.text
+    finally:
+        kill_all(up)
+    assert not [p for pids in up.pids.values() for p in pids if alive(p)]
+
+    parts = sorted(tmp_path.glob("kill*.mcap"))
+    assert len(parts) == 2, parts  # the recorder was killed and wrote a second part
+    run = load_run(*parts)
+    robot = load_robot()
+    l1, l2 = robot.links[0].length, robot.links[1].length
+    st, sp = run["plant/state"], run["impedance/setpoint"]
+    for name, topic in VICTIMS.items():
+        k = kills[name]
+        if topic is None:
+            continue
+        have = run[topic]
+        gap = next(c for c in range(k - 5, max(have) + 1) if c not in have)
+        back = next(c for c in range(gap, max(have) + 1) if c in have)
+        # at rest (or braked) within 50 ms of plant time, and held while the service is down
+        down = [c for c in range(gap, back) if c in st]
+        if len(down) > 50:
+            assert any(st[c]["status"]["brake"] or _tool_speed(st[c], l1, l2) < REST_SPEED for c in down[:50]), name
+            held = [st[c]["status"]["brake"] or _tool_speed(st[c], l1, l2) < HELD_SPEED for c in down[50:]]
+            assert all(held), (name, down[50 + held.index(False)])
+        # guiding resumes: the tool moves again after the restart
+        later = [c for c in range(back, back + 2500) if c in st]
+        assert max(math.dist(st[back]["truth"]["ee"], st[c]["truth"]["ee"]) for c in later) > 0.01, name
+        print(f"{name}: killed at {k}, outputs missing from {gap} to {back} ({back - gap} cycles)")
+    # no setpoint jump > 1 mm: between consecutive setpoints (a normal step is <= 0.5 mm at
+    # 0.5 m/s), and where setpoints resume after an outage, the first one is where the tool is
+    seq_sp = sorted(sp)
+    jumps = [
+        math.dist(fk2(sp[a]["q_des"][0], sp[a]["q_des"][1], l1, l2), fk2(sp[b]["q_des"][0], sp[b]["q_des"][1], l1, l2))
+        for a, b in itertools.pairwise(seq_sp)
+        if b == a + 1
+    ]
+    assert max(jumps) < 1e-3, max(jumps)
+    resumed = [b for a, b in itertools.pairwise(seq_sp) if b > a + 1 and b in st]
+    assert resumed
+    for b in resumed:
+        assert math.dist(fk2(sp[b]["q_des"][0], sp[b]["q_des"][1], l1, l2), st[b]["truth"]["ee"]) < 1e-3, b
