@@ -272,6 +272,9 @@ class BoardEmulator:
 
     def _apply(self, f: P.CommandFrame) -> None:
         t = self.cal.torque_from_dac(f.dac)
+        enable = bool(f.flags & P.CMD_ENABLE)
+        if enable != (self.cmd is not None and bool(self.cmd.flags & P.CMD_ENABLE)):
+            self.log(f"motors {'on' if enable else 'off'} by command at board time {self.t_us * 1e-6:.6f} s")
         self.cmd = _Command(f.seq, f.flags, (t[0], t[1]), self.t_us)
         self.cmd_ack = f.seq
         if self.watchdog:

@@ -1,0 +1,132 @@
+"""The whole distributed system with the board plant against the emulator (real processes, Zenoh,
+UDP and FMU): `leadthrough up deploy/single-host-board.yaml`, compared with the FMU plant's run.
+
+Tolerance (the encoder/DAC/ADC quantisation, docs/board-protocol.md): the board run starts
+bit-identical to the FMU run (same FMU, seed, start pose; encoder angles survive counts exactly);
+then the DAC (1-2 mN*m) and force ADC (<= 4.05 mN) rounding move the arm by at most a few encoder
+counts. Asserted per cycle: joint angles within 3 encoder counts; raw force within 20 mN (4.05
+mN ADC + the hand spring, 1000 N/m, over 3 counts of tool motion); motor torque within 1 N*m (the
+position PID's derivative gain turns one encoder count in one cycle into ~0.4 N*m).
+
+Only the cycles before the chain's first wall-clock fallback are compared: in lockstep the
+impedance and position services still fall back after 50 ms of wall time without an input
+("damping k missing: stopping"), which on a loaded 2-core machine makes two FMU runs differ as
+well; the test requires at least 300 clean cycles.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from services.board.emulator import running_emulator
+from services.common.robot import load_robot
+from tests.svc_util import DEPLOY, deploy_copy, events, kill_all, load_run, start_up
+
+pytestmark = pytest.mark.slow
+DURATION = 2.0
+N = round(DURATION * 1000)
+BOARD_ADDRESS = "127.0.0.1:47210"  # as in deploy/single-host-board.yaml
+Q_COUNTS, F_TOL, TAU_TOL, MIN_CLEAN = 3, 0.020, 1.0, 300
+
+
+def _up(deploy: Path, tmp: Path, name: str, *extra: str) -> dict[str, Any]:
+    rec = tmp / f"{name}.mcap"
+    run = start_up(deploy, "--duration", str(DURATION), "--record", str(rec), "--state-dir", str(tmp / name), *extra)
+    try:
+        code = run.wait(180)
+    finally:
+        kill_all(run)
+    assert code == 0, run.text
+    return load_run(rec)
+
+
+def _first_fallback(run: dict[str, Any]) -> int:
+    bad = [int(e["seq"]) for e in events(run) if e["kind"] in ("watchdog", "deadline_miss", "fault")]
+    return min(bad, default=N)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], dict[str, Any]]:
+    tmp = tmp_path_factory.mktemp("board")
+    fmu = _up(deploy_copy(DEPLOY / "single-host.yaml", tmp), tmp, "fmu")
+    with running_emulator(DEPLOY / "single-host-board.yaml", lockstep=True) as emu:
+        deploy = deploy_copy(DEPLOY / "single-host-board.yaml", tmp, **{BOARD_ADDRESS: emu.address})
+        board = _up(deploy, tmp, "board")
+    return fmu, board
+
+
+def test_board_run_is_complete_and_clean(runs: tuple[dict[str, Any], dict[str, Any]]) -> None:
+    _, board = runs
+    states = board["plant/state"]
+    assert sorted(states) == list(range(N + 1))
+    assert all(s["source"] == "board" for s in states.values())
+    assert states[N]["time"] == pytest.approx(DURATION, abs=1e-9)  # the board's clock: 2000 cycles of 1 ms
+    assert any(s["status"]["enabling"] and s["status"]["enabled"] for s in states.values())
+    board_events = [e for e in events(board) if "board:" in e.get("detail", "")]
+    assert board_events == []  # no rejected, lost or retransmitted frame on the link
+
+
+def test_board_run_matches_the_fmu_run(runs: tuple[dict[str, Any], dict[str, Any]]) -> None:
+    fmu, board = runs
+    end = min(_first_fallback(fmu), _first_fallback(board))
+    assert end >= MIN_CLEAN, f"the chain fell back at cycle {end}: too early to compare"
+    robot = load_robot()
+    quantum = [2 * math.pi / (j.motor.encoder_counts_per_rev * j.motor.gear_ratio) for j in robot.joints]
+    sa, sb = fmu["plant/state"], board["plant/state"]
+    ca, cb = fmu["position/command"], board["position/command"]
+    worst_q = [0.0, 0.0]
+    worst_f = worst_t = 0.0
+    for k in range(end):
+        for j in range(2):
+            worst_q[j] = max(worst_q[j], abs(sa[k]["q"][j] - sb[k]["q"][j]) / quantum[j])
+            worst_f = max(worst_f, abs(sa[k]["force_raw"][j] - sb[k]["force_raw"][j]))
+            worst_t = max(worst_t, abs(ca[k]["torque"][j] - cb[k]["torque"][j]))
+    assert sa[0]["q"] == sb[0]["q"]  # bit-identical start through the encoder counts
+    assert max(worst_q) <= Q_COUNTS + 1e-6, f"joint angles differ by {worst_q} counts over {end} cycles"
+    assert worst_f <= F_TOL, f"raw force differs by {worst_f * 1000:.2f} mN"
+    assert worst_t <= TAU_TOL, f"torque differs by {worst_t:.3f} N*m"
+    moved = max(abs(sb[end - 1]["q"][j] - sb[0]["q"][j]) / quantum[j] for j in range(2))
+    assert moved > 100 * Q_COUNTS  # the comparison covers real guiding, not a resting arm
+
+
+WATCHDOG_LINE = re.compile(
+    r"no valid command since board time ([0-9.]+) s; motors disabled, brake on at board time ([0-9.]+) s"
+)
+
+
+def test_killing_the_gateway_disables_the_motors_within_10ms(tmp_path: Path) -> None:
+    """Realtime: SIGKILL the plant service (the gateway) while guiding; the emulator's watchdog
+    turns the motors off within 10 ms of board time; the restarted gateway takes over."""
+    with running_emulator(DEPLOY / "single-host-board.yaml", lockstep=False) as emu:
+        deploy = deploy_copy(
+            DEPLOY / "single-host-board.yaml",
+            tmp_path,
+            **{BOARD_ADDRESS: emu.address, "mode: lockstep": "mode: realtime"},
+        )
+        run = start_up(deploy, "--duration", "0", "--state-dir", str(tmp_path / "state"))
+        try:
+            assert emu.wait_for("motors on by command", 90), run.text
+            time.sleep(1.5)  # guiding on the board's clock
+            assert not any(WATCHDOG_LINE.search(ln) for ln in emu.lines)
+            os.kill(run.pids["plant"][0], signal.SIGKILL)
+            assert emu.wait_for("motors disabled, brake on", 5.0), "\n".join(emu.lines)
+            m = next(m for ln in emu.lines if (m := WATCHDOG_LINE.search(ln)))
+            last_command, off = float(m.group(1)), float(m.group(2))
+            assert 0 < off - last_command <= 0.010 + 1e-9
+            # the launcher restarts the gateway, which syncs from a new port and clears the watchdog
+            assert run.wait_for("restart 1", 10.0)
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and sum("gateway at" in ln for ln in emu.lines) < 2:
+                time.sleep(0.1)
+            assert sum("gateway at" in ln for ln in emu.lines) >= 2
+            assert emu.wait_for("watchdog cleared", 30.0)
+        finally:
+            kill_all(run)
