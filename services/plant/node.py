@@ -112,7 +112,9 @@ def _loop(node: Node, plant: Plant, opts: RunOptions, dt: float, lockstep: bool)
     tick = start  # wall time cycle `seq` began (realtime schedule / degraded lockstep pacing)
     overruns = 0
     node.event("started", t=reading.t, detail=f"{plant.source} plant, {d.mode}, {d.rates.plant:g} Hz")
+    stamps: list[float] = []  # wall time of each state publish, for the period jitter figure
     while node.running and (n_end is None or seq <= n_end):
+        stamps.append(time.monotonic())
         node.publish(k.plant_state, _state(seq, reading, plant.source, misses, timeouts))
         if n_end is not None and seq == n_end:
             break
@@ -172,6 +174,12 @@ def _loop(node: Node, plant: Plant, opts: RunOptions, dt: float, lockstep: bool)
             detail=f"cycles {seq}, deadline misses {misses}, overruns {overruns}, command timeouts {timeouts}",
         ),
     )
+    periods = sorted(b - a for a, b in zip(stamps, stamps[1:], strict=False)) or [0.0]
+    jitter = (
+        f"cycle period p50 {periods[len(periods) // 2] * 1e6:.0f} us, p99 {periods[int(0.99 * len(periods))] * 1e6:.0f} us, "
+        f"max {periods[-1] * 1e6:.0f} us"
+    )
+    node.log(jitter)
     node.log(
         f"done: {seq} cycles, plant time {reading.t:.3f} s, deadline misses {misses}, overruns {overruns}, "
         f"command timeouts {timeouts}, wall {time.monotonic() - start:.2f} s"

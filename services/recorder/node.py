@@ -36,9 +36,7 @@ def run(node: Node, opts: RunOptions) -> None:
             if type_name is None:
                 continue
             try:
-                head = json.loads(payload)
-                t_ns = int(float(head["time"]) * 1e9)
-                seq = int(head["seq"])
+                seq, t_ns = _header(payload)
             except (ValueError, KeyError, TypeError):
                 bad += 1  # unreadable: not recorded (the receiving service reports it)
                 continue
@@ -46,3 +44,19 @@ def run(node: Node, opts: RunOptions) -> None:
     finally:
         writer.finish()
         node.log(f"wrote {writer.count} messages to {path} ({bad} unreadable skipped)")
+
+
+_PREFIX = b'{"schema_version":1,"seq":'
+
+
+def _header(payload: bytes) -> tuple[int, int]:
+    """(seq, time [ns]) of a contracts message. The contracts serialise ``schema_version``,
+    ``seq`` and ``time`` first, so a slice is read instead of parsing the whole JSON (this
+    runs for every message on the bus); anything else falls back to ``json.loads``."""
+    if payload.startswith(_PREFIX):
+        i = payload.find(b',"time":', len(_PREFIX))
+        end = payload.find(b",", i + 8)
+        if i > 0 and end > 0:
+            return int(payload[len(_PREFIX) : i]), int(float(payload[i + 8 : end]) * 1e9)
+    head = json.loads(payload)
+    return int(head["seq"]), int(float(head["time"]) * 1e9)
