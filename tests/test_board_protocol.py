@@ -45,7 +45,9 @@ hands = st.builds(
     velocity=st.tuples(finite, finite),
 )
 estops = st.builds(P.EstopFrame, seq=u32, pressed=st.booleans())
-frames = st.one_of(states, commands, hands, estops)
+pairs = st.tuples(finite, finite)
+truths = st.builds(P.TruthFrame, seq=u32, ee=pairs, contact_force=pairs, qd=pairs)
+frames = st.one_of(states, commands, hands, estops, truths)
 
 
 def _reseal(body: bytes) -> bytes:
@@ -63,6 +65,7 @@ def test_frame_sizes() -> None:
     assert len(P.encode(P.CommandFrame(1, 0, P.CMD_ENABLE, (5, -5)))) == 22
     assert len(P.encode(P.HandFrame(0, 0, True, (0.1, 0.2), (0.0, 0.0)))) == 48
     assert len(P.encode(P.EstopFrame(0, True))) == 11
+    assert len(P.encode(P.TruthFrame(0, (0.5, 0.1), (1.0, 2.0), (0.0, 0.1)))) == 58
 
 
 @given(frames)

@@ -89,6 +89,16 @@ def test_board_run_matches_the_fmu_run(runs: tuple[dict[str, Any], dict[str, Any
             worst_q[j] = max(worst_q[j], abs(sa[k]["q"][j] - sb[k]["q"][j]) / quantum[j])
             worst_f = max(worst_f, abs(sa[k]["force_raw"][j] - sb[k]["force_raw"][j]))
             worst_t = max(worst_t, abs(ca[k]["torque"][j] - cb[k]["torque"][j]))
+    worst_ee = worst_contact = 0.0
+    for k in range(end):  # the emulator's simulation truth (what the reactive operator feels)
+        ta, tb = sa[k]["truth"], sb[k]["truth"]
+        worst_ee = max(worst_ee, *(abs(x - y) for x, y in zip(ta["ee"], tb["ee"], strict=True)))
+        worst_contact = max(
+            worst_contact, *(abs(x - y) for x, y in zip(ta["contact_force"], tb["contact_force"], strict=True))
+        )
+    reach = sum(link.length for link in robot.links)
+    assert worst_ee <= Q_COUNTS * max(quantum) * reach, f"tool point differs by {worst_ee * 1e6:.1f} um"
+    assert worst_contact <= F_TOL, f"contact force differs by {worst_contact * 1000:.2f} mN"
     assert sa[0]["q"] == sb[0]["q"]  # bit-identical start through the encoder counts
     assert max(worst_q) <= Q_COUNTS + 1e-6, f"joint angles differ by {worst_q} counts over {end} cycles"
     assert worst_f <= F_TOL, f"raw force differs by {worst_f * 1000:.2f} mN"

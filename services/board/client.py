@@ -90,6 +90,7 @@ class BoardClient:
         self._view = memoryview(self._buf)
         self.cmd_seq = 0
         self.hand_seq = 0
+        self.truth: P.TruthFrame | None = None  # newest simulation truth frame (emulator only)
         self.send_errors = 0
 
     # ---------------------------------------------------------------- send
@@ -134,12 +135,25 @@ class BoardClient:
                     return None
                 time.sleep(min(0.001, max(remaining, 0.0)))
                 continue
-            f = self.receiver.feed(self._view[:n])
+            view = self._view[:n]
+            if n > 3 and view[3] == P.TRUTH:
+                self._take_truth(view)
+                continue
+            f = self.receiver.feed(view)
             if f is not None:
                 return f
             if remaining <= 0:
                 continue  # drain what is buffered
         return None
+
+    def _take_truth(self, view: memoryview) -> None:
+        try:
+            t = P.decode(view)
+        except P.FrameError as exc:
+            self.receiver._reject(exc.reason, f"truth frame: {exc}")
+            return
+        if isinstance(t, P.TruthFrame):
+            self.truth = t
 
     def drain(self) -> P.StateFrame | None:
         """The newest accepted state frame already buffered (non-blocking), else None."""

@@ -107,6 +107,7 @@ class BoardEmulator:
         self.out: PlantOutputs = self.fmu.outputs()
         self.status = P.ST_BRAKE
         self.peer: tuple[str, int] | None = None
+        self.sim_addr: tuple[str, int] | None = None  # who sends HAND frames (and so gets TRUTH frames)
         self.cmd_filter = P.SequenceFilter()
         self.cmd: _Command | None = None  # newest valid command
         self.cmd_ack = P.NO_ACK
@@ -151,6 +152,10 @@ class BoardEmulator:
     def _send_state(self) -> None:
         if self.peer is not None:
             try:
+                if self.sim_addr == self.peer:  # simulation only: the FMU's truth for this state, just before it
+                    o = self.out
+                    truth = P.TruthFrame(self.seq, o.ee, o.contact_force, o.qd)
+                    self.sock.sendto(P.encode_truth(truth), self.peer)
                 self.sock.sendto(self._frame, self.peer)
             except OSError:
                 self.rejected["send_error"] += 1
@@ -211,8 +216,9 @@ class BoardEmulator:
         if isinstance(f, P.CommandFrame):
             self._command(f, addr)
         elif isinstance(f, P.HandFrame):
-            if addr != self.peer:
+            if addr != self.sim_addr:
                 self.hand_filter.reset()
+                self.sim_addr = addr
             if self.hand_filter.accept(f.seq) == "ok":
                 self.hand, self.hand_rx_us = f, self.t_us
             else:
@@ -238,7 +244,7 @@ class BoardEmulator:
         if len(f.dac) != 2:
             self.rejected["shape"] += 1
             return
-        if addr != self.peer:  # a new gateway (or a restarted one): its sequence starts afresh
+        if addr != self.peer or f.ack == P.NO_ACK:  # a new or restarted gateway: its sequence starts afresh
             self.cmd_filter.reset()
         verdict = self.cmd_filter.accept(f.seq)
         if verdict != "ok":

@@ -10,8 +10,9 @@ byte before it. :func:`decode` never raises anything but :class:`FrameError` (wh
 exactly the same bytes.
 
 Frame types: ``STATE`` (board -> PC, each board cycle), ``COMMAND`` (PC -> board),
-and, understood only by the emulator (simulation only), ``HAND`` (the simulated operator's
-hand) and ``ESTOP`` (press or release the emulated e-stop button).
+and, simulation only, ``HAND`` (the simulated operator's hand, PC -> emulator), ``ESTOP``
+(press or release the emulated e-stop button) and ``TRUTH`` (the FMU's ground truth for a
+state, emulator -> PC, sent just before that state frame).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ STATE: Final = 0x01
 COMMAND: Final = 0x02
 HAND: Final = 0x48  # "H", simulation only
 ESTOP: Final = 0x45  # "E", simulation only
+TRUTH: Final = 0x54  # "T", simulation only (emulator -> PC)
 NO_ACK: Final = 0xFFFF_FFFF  # command.ack: acknowledges no state (a sync request); state.cmd_ack: no command yet
 SEQ_MOD: Final = 1 << 32
 MAX_JOINTS: Final = 16
@@ -57,6 +59,7 @@ _STATE_HEAD = struct.Struct("<HBBIQIHBB")  # + seq, time_us, cmd_ack, status, n_
 _CMD_HEAD = struct.Struct("<HBBIIHBB")  # + seq, ack, flags, n_joints, reserved
 _HAND = struct.Struct("<HBBIIH4d")  # + seq, for_state, flags (bit 0 engaged), anchor x y [m], velocity x y [m/s]
 _ESTOP = struct.Struct("<HBBIB")  # + seq, pressed
+_TRUTH = struct.Struct("<HBBI6d")  # + state seq, tool x y [m], contact force x y [N], qd 1 2 [rad/s]
 _CRC = struct.Struct("<H")
 MIN_LEN: Final = _PRE.size + _CRC.size
 
@@ -124,7 +127,18 @@ class EstopFrame:
     pressed: bool
 
 
-Frame = StateFrame | CommandFrame | HandFrame | EstopFrame
+@dataclass(frozen=True, slots=True)
+class TruthFrame:
+    """Emulator -> PC only (simulation): the FMU's ground truth for state ``seq``: tool point [m]
+    and hand contact force [N] in the base frame, exact joint velocities [rad/s]."""
+
+    seq: int
+    ee: tuple[float, float]
+    contact_force: tuple[float, float]
+    qd: tuple[float, float]
+
+
+Frame = StateFrame | CommandFrame | HandFrame | EstopFrame | TruthFrame
 
 
 @lru_cache(maxsize=64)
@@ -184,8 +198,18 @@ def encode_estop(f: EstopFrame) -> bytes:
     return _seal(_ESTOP.pack(MAGIC, VERSION, ESTOP, f.seq, int(f.pressed)))
 
 
+def encode_truth(f: TruthFrame) -> bytes:
+    """Bytes of a (simulation-only) truth frame; the floats must be finite."""
+    vals = (*f.ee, *f.contact_force, *f.qd)
+    if not all(math.isfinite(v) for v in vals):
+        raise ValueError("truth frame: values must be finite")
+    return _seal(_TRUTH.pack(MAGIC, VERSION, TRUTH, f.seq, *vals))
+
+
 def encode(f: Frame) -> bytes:
     """Bytes of any frame."""
+    if isinstance(f, TruthFrame):
+        return encode_truth(f)
     if isinstance(f, StateFrame):
         return encode_state(f)
     if isinstance(f, CommandFrame):
@@ -265,6 +289,15 @@ def _estop(data: bytes | bytearray | memoryview) -> EstopFrame:
     return EstopFrame(v[3], bool(v[4]))
 
 
+def _truth(data: bytes | bytearray | memoryview) -> TruthFrame:
+    if len(data) != _TRUTH.size + _CRC.size:
+        raise FrameError("length", f"truth frame of {len(data)} bytes, expected {_TRUTH.size + _CRC.size}")
+    v = _TRUTH.unpack_from(data)
+    if not all(math.isfinite(x) for x in v[4:10]):
+        raise FrameError("value", "truth frame: a non-finite value")
+    return TruthFrame(v[3], (v[4], v[5]), (v[6], v[7]), (v[8], v[9]))
+
+
 def decode(data: bytes | bytearray | memoryview) -> Frame:
     """Any frame, or :class:`FrameError` (never another exception, whatever ``data`` holds)."""
     ftype = _check(data)
@@ -276,6 +309,8 @@ def decode(data: bytes | bytearray | memoryview) -> Frame:
         return _hand(data)
     if ftype == ESTOP:
         return _estop(data)
+    if ftype == TRUTH:
+        return _truth(data)
     raise FrameError("type", f"unknown frame type 0x{ftype:02x}")
 
 

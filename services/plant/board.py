@@ -127,6 +127,9 @@ class BoardPlant:
             watchdog=bool(s & P.ST_WATCHDOG),
             fault=bool(s & P.ST_FAULT),
         )
+        tr = self.client.truth
+        if tr is not None and tr.seq == f.seq:  # simulation only: the emulator's FMU truth
+            self._reading.ee, self._reading.contact_force, self._reading.qd_true = tr.ee, tr.contact_force, tr.qd
         return self._reading
 
     def _lose_link(self, why: str) -> PlantReading:
@@ -144,6 +147,8 @@ class BoardPlant:
         deadline = time.monotonic() + timeout
         zero = (0,) * self.cal.dof
         while time.monotonic() < deadline:
+            if self.needs_hand:  # the emulator: a released hand, so it sends the FMU's truth too
+                self.client.send_hand(0, False, (0.0, 0.0), (0.0, 0.0))
             self.client.send_command(P.NO_ACK, zero, False, True)
             f = self.client.receive(min(SYNC_INTERVAL, max(0.0, deadline - time.monotonic())))
             if f is not None:
