@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -183,6 +185,18 @@ def test_sigterm_stops_everything(tmp_path: Path) -> None:
     try:
         assert up.wait_for("started local/plant", 60)
         time.sleep(3.0)
+        exe = Path(sys.executable).with_name("leadthrough")
+        st = subprocess.run([str(exe), "status", str(dep)], capture_output=True, text=True, timeout=60)
+        assert st.returncode == 0, st.stdout + st.stderr
+        assert {ln.split()[0] for ln in st.stdout.splitlines() if ln.endswith(" up")} == {
+            "plant",
+            "sensor",
+            "supervisor",
+            "impedance",
+            "position",
+            "operator",
+            "recorder",
+        }
         t0 = time.monotonic()
         up.proc.send_signal(signal.SIGTERM)
         code = up.wait(10)

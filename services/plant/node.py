@@ -17,6 +17,7 @@ command is older than ``timeouts.command_stale`` of plant time.
 from __future__ import annotations
 
 import importlib
+import itertools
 import time
 from typing import Literal
 
@@ -174,11 +175,9 @@ def _loop(node: Node, plant: Plant, opts: RunOptions, dt: float, lockstep: bool)
             detail=f"cycles {seq}, deadline misses {misses}, overruns {overruns}, command timeouts {timeouts}",
         ),
     )
-    periods = sorted(b - a for a, b in zip(stamps, stamps[1:], strict=False)) or [0.0]
-    jitter = (
-        f"cycle period p50 {periods[len(periods) // 2] * 1e6:.0f} us, p99 {periods[int(0.99 * len(periods))] * 1e6:.0f} us, "
-        f"max {periods[-1] * 1e6:.0f} us"
-    )
+    periods = sorted(b - a for a, b in itertools.pairwise(stamps)) or [0.0]
+    p50, p99 = periods[len(periods) // 2], periods[int(0.99 * len(periods))]
+    jitter = f"cycle period p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, max {periods[-1] * 1e6:.0f} us"
     node.log(jitter)
     node.log(
         f"done: {seq} cycles, plant time {reading.t:.3f} s, deadline misses {misses}, overruns {overruns}, "

@@ -9,7 +9,7 @@ Two families of loops (derivations in ``docs/stability.md``):
   fastest crossover) to the largest ``M_ii`` (the other joint locked), rotor included.
 * **hand guiding** -- the operator's arm (``K_h``, ``B_h``) against the admittance
   ``1 / (M_d s + B)`` integrated to a position, through the force filter, the transport
-  latencies ``plant_sensor + sensor_impedance + impedance_position`` plus one pipeline cycle,
+  delay ``max(setpoint_delay_cycles periods, plant_sensor + sensor_impedance + impedance_position + 1 period)``,
   and the closed servo loop of each joint at sampled configurations. With an isotropic hand and
   admittance the Cartesian loop ``J diag(T_1, T_2) J^-1`` has the eigen-loops ``T_1`` and
   ``T_2``, so the two SISO loops per configuration are exact for the decoupled servo model.
@@ -119,16 +119,20 @@ def servo_delay(deploy: Deploy) -> float:
 
 
 def hand_chain_delay(deploy: Deploy) -> float:
-    """Hand-chain delay [s] ahead of the servo: transport sensor/impedance/position, one pipeline cycle.
+    """Hand-chain delay [s] ahead of the servo.
 
-    A service slower than the position loop holds its output for its own period: that adds
-    ``1/rate - 1/rate_position`` each (zero for the shipped 1 kHz files).
+    The position loop uses the setpoint computed from state k - D (``setpoint_delay_cycles``),
+    so the chain is D periods late; if its transport (sensor, impedance, position links) plus
+    one period were longer, that would count instead. A service slower than the position loop
+    holds its output for its own period: that adds ``1/rate - 1/rate_position`` each (zero for
+    the shipped 1 kHz files).
     """
     lat = deploy.latency
     r = deploy.rates
     tp = 1.0 / r.position
     hold = sum(max(0.0, 1.0 / x - tp) for x in (r.sensor, r.impedance))
-    return lat.plant_sensor + lat.sensor_impedance + lat.impedance_position + tp + hold
+    transport = lat.plant_sensor + lat.sensor_impedance + lat.impedance_position + tp
+    return max(deploy.setpoint_delay_cycles * tp, transport) + hold
 
 
 def servo_cases(robot: RobotConfig, gains: Gains, deploy: Deploy, grid: Grid) -> list[LoopCase]:
