@@ -140,3 +140,34 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
     assert resumed
     for b in resumed:
         assert math.dist(fk2(sp[b]["q_des"][0], sp[b]["q_des"][1], l1, l2), st[b]["truth"]["ee"]) < 1e-3, b
+
+
+def test_realtime_plant_brakes_when_commands_stop(tmp_path: Path) -> None:
+    """Realtime: SIGKILL the position service; within 10 ms of plant time without commands the
+    plant turns the torque off and engages the brake, and releases it once commands return."""
+    dep = deploy_copy(DEPLOY / "single-host.yaml", tmp_path, **{"mode: lockstep": "mode: realtime"})
+    rec = tmp_path / "rt.mcap"
+    up = start_up(dep, "--duration", "10", "--record", str(rec), "--state-dir", str(tmp_path / "state"))
+    try:
+        assert up.wait_for("listening", 30), up.text
+        keys = Keys(load_robot().name)
+        seqs: list[int] = []
+        with zenoh.open(session_config(load_deploy(dep), "local", mode="client")) as s:
+            sub = s.declare_subscriber(
+                keys.plant_state, lambda smp: seqs.append(json.loads(smp.payload.to_bytes())["seq"])
+            )
+            _wait_seq(seqs, 2500, up)
+            os.kill(up.pids["position"][-1], signal.SIGKILL)
+            sub.undeclare()
+        assert up.wait(120) == 0, up.text
+    finally:
+        kill_all(up)
+    run = load_run(rec)
+    st, cmd = run["plant/state"], run["position/command"]
+    last = next(c for c in range(2400, max(st)) if c in cmd and c + 1 not in cmd and c + 2 not in cmd)
+    braked = next(c for c in range(last, max(st)) if st[c]["status"]["brake"])
+    t_last = cmd[last]["time"]
+    assert st[braked]["time"] - t_last <= 0.010 + 0.0015  # 10 ms, plus the cycle it is noticed in
+    assert not st[braked]["status"]["enabled"]
+    back = next(c for c in range(braked, max(st)) if not st[c]["status"]["brake"])
+    assert back > braked  # released once the restarted position service answers
