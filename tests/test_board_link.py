@@ -23,10 +23,13 @@ def lockstep_emu() -> Iterator[EmulatorProcess]:
 
 
 def _sync(c: BoardClient) -> P.StateFrame:
-    c.send_command(P.NO_ACK, (0, 0), False, True)
-    f = c.receive(2.0)
-    assert f is not None
-    return f
+    """As the gateway does: sync requests every 0.1 s until the board answers (UDP may drop one)."""
+    for _ in range(20):
+        c.send_command(P.NO_ACK, (0, 0), False, True)
+        f = c.receive(0.1)
+        if f is not None:
+            return f
+    raise AssertionError("the emulator does not answer")
 
 
 def _guide(c: BoardClient, f: P.StateFrame, n: int, dac: tuple[int, int] = (500, -200)) -> P.StateFrame:

@@ -92,6 +92,7 @@ class BoardEmulator:
         self.dt = DT_US * 1e-6
         self.fmu = ScaraFMU(robot, seed=seed, q0=q0, fmu_path=build_fmu())
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)  # bursts of junk must not drop commands
         try:
             self.sock.bind(listen)
         except OSError:
@@ -434,6 +435,30 @@ def running_emulator(
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+
+
+@contextmanager
+def board_plant(
+    deploy: str | Path,
+    *,
+    seed: int = 0,
+    q0: tuple[float, float] | None = None,
+    echo: bool = False,
+) -> Iterator[EmulatorProcess]:
+    """Turn the deploy file ``deploy`` (a run's own copy: it is rewritten in place) into a board
+    deploy against a fresh emulator: start the emulator on a free port (lockstep as the file's
+    mode, the FMU plant's ``seed`` and start pose ``q0`` [rad], default 0, 1.2), then set
+    ``plant: board`` and ``board: {address, emulator: true}``. Stops the emulator on exit.
+    This is ``leadthrough experiment NAME --plant board``: wrap the run in it."""
+    import yaml
+
+    path = Path(deploy)
+    with running_emulator(path, seed=seed, q0=q0 or DEFAULT_Q0, echo=echo) as emu:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data["plant"] = "board"
+        data["board"] = {"address": emu.address, "emulator": True}
+        path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+        yield emu
 
 
 def main(argv: Sequence[str] | None = None) -> int:

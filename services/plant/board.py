@@ -35,7 +35,7 @@ from services.runtime import Node
 
 STARTUP_TIMEOUT = 30.0  # s of wall time to wait for the board's first state frame
 SYNC_INTERVAL = 0.1  # s between sync requests while waiting for it
-RETRY = 0.05  # s of wall time before a lockstep command is sent again
+RETRY = 0.2  # s of wall time before a lockstep command is sent again (a loaded machine stalls ~50 ms)
 REALTIME_WAIT = 0.003  # s to wait for a fresh state frame in realtime
 LINK_TIMEOUT = 0.05  # s without a valid frame (realtime) before the link counts as lost
 EVENT_INTERVAL = 1.0  # s of wall time between Events of one kind
