@@ -86,7 +86,8 @@ def test_lockstep_node_reproduces_the_core(lockstep: tuple[UpRun, dict[str, Any]
             0.001,
         )
         worst = max(worst, abs(out.q_des[0] - sp[c]["q_des"][0]), abs(out.q_des[1] - sp[c]["q_des"][1]))
-    assert worst < 1e-12
+    waits = [e["detail"] for e in events(run) if e["kind"] == "watchdog"]
+    assert worst < 1e-12, f"not deterministic ({worst:.3g} rad); watchdog events: {waits}"
 
 
 def test_lockstep_follows_hand_with_predicted_lag(lockstep: tuple[UpRun, dict[str, Any]]) -> None:

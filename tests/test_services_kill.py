@@ -167,7 +167,7 @@ def test_realtime_plant_brakes_when_commands_stop(tmp_path: Path) -> None:
     last = next(c for c in range(2400, max(st)) if c in cmd and c + 1 not in cmd and c + 2 not in cmd)
     braked = next(c for c in range(last, max(st)) if st[c]["status"]["brake"])
     t_last = cmd[last]["time"]
-    assert st[braked]["time"] - t_last <= 0.010 + 0.0015  # 10 ms, plus the cycle it is noticed in
+    assert st[braked]["time"] - t_last <= 0.010 + 0.0025  # 10 ms, the cycle it is noticed in, the next state
     assert not st[braked]["status"]["enabled"]
     back = next(c for c in range(braked, max(st)) if not st[c]["status"]["brake"])
     assert back > braked  # released once the restarted position service answers

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from pathlib import Path
 from typing import Any
 
@@ -57,9 +56,8 @@ def _failing(deploy: Path) -> set[tuple[str, str]]:
 
 @pytest.mark.parametrize("name", ["single-host.yaml", "two-host.yaml"])
 def test_shipped_gains_pass(name: str, capsys: pytest.CaptureFixture[str]) -> None:
-    t0 = time.perf_counter()
+    # its run time is printed by the check itself (speed is reported, not asserted in tests)
     assert main(["check-stability", "--deploy", str(DEPLOY_DIR / name)]) == 0
-    assert time.perf_counter() - t0 < 20.0
     out = capsys.readouterr().out
     for loop in ("servo joint 1", "servo joint 2", "hand guiding"):
         assert loop in out

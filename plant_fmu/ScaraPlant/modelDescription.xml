@@ -38,7 +38,7 @@
     <Float64 name="link2_inertia" valueReference="8" causality="parameter" variability="fixed" unit="kg.m2" min="0" start="0.025" description="link 2 inertia about its centre of mass (z axis)"/>
     <Float64 name="joint1_q_min" valueReference="9" causality="parameter" variability="fixed" unit="rad" displayUnit="deg" start="-1.9198621771937625" description="joint 1 range, lower end"/>
     <Float64 name="joint1_q_max" valueReference="10" causality="parameter" variability="fixed" unit="rad" displayUnit="deg" start="1.9198621771937625" description="joint 1 range, upper end"/>
-    <Float64 name="joint1_end_stop_offset" valueReference="11" causality="parameter" variability="fixed" unit="rad" displayUnit="deg" min="0" start="0.017453292519943295" description="joint 1 hard stop this far past the range"/>
+    <Float64 name="joint1_end_stop_offset" valueReference="11" causality="parameter" variability="fixed" unit="rad" displayUnit="deg" min="0" start="0.008726646259971648" description="joint 1 hard stop this far past the range"/>
     <Float64 name="joint1_rotor_inertia" valueReference="12" causality="parameter" variability="fixed" unit="kg.m2" min="0" start="3.3e-05" description="joint 1 motor rotor inertia, motor side"/>
     <Float64 name="joint1_gear_ratio" valueReference="13" causality="parameter" variability="fixed" unit="1" min="0" start="100.0" description="joint 1 gear ratio (motor turns per joint turn)"/>
     <Float64 name="joint1_torque_max" valueReference="14" causality="parameter" variability="fixed" unit="N.m" min="0" start="60.0" description="joint 1 motor torque limit, joint side"/>
@@ -46,7 +46,7 @@
     <Float64 name="joint1_coulomb" valueReference="16" causality="parameter" variability="fixed" unit="N.m" min="0" start="2.0" description="joint 1 Coulomb friction, joint side (smoothed with tanh)"/>
     <Float64 name="joint2_q_min" valueReference="17" causality="parameter" variability="fixed" unit="rad" displayUnit="deg" start="-2.2689280275926285" description="joint 2 range, lower end"/>
     <Float64 name="joint2_q_max" valueReference="18" causality="parameter" variability="fixed" unit="rad" displayUnit="deg" start="2.2689280275926285" description="joint 2 range, upper end"/>
-    <Float64 name="joint2_end_stop_offset" valueReference="19" causality="parameter" variability="fixed" unit="rad" displayUnit="deg" min="0" start="0.017453292519943295" description="joint 2 hard stop this far past the range"/>
+    <Float64 name="joint2_end_stop_offset" valueReference="19" causality="parameter" variability="fixed" unit="rad" displayUnit="deg" min="0" start="0.008726646259971648" description="joint 2 hard stop this far past the range"/>
     <Float64 name="joint2_rotor_inertia" valueReference="20" causality="parameter" variability="fixed" unit="kg.m2" min="0" start="1.4e-05" description="joint 2 motor rotor inertia, motor side"/>
     <Float64 name="joint2_gear_ratio" valueReference="21" causality="parameter" variability="fixed" unit="1" min="0" start="80.0" description="joint 2 gear ratio (motor turns per joint turn)"/>
     <Float64 name="joint2_torque_max" valueReference="22" causality="parameter" variability="fixed" unit="N.m" min="0" start="30.0" description="joint 2 motor torque limit, joint side"/>

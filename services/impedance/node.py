@@ -22,7 +22,7 @@ from services.impedance.core import ImpedanceInput
 from services.options import RunOptions
 from services.runtime import Node
 
-INPUT_WAIT = 0.05  # s of wall time a lockstep cycle waits for a missing input
+INPUT_WAIT = 0.5  # s of wall time a lockstep cycle waits for a missing input (then: absent)
 REPLAY_HOLDOFF = 0.05  # s of plant time the loop stays disengaged after a replay setpoint
 
 

@@ -17,7 +17,7 @@ from services.options import RunOptions
 from services.position.core import PositionController, PositionInput
 from services.runtime import Node
 
-INPUT_WAIT = 0.05  # s of wall time a lockstep cycle waits for its setpoint
+INPUT_WAIT = 0.5  # s of wall time a lockstep cycle waits for its setpoint (then: absent)
 
 
 def run(node: Node, opts: RunOptions) -> None:
