@@ -1,5 +1,6 @@
 # Everything on one machine, like single-host.yaml, with the board plant: the gateway talks to the
-# robot's board over UDP (docs/board-protocol.md). Without the robot, start the emulator first:
+# robot's board over UDP (docs/board-protocol.md). With `emulator: true` below, `leadthrough up`
+# starts the FMU-backed board emulator itself; by hand:
 #   leadthrough board-emulator --deploy deploy/single-host-board.yaml
 robot: robots/fum_scara.yaml
 gains: gains.yaml

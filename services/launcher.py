@@ -1,7 +1,9 @@
 """``leadthrough up``: start a host's router and services as child processes and keep them up.
 
 Per host: the router first (its port must accept connections), then the services (recorder
-first so it sees cycle 0; the plant waits for everyone's liveliness token anyway). A crashed
+first so it sees cycle 0; the plant waits for everyone's liveliness token anyway). With
+``plant: board`` and ``board.emulator: true`` the FMU-backed board emulator is started too, on
+the plant's host, before the services, unless something already listens at ``board.address``. A crashed
 service is restarted after a backoff that doubles up to ``restart.backoff_max_s``, at most
 ``restart.max_restarts`` times. When the plant finishes its ``--duration`` the run is over:
 everything is stopped and ``up`` exits 0. Ctrl-C or SIGTERM stops everything cleanly
@@ -63,6 +65,17 @@ def _port_open(endpoint: str, timeout: float) -> bool:
     return False
 
 
+def _udp_free(address: str) -> bool:
+    """True if nothing is bound to the UDP ``HOST:PORT`` on this machine (so no emulator runs there)."""
+    host, _, port = address.rpartition(":")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind((host, int(port)))
+        except OSError:
+            return False
+    return True
+
+
 class Launcher:
     """Supervises the routers and services of the chosen hosts of a deploy file."""
 
@@ -81,6 +94,19 @@ class Launcher:
         ]
         self.services: list[Child] = []
         for h in self.hosts:
+            board = d.board
+            if (
+                d.plant == "board"
+                and board is not None
+                and board.emulator
+                and "plant" in d.hosts[h].services
+                and _udp_free(board.address)
+            ):
+                # no robot and no emulator running yet: start the FMU-backed board emulator here
+                argv = [*base[:2], "services.board.emulator", "--deploy", str(deploy.path), "--seed", str(opts.seed)]
+                if opts.q0 is not None:
+                    argv.append(f"--q0={opts.q0[0]!r},{opts.q0[1]!r}")
+                self.services.append(Child("board-emulator", h, argv))
             for name in sorted(d.hosts[h].services, key=ORDER.index):
                 argv = [*base, name, "--deploy", str(deploy.path), "--host", h, *opts.to_args()]
                 self.services.append(Child(name, h, argv))

@@ -207,3 +207,17 @@ def test_sigterm_stops_everything(tmp_path: Path) -> None:
     assert code == 0
     assert elapsed < 2.0, f"shutdown took {elapsed:.2f} s"
     assert not [p for pids in up.pids.values() for p in pids if alive(p)]
+
+
+def test_up_starts_the_board_emulator(tmp_path: Path) -> None:
+    """`plant: board` with `emulator: true` and nothing at the board address: `up` starts the emulator."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    dep = deploy_copy(DEPLOY / "single-host-board.yaml", tmp_path, **{"127.0.0.1:47210": f"127.0.0.1:{port}"})
+    up, run = _run(dep, tmp_path)
+    assert any("started local/board-emulator" in ln for ln in up.lines), up.text
+    assert run["plant/state"][0]["source"] == "board"
+    _contiguous(run, "plant/state", last=N)
