@@ -6,6 +6,8 @@ import datetime
 import os
 import platform
 import re
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 README = Path(__file__).resolve().parents[1] / "README.md"
@@ -41,3 +43,14 @@ def percentiles_us(samples_s: list[float]) -> tuple[float, float]:
     med = s[len(s) // 2]
     p99 = s[min(len(s) - 1, int(0.99 * len(s)))]
     return med * 1e6, p99 * 1e6
+
+
+def time_calls(fn: Callable[[int], object], n: int) -> list[float]:
+    """Duration [s] of each of ``n`` calls ``fn(k)``, k = 0..n-1."""
+    out = []
+    clock = time.perf_counter
+    for k in range(n):
+        t0 = clock()
+        fn(k)
+        out.append(clock() - t0)
+    return out

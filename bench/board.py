@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
-from collections.abc import Callable
 
-from bench._readme import percentiles_us, update_readme
+from bench._readme import percentiles_us, time_calls, update_readme
 from services.board import protocol as P  # noqa: N812
 from services.board.calibration import Calibration
 from services.board.client import BoardClient, StateReceiver
@@ -22,16 +20,6 @@ from services.common.robot import load_robot
 from services.plant.core import Actuation
 from services.plant.fmu import FmuPlant
 from services.plant.interface import HandInput
-
-
-def _time(fn: Callable[[int], object], n: int) -> list[float]:
-    out = []
-    clock = time.perf_counter
-    for k in range(n):
-        t0 = clock()
-        fn(k)
-        out.append(clock() - t0)
-    return out
 
 
 def main() -> None:
@@ -49,10 +37,10 @@ def main() -> None:
     raw_state = P.encode_state(state)
     cmd = P.CommandFrame(77, 123, P.CMD_ENABLE, (1500, -700))
     raw_cmd = P.encode_command(cmd)
-    rows.append(("encode state frame", _time(lambda k: P.encode_state(state), args.n)))
-    rows.append(("decode state frame", _time(lambda k: P.decode_state(raw_state), args.n)))
-    rows.append(("encode command frame", _time(lambda k: P.encode_command(cmd), args.n)))
-    rows.append(("decode command frame", _time(lambda k: P.decode(raw_cmd), args.n)))
+    rows.append(("encode state frame", time_calls(lambda k: P.encode_state(state), args.n)))
+    rows.append(("decode state frame", time_calls(lambda k: P.decode_state(raw_state), args.n)))
+    rows.append(("encode command frame", time_calls(lambda k: P.encode_command(cmd), args.n)))
+    rows.append(("decode command frame", time_calls(lambda k: P.decode(raw_cmd), args.n)))
     frames = [P.encode_state(P.StateFrame(k, k * 1000, k, 0, (k, -k), (3, 4))) for k in range(args.n)]
     rx = StateReceiver(2)
 
@@ -61,12 +49,14 @@ def main() -> None:
         assert f is not None
         return cal.q_from_counts(f.encoders), cal.force_from_adc(f.forces)
 
-    rows.append(("gateway: frame -> checks -> SI (q, F)", _time(gateway_in, args.n)))
+    rows.append(("gateway: frame -> checks -> SI (q, F)", time_calls(gateway_in, args.n)))
     torque = (12.3, -4.5)
     rows.append(
         (
             "gateway: torque -> DAC -> command frame",
-            _time(lambda k: P.encode_command(P.CommandFrame(k, k, P.CMD_ENABLE, cal.dac_from_torque(torque))), args.n),
+            time_calls(
+                lambda k: P.encode_command(P.CommandFrame(k, k, P.CMD_ENABLE, cal.dac_from_torque(torque))), args.n
+            ),
         )
     )
 
@@ -75,7 +65,7 @@ def main() -> None:
     hand = HandInput((0.45, 0.25), (0.0, 0.0), True)
     fmu = FmuPlant(robot, 0.001, q0=(0.0, 1.2))
     try:
-        rows.append(("FMU plant: step (in process)", _time(lambda k: fmu.step(act, hand), args.cycles)))
+        rows.append(("FMU plant: step (in process)", time_calls(lambda k: fmu.step(act, hand), args.cycles)))
     finally:
         fmu.close()
     with running_emulator(DEFAULT_DEPLOY, lockstep=True) as emu:
@@ -95,8 +85,8 @@ def main() -> None:
                 cur[0] = g
                 return cal.q_from_counts(g.encoders), cal.force_from_adc(g.forces)
 
-            _time(board_step, 200)  # warm up
-            rows.append(("board plant: gateway link + emulator, lockstep UDP", _time(board_step, args.cycles)))
+            time_calls(board_step, 200)  # warm up
+            rows.append(("board plant: gateway link + emulator, lockstep UDP", time_calls(board_step, args.cycles)))
         finally:
             c.close()
 

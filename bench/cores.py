@@ -7,25 +7,13 @@ from __future__ import annotations
 
 import argparse
 import math
-import time
-from collections.abc import Callable
 
-from bench._readme import percentiles_us, update_readme
+from bench._readme import percentiles_us, time_calls, update_readme
 from services.common.gains import make_cores
 from services.impedance.core import ImpedanceInput
 from services.position.core import PositionInput
 
 DT = 0.001
-
-
-def _time(fn: Callable[[int], object], n: int) -> list[float]:
-    out = []
-    clock = time.perf_counter
-    for k in range(n):
-        t0 = clock()
-        fn(k)
-        out.append(clock() - t0)
-    return out
 
 
 def main() -> None:
@@ -92,8 +80,8 @@ def main() -> None:
 
     rows = []
     for name, fn in (("(bare Python call, for scale)", bare),):
-        _time(fn, 2000)
-        med, p99 = percentiles_us(_time(fn, args.n))
+        time_calls(fn, 2000)
+        med, p99 = percentiles_us(time_calls(fn, args.n))
         rows.append((name, med, p99))
         print(f"{name:22s} median {med:6.2f} us   p99 {p99:6.2f} us")
     for name, fn in (
@@ -103,8 +91,8 @@ def main() -> None:
         ("position", position),
         ("all four, one cycle", cycle),
     ):
-        _time(fn, 2000)  # warm-up
-        med, p99 = percentiles_us(_time(fn, args.n))
+        time_calls(fn, 2000)  # warm-up
+        med, p99 = percentiles_us(time_calls(fn, args.n))
         rows.append((name, med, p99))
         print(f"{name:22s} median {med:6.2f} us   p99 {p99:6.2f} us")
     body = "| core | median [µs] | p99 [µs] |\n| --- | ---: | ---: |\n"
