@@ -1,37 +1,132 @@
-"""Operator core: a scripted hand-anchor trajectory (pure).
+"""Operator core: the simulated operator's hand anchor (pure: no I/O, no clock).
 
-The anchor starts at the tool point, grips after ``start_delay`` [s] (once the force sensor has
-been tared), then moves through ``waypoints`` (offsets from the start [m]) at ``hand_speed``
-[m/s], holds for ``hold`` [s] and lets go. The arm follows through the hand spring-damper
-simulated in the plant.
+The operator grips the handle after ``start_delay`` [s] (once the force sensor has tared), then
+works through a list of *moves*. Each move is a path for the hand anchor, a straight line to a
+Cartesian target or, for a joint-space target, the arc the tool point would sweep if the joints
+moved there together. The anchor follows the path with a trapezoidal speed profile
+(``hand_speed`` [m/s], ``hand_accel`` [m/s^2]) and pulls the arm through the hand spring-damper
+simulated in the plant, so what the operator *feels* is the contact force on the hand and how
+fast the arm keeps up.
+
+Behaviours (``behaviour`` in the scenario):
+
+* ``scripted``: plays the moves and nothing else (the plain guiding run).
+* ``reactive``: stops and turns back when it feels resistance, i.e. a felt force above
+  ``reaction.force_threshold`` [N] for ``reaction.force_dwell`` [s], or the arm falling behind
+  the intended speed (its speed along the path below ``reaction.lag_ratio`` of the intended hand
+  speed for ``reaction.lag_dwell`` [s], after ``reaction.grace`` [s] into the move). It then eases
+  off (the hand goes back to ``reaction.back_off`` [m] behind the tool point at
+  ``reaction.back_off_speed`` [m/s]), pauses ``reaction.pause`` [s] and goes on with the next move:
+  a different direction or the way back. This is what the paper's operator does when the damping
+  rises ("the operator has to change or stop the path while he feels the increase").
+* ``stubborn``: ignores resistance and keeps pushing; after ``patience`` [s] without progress it
+  goes on with the next move.
+
+The felt force is the contact force's component along the hand's path (how hard the hand pushes
+the way it wants to go). Every operator's hand pushes at most ``max_force`` [N]: when the felt
+force reaches it the anchor does not advance (a human cannot push harder), so a blocked arm is
+never pulled with an unbounded spring force.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from services.common.config import DEPLOY_DIR, load_model
+from services.common.robot import fk2, ik2
 
 Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
-DEFAULT_SCENARIO = DEPLOY_DIR / "scenarios" / "guide.yaml"
+Vec = tuple[float, float]
+SCENARIO_DIR = DEPLOY_DIR / "scenarios"
+DEFAULT_SCENARIO = SCENARIO_DIR / "guide.yaml"
+ARC_STEP = math.radians(1.0)  # rad of the larger joint travel per polyline vertex of an arc
+MIN_SPEED = 0.01  # m/s: below this intended speed the lag criterion does not apply
 
 
-class Scenario(BaseModel):
-    """An operator script (a data file in ``deploy/scenarios/``)."""
-
+class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Reaction(_Strict):
+    """What a reactive operator counts as resistance, and how it backs off."""
+
+    force_threshold: Pos = 25.0  # N, felt contact force
+    force_dwell: NonNeg = 0.06  # s the force must stay above the threshold
+    lag_ratio: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.3  # of the intended speed
+    lag_dwell: NonNeg = 0.15  # s the arm must stay that slow
+    grace: NonNeg = 0.5  # s into a move before either counts (setting the arm in motion takes effort)
+    back_off: NonNeg = 0.02  # m behind the tool point the hand goes back to
+    back_off_speed: Pos = 0.3  # m/s, a quick easing-off
+    back_off_accel: Pos = 3.0  # m/s^2
+    pause: NonNeg = 0.3  # s at rest after backing off
+
+
+class Move(_Strict):
+    """One move of the hand: exactly one of ``to`` (offset from the starting tool point [m]),
+    ``at`` (base-frame point [m]) or ``joints_deg`` (the tool point at those joint angles [deg],
+    reached along the joint-space arc). ``speed`` [m/s] overrides the scenario's hand speed,
+    ``react`` False makes a reactive operator ignore resistance on this move, ``pause`` [s] is a
+    rest at its end, ``label`` names it in logs and reports."""
+
+    to: tuple[Finite, Finite] | None = None
+    at: tuple[Finite, Finite] | None = None
+    joints_deg: tuple[Finite, Finite] | None = None
+    speed: Pos | None = None
+    react: bool = True
+    pause: NonNeg = 0.0
+    label: str = ""
+
+    @model_validator(mode="after")
+    def _one_target(self) -> Move:
+        n = sum(v is not None for v in (self.to, self.at, self.joints_deg))
+        if n != 1:
+            raise ValueError("a move needs exactly one of 'to', 'at' or 'joints_deg'")
+        return self
+
+
+class Scenario(_Strict):
+    """An operator script (a data file in ``deploy/scenarios/``).
+
+    ``waypoints`` (offsets [m]) is the short form of ``moves`` with only ``to``. ``q0_deg`` and
+    ``duration`` [s] are the start pose and run length the experiment runner uses with it;
+    ``engage`` False is an operator who never touches the handle (replay and tracking runs).
+    """
+
     name: str
+    description: str = ""
+    behaviour: Literal["scripted", "reactive", "stubborn"] = "scripted"
+    engage: bool = True
     start_delay: NonNeg = 0.4
     hand_speed: Pos = 0.08
+    hand_accel: Pos = 0.4
+    max_force: Pos = 80.0
+    patience: NonNeg = 1.0
     hold: NonNeg = 0.5
-    waypoints: list[tuple[Finite, Finite]] = Field(min_length=1)
+    waypoints: list[tuple[Finite, Finite]] = []
+    moves: list[Move] = []
+    reaction: Reaction = Reaction()
+    q0_deg: tuple[Finite, Finite] | None = None
+    duration: Pos | None = None
+
+    @model_validator(mode="after")
+    def _has_moves(self) -> Scenario:
+        if self.engage and not (self.waypoints or self.moves):
+            raise ValueError("an engaging scenario needs 'moves' or 'waypoints'")
+        if self.waypoints and self.moves:
+            raise ValueError("give either 'moves' or 'waypoints', not both")
+        return self
+
+    def all_moves(self) -> list[Move]:
+        """The moves, with ``waypoints`` expanded."""
+        return list(self.moves) or [Move(to=w) for w in self.waypoints]
 
 
 def load_scenario(path: Path | str = DEFAULT_SCENARIO) -> Scenario:
@@ -39,49 +134,248 @@ def load_scenario(path: Path | str = DEFAULT_SCENARIO) -> Scenario:
     return load_model(path, Scenario)
 
 
+def resolve_scenario(name_or_path: str) -> Path:
+    """A scenario file: a path, or a name in ``deploy/scenarios/`` (with or without ``.yaml``)."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    q = SCENARIO_DIR / (name_or_path if name_or_path.endswith(".yaml") else f"{name_or_path}.yaml")
+    return q if q.is_file() else p
+
+
 @dataclass(slots=True)
 class HandOutput:
     """Anchor position [m], velocity [m/s], gripping, and whether the script has finished."""
 
-    anchor: tuple[float, float]
-    velocity: tuple[float, float]
+    anchor: Vec
+    velocity: Vec
     engaged: bool
     done: bool
 
 
-class ScriptedOperator:
-    """Plays a :class:`Scenario` from the tool position it first sees."""
+@dataclass(slots=True)
+class Reacted:
+    """One reaction of the operator: time [s], where the tool was [m], why, and the move index."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    t: float
+    tool: Vec
+    reason: str
+    move: int
+
+
+class Phase(Enum):
+    """What the hand is doing."""
+
+    WAIT = "wait"
+    MOVE = "move"
+    BACK_OFF = "back_off"
+    PAUSE = "pause"
+    HOLD = "hold"
+    DONE = "done"
+
+
+@dataclass
+class _Path:
+    """A polyline with cumulative arc lengths, followed at a trapezoidal speed profile."""
+
+    pts: list[Vec]
+    cum: list[float] = field(default_factory=list)
+    speed: float = 0.1
+    accel: float = 0.4
+
+    def __post_init__(self) -> None:
+        self.cum = [0.0]
+        for a, b in zip(self.pts, self.pts[1:], strict=False):
+            self.cum.append(self.cum[-1] + math.hypot(b[0] - a[0], b[1] - a[1]))
+
+    @property
+    def length(self) -> float:
+        """Arc length [m]."""
+        return self.cum[-1]
+
+    def at(self, s: float) -> tuple[Vec, Vec]:
+        """Point [m] and unit tangent at arc length ``s`` [m]."""
+        s = min(max(s, 0.0), self.length)
+        i = 0
+        while i < len(self.cum) - 2 and self.cum[i + 1] < s:
+            i += 1
+        a, b = self.pts[i], self.pts[min(i + 1, len(self.pts) - 1)]
+        seg = self.cum[min(i + 1, len(self.cum) - 1)] - self.cum[i]
+        if seg <= 0.0:
+            return a, (0.0, 0.0)
+        u = (s - self.cum[i]) / seg
+        d = ((b[0] - a[0]) / seg, (b[1] - a[1]) / seg)
+        return (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1])), d
+
+    def planned_speed(self, s: float, v: float, dt: float) -> float:
+        """Next speed [m/s] from ``v``: accelerate to the cruise speed, brake to stop at the end."""
+        brake = math.sqrt(max(2.0 * self.accel * (self.length - s), 0.0))
+        return max(0.0, min(v + self.accel * dt, self.speed, brake))
+
+
+class Operator:
+    """Plays a :class:`Scenario` from the tool position it first sees.
+
+    ``lengths`` [m] are the arm's link lengths (to draw joint-space arcs). :meth:`step` takes the
+    time [s], the tool point [m] and the force the hand feels [N] (the contact force on the tool).
+    """
+
+    def __init__(self, scenario: Scenario, lengths: Vec = (0.325, 0.275)) -> None:
         self.sc = scenario
-        self.origin: tuple[float, float] | None = None
-        self._segments: list[tuple[float, float, float, float, float, float]] = []  # t0, t1, x0, y0, vx, vy
+        self.l1, self.l2 = lengths
+        self.moves = scenario.all_moves()
+        self.origin: Vec | None = None
+        self.phase = Phase.WAIT
+        self.reactions: list[Reacted] = []
+        self.move_index = -1
+        self._path: _Path | None = None
+        self._s = 0.0  # arc length along the path [m]
+        self._v = 0.0  # planned speed [m/s]
+        self._anchor: Vec = (0.0, 0.0)
+        self._t_prev: float | None = None
+        self._t_phase = 0.0  # when the current phase began [s]
+        self._t_force = -1.0  # since when the force is above the threshold (-1: it is not)
+        self._t_lag = -1.0  # since when the arm lags (-1: it does not)
+        self._t_stall = -1.0  # since when the hand cannot advance (-1: it can)
+        self._tool_prev: Vec | None = None
+        self._tool_v: Vec = (0.0, 0.0)
+        self._pause_end = 0.0
+        self._hold_end = 0.0
 
-    def _plan(self, origin: tuple[float, float]) -> None:
-        self.origin = origin
-        t = self.sc.start_delay
-        x, y = origin
-        for dx, dy in self.sc.waypoints:
-            tx, ty = origin[0] + dx, origin[1] + dy
-            dist = math.hypot(tx - x, ty - y)
-            dur = dist / self.sc.hand_speed
-            if dur > 0:
-                self._segments.append((t, t + dur, x, y, (tx - x) / dur, (ty - y) / dur))
-            t += dur
-            x, y = tx, ty
-        self._end = t
-        self._last = (x, y)
-
-    def step(self, t: float, tool: tuple[float, float]) -> HandOutput:
-        """Anchor at time ``t`` [s]; ``tool`` is the measured tool point [m] (used once, to start)."""
-        if self.origin is None:
-            self._plan(tool)
+    # ------------------------------------------------------------------ planning
+    def _target(self, m: Move, start: Vec) -> list[Vec]:
         assert self.origin is not None
-        if t < self.sc.start_delay:
-            return HandOutput(tool, (0.0, 0.0), False, False)
-        for t0, t1, x0, y0, vx, vy in self._segments:
-            if t0 <= t < t1:
-                return HandOutput((x0 + vx * (t - t0), y0 + vy * (t - t0)), (vx, vy), True, False)
-        if t < self._end + self.sc.hold:
-            return HandOutput(self._last, (0.0, 0.0), True, False)
-        return HandOutput(tool, (0.0, 0.0), False, True)
+        if m.to is not None:
+            return [start, (self.origin[0] + m.to[0], self.origin[1] + m.to[1])]
+        if m.at is not None:
+            return [start, (m.at[0], m.at[1])]
+        assert m.joints_deg is not None
+        q1t, q2t = math.radians(m.joints_deg[0]), math.radians(m.joints_deg[1])
+        q1s, q2s = ik2(start[0], start[1], self.l1, self.l2, 1.0 if q2t >= 0 else -1.0)
+        q1t = q1s + math.atan2(math.sin(q1t - q1s), math.cos(q1t - q1s)) if abs(q1t - q1s) <= math.pi else q1t
+        n = max(2, math.ceil(max(abs(q1t - q1s), abs(q2t - q2s)) / ARC_STEP) + 1)
+        pts = [start]
+        for i in range(1, n):
+            lam = i / (n - 1)
+            pts.append(fk2(q1s + lam * (q1t - q1s), q2s + lam * (q2t - q2s), self.l1, self.l2))
+        return pts
+
+    def _start_move(self, i: int, t: float) -> None:
+        self.move_index = i
+        if i >= len(self.moves):
+            self.phase, self._hold_end = Phase.HOLD, t + self.sc.hold
+            self._path = None
+            return
+        m = self.moves[i]
+        self._path = _Path(self._target(m, self._anchor), speed=m.speed or self.sc.hand_speed, accel=self.sc.hand_accel)
+        self.phase, self._t_phase = Phase.MOVE, t
+        self._s = self._v = 0.0
+        self._t_force = self._t_lag = self._t_stall = -1.0
+
+    def _start_back_off(self, t: float, tool: Vec, direction: Vec, reason: str) -> None:
+        r = self.sc.reaction
+        self.reactions.append(Reacted(t, tool, reason, self.move_index))
+        back = (tool[0] - r.back_off * direction[0], tool[1] - r.back_off * direction[1])
+        self._path = _Path([self._anchor, back], speed=r.back_off_speed, accel=r.back_off_accel)
+        self.phase, self._t_phase = Phase.BACK_OFF, t
+        self._s = self._v = 0.0
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, t: float, tool: Vec, felt: Vec = (0.0, 0.0)) -> HandOutput:
+        """Anchor at time ``t`` [s] for the measured tool point ``tool`` [m] and felt force ``felt`` [N]."""
+        dt = 0.0 if self._t_prev is None else max(t - self._t_prev, 0.0)
+        self._t_prev = t
+        if self._tool_prev is not None and dt > 0.0:
+            a = min(dt / 0.03, 1.0)  # ~30 ms perception filter on the arm's speed
+            vx = (tool[0] - self._tool_prev[0]) / dt
+            vy = (tool[1] - self._tool_prev[1]) / dt
+            self._tool_v = (self._tool_v[0] + a * (vx - self._tool_v[0]), self._tool_v[1] + a * (vy - self._tool_v[1]))
+        self._tool_prev = tool
+        if self.origin is None:
+            self.origin = tool
+        if self.phase is Phase.WAIT:
+            if not self.sc.engage or t < self.sc.start_delay:
+                return HandOutput(tool, (0.0, 0.0), False, not self.sc.engage)
+            self._anchor = tool
+            self._start_move(0, t)
+        if self.phase is Phase.DONE:
+            return HandOutput(tool, (0.0, 0.0), False, True)
+        if self.phase is Phase.HOLD:
+            if t >= self._hold_end:
+                self.phase = Phase.DONE
+                return HandOutput(tool, (0.0, 0.0), False, True)
+            return HandOutput(self._anchor, (0.0, 0.0), True, False)
+        if self.phase is Phase.PAUSE:
+            if t >= self._pause_end:
+                self._start_move(self.move_index + 1, t)
+                return self._advance(t, 0.0, tool, felt) if self._moving() else self._hold_output()
+            return HandOutput(self._anchor, (0.0, 0.0), True, False)
+        return self._advance(t, dt, tool, felt)
+
+    def _moving(self) -> bool:
+        return self.phase is Phase.MOVE
+
+    def _hold_output(self) -> HandOutput:
+        return HandOutput(self._anchor, (0.0, 0.0), True, False)
+
+    def _advance(self, t: float, dt: float, tool: Vec, felt: Vec) -> HandOutput:
+        path = self._path
+        assert path is not None
+        _, direction = path.at(self._s)
+        f = felt[0] * direction[0] + felt[1] * direction[1]  # how hard the hand pushes along its path
+        if self.phase is Phase.MOVE and self._resists(t, tool, f, direction):
+            return self._hold_output()
+        v_plan = path.planned_speed(self._s, self._v, dt)
+        self._v = v_plan
+        pushing_out = self.phase is Phase.MOVE and f >= self.sc.max_force
+        if pushing_out:  # pushing as hard as the hand can: the anchor does not advance
+            v = 0.0
+            if self._t_stall < 0:
+                self._t_stall = t
+        else:
+            v = v_plan
+            self._t_stall = -1.0
+        self._s = min(self._s + v * dt, path.length)
+        self._anchor, direction = path.at(self._s)
+        if self.phase is Phase.MOVE and self._t_stall >= 0 and t - self._t_stall >= self.sc.patience:
+            self._finish_phase(t)  # gives up on this push
+        elif self._s >= path.length - 1e-9:
+            self._finish_phase(t)
+        vel = (v * direction[0], v * direction[1]) if self.phase in (Phase.MOVE, Phase.BACK_OFF) else (0.0, 0.0)
+        return HandOutput(self._anchor, vel, True, False)
+
+    def _finish_phase(self, t: float) -> None:
+        pause = self.sc.reaction.pause if self.phase is Phase.BACK_OFF else self.moves[self.move_index].pause
+        self.phase, self._pause_end = Phase.PAUSE, t + pause
+        self._path = None
+
+    def _resists(self, t: float, tool: Vec, f: float, direction: Vec) -> bool:
+        """Reactive operator: True (and backing off) once the resistance criteria are met."""
+        m = self.moves[self.move_index]
+        if self.sc.behaviour != "reactive" or not m.react:
+            return False
+        r = self.sc.reaction
+        if f > r.force_threshold:
+            if self._t_force < 0:
+                self._t_force = t
+        else:
+            self._t_force = -1.0
+        along = self._tool_v[0] * direction[0] + self._tool_v[1] * direction[1]
+        intended = self._v
+        lagging = t - self._t_phase >= r.grace and intended >= MIN_SPEED and along < r.lag_ratio * intended
+        if lagging:
+            if self._t_lag < 0:
+                self._t_lag = t
+        else:
+            self._t_lag = -1.0
+        if t - self._t_phase < r.grace:  # setting off takes effort: not resistance yet
+            self._t_force = -1.0
+        reason = ""
+        if self._t_force >= 0 and t - self._t_force >= r.force_dwell:
+            reason = f"felt {f:.1f} N for {t - self._t_force:.2f} s"
+        elif self._t_lag >= 0 and t - self._t_lag >= r.lag_dwell:
+            reason = f"arm at {along:.3f} m/s of {intended:.3f} m/s intended"
+        if not reason:
+            return False
+        self._start_back_off(t, tool, direction, reason)
+        return True
