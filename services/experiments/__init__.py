@@ -1,0 +1,1 @@
+"""The paper's experiments on the distributed system: runner, analysis, teach and replay, demo."""

@@ -1,0 +1,235 @@
+"""Read a run's MCAP into arrays and compute the experiments' figures of merit.
+
+Everything here works from the recording alone (plus the robot and gains files), so
+``leadthrough report`` and the experiment runner agree on every number.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from services.common.robot import RobotConfig
+from services.recorder.mcap_file import read_messages
+from services.supervisor.core import SupervisorConfig
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+def _arr(rows: list[Any], width: int | None = None) -> FloatArray:
+    if width is None:
+        return np.asarray(rows, dtype=np.float64)
+    return np.asarray(rows, dtype=np.float64).reshape(-1, width)
+
+
+@dataclass
+class RunData:
+    """One recorded run as arrays, by topic; times are plant times [s].
+
+    state: t, seq, q [rad], ee [m] (ground truth), contact [N] (hand on tool), end_stop, enabling;
+    damping: kappa [-], b_c [N*s/m], b_j [N*m*s/rad]; setpoint: seq, q_des [rad], replay (mode is
+    not 'guiding'); force: the sensor service's base-frame force [N]; hand: anchor [m], engaged;
+    events: every Event as a dict.
+    """
+
+    path: Path
+    t: FloatArray
+    seq: NDArray[np.int64]
+    q: FloatArray
+    ee: FloatArray
+    contact: FloatArray
+    end_stop: BoolArray
+    enabling: BoolArray
+    td: FloatArray
+    kappa: FloatArray
+    b_c: FloatArray
+    b_j: FloatArray
+    sp_seq: NDArray[np.int64]
+    sp_t: FloatArray
+    q_des: FloatArray
+    sp_replay: BoolArray
+    tf: FloatArray
+    force: FloatArray
+    th: FloatArray
+    anchor: FloatArray
+    engaged: BoolArray
+    events: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def duration(self) -> float:
+        """Plant time covered [s]."""
+        return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
+
+    def zone_events(self, zone: str) -> list[dict[str, Any]]:
+        """The supervisor's 'zone_entered' events of ``zone`` ('singularity', 'joint1', 'joint2')."""
+        return [e for e in self.events if e.get("kind") == "zone_entered" and e.get("zone") == zone]
+
+
+def load_run(path: Path | str) -> RunData:
+    """Read every message of a run's MCAP (a truncated file is read up to its last chunk)."""
+    st: list[tuple[float, int, float, float, float, float, float, float, bool, bool]] = []
+    dmp: list[tuple[float, float, float, float, float]] = []
+    sps: list[tuple[int, float, float, float, bool]] = []
+    frc: list[tuple[float, float, float]] = []
+    hnd: list[tuple[float, float, float, bool]] = []
+    events: list[dict[str, Any]] = []
+    for topic, m in read_messages(path):
+        kind = topic.rsplit("/", 2)
+        tail = f"{kind[-2]}/{kind[-1]}"
+        if tail == "plant/state":
+            tr = m.get("truth") or {}
+            ee = tr.get("ee") or (math.nan, math.nan)
+            cf = tr.get("contact_force") or (0.0, 0.0)
+            s = m["status"]
+            st.append(
+                (m["time"], m["seq"], m["q"][0], m["q"][1], ee[0], ee[1], cf[0], cf[1], s["end_stop"], s["enabling"])
+            )
+        elif tail == "supervisor/damping":
+            dmp.append((m["time"], m["kappa"], m["b_c"], m["b_j"][0], m["b_j"][1]))
+        elif tail == "impedance/setpoint":
+            sps.append((m["seq"], m["time"], m["q_des"][0], m["q_des"][1], m.get("mode", "guiding") != "guiding"))
+        elif tail == "sensor/force":
+            frc.append((m["time"], m["force"][0], m["force"][1]))
+        elif tail == "operator/hand":
+            hnd.append((m["time"], m["anchor"][0], m["anchor"][1], m["engaged"]))
+        elif kind[-2] == "events":
+            events.append(m)
+    st.sort(key=lambda r: r[1])
+    dmp.sort(key=lambda r: r[0])
+    frc.sort(key=lambda r: r[0])
+    hnd.sort(key=lambda r: r[0])
+    events.sort(key=lambda e: (e.get("time", 0.0), e.get("seq", 0)))
+    sa = _arr([r[:8] for r in st], 8)
+    da = _arr(dmp, 5)
+    pa = _arr([r[:4] for r in sps], 4)
+    fa = _arr(frc, 3)
+    ha = _arr([r[:3] for r in hnd], 3)
+    return RunData(
+        path=Path(path),
+        t=sa[:, 0],
+        seq=sa[:, 1].astype(np.int64),
+        q=sa[:, 2:4],
+        ee=sa[:, 4:6],
+        contact=sa[:, 6:8],
+        end_stop=np.asarray([r[8] for r in st], dtype=bool),
+        enabling=np.asarray([r[9] for r in st], dtype=bool),
+        td=da[:, 0],
+        kappa=da[:, 1],
+        b_c=da[:, 2],
+        b_j=da[:, 3:5],
+        sp_seq=pa[:, 0].astype(np.int64),
+        sp_t=pa[:, 1],
+        q_des=pa[:, 2:4],
+        sp_replay=np.asarray([r[4] for r in sps], dtype=bool),
+        tf=fa[:, 0],
+        force=fa[:, 1:3],
+        th=ha[:, 0],
+        anchor=ha[:, 1:3],
+        engaged=np.asarray([r[3] for r in hnd], dtype=bool),
+        events=events,
+    )
+
+
+def rising_edges(flags: BoolArray) -> int:
+    """Number of False -> True transitions (a True first sample counts)."""
+    if len(flags) == 0:
+        return 0
+    f = flags.astype(np.int8)
+    return int(f[0] + np.count_nonzero(np.diff(f) == 1))
+
+
+def _r(x: float, nd: int = 4) -> float:
+    return round(float(x), nd)
+
+
+def kappa_bands(sup: SupervisorConfig) -> tuple[float, float]:
+    """(lower, upper) band of the singularity FLC."""
+    return sup.kappa_bands()
+
+
+def singularity_metrics(run: RunData, sup: SupervisorConfig) -> dict[str, Any]:
+    """Cartesian damping events, minimum kappa and whether it went below the lower band."""
+    low, _ = kappa_bands(sup)
+    kmin = float(run.kappa.min()) if len(run.kappa) else math.nan
+    return {
+        "cartesian_damping_events": len(run.zone_events("singularity")),
+        "min_kappa": _r(kmin),
+        "crossed_kappa_low": bool(kmin < low),
+        "joint_damping_events": [len(run.zone_events("joint1")), len(run.zone_events("joint2"))],
+        "max_abs_joint_deg": max_abs_joint_deg(run),
+        "max_b_c": _r(float(run.b_c.max()) if len(run.b_c) else 0.0, 1),
+    }
+
+
+def max_abs_joint_deg(run: RunData) -> list[float]:
+    """Largest |q_i| [deg] reached, per joint."""
+    return [_r(math.degrees(float(np.abs(run.q[:, i]).max())), 2) for i in range(2)]
+
+
+def joint_limit_metrics(run: RunData, sup: SupervisorConfig) -> dict[str, Any]:
+    """Joint damping events per joint, max |theta| per joint, end-stop contacts; kappa for reference."""
+    kmin = float(run.kappa.min()) if len(run.kappa) else math.nan
+    return {
+        "joint_damping_events": [len(run.zone_events("joint1")), len(run.zone_events("joint2"))],
+        "max_abs_joint_deg": max_abs_joint_deg(run),
+        "end_stop_contacts": rising_edges(run.end_stop),
+        "cartesian_damping_events": len(run.zone_events("singularity")),
+        "min_kappa": _r(kmin),
+        "max_b_j": [_r(float(run.b_j[:, i].max()) if len(run.b_j) else 0.0, 2) for i in range(2)],
+    }
+
+
+def stubborn_metrics(run: RunData, kappa_min: float) -> dict[str, Any]:
+    """End-stop contacts and minimum kappa (the safety layer's two promises)."""
+    kmin = float(run.kappa.min()) if len(run.kappa) else math.nan
+    return {
+        "end_stop_contacts": rising_edges(run.end_stop),
+        "min_kappa": _r(kmin, 5),
+        "kappa_min": kappa_min,
+        "below_kappa_min": bool(kmin < kappa_min),
+        "max_abs_joint_deg": max_abs_joint_deg(run),
+        "max_contact_force_n": _r(float(np.hypot(run.contact[:, 0], run.contact[:, 1]).max()), 1),
+    }
+
+
+def tracking_errors(run: RunData, delay_cycles: int) -> tuple[FloatArray, FloatArray]:
+    """(t [s], e [rad] n x 2): the position controller's error q_des - q at every cycle whose
+    setpoint (the one of cycle k - delay) came from a replay."""
+    idx = {int(s): i for i, s in enumerate(run.sp_seq)}
+    ts: list[float] = []
+    es: list[tuple[float, float]] = []
+    for i, k in enumerate(run.seq):
+        j = idx.get(int(k) - delay_cycles)
+        if j is None or not run.sp_replay[j]:
+            continue
+        ts.append(float(run.t[i]))
+        es.append((float(run.q_des[j, 0] - run.q[i, 0]), float(run.q_des[j, 1] - run.q[i, 1])))
+    return _arr(ts), _arr(es, 2)
+
+
+def tracking_metrics(run: RunData, delay_cycles: int) -> dict[str, Any]:
+    """rms and max position error per joint [deg] over the replayed part of the run."""
+    _, e = tracking_errors(run, delay_cycles)
+    if len(e) == 0:
+        return {"rms_error_deg": [math.nan, math.nan], "max_error_deg": [math.nan, math.nan], "samples": 0}
+    rms = np.degrees(np.sqrt((e**2).mean(axis=0)))
+    mx = np.degrees(np.abs(e).max(axis=0))
+    return {
+        "rms_error_deg": [_r(float(v)) for v in rms],
+        "max_error_deg": [_r(float(v)) for v in mx],
+        "samples": len(e),
+    }
+
+
+def fk_points(q: FloatArray, robot: RobotConfig) -> FloatArray:
+    """Tool points [m] (n x 2) of joint angles ``q`` [rad] (n x 2)."""
+    l1, l2 = robot.links[0].length, robot.links[1].length
+    a = q[:, 0]
+    b = q[:, 0] + q[:, 1]
+    return np.stack([l1 * np.cos(a) + l2 * np.cos(b), l1 * np.sin(a) + l2 * np.sin(b)], axis=1)

@@ -1,0 +1,361 @@
+"""Experiment runner: the paper's experiments on the real distributed system.
+
+``leadthrough experiment NAME --out DIR [--supervisor on|off] [--mode lockstep|realtime]
+[--deploy FILE]`` starts the deploy's routers and services through the
+:class:`~services.launcher.Launcher` (real processes, real Zenoh, the FMU plant), lets the
+simulated operator play the experiment's scenario (``deploy/scenarios/NAME.yaml``: operator
+script, start pose, duration), records every topic into ``DIR/NAME[-baseline].mcap``, then
+analyses the recording and merges its section into ``DIR/summary.json``.
+
+``position_tracking`` has no operator: a replay process
+(:mod:`services.experiments.replay_node`) plays the offline joint trajectory through the
+position controller alone, the impedance loop disengaged by the replay setpoints' mode.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from services.common.deploy import DEFAULT_DEPLOY, load_deploy
+from services.common.gains import load_gains
+from services.experiments import analysis
+from services.experiments.trajectory import TRACKING_START_DEG, tracking_trajectory
+from services.launcher import Child, Launcher
+from services.operator.core import load_scenario, resolve_scenario
+from services.options import RunOptions
+
+Mode = Literal["lockstep", "realtime"]
+Progress = Callable[[float], None]  # called with the fraction [0, 1] of the run's expected wall time
+SETTLE = 0.5  # s of plant time after a replayed trajectory ends
+WALL_PER_PLANT = 1.6  # expected wall seconds per plant second in lockstep on a busy 2-core machine
+STARTUP_WALL = 5.0  # expected wall seconds to start and stop the services
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One of the paper's experiments: its scenario file and whether it has a baseline variant."""
+
+    name: str
+    scenario: str
+    title: str
+    baseline: bool = False
+    tracking: bool = False
+
+
+EXPERIMENTS: dict[str, Experiment] = {
+    e.name: e
+    for e in (
+        Experiment(
+            "position_tracking", "hands_off", "Position tracking of an offline trajectory (Fig. 12)", tracking=True
+        ),
+        Experiment("singularity", "singularity", "Pushing towards the singularity (Fig. 13-18)", baseline=True),
+        Experiment("joint_limit", "joint_limit", "Pushing towards the joint ends (Fig. 19-24)", baseline=True),
+        Experiment("stubborn_operator", "stubborn", "A stubborn operator against the safety layer"),
+    )
+}
+
+
+class RunError(RuntimeError):
+    """The distributed run did not complete (a service gave up, or it was interrupted)."""
+
+
+@dataclass
+class RunResult:
+    """A finished run: its recording, log, plant duration [s], wall time [s] and exit code."""
+
+    mcap: Path
+    log: Path
+    duration: float
+    wall: float
+    code: int
+
+
+# ---------------------------------------------------------------------- deploy and processes
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that is free now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def prepare_deploy(src: Path | str, out_dir: Path, mode: Mode | None = None, isolate: bool = False) -> Path:
+    """A copy of deploy file ``src`` in ``out_dir`` for one run: ``mode`` set if given, robot and
+    gains paths absolute, and (``isolate``) every router port replaced by a free one so the run
+    cannot meet another on the same machine."""
+    src = Path(src).resolve()
+    load_deploy(src)  # validate first: errors name the original file
+    data: dict[str, Any] = yaml.safe_load(src.read_text())
+    if mode is not None:
+        data["mode"] = mode
+    for key, default in (("robot", "robots/fum_scara.yaml"), ("gains", "gains.yaml")):
+        data[key] = str((src.parent / data.get(key, default)).resolve())
+    if isolate:
+        ports: dict[str, str] = {}
+
+        def _swap(ep: str) -> str:
+            head, sep, port = ep.rpartition(":")
+            if not sep or not port.isdigit():
+                return ep
+            ports.setdefault(port, str(free_port()))
+            return f"{head}:{ports[port]}"
+
+        for h in data["hosts"].values():
+            r = h["router"]
+            r["listen"] = [_swap(e) for e in r.get("listen", [])]
+            r["connect"] = [_swap(e) for e in r.get("connect", [])]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    dst = out_dir / f"deploy-{src.stem}.yaml"
+    dst.write_text(yaml.safe_dump(data, sort_keys=False))
+    return dst
+
+
+@contextlib.contextmanager
+def _child_output(log: Path) -> Iterator[None]:
+    """Send this process's fd 1 and 2 (and so every child's output) to ``log`` meanwhile."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    with open(log, "ab") as f:
+        os.dup2(f.fileno(), 1)
+        os.dup2(f.fileno(), 2)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        os.close(saved[0])
+        os.close(saved[1])
+
+
+def run_system(
+    deploy_path: Path,
+    opts: RunOptions,
+    log: Path,
+    extra: list[tuple[str, list[str]]] | None = None,
+    progress: Progress | None = None,
+    verbose: bool = False,
+) -> RunResult:
+    """Run the deploy's hosts until the plant finishes ``opts.duration``; children log to ``log``.
+
+    ``extra`` adds (name, argv) processes on the position controller's host, started just
+    before the plant and stopped with the rest. Raises :class:`RunError` unless the plant
+    finished its run.
+    """
+    deploy = load_deploy(deploy_path)
+    ln = Launcher(deploy, None, opts, quiet=not verbose)
+    host = deploy.deploy.host_of("position")
+    at = next((i for i, c in enumerate(ln.services) if c.name == "plant"), len(ln.services))
+    for name, argv in extra or []:
+        ln.services.insert(at, Child(name, host, argv))
+    log.parent.mkdir(parents=True, exist_ok=True)
+    log.write_text("")
+    expected = STARTUP_WALL + WALL_PER_PLANT * opts.duration
+    t0 = time.monotonic()
+    stop = threading.Event()
+
+    def _tick() -> None:
+        while not stop.wait(0.25):
+            if progress is not None:
+                progress(min((time.monotonic() - t0) / expected, 0.99))
+
+    ticker = threading.Thread(target=_tick, daemon=True)
+    ticker.start()
+    try:
+        with contextlib.nullcontext() if verbose else _child_output(log):
+            code = ln.run()
+    finally:
+        stop.set()
+        ticker.join()
+    finished = any(c.name == "plant" and 0 in c.history for c in ln.services)
+    wall = time.monotonic() - t0
+    if progress is not None:
+        progress(1.0)
+    if code != 0 or not finished:
+        raise RunError(f"run did not complete (launcher exit {code}); see {log}")
+    assert opts.record is not None
+    return RunResult(Path(opts.record), log, opts.duration, wall, code)
+
+
+# ---------------------------------------------------------------------- experiments
+def _q0_rad(deg: tuple[float, float] | None) -> tuple[float, float] | None:
+    return None if deg is None else (math.radians(deg[0]), math.radians(deg[1]))
+
+
+def run_file_stem(name: str, supervisor: bool) -> str:
+    """``NAME`` or ``NAME-baseline``."""
+    return name if supervisor else f"{name}-baseline"
+
+
+@dataclass
+class Planned:
+    """A run ready to start: its deploy copy, run options and extra processes."""
+
+    name: str
+    stem: str
+    supervisor: bool
+    deploy: Path
+    opts: RunOptions
+    extra: list[tuple[str, list[str]]]
+    log: Path
+
+
+def plan_experiment(
+    name: str,
+    out: Path | str,
+    supervisor: bool = True,
+    mode: Mode | None = None,
+    deploy: Path | str = DEFAULT_DEPLOY,
+    isolate: bool = False,
+) -> Planned:
+    """Everything experiment ``name`` needs to run, with its files in ``out``."""
+    if name not in EXPERIMENTS:
+        raise KeyError(f"unknown experiment {name!r}; experiments are {', '.join(EXPERIMENTS)}")
+    exp = EXPERIMENTS[name]
+    out = Path(out)
+    work = out / ".run"
+    stem = run_file_stem(name, supervisor or not exp.baseline)
+    deploy_copy = prepare_deploy(deploy, work, mode, isolate)
+    loaded = load_deploy(deploy_copy)
+    sc_path = resolve_scenario(exp.scenario)
+    sc = load_scenario(sc_path)
+    extra: list[tuple[str, list[str]]] = []
+    q0 = _q0_rad(sc.q0_deg)
+    duration = sc.duration or 10.0
+    if exp.tracking:
+        traj = tracking_trajectory(1.0 / loaded.deploy.rates.plant)
+        tpath = traj.save(work / f"{stem}-trajectory.json")
+        extra.append(("replay", replay_argv(deploy_copy, loaded.deploy.host_of("position"), tpath)))
+        q0 = _q0_rad(TRACKING_START_DEG)
+        duration = traj.t_end + SETTLE
+    opts = RunOptions(
+        duration=duration,
+        record=str(out / f"{stem}.mcap"),
+        scenario=str(sc_path),
+        seed=0,
+        q0=q0,
+        supervisor=supervisor,
+        state_dir=str(work / "state"),
+    )
+    return Planned(name, stem, supervisor, deploy_copy, opts, extra, out / f"{stem}.log")
+
+
+def run_planned(p: Planned, progress: Progress | None = None, verbose: bool = False) -> RunResult:
+    """Run a planned experiment on the distributed system."""
+    return run_system(p.deploy, p.opts, p.log, p.extra, progress, verbose)
+
+
+def run_experiment(
+    name: str,
+    out: Path | str,
+    supervisor: bool = True,
+    mode: Mode | None = None,
+    deploy: Path | str = DEFAULT_DEPLOY,
+    isolate: bool = False,
+    progress: Progress | None = None,
+    verbose: bool = False,
+) -> tuple[dict[str, Any], RunResult]:
+    """Run experiment ``name``, merge its section into ``out/summary.json``; return (section, run)."""
+    p = plan_experiment(name, out, supervisor, mode, deploy, isolate)
+    res = run_planned(p, progress, verbose)
+    section = analyse(name, res.mcap, p.deploy, supervisor)
+    section["wall_s"] = round(res.wall, 1)
+    merge_summary(Path(out) / "summary.json", summary_section(name, section, supervisor))
+    return section, res
+
+
+def replay_argv(deploy_path: Path, host: str, trajectory: Path, speed: float = 1.0) -> list[str]:
+    """Command line of the replay process."""
+    return [
+        sys.executable,
+        "-m",
+        "services.experiments.replay_node",
+        "--deploy",
+        str(deploy_path),
+        "--host",
+        host,
+        "--trajectory",
+        str(trajectory),
+        "--speed",
+        repr(speed),
+    ]
+
+
+def analyse(
+    name: str, mcap: Path, deploy_path: Path | str, supervisor: bool = True, run: analysis.RunData | None = None
+) -> dict[str, Any]:
+    """The figures of merit of experiment ``name`` from its recording (``run``: already loaded)."""
+    loaded = load_deploy(deploy_path)
+    gains = load_gains(loaded.gains_path)
+    data = run if run is not None else analysis.load_run(mcap)
+    out: dict[str, Any]
+    if name == "position_tracking":
+        out = analysis.tracking_metrics(data, loaded.deploy.setpoint_delay_cycles)
+    elif name == "singularity":
+        out = analysis.singularity_metrics(data, gains.supervisor)
+    elif name == "joint_limit":
+        out = analysis.joint_limit_metrics(data, gains.supervisor)
+    elif name == "stubborn_operator":
+        out = analysis.stubborn_metrics(data, gains.impedance.safety.kappa_min)
+    else:
+        raise KeyError(name)
+    out["watchdog_events"] = sum(1 for e in data.events if e.get("kind") == "watchdog")
+    return out
+
+
+def summary_section(name: str, metrics: dict[str, Any], supervisor: bool) -> dict[str, Any]:
+    """``{name: metrics}``, or ``{name: {"supervised"|"baseline": metrics}}`` for experiments with a baseline."""
+    exp = EXPERIMENTS.get(name)
+    if exp is not None and exp.baseline:
+        return {name: {"supervised" if supervisor else "baseline": metrics}}
+    return {name: metrics}
+
+
+def merge_summary(path: Path, section: dict[str, Any]) -> dict[str, Any]:
+    """Merge ``section`` into the JSON file at ``path`` (two levels deep) and write it back."""
+    try:
+        data: dict[str, Any] = json.loads(path.read_text())
+    except (OSError, ValueError):
+        data = {}
+    for key, value in section.items():
+        if isinstance(value, dict) and isinstance(data.get(key), dict) and set(value) <= {"supervised", "baseline"}:
+            data[key].update(value)
+        else:
+            data[key] = value
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2) + "\n")
+    return data
+
+
+def cli(args: Any) -> int:
+    """``leadthrough experiment``."""
+    try:
+        section, res = run_experiment(
+            args.name,
+            args.out,
+            supervisor=args.supervisor == "on",
+            mode=args.mode,
+            deploy=args.deploy or DEFAULT_DEPLOY,
+            isolate=args.isolate,
+            verbose=args.verbose,
+        )
+    except RunError as exc:
+        print(f"experiment {args.name}: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(summary_section(args.name, section, args.supervisor == "on"), indent=2))
+    print(f"recording {res.mcap}, log {res.log}, {res.duration:.1f} s plant time in {res.wall:.1f} s", file=sys.stderr)
+    return 0
