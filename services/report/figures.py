@@ -1,0 +1,273 @@
+"""The report's figures, drawn like the paper's (matplotlib, Agg backend, no pyplot state).
+
+Every function takes a :class:`~services.experiments.analysis.RunData`, the robot and gains, and
+writes one PNG; they use ``matplotlib.figure.Figure`` directly, so they are safe to call from a
+worker thread.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from services.common.gains import Gains
+from services.common.robot import RobotConfig
+from services.experiments.analysis import FloatArray, RunData, fk_points, tracking_errors
+
+DPI = 90
+ZONE_COLOR = "#f4b183"
+RANGE_COLOR = "#c00000"
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    FigureCanvasAgg(fig)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI)
+    return path
+
+
+def _rel(run: RunData, t: FloatArray) -> FloatArray:
+    """Times relative to the run's first plant state [s]."""
+    return t - (run.t[0] if len(run.t) else 0.0)
+
+
+def _mark_events(ax: Axes, run: RunData, zones: tuple[str, ...]) -> None:
+    """Number the supervisor's zone entries on a time axis (paper Fig. 16, 17, 23)."""
+    n = 0
+    for e in run.events:
+        if e.get("kind") == "zone_entered" and e.get("zone") in zones:
+            n += 1
+            t = float(e["time"]) - (run.t[0] if len(run.t) else 0.0)
+            ax.axvline(t, color="0.6", lw=0.8, ls=":")
+            ax.annotate(str(n), (t, 1.0), xycoords=("data", "axes fraction"), ha="center", va="bottom", fontsize=8)
+
+
+def force_figure(run: RunData, path: Path) -> Path:
+    """Operator force measured by the sensor service (paper Fig. 13 / 19)."""
+    fig = Figure(figsize=(7.0, 3.0))
+    ax = fig.add_subplot()
+    t = _rel(run, run.tf)
+    ax.plot(t, run.force[:, 0], lw=1.0, label="$F_x$")
+    ax.plot(t, run.force[:, 1], lw=1.0, label="$F_y$")
+    ax.plot(
+        _rel(run, run.t), np.hypot(run.contact[:, 0], run.contact[:, 1]), "k--", lw=0.7, label="|hand force| (truth)"
+    )
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("force [N]")
+    ax.set_title("External force exerted by the operator")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=3, loc="upper right")
+    return _save(fig, path)
+
+
+def position_figure(run: RunData, path: Path) -> Path:
+    """End-effector position over time, with the hand anchor (paper Fig. 14 / 20)."""
+    fig = Figure(figsize=(7.0, 3.0))
+    ax = fig.add_subplot()
+    t = _rel(run, run.t)
+    ax.plot(t, run.ee[:, 0], lw=1.2, label="x")
+    ax.plot(t, run.ee[:, 1], lw=1.2, label="y")
+    if len(run.th):
+        th = _rel(run, run.th)
+        hold = np.where(run.engaged, 1.0, np.nan)
+        ax.plot(th, run.anchor[:, 0] * hold, "C0:", lw=0.8, label="hand x")
+        ax.plot(th, run.anchor[:, 1] * hold, "C1:", lw=0.8, label="hand y")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("position [m]")
+    ax.set_title("End-effector position")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=4, loc="best")
+    return _save(fig, path)
+
+
+def joints_figure(run: RunData, robot: RobotConfig, path: Path) -> Path:
+    """Joint angles with the critical zones shaded and the ranges drawn (paper Fig. 15 / 21)."""
+    fig = Figure(figsize=(7.0, 4.6))
+    t = _rel(run, run.t)
+    for i in range(2):
+        ax = fig.add_subplot(2, 1, i + 1)
+        j = robot.joints[i]
+        lo, hi = j.range_deg
+        zlo, zhi = j.critical_deg
+        ax.axhspan(zhi, hi, color=ZONE_COLOR, alpha=0.5, lw=0)
+        ax.axhspan(lo, zlo, color=ZONE_COLOR, alpha=0.5, lw=0, label="critical zone")
+        ax.axhline(hi, color=RANGE_COLOR, lw=0.8, ls="--", label="joint range")
+        ax.axhline(lo, color=RANGE_COLOR, lw=0.8, ls="--")
+        ax.plot(t, np.degrees(run.q[:, i]), "k", lw=1.2, label=f"$\\theta_{i + 1}$")
+        ax.set_ylabel(f"joint {i + 1} [deg]")
+        ax.set_ylim(lo - 12, hi + 12)
+        ax.grid(alpha=0.3)
+        _mark_events(ax, run, (f"joint{i + 1}",))
+        if i == 0:
+            ax.legend(fontsize=8, ncol=3, loc="lower right")
+    ax.set_xlabel("time [s]")
+    return _save(fig, path)
+
+
+def kappa_figure(run: RunData, gains: Gains, path: Path) -> Path:
+    """Dexterity with the fuzzy bands and the safety floor (paper Fig. 16 / 22)."""
+    low, high = gains.supervisor.kappa_bands()
+    fig = Figure(figsize=(7.0, 3.0))
+    ax = fig.add_subplot()
+    ax.axhspan(low, high, color=ZONE_COLOR, alpha=0.5, lw=0, label=f"critical zone ({low:g}-{high:g})")
+    ax.axhline(gains.impedance.safety.kappa_min, color=RANGE_COLOR, lw=0.8, ls="--", label="safety $\\kappa_{min}$")
+    ax.plot(_rel(run, run.td), run.kappa, "k", lw=1.2, label="$\\kappa$")
+    ax.set_ylim(0.0, max(0.45, float(run.kappa.max()) * 1.05 if len(run.kappa) else 0.45))
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("dexterity $\\kappa$ [-]")
+    ax.set_title("Dexterity")
+    ax.grid(alpha=0.3)
+    _mark_events(ax, run, ("singularity",))
+    ax.legend(fontsize=8, loc="upper right")
+    return _save(fig, path)
+
+
+def damping_figure(run: RunData, path: Path) -> Path:
+    """Cartesian damping B_c and joint damping B_j over time (paper Fig. 17 / 23)."""
+    fig = Figure(figsize=(7.0, 4.2))
+    t = _rel(run, run.td)
+    ax = fig.add_subplot(2, 1, 1)
+    ax.plot(t, run.b_c, "C3", lw=1.2)
+    ax.set_ylabel("$B_c$ [N s/m]")
+    ax.set_title("Cartesian damping (singularity supervisor)")
+    ax.grid(alpha=0.3)
+    _mark_events(ax, run, ("singularity",))
+    ax = fig.add_subplot(2, 1, 2)
+    ax.plot(t, run.b_j[:, 0], "C0", lw=1.2, label="$B_{j,1}$")
+    ax.plot(t, run.b_j[:, 1], "C2", lw=1.2, label="$B_{j,2}$")
+    ax.set_ylabel("$B_j$ [N m s/rad]")
+    ax.set_xlabel("time [s]")
+    ax.set_title("Joint damping (joint-limit supervisor)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    _mark_events(ax, run, ("joint1", "joint2"))
+    return _save(fig, path)
+
+
+def _arc(robot: RobotConfig, q1: FloatArray, q2: FloatArray) -> FloatArray:
+    return fk_points(np.stack([np.radians(q1), np.radians(q2)], axis=1), robot)
+
+
+def workspace_figure(run: RunData, robot: RobotConfig, gains: Gains, path: Path) -> Path:
+    """The taught path over the dexterity map, with the singular locus, the joint-limit
+    boundaries and the critical zones (paper Fig. 4, 18, 24)."""
+    l1, l2 = robot.links[0].length, robot.links[1].length
+    reach = l1 + l2
+    elbow = 1.0 if len(run.q) == 0 or float(np.median(run.q[:, 1])) >= 0 else -1.0
+    (r1lo, r1hi), (r2lo, r2hi) = robot.joints[0].range_deg, robot.joints[1].range_deg
+    (z1lo, z1hi), (z2lo, z2hi) = robot.joints[0].critical_deg, robot.joints[1].critical_deg
+    n = 321
+    xs = np.linspace(-reach * 1.05, reach * 1.05, n)
+    X, Y = np.meshgrid(xs, xs)
+    c2 = np.clip((X**2 + Y**2 - l1 * l1 - l2 * l2) / (2 * l1 * l2), -1.0, 1.0)
+    q2 = elbow * np.arccos(c2)
+    q1 = np.arctan2(Y, X) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+    q1 = np.degrees(np.arctan2(np.sin(q1), np.cos(q1)))
+    f = l1 * l1 + 2 * l2 * l2 + 2 * l1 * l2 * np.cos(q2)
+    d = l1 * l2 * np.abs(np.sin(q2))
+    smax2 = 0.5 * (f + np.sqrt(np.maximum(f * f - 4 * d * d, 0.0)))
+    kappa = d / smax2
+    ok = (X**2 + Y**2 - reach**2 <= 0.0) & (q1 >= r1lo) & (q1 <= r1hi)
+    ok &= (np.degrees(q2) >= r2lo) & (np.degrees(q2) <= r2hi)
+    K = np.where(ok, kappa, np.nan)
+    fig = Figure(figsize=(6.4, 5.6))
+    ax = fig.add_subplot()
+    cf = ax.contourf(X, Y, K, levels=np.linspace(0.0, 0.45, 19), cmap="gray")
+    fig.colorbar(cf, ax=ax, label="dexterity $\\kappa$", shrink=0.85)
+    low, high = gains.supervisor.kappa_bands()
+    ax.contour(X, Y, K, levels=[low, high], colors=[ZONE_COLOR], linewidths=1.0, linestyles="--")
+    s = 1.0 if elbow > 0 else -1.0
+    q1s = np.linspace(r1lo, r1hi, 200)
+    sing = _arc(robot, q1s, np.zeros_like(q1s))
+    ax.plot(sing[:, 0], sing[:, 1], color="C3", lw=2.0, label="singular locus ($\\theta_2 = 0$)")
+    q2_end, q2_zone = (r2hi, z2hi) if s > 0 else (r2lo, z2lo)
+    q2s = np.linspace(0.0, q2_end, 120)
+    ends = ((r1lo, "-", "joint-1 end"), (r1hi, "-", None), (z1lo, ":", "joint-1 zone"), (z1hi, ":", None))
+    for q1v, style, lab in ends:
+        p = _arc(robot, np.full_like(q2s, q1v), q2s)
+        ax.plot(p[:, 0], p[:, 1], color="C0", ls=style, lw=1.4, label=lab)
+    for q2v, style, lab in ((q2_end, "-", "joint-2 end"), (q2_zone, ":", "joint-2 zone")):
+        p = _arc(robot, q1s, np.full_like(q1s, q2v))
+        ax.plot(p[:, 0], p[:, 1], color="C2", ls=style, lw=1.4, label=lab)
+    held = np.where(run.enabling[:, None], run.ee, np.nan) if len(run.ee) else run.ee
+    ax.plot(run.ee[:, 0], run.ee[:, 1], color="C1", lw=0.8, alpha=0.5)
+    ax.plot(held[:, 0], held[:, 1], color="C1", lw=1.8, label="taught path")
+    if len(run.ee):
+        ax.plot(run.ee[0, 0], run.ee[0, 1], "o", color="C1", ms=6)
+    n_ev = 0
+    for e in run.events:
+        if e.get("kind") == "zone_entered" and e.get("zone") in ("singularity", "joint1", "joint2"):
+            n_ev += 1
+            i = int(np.searchsorted(run.t, float(e["time"])))
+            i = min(max(i, 0), len(run.t) - 1)
+            x, y = run.ee[i]
+            ax.plot(x, y, "x", color="k", ms=7)
+            ax.annotate(str(n_ev), (x, y), xytext=(4, 4), textcoords="offset points", fontsize=9, weight="bold")
+    ax.set_aspect("equal")
+    ax.set_xlim(-reach * 1.08, reach * 1.08)
+    ax.set_ylim(-reach * 1.08, reach * 1.08)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("Taught path in the workspace")
+    ax.legend(fontsize=7, loc="lower left", framealpha=0.85)
+    return _save(fig, path)
+
+
+def tracking_figure(run: RunData, delay_cycles: int, path: Path) -> Path:
+    """Desired and actual joint angles and the tracking error (paper Fig. 12)."""
+    idx = {int(s): i for i, s in enumerate(run.sp_seq)}
+    t = _rel(run, run.t)
+    qd = np.full_like(run.q, np.nan)
+    for i, k in enumerate(run.seq):
+        j = idx.get(int(k) - delay_cycles)
+        if j is not None:
+            qd[i] = run.q_des[j]
+    te, e = tracking_errors(run, delay_cycles)
+    fig = Figure(figsize=(7.0, 5.6))
+    for i in range(2):
+        ax = fig.add_subplot(3, 1, i + 1)
+        ax.plot(t, np.degrees(qd[:, i]), "C3", lw=2.2, alpha=0.6, label="desired")
+        ax.plot(t, np.degrees(run.q[:, i]), "k", lw=0.9, label="actual")
+        ax.set_ylabel(f"joint {i + 1} [deg]")
+        ax.grid(alpha=0.3)
+        if i == 0:
+            ax.legend(fontsize=8, loc="upper right")
+            ax.set_title("Desired and actual joint angles (position controller alone)")
+    ax = fig.add_subplot(3, 1, 3)
+    if len(te):
+        ax.plot(_rel(run, te), np.degrees(e[:, 0]), lw=0.9, label="joint 1")
+        ax.plot(_rel(run, te), np.degrees(e[:, 1]), lw=0.9, label="joint 2")
+    ax.set_ylabel("error [deg]")
+    ax.set_xlabel("time [s]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right")
+    return _save(fig, path)
+
+
+def path_compare_figure(
+    taught: FloatArray, replayed: FloatArray, err_t: FloatArray, err: FloatArray, path: Path
+) -> Path:
+    """Taught against replayed tool path, and the path error over time."""
+    fig = Figure(figsize=(8.0, 3.6))
+    ax = fig.add_subplot(1, 2, 1)
+    ax.plot(taught[:, 0], taught[:, 1], "C1", lw=3.0, alpha=0.5, label="taught")
+    ax.plot(replayed[:, 0], replayed[:, 1], "k", lw=0.9, label="replayed")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.set_title("Tool path")
+    ax = fig.add_subplot(1, 2, 2)
+    if len(err_t):
+        ax.plot(err_t - err_t[0], err * 1000.0, "k", lw=0.9)
+    ax.set_xlabel("time into the path [s]")
+    ax.set_ylabel("path error [mm]")
+    ax.grid(alpha=0.3)
+    ax.set_title("Replay error")
+    return _save(fig, path)
