@@ -24,9 +24,33 @@ def _guide(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from services.scripted import run_guide
+    from services.experiments.demo import cli
 
-    return run_guide(seconds=6.0, supervisor=True)
+    return cli(args)
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from services.experiments.runner import cli
+
+    return cli(args)
+
+
+def _report(args: argparse.Namespace) -> int:
+    from services.report.build import cli
+
+    return cli(args)
+
+
+def _teach(args: argparse.Namespace) -> int:
+    from services.experiments.teach import teach_cli
+
+    return teach_cli(args)
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from services.experiments.teach import replay_cli
+
+    return replay_cli(args)
 
 
 def _fmu_build(args: argparse.Namespace) -> int:
@@ -108,8 +132,47 @@ def build_parser() -> argparse.ArgumentParser:
     add_board_emulator_arguments(be)
     be.set_defaults(func=_board_emulator)
 
-    d = sub.add_parser("demo", help="the main job (what `make demo` runs)")
+    d = sub.add_parser("demo", help="the main job (what `make demo` runs): experiments 1-4, teach -> replay, report")
+    d.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
+    d.add_argument("--deploy", default=None, help="deploy YAML (default: single-host)")
+    d.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
     d.set_defaults(func=_demo)
+
+    def _run_flags(a: argparse.ArgumentParser) -> None:
+        a.add_argument("--mode", choices=["lockstep", "realtime"], default=None, help="override the deploy's mode")
+        a.add_argument("--deploy", default=None, help="deploy YAML (default: single-host)")
+        a.add_argument("--isolate", action="store_true", help="use free router ports (beside other runs)")
+        a.add_argument("--verbose", action="store_true", help="services log to the terminal, not to a file")
+
+    ex = sub.add_parser("experiment", help="run one of the paper's experiments; write DIR/summary.json and the MCAP")
+    ex.add_argument("name", choices=["position_tracking", "singularity", "joint_limit", "stubborn_operator"])
+    ex.add_argument("--out", required=True, help="output folder")
+    ex.add_argument("--supervisor", choices=["on", "off"], default="on", help="off: the conventional baseline")
+    _run_flags(ex)
+    ex.set_defaults(func=_experiment)
+
+    rp = sub.add_parser("report", help="figures like the paper's and index.md for a recorded run")
+    rp.add_argument("mcap", help="the run's MCAP file")
+    rp.add_argument("--out", required=True, help="output folder")
+    rp.add_argument("--deploy", default=None, help="deploy YAML the run used (robot, gains)")
+    rp.add_argument("--title", default=None)
+    rp.add_argument("--summary", default=None, help="JSON file of figures of merit to tabulate")
+    rp.add_argument("--reference", default=None, help="the taught run (for a replay's path figure)")
+    rp.set_defaults(func=_report)
+
+    te = sub.add_parser("teach", help="record a taught path while the (simulated) operator guides the arm")
+    te.add_argument("--out", required=True, help="MCAP file to write")
+    te.add_argument("--scenario", default="teach", help="operator scenario (name or YAML path)")
+    _run_flags(te)
+    te.set_defaults(func=_teach)
+
+    rl = sub.add_parser("replay", help="play a taught path back through the position controller alone")
+    rl.add_argument("path", help="the taught run's MCAP (from `leadthrough teach`)")
+    rl.add_argument("--speed", type=float, default=1.0, help="playback speed factor")
+    rl.add_argument("--out", default=None, help="MCAP of the replay (default: PATH-replay.mcap)")
+    rl.add_argument("--summary", default=None, help="merge the replay section into this summary.json")
+    _run_flags(rl)
+    rl.set_defaults(func=_replay)
 
     f = sub.add_parser("fmu", help="the ScaraPlant FMU")
     fsub = f.add_subparsers(dest="fmu_command", required=True, metavar="ACTION")

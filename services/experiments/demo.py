@@ -1,0 +1,364 @@
+"""``leadthrough demo`` (what ``make demo`` runs): the paper's experiments end to end.
+
+On the deploy file (default single-host.yaml) in lockstep it builds the FMU if needed, then
+runs on the distributed system, one after the other: position tracking; the singularity and
+joint-limit experiments with the supervisor and as the baseline (conventional impedance
+control, supervisors and safety layer off); the stubborn operator; and a teach -> replay. While
+a run goes on, the previous one is analysed and its report drawn in a worker thread. It writes
+``out/demo/``: one folder per run (MCAP, service log, figures, index.md), ``summary.json`` and
+``index.md`` with the acceptance checks.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+from services.common.deploy import DEFAULT_DEPLOY, load_deploy
+from services.common.gains import load_gains
+from services.experiments import analysis
+from services.experiments.runner import (
+    STARTUP_WALL,
+    WALL_PER_PLANT,
+    Mode,
+    Planned,
+    RunError,
+    RunResult,
+    analyse,
+    plan_experiment,
+    run_file_stem,
+    run_planned,
+    summary_section,
+)
+from services.experiments.teach import replay, teach
+from services.operator.core import load_scenario, resolve_scenario
+
+DEFAULT_OUT = Path("out/demo")
+BAR = 30
+
+
+class ProgressBar:
+    """A one-line progress bar on the console (one line per step when it is not a terminal)."""
+
+    def __init__(self, stream: TextIO, total: float) -> None:
+        self.stream = stream
+        self.total = max(total, 1e-9)
+        self.done = 0.0
+        self.t0 = time.monotonic()
+        self.tty = stream.isatty()
+        self.label = ""
+
+    def show(self, fraction_of_step: float, weight: float) -> None:
+        """Redraw with the current step ``fraction_of_step`` complete."""
+        if not self.tty:
+            return
+        f = min((self.done + fraction_of_step * weight) / self.total, 1.0)
+        n = round(f * BAR)
+        el = time.monotonic() - self.t0
+        self.stream.write(f"\r[{'#' * n}{'.' * (BAR - n)}] {f * 100:3.0f}% {el:5.0f} s  {self.label:<34}")
+        self.stream.flush()
+
+    def step(self, label: str) -> None:
+        """A new step begins."""
+        self.label = label
+        if not self.tty:
+            self.stream.write(f"[demo {time.monotonic() - self.t0:5.0f} s] {label}\n")
+            self.stream.flush()
+        self.show(0.0, 0.0)
+
+    def finish_step(self, weight: float, note: str = "") -> None:
+        """The current step is over."""
+        self.done += weight
+        if self.tty:
+            self.show(0.0, 0.0)
+        if note:
+            self.line(f"{self.label}: {note}")
+
+    def line(self, text: str) -> None:
+        """A line above the bar."""
+        if self.tty:
+            self.stream.write("\r" + " " * (BAR + 50) + "\r")
+        self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+@dataclass
+class Step:
+    """One run of the demo."""
+
+    label: str
+    plant_s: float
+    action: Callable[[Callable[[float], None]], Any]
+
+    @property
+    def weight(self) -> float:
+        """Expected wall time [s]."""
+        return STARTUP_WALL + WALL_PER_PLANT * self.plant_s
+
+
+def _report(name: str, res: RunResult, planned_deploy: Path, supervisor: bool, title: str) -> dict[str, Any]:
+    """Analyse one run and draw its report (runs in the worker thread)."""
+    from services.report.build import make_report
+
+    run = analysis.load_run(res.mcap)
+    metrics = analyse(name, res.mcap, planned_deploy, supervisor, run)
+    metrics["wall_s"] = round(res.wall, 1)
+    make_report(res.mcap, res.mcap.parent, planned_deploy, title, metrics, run=run)
+    return metrics
+
+
+def _show(bar: ProgressBar, weight: float, fraction: float) -> None:
+    bar.show(fraction, weight)
+
+
+def checks(summary: dict[str, Any], kappa_min: float) -> list[tuple[str, bool, str]]:
+    """The issue's acceptance checks on a demo summary: (what, passed, the numbers)."""
+    out: list[tuple[str, bool, str]] = []
+
+    def get(*keys: str) -> Any:
+        d: Any = summary
+        for k in keys:
+            if not isinstance(d, dict) or k not in d:
+                return None
+            d = d[k]
+        return d
+
+    s, b = get("singularity", "supervised"), get("singularity", "baseline")
+    if s:
+        ok = s["cartesian_damping_events"] == 4 and not s["crossed_kappa_low"]
+        out.append(
+            (
+                "singularity supervised: 4 Cartesian damping events, kappa never below the lower band",
+                ok,
+                f"{s['cartesian_damping_events']} events, min kappa {s['min_kappa']}",
+            )
+        )
+    if b:
+        out.append(
+            (
+                "singularity baseline: kappa goes below the lower band",
+                bool(b["crossed_kappa_low"]),
+                f"min kappa {b['min_kappa']}",
+            )
+        )
+    s, b = get("joint_limit", "supervised"), get("joint_limit", "baseline")
+    if s:
+        ok = list(s["joint_damping_events"]) == [1, 1] and s["end_stop_contacts"] == 0
+        out.append(
+            (
+                "joint_limit supervised: one joint damping event per joint, no end-stop contact",
+                ok,
+                f"events {s['joint_damping_events']}, end-stop contacts {s['end_stop_contacts']}",
+            )
+        )
+    if b:
+        out.append(
+            (
+                "joint_limit baseline: at least one end-stop contact",
+                b["end_stop_contacts"] >= 1,
+                f"end-stop contacts {b['end_stop_contacts']}",
+            )
+        )
+    st = get("stubborn_operator")
+    if st:
+        ok = st["end_stop_contacts"] == 0 and st["min_kappa"] >= kappa_min
+        out.append(
+            (
+                f"stubborn_operator: no end-stop contact, kappa never below kappa_min = {kappa_min}",
+                ok,
+                f"end-stop contacts {st['end_stop_contacts']}, min kappa {st['min_kappa']}",
+            )
+        )
+    pt = get("position_tracking")
+    if pt:
+        ok = all(v <= 0.25 for v in pt["rms_error_deg"])
+        out.append(("position_tracking: rms <= 0.25 deg per joint", ok, f"rms {pt['rms_error_deg']} deg"))
+    rp = get("replay")
+    if rp:
+        ok = rp["path_rms_error_mm"] <= 1.0
+        out.append(("replay: path rms <= 1 mm", ok, f"rms {rp['path_rms_error_mm']} mm"))
+    return out
+
+
+def write_index(out: Path, summary: dict[str, Any], runs: list[tuple[str, str, str]], kappa_min: float) -> Path:
+    """``out/index.md``: the acceptance checks, the figures of merit and a link per run."""
+    ok = checks(summary, kappa_min)
+    lines = [
+        "# leadthrough demo",
+        "",
+        "The paper's experiments on the distributed system (one process per service, Zenoh, the ScaraPlant",
+        f"FMU) in lockstep. Wall time {summary.get('wall_s', math.nan):.0f} s on {summary.get('machine', '?')}.",
+        "",
+        "## Acceptance",
+        "",
+        "| check | result | numbers |",
+        "| --- | :---: | --- |",
+        *[f"| {what} | {'pass' if passed else '**FAIL**'} | {nums} |" for what, passed, nums in ok],
+        "",
+        "## Runs",
+        "",
+    ]
+    for stem, title, kind in runs:
+        lines.append(f"- [{title}]({stem}/index.md) ({kind})")
+    lines += [
+        "",
+        "## Singularity: supervised against baseline",
+        "",
+        "| supervised | baseline |",
+        "| --- | --- |",
+        "| ![](singularity/workspace.png) | ![](singularity-baseline/workspace.png) |",
+        "| ![](singularity/kappa.png) | ![](singularity-baseline/kappa.png) |",
+        "",
+        "## Joint limits: supervised against baseline",
+        "",
+        "| supervised | baseline |",
+        "| --- | --- |",
+        "| ![](joint_limit/workspace.png) | ![](joint_limit-baseline/workspace.png) |",
+        "| ![](joint_limit/joints.png) | ![](joint_limit-baseline/joints.png) |",
+        "",
+        "## summary.json",
+        "",
+        "```json",
+        json.dumps(summary, indent=2),
+        "```",
+        "",
+    ]
+    path = out / "index.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def run_demo(
+    out: Path | str = DEFAULT_OUT,
+    deploy: Path | str = DEFAULT_DEPLOY,
+    mode: Mode = "lockstep",
+    isolate: bool = True,
+    console: TextIO | None = None,
+) -> int:
+    """Run the whole demo into ``out``; 0 when every run completed."""
+    from plant_fmu.build import build_fmu
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    con = console or os.fdopen(os.dup(2), "w")
+    t_start = time.monotonic()
+    con.write(f"leadthrough demo -> {out}/ (every service a process, Zenoh, the FMU plant, {mode})\n")
+    con.flush()
+    build_fmu()
+    gains = load_gains(load_deploy(deploy).gains_path)
+    kappa_min = gains.impedance.safety.kappa_min
+    futures: list[tuple[str, str, Future[dict[str, Any]]]] = []
+    runs: list[tuple[str, str, str]] = []
+    summary: dict[str, Any] = {}
+    pool = ThreadPoolExecutor(max_workers=1)
+
+    def experiment(name: str, supervisor: bool, title: str) -> Step:
+        folder = out / run_file_stem(name, supervisor)
+        p: Planned = plan_experiment(name, folder, supervisor, mode, deploy, isolate)
+
+        def _go(progress: Callable[[float], None]) -> None:
+            res = run_planned(p, progress)
+            fut = pool.submit(_report, name, res, p.deploy, supervisor, title)
+            futures.append((name, "supervised" if supervisor else "baseline", fut))
+            kind = "replayed trajectory" if name == "position_tracking" else "hand guiding"
+            runs.append((p.stem, title, kind))
+
+        return Step(title, p.opts.duration, _go)
+
+    teach_mcap = out / "teach" / "teach.mcap"
+    replay_mcap = out / "replay" / "replay.mcap"
+    teach_sc = load_scenario(resolve_scenario("teach"))
+
+    def _teach(progress: Callable[[float], None]) -> None:
+        res = teach(teach_mcap, mode=mode, deploy=deploy, isolate=isolate, progress=progress)
+        futures.append(("teach", "", pool.submit(_report_teach, res, deploy)))
+        runs.append(("teach", "Teaching a pick-and-place path", "hand guiding"))
+
+    def _replay(progress: Callable[[float], None]) -> None:
+        section, res = replay(teach_mcap, replay_mcap, 1.0, mode, deploy, isolate, progress)
+        summary["replay"] = section
+        futures.append(("replay", "", pool.submit(_report_replay, res, teach_mcap, deploy, section)))
+        runs.append(("replay", "Replaying the taught path", "replayed trajectory"))
+
+    steps = [
+        experiment("position_tracking", True, "Position tracking (Fig. 12)"),
+        experiment("singularity", True, "Singularity, supervised (Fig. 13-18)"),
+        experiment("singularity", False, "Singularity, baseline"),
+        experiment("joint_limit", True, "Joint limits, supervised (Fig. 19-24)"),
+        experiment("joint_limit", False, "Joint limits, baseline"),
+        experiment("stubborn_operator", True, "Stubborn operator"),
+        Step("Teach", teach_sc.duration or 10.0, _teach),
+        Step("Replay", (teach_sc.duration or 10.0) + 1.5, _replay),
+    ]
+    bar = ProgressBar(con, sum(s.weight for s in steps) + 10.0)
+    code = 0
+    try:
+        for s in steps:
+            bar.step(s.label)
+            t0 = time.monotonic()
+            s.action(functools.partial(_show, bar, s.weight))
+            bar.finish_step(s.weight, f"done in {time.monotonic() - t0:.0f} s")
+        bar.step("analysis and figures")
+        for name, variant, fut in futures:
+            metrics = fut.result()
+            if name in ("teach", "replay"):
+                continue
+            summary.update(_merge(summary, summary_section(name, metrics, variant != "baseline")))
+        bar.finish_step(10.0)
+    except RunError as exc:
+        bar.line(f"demo: {exc}")
+        code = 1
+    finally:
+        pool.shutdown(wait=True)
+    summary["wall_s"] = round(time.monotonic() - t_start, 1)
+    summary["machine"] = f"{os.cpu_count()} cores ({platform.machine()}), Python {platform.python_version()}"
+    summary["acceptance"] = {what: passed for what, passed, _ in checks(summary, kappa_min)}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    index = write_index(out, summary, runs, kappa_min)
+    for what, passed, nums in checks(summary, kappa_min):
+        bar.line(f"  {'pass' if passed else 'FAIL'}  {what}: {nums}")
+    bar.line(f"demo: {summary['wall_s']:.0f} s; summary {out / 'summary.json'}, report {index}")
+    return code
+
+
+def _merge(summary: dict[str, Any], section: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in section.items():
+        if isinstance(v, dict) and isinstance(summary.get(k), dict) and set(v) <= {"supervised", "baseline"}:
+            out[k] = {**summary[k], **v}
+        else:
+            out[k] = v
+    return out
+
+
+def _report_teach(res: RunResult, deploy: Path | str) -> dict[str, Any]:
+    from services.report.build import make_report
+
+    make_report(res.mcap, res.mcap.parent, deploy, "Teaching a pick-and-place path")
+    return {}
+
+
+def _report_replay(res: RunResult, taught: Path, deploy: Path | str, section: dict[str, Any]) -> dict[str, Any]:
+    from services.report.build import make_report
+
+    make_report(res.mcap, res.mcap.parent, deploy, "Replaying the taught path", section, reference=taught)
+    return {}
+
+
+def cli(args: Any) -> int:
+    """``leadthrough demo``."""
+    try:
+        return run_demo(args.out, args.deploy or DEFAULT_DEPLOY, args.mode)
+    except KeyboardInterrupt:
+        print("demo: interrupted", file=sys.stderr)
+        return 130
