@@ -35,7 +35,7 @@ class RunOptions:
         if self.scenario:
             out += ["--scenario", self.scenario]
         if self.q0 is not None:
-            out += ["--q0", f"{self.q0[0]!r},{self.q0[1]!r}"]
+            out.append(f"--q0={self.q0[0]!r},{self.q0[1]!r}")  # one token: a negative Q1 is not an option
         return out
 
 
