@@ -8,6 +8,7 @@ worker thread.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -25,7 +26,8 @@ RANGE_COLOR = "#c00000"
 
 def _save(fig: Figure, path: Path) -> Path:
     FigureCanvasAgg(fig)
-    fig.tight_layout()
+    if fig.get_layout_engine() is None:
+        fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=DPI)
     return path
@@ -175,46 +177,61 @@ def workspace_figure(run: RunData, robot: RobotConfig, gains: Gains, path: Path)
     ok = (X**2 + Y**2 - reach**2 <= 0.0) & (q1 >= r1lo) & (q1 <= r1hi)
     ok &= (np.degrees(q2) >= r2lo) & (np.degrees(q2) <= r2hi)
     K = np.where(ok, kappa, np.nan)
-    fig = Figure(figsize=(6.4, 5.6))
-    ax = fig.add_subplot()
-    cf = ax.contourf(X, Y, K, levels=np.linspace(0.0, 0.45, 19), cmap="gray")
-    fig.colorbar(cf, ax=ax, label="dexterity $\\kappa$", shrink=0.85)
     low, high = gains.supervisor.kappa_bands()
-    ax.contour(X, Y, K, levels=[low, high], colors=[ZONE_COLOR], linewidths=1.0, linestyles="--")
     s = 1.0 if elbow > 0 else -1.0
     q1s = np.linspace(r1lo, r1hi, 200)
-    sing = _arc(robot, q1s, np.zeros_like(q1s))
-    ax.plot(sing[:, 0], sing[:, 1], color="C3", lw=2.0, label="singular locus ($\\theta_2 = 0$)")
     q2_end, q2_zone = (r2hi, z2hi) if s > 0 else (r2lo, z2lo)
     q2s = np.linspace(0.0, q2_end, 120)
     ends = ((r1lo, "-", "joint-1 end"), (r1hi, "-", None), (z1lo, ":", "joint-1 zone"), (z1hi, ":", None))
-    for q1v, style, lab in ends:
-        p = _arc(robot, np.full_like(q2s, q1v), q2s)
-        ax.plot(p[:, 0], p[:, 1], color="C0", ls=style, lw=1.4, label=lab)
-    for q2v, style, lab in ((q2_end, "-", "joint-2 end"), (q2_zone, ":", "joint-2 zone")):
-        p = _arc(robot, q1s, np.full_like(q1s, q2v))
-        ax.plot(p[:, 0], p[:, 1], color="C2", ls=style, lw=1.4, label=lab)
     held = np.where(run.enabling[:, None], run.ee, np.nan) if len(run.ee) else run.ee
-    ax.plot(run.ee[:, 0], run.ee[:, 1], color="C1", lw=0.8, alpha=0.5)
-    ax.plot(held[:, 0], held[:, 1], color="C1", lw=1.8, label="taught path")
-    if len(run.ee):
-        ax.plot(run.ee[0, 0], run.ee[0, 1], "o", color="C1", ms=6)
-    n_ev = 0
+    marks: list[tuple[float, float]] = []
     for e in run.events:
         if e.get("kind") == "zone_entered" and e.get("zone") in ("singularity", "joint1", "joint2"):
-            n_ev += 1
-            i = int(np.searchsorted(run.t, float(e["time"])))
-            i = min(max(i, 0), len(run.t) - 1)
-            x, y = run.ee[i]
+            i = min(max(int(np.searchsorted(run.t, float(e["time"]))), 0), len(run.t) - 1)
+            marks.append((float(run.ee[i, 0]), float(run.ee[i, 1])))
+
+    def draw(ax: Axes) -> Any:
+        cf = ax.contourf(X, Y, K, levels=np.linspace(0.0, 0.45, 19), cmap="gray")
+        ax.contour(X, Y, K, levels=[low, high], colors=[ZONE_COLOR], linewidths=1.0, linestyles="--")
+        sing = _arc(robot, q1s, np.zeros_like(q1s))
+        ax.plot(sing[:, 0], sing[:, 1], color="C3", lw=2.0, label="singular locus ($\\theta_2 = 0$)")
+        for q1v, style, lab in ends:
+            p = _arc(robot, np.full_like(q2s, q1v), q2s)
+            ax.plot(p[:, 0], p[:, 1], color="C0", ls=style, lw=1.4, label=lab)
+        for q2v, style, lab in ((q2_end, "-", "joint-2 end"), (q2_zone, ":", "joint-2 zone")):
+            p = _arc(robot, q1s, np.full_like(q1s, q2v))
+            ax.plot(p[:, 0], p[:, 1], color="C2", ls=style, lw=1.4, label=lab)
+        ax.plot(run.ee[:, 0], run.ee[:, 1], color="C1", lw=0.8, alpha=0.5)
+        ax.plot(held[:, 0], held[:, 1], color="C1", lw=1.8, label="taught path")
+        if len(run.ee):
+            ax.plot(run.ee[0, 0], run.ee[0, 1], "o", color="C1", ms=6)
+        for n, (x, y) in enumerate(marks, 1):
             ax.plot(x, y, "x", color="k", ms=7)
-            ax.annotate(str(n_ev), (x, y), xytext=(4, 4), textcoords="offset points", fontsize=9, weight="bold")
-    ax.set_aspect("equal")
+            ax.annotate(str(n), (x, y), xytext=(4, 4), textcoords="offset points", fontsize=9, weight="bold")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        return cf
+
+    lo_xy = np.nanmin(run.ee, axis=0) if len(run.ee) else np.zeros(2)
+    hi_xy = np.nanmax(run.ee, axis=0) if len(run.ee) else np.zeros(2)
+    zoom = float((hi_xy - lo_xy).max()) < 0.5 * reach
+    fig = Figure(figsize=(11.0, 5.0) if zoom else (6.4, 5.6), layout="constrained")
+    ax = fig.add_subplot(1, 2, 1) if zoom else fig.add_subplot()
+    cf = draw(ax)
     ax.set_xlim(-reach * 1.08, reach * 1.08)
     ax.set_ylim(-reach * 1.08, reach * 1.08)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
     ax.set_title("Taught path in the workspace")
     ax.legend(fontsize=7, loc="lower left", framealpha=0.85)
+    if zoom:
+        az = fig.add_subplot(1, 2, 2)
+        draw(az)
+        c = 0.5 * (lo_xy + hi_xy)
+        half = 0.5 * float((hi_xy - lo_xy).max()) + 0.04
+        az.set_xlim(c[0] - half, c[0] + half)
+        az.set_ylim(c[1] - half, c[1] + half)
+        az.set_title("close-up; numbers: zone entries")
+    fig.colorbar(cf, ax=fig.axes, label="dexterity $\\kappa$", shrink=0.85)
     return _save(fig, path)
 
 
