@@ -35,7 +35,7 @@ class RunData:
     state: t, seq, q [rad], ee [m] (ground truth), contact [N] (hand on tool), end_stop, enabling;
     damping: kappa [-], b_c [N*s/m], b_j [N*m*s/rad]; setpoint: seq, q_des [rad], replay (mode is
     not 'guiding'); force: the sensor service's base-frame force [N]; hand: anchor [m], engaged;
-    events: every Event as a dict.
+    events: every Event as a dict; deadline_misses: the plant's count at the end (realtime).
     """
 
     path: Path
@@ -60,6 +60,7 @@ class RunData:
     anchor: FloatArray
     engaged: BoolArray
     events: list[dict[str, Any]] = field(default_factory=list)
+    deadline_misses: int = 0  # the plant's count at the last recorded state (realtime runs)
 
     @property
     def duration(self) -> float:
@@ -79,6 +80,7 @@ def load_run(path: Path | str) -> RunData:
     frc: list[tuple[float, float, float]] = []
     hnd: list[tuple[float, float, float, bool]] = []
     events: list[dict[str, Any]] = []
+    misses = (-1, 0)  # (seq, deadline misses) of the newest state
     for topic, m in read_messages(path):
         kind = topic.rsplit("/", 2)
         tail = f"{kind[-2]}/{kind[-1]}"
@@ -87,6 +89,8 @@ def load_run(path: Path | str) -> RunData:
             ee = tr.get("ee") or (math.nan, math.nan)
             cf = tr.get("contact_force") or (0.0, 0.0)
             s = m["status"]
+            if m["seq"] > misses[0]:
+                misses = (m["seq"], int(s.get("deadline_misses", 0)))
             st.append(
                 (m["time"], m["seq"], m["q"][0], m["q"][1], ee[0], ee[1], cf[0], cf[1], s["end_stop"], s["enabling"])
             )
@@ -133,6 +137,7 @@ def load_run(path: Path | str) -> RunData:
         anchor=ha[:, 1:3],
         engaged=np.asarray([r[3] for r in hnd], dtype=bool),
         events=events,
+        deadline_misses=misses[1],
     )
 
 

@@ -314,6 +314,7 @@ def analyse(
     else:
         raise KeyError(name)
     out["watchdog_events"] = sum(1 for e in data.events if e.get("kind") == "watchdog")
+    out["deadline_misses"] = data.deadline_misses
     return out
 
 
