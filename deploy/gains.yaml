@@ -15,6 +15,7 @@ impedance:
   safety:
     enabled: true                  # hard layer beyond the paper; off in the baseline
     kappa_min: 0.025               # [assumption] |q2| >= 7 deg; below the FLC's lower band
+    kappa_margin_deg: 0.5          # the setpoint stays 0.5 deg of elbow above it: the arm lags the setpoint
     joint_margin_deg: 0.0          # setpoint limit = the joint range itself
     brake_decel: 20.0              # [assumption] rad/s^2, braking towards a bound
 

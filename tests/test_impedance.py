@@ -173,9 +173,11 @@ def test_safety_holds_at_kappa_min_and_releases(arm: PlanarArm, gains: Gains) ->
     out_dir = x0 / np.linalg.norm(x0)
     outs = _run(imp, q0, (float(80 * out_dir[0]), float(80 * out_dir[1])), 4000)  # stubborn radial push
     kmin = gains.impedance.safety.kappa_min
+    floor = kappa2(imp.joint_bounds()[1][0], *arm.lengths)  # kappa_min plus the margin
+    assert kmin < floor < kappa2(arm.q2_at_kappa(kmin) + math.radians(1.0), *arm.lengths)
     kap = [kappa2(o.q_des[1], *arm.lengths) for o in outs]
-    assert min(kap) >= kmin * (1 - 1e-9)
-    assert min(kap) == pytest.approx(kmin, rel=1e-3)  # reached, not crossed
+    assert min(kap) >= floor * (1 - 1e-9)
+    assert min(kap) == pytest.approx(floor, rel=1e-3)  # reached, not crossed
     assert outs[-1].limited[2]
     back = _run(imp, q0, (float(-20 * out_dir[0]), float(-20 * out_dir[1])), 300, t0=4.0)
     assert kappa2(back[-1].q_des[1], *arm.lengths) > 2 * kmin

@@ -44,11 +44,14 @@ NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
 
 class SafetyConfig(BaseModel):
-    """Hard setpoint limits: kappa floor, joint-range margin [deg], braking deceleration [rad/s^2]."""
+    """Hard setpoint limits: kappa floor (the setpoint keeps ``kappa_margin_deg`` of elbow angle
+    above it, so the measured arm, which lags the setpoint, stays above it too), joint-range
+    margin [deg], braking deceleration [rad/s^2]."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     enabled: bool = True
     kappa_min: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.025
+    kappa_margin_deg: NonNeg = 0.5
     joint_margin_deg: NonNeg = 0.0
     brake_decel: Pos = 20.0
 
@@ -130,7 +133,7 @@ class Impedance:
         m = math.radians(config.safety.joint_margin_deg)
         self.lo = (q_min[0] + m, q_min[1] + m)
         self.hi = (q_max[0] - m, q_max[1] - m)
-        self.q2_kmin = q2_kappa_min
+        self.q2_kmin = q2_kappa_min + math.radians(config.safety.kappa_margin_deg)
         self.b_c_max = b_c_max
         self.b_j_max = b_j_max
         self._init = False
