@@ -148,6 +148,12 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("name", choices=["position_tracking", "singularity", "joint_limit", "stubborn_operator"])
     ex.add_argument("--out", required=True, help="output folder")
     ex.add_argument("--supervisor", choices=["on", "off"], default="on", help="off: the conventional baseline")
+    ex.add_argument(
+        "--plant",
+        choices=["fmu", "board"],
+        default=None,
+        help="board: the board gateway against the emulator it starts",
+    )
     _run_flags(ex)
     ex.set_defaults(func=_experiment)
 

@@ -38,6 +38,7 @@ from services.operator.core import load_scenario, resolve_scenario
 from services.options import RunOptions
 
 Mode = Literal["lockstep", "realtime"]
+Plant = Literal["fmu", "board"]
 Progress = Callable[[float], None]  # called with the fraction [0, 1] of the run's expected wall time
 SETTLE = 0.5  # s of plant time after a replayed trajectory ends
 WALL_PER_PLANT = 1.6  # expected wall seconds per plant second in lockstep on a busy 2-core machine
@@ -91,15 +92,29 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def prepare_deploy(src: Path | str, out_dir: Path, mode: Mode | None = None, isolate: bool = False) -> Path:
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that is free now (for a run's own board emulator)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def prepare_deploy(
+    src: Path | str, out_dir: Path, mode: Mode | None = None, isolate: bool = False, plant: Plant | None = None
+) -> Path:
     """A copy of deploy file ``src`` in ``out_dir`` for one run: ``mode`` set if given, robot and
     gains paths absolute, and (``isolate``) every router port replaced by a free one so the run
-    cannot meet another on the same machine."""
+    cannot meet another on the same machine. ``plant="board"`` switches the copy to the board
+    plant against the FMU-backed emulator on a free UDP port (the launcher starts it)."""
     src = Path(src).resolve()
     load_deploy(src)  # validate first: errors name the original file
     data: dict[str, Any] = yaml.safe_load(src.read_text())
     if mode is not None:
         data["mode"] = mode
+    if plant is not None:
+        data["plant"] = plant
+    if data.get("plant") == "board" and (plant == "board" or isolate):
+        data["board"] = {**data.get("board", {}), "address": f"127.0.0.1:{free_udp_port()}", "emulator": True}
     for key, default in (("robot", "robots/fum_scara.yaml"), ("gains", "gains.yaml")):
         data[key] = str((src.parent / data.get(key, default)).resolve())
     if isolate:
@@ -221,6 +236,7 @@ def plan_experiment(
     mode: Mode | None = None,
     deploy: Path | str = DEFAULT_DEPLOY,
     isolate: bool = False,
+    plant: Plant | None = None,
 ) -> Planned:
     """Everything experiment ``name`` needs to run, with its files in ``out``."""
     if name not in EXPERIMENTS:
@@ -229,7 +245,7 @@ def plan_experiment(
     out = Path(out)
     work = out / ".run"
     stem = run_file_stem(name, supervisor or not exp.baseline)
-    deploy_copy = prepare_deploy(deploy, work, mode, isolate)
+    deploy_copy = prepare_deploy(deploy, work, mode, isolate, plant)
     loaded = load_deploy(deploy_copy)
     sc_path = resolve_scenario(exp.scenario)
     sc = load_scenario(sc_path)
@@ -268,9 +284,13 @@ def run_experiment(
     isolate: bool = False,
     progress: Progress | None = None,
     verbose: bool = False,
+    plant: Plant | None = None,
 ) -> tuple[dict[str, Any], RunResult]:
-    """Run experiment ``name``, merge its section into ``out/summary.json``; return (section, run)."""
-    p = plan_experiment(name, out, supervisor, mode, deploy, isolate)
+    """Run experiment ``name``, merge its section into ``out/summary.json``; return (section, run).
+
+    ``plant``: override the deploy file's plant (``"board"``: the board gateway against the
+    FMU-backed board emulator)."""
+    p = plan_experiment(name, out, supervisor, mode, deploy, isolate, plant)
     res = run_planned(p, progress, verbose)
     section = analyse(name, res.mcap, p.deploy, supervisor)
     section["wall_s"] = round(res.wall, 1)
@@ -353,6 +373,7 @@ def cli(args: Any) -> int:
             deploy=args.deploy or DEFAULT_DEPLOY,
             isolate=args.isolate,
             verbose=args.verbose,
+            plant=getattr(args, "plant", None),
         )
     except RunError as exc:
         print(f"experiment {args.name}: {exc}", file=sys.stderr)

@@ -1,0 +1,52 @@
+"""Every experiment of the demo with the board plant against the emulator
+(`leadthrough experiment NAME --plant board`) matches the FMU plant's summary.
+
+Tolerance: the board path quantises joint angles to encoder counts (6.3e-6 rad on joint 1,
+7.9e-6 rad on joint 2: the FMU output is already quantised the same way), torques to DAC
+counts (1-2 mN*m) and force to ADC counts (4 mN). These move the arm by a few encoder counts
+at first; near a zone, where the damping and the reactive operator respond to them, the
+difference grows to ~0.02 deg (measured: joint_limit max |q2| 114.70 vs 114.72 deg). Asserted:
+angles within 0.05 deg, dexterity within 1e-3, tracking errors within 0.005 deg, forces and
+damping peaks within 5 %, and every count (zone entries, damping events, end-stop contacts)
+exactly. (Summary figures are rounded to 0.01 deg.)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from services.experiments.runner import run_experiment
+
+pytestmark = pytest.mark.slow
+ANGLE_TOL, KAPPA_TOL, TRACK_TOL = 0.05, 1e-3, 0.005
+
+
+def _compare(a: Any, b: Any, key: str = "") -> None:
+    if isinstance(a, dict):
+        for k in a:
+            if k in ("wall_s", "watchdog_events", "deadline_misses", "samples"):
+                continue
+            _compare(a[k], b[k], f"{key}.{k}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), key
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _compare(x, y, f"{key}[{i}]")
+    elif isinstance(a, bool | int):
+        assert a == b, f"{key}: fmu {a} board {b}"
+    elif isinstance(a, float):
+        tol = KAPPA_TOL if "kappa" in key else TRACK_TOL if "error" in key else ANGLE_TOL
+        if "force" in key or "max_b" in key:
+            tol = 0.05 * max(abs(a), 1.0)
+        assert abs(a - b) <= tol, f"{key}: fmu {a} board {b} (tolerance {tol})"
+
+
+@pytest.mark.parametrize("name", ["position_tracking", "singularity", "joint_limit", "stubborn_operator"])
+def test_board_plant_matches_fmu_plant(name: str, tmp_path: Path) -> None:
+    fmu, _ = run_experiment(name, tmp_path / "fmu", isolate=True)
+    board, res = run_experiment(name, tmp_path / "board", isolate=True, plant="board")
+    assert "board-emulator" in res.log.read_text()
+    print(f"{name}: fmu {fmu}\n{name}: board {board}")
+    _compare(fmu, board, name)
