@@ -1,8 +1,8 @@
 """Loop timing of the distributed system, all figures from one run on this machine.
 
 (a) bare Zenoh ping-pong between two processes (100 B, peers via a local router);
-(b) servo round trip plant -> position -> plant: this process plays the plant, the real
-    position service answers;
+(b) servo round trip plant -> position -> plant: this process plays the plant (at the
+    deploy file's plant priority), the real position service answers;
 (c) full cycle: this process publishes state k, the real sensor, supervisor and impedance
     services answer with setpoint k (plant -> sensor -> impedance -> here), then the servo hop;
 (d) lockstep real-time factor over 10 s of guiding, every service a separate process;
@@ -30,6 +30,7 @@ from bench._readme import percentiles_us, update_readme
 from contracts import JointSetpoint, Keys, MotorCommand, PlantState
 from services.common.deploy import load_deploy
 from services.common.robot import load_robot
+from services.run import set_priority
 from services.runtime import session_config
 from tests.svc_util import DEPLOY, deploy_copy, kill_all, start_up
 
@@ -123,6 +124,8 @@ def service_round_trips(deploy_path: Path, n: int) -> tuple[list[float], list[fl
     ]
     servo: list[float] = []
     chain: list[float] = []
+    # this process plays the plant: give it the plant's real-time priority, as the deploy file does
+    set_priority("bench", load_deploy(deploy_path).deploy.priority_of("plant"))
     try:
         with _peer(deploy_path) as s:
             q: queue.SimpleQueue[tuple[str, bytes, float]] = queue.SimpleQueue()
@@ -176,6 +179,7 @@ def service_round_trips(deploy_path: Path, n: int) -> tuple[list[float], list[fl
                 sub.undeclare()
             pub.undeclare()
     finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         for p in procs:
             p.terminate()
         for p in procs:
@@ -201,7 +205,7 @@ def system_run(deploy_path: Path, duration: float, tmp: Path) -> tuple[dict[str,
     rss: dict[str, int] = {}
     try:
         while up.proc.poll() is None:
-            for name, pids in up.pids.items():
+            for name, pids in list(up.pids.items()):
                 rss[name] = max(rss.get(name, 0), _rss_kb(pids[-1]))
             time.sleep(0.2)
     finally:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -36,12 +37,32 @@ def run_router(deploy_path: str, host: str) -> int:
         return 0
 
 
+def set_priority(name: str, priority: int) -> None:
+    """Run this process under SCHED_FIFO at ``priority`` (1-99; 0: leave it alone).
+
+    Called before the Zenoh session opens, so its threads inherit the policy. Without the
+    privilege (not root, no CAP_SYS_NICE, or a container that forbids it) the service runs
+    at normal priority and says so.
+    """
+    if priority <= 0:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as exc:
+        print(
+            f"[{name}] cannot take real-time priority {priority} ({exc}); running at normal priority",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
 def run_service(name: str, deploy_path: str, host: str, opts: RunOptions) -> int:
     """Run service ``name`` until it finishes (the plant, with a duration) or is shut down."""
     if name not in SERVICES:
         raise SystemExit(f"unknown service {name!r}; services are {', '.join(SERVICES)}")
     runner: Runner = importlib.import_module(f"services.{name}.node").run
     deploy = load_deploy(deploy_path)
+    set_priority(name, deploy.deploy.priority_of(name))
     try:
         with Node(name, deploy, host) as node:
             runner(node, opts)

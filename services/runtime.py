@@ -189,12 +189,20 @@ class Node:
             return None
 
     def publisher(self, key: str) -> zenoh.Publisher:
-        """A real-time, express, blocking-congestion publisher for ``key`` (cached)."""
+        """A real-time-priority, express publisher for ``key`` (cached).
+
+        Congestion control: BLOCK in lockstep (no message may be lost: the run is
+        deterministic); DROP in realtime, so a subscriber that falls behind (the recorder,
+        starved of CPU) loses messages instead of stalling the control loop.
+        """
         pub = self._pubs.get(key)
         if pub is None:
+            cc = (
+                zenoh.CongestionControl.BLOCK if self.deploy.deploy.mode == "lockstep" else zenoh.CongestionControl.DROP
+            )
             pub = self.session.declare_publisher(
                 key,
-                congestion_control=zenoh.CongestionControl.BLOCK,
+                congestion_control=cc,
                 priority=zenoh.Priority.REAL_TIME,
                 express=True,
             )

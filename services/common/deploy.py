@@ -94,6 +94,7 @@ class Deploy(_Strict):
     restart: RestartPolicy = RestartPolicy()
     scouting_multicast: bool = False
     setpoint_delay_cycles: Annotated[int, Field(ge=1, le=20)] = 2
+    priority: dict[ServiceName, Annotated[int, Field(ge=0, le=99)]] = {}
     hosts: dict[str, HostConfig] = Field(min_length=1)
     board: BoardConfig | None = None  # plant: board only (default: BoardConfig())
 
@@ -114,6 +115,10 @@ class Deploy(_Strict):
             if abs(ratio - round(ratio)) > 1e-9:
                 raise ValueError(f"rates.{name} = {r} Hz does not divide the plant rate {self.rates.plant} Hz")
         return self
+
+    def priority_of(self, service: str) -> int:
+        """SCHED_FIFO priority of ``service`` (0: normal scheduling)."""
+        return next((v for k, v in self.priority.items() if k == service), 0)
 
     def host_of(self, service: str) -> str:
         """Name of the host that runs ``service``."""
