@@ -16,6 +16,7 @@ command is older than ``timeouts.command_stale`` of plant time.
 
 from __future__ import annotations
 
+import collections
 import importlib
 import itertools
 import time
@@ -113,7 +114,8 @@ def _loop(node: Node, plant: Plant, opts: RunOptions, dt: float, lockstep: bool)
     tick = start  # wall time cycle `seq` began (realtime schedule / degraded lockstep pacing)
     overruns = 0
     node.event("started", t=reading.t, detail=f"{plant.source} plant, {d.mode}, {d.rates.plant:g} Hz")
-    stamps: list[float] = []  # wall time of each state publish, for the period jitter figure
+    # wall time of each state publish, for the period jitter figure (the last 100 s: bounded)
+    stamps: collections.deque[float] = collections.deque(maxlen=100_000)
     while node.running and (n_end is None or seq <= n_end):
         stamps.append(time.monotonic())
         node.publish(k.plant_state, _state(seq, reading, plant.source, misses, timeouts))
