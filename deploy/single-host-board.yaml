@@ -18,8 +18,8 @@ timeouts: {command_stale: 0.010, lockstep_wait: 2.0}
 restart: {max_restarts: 5, backoff_s: 0.2, backoff_max_s: 5.0}
 scouting_multicast: false
 setpoint_delay_cycles: 2   # position at cycle k uses the setpoint computed from state k-2 (pipelined chain)
-priority: {plant: 60, position: 60, operator: 60}  # SCHED_FIFO for the servo path (and the simulated
-                           # hand, which the FMU plant waits for); needs root or CAP_SYS_NICE, else normal
+priority: {plant: 60, position: 60, operator: 60}  # realtime mode: SCHED_FIFO for the servo path (and the
+                           # simulated hand the FMU plant waits for); needs root or CAP_SYS_NICE, else normal
 hosts:
   local:
     router: {listen: ["tcp/127.0.0.1:7447"]}

@@ -29,6 +29,8 @@ class RunOptions:
             str(self.seed),
             "--supervisor",
             "on" if self.supervisor else "off",
+            "--state-dir",
+            self.state_dir,
         ]
         if self.record:
             out += ["--record", self.record]

@@ -46,10 +46,17 @@ class Shutdown(SystemExit):
     """Raised in the main thread by SIGTERM/SIGINT."""
 
 
-def install_signal_handlers() -> None:
-    """Turn SIGTERM and SIGINT into :class:`Shutdown` so ``with``/``finally`` blocks run."""
+def install_signal_handlers(node: Node | None = None) -> None:
+    """SIGTERM/SIGINT: with a ``node``, the first one clears ``node.running`` (every node loop
+    waits for input with a timeout of at most 0.1 s, so it ends promptly and its ``with`` block
+    closes the session); a second one, or any without a node, raises :class:`Shutdown` so
+    ``with``/``finally`` blocks still run. (A flag first, because an exception raised while the
+    main thread is inside a C extension can be swallowed as "unraisable".)"""
 
     def _raise(signum: int, frame: types.FrameType | None) -> None:
+        if node is not None and node.running:
+            node.running = False
+            return
         raise Shutdown(0)
 
     signal.signal(signal.SIGTERM, _raise)
@@ -103,13 +110,19 @@ class Node:
         self._subs: list[zenoh.Subscriber[Any]] = []
         self._token: zenoh.LivelinessToken | None = None
         self._event_seq = 0
+        self._alive: dict[str, bool] = {}
 
     # ---------------------------------------------------------------- lifecycle
     def __enter__(self) -> Node:
-        install_signal_handlers()
+        install_signal_handlers(self)
         self._session = zenoh.open(session_config(self.deploy, self.host))
-        self._token = self._session.liveliness().declare_token(self.keys.alive(self.name))
         return self
+
+    def _declare_token(self) -> None:
+        # Declared when the node first waits for input, i.e. after its subscriptions: whoever
+        # waits for this token (the plant, before cycle 0) then reaches those subscribers too.
+        if self._token is None and self._session is not None:
+            self._token = self._session.liveliness().declare_token(self.keys.alive(self.name))
 
     def __exit__(self, *exc: object) -> None:
         self.close()
@@ -149,12 +162,37 @@ class Node:
 
         self._subs.append(self.session.declare_subscriber(key, _cb))
 
+    def watch_alive(self, service: str) -> None:
+        """Track whether ``service`` holds its liveliness token (see :meth:`peer_alive`)."""
+        key = self.keys.alive(service)
+        state = self._alive
+
+        def _cb(sample: zenoh.Sample) -> None:
+            state[service] = sample.kind == zenoh.SampleKind.PUT
+
+        state[service] = False
+        self._subs.append(self.session.liveliness().declare_subscriber(key, _cb, history=True))
+
+    def peer_alive(self, service: str) -> bool:
+        """True while ``service`` (watched with :meth:`watch_alive`) holds its liveliness token."""
+        return self._alive.get(service, False)
+
     def next_raw(self, timeout: float) -> tuple[str, bytes] | None:
-        """Next raw (key, payload) from the inbox, or None after ``timeout`` [s]."""
-        try:
-            return self._inbox.get(timeout=timeout) if timeout > 0 else self._inbox.get_nowait()
-        except queue.Empty:
-            return None
+        """Next raw (key, payload) from the inbox, or None after ``timeout`` [s] or on shutdown.
+
+        Waits in slices of at most 0.1 s: a signal handler that clears ``running`` does not
+        interrupt a blocked queue wait (the wait resumes), so the flag is checked between slices.
+        """
+        if self._token is None:
+            self._declare_token()
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            try:
+                return self._inbox.get(timeout=min(left, 0.1)) if left > 0 else self._inbox.get_nowait()
+            except queue.Empty:
+                if left <= 0.1 or not self.running:
+                    return None
 
     def next(self, timeout: float) -> tuple[str, Message] | None:
         """Next decoded (key, message), or None after ``timeout`` [s]; invalid payloads are dropped."""

@@ -83,3 +83,17 @@ def test_deploy_missing_robot_file(tmp_path: Path) -> None:
     p = _write(tmp_path, "d.yaml", data)  # relative robot path does not exist beside it
     with pytest.raises(ConfigError, match="robot: no such file"):
         load_deploy(p)
+
+
+def test_run_options_round_trip() -> None:
+    """Every run option reaches the service processes (the launcher passes them as arguments)."""
+    import argparse
+
+    from services.options import RunOptions, add_run_arguments, run_options
+
+    opts = RunOptions(
+        duration=2.5, record="r.mcap", scenario="s.yaml", seed=3, q0=(-0.5, 1.0), supervisor=False, state_dir="/tmp/x"
+    )
+    p = argparse.ArgumentParser()
+    add_run_arguments(p)
+    assert run_options(p.parse_args(opts.to_args())) == opts

@@ -41,8 +41,8 @@ name: back_and_forth
 start_delay: 0.4
 hand_speed: 0.05
 hold: 0.2
-waypoints: [[-0.1, 0.0], [0.0, 0.0], [-0.1, 0.0], [0.0, 0.0], [-0.1, 0.0], [0.0, 0.0], [-0.1, 0.0], [0.0, 0.0]]
-"""
+waypoints: [WAYPOINTS]
+""".replace("WAYPOINTS", ", ".join(["[-0.1, 0.0], [0.0, 0.0]"] * 15))  # 60 s of back and forth
 REST_SPEED = 5e-3  # m/s: "at rest"
 HELD_SPEED = 15e-3  # m/s: held against a scripted operator who keeps pulling (guiding speed: 50 mm/s)
 
@@ -69,7 +69,7 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
     up = start_up(
         dep,
         "--duration",
-        "16",
+        "60",
         "--record",
         str(rec),
         "--scenario",
@@ -98,8 +98,10 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
                     time.sleep(0.05)
                 assert len(up.pids[name]) == 2, f"{name} was not restarted:\n{up.text}"
                 target = seqs[-1] + 2000
+            _wait_seq(seqs, target, up)  # guiding goes on after the last restart
             sub.undeclare()
-        assert up.wait(300) == 0, up.text
+        up.proc.send_signal(signal.SIGTERM)  # the scenario runs longer than needed: stop here
+        assert up.wait(60) == 0, up.text
     finally:
         kill_all(up)
     assert not [p for pids in up.pids.values() for p in pids if alive(p)]

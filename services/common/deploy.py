@@ -117,7 +117,13 @@ class Deploy(_Strict):
         return self
 
     def priority_of(self, service: str) -> int:
-        """SCHED_FIFO priority of ``service`` (0: normal scheduling)."""
+        """SCHED_FIFO priority of ``service`` (0: normal scheduling); realtime mode only.
+
+        In lockstep the loop runs as fast as the chain answers, and a SCHED_FIFO servo path
+        would starve everything else (the recorder, a restarting service) on a small machine.
+        """
+        if self.mode != "realtime":
+            return 0
         return next((v for k, v in self.priority.items() if k == service), 0)
 
     def host_of(self, service: str) -> str:

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from contracts import JointSetpoint, PlantState
 from services.common.deploy import load_deploy
 from services.experiments.trajectory import Trajectory
+from services.run import set_priority
 from services.runtime import Node, Shutdown
 
 
@@ -56,8 +57,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not a.speed > 0:
         p.error("--speed must be positive")
     traj = Trajectory.load(a.trajectory)
+    deploy = load_deploy(a.deploy)
+    set_priority("replay", deploy.deploy.priority_of("position"))  # it drives the servo in place of impedance
     try:
-        with Node("replay", load_deploy(a.deploy), a.host) as node:
+        with Node("replay", deploy, a.host) as node:
             serve(node, traj, a.speed)
     except Shutdown:
         pass

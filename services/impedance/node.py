@@ -44,6 +44,7 @@ def run(node: Node, opts: RunOptions) -> None:
     for key, model in ((k.force, ForceSample), (k.damping, DampingCommand), (k.plant_state, PlantState)):
         node.subscribe(key, model)
     node.subscribe(k.setpoint, JointSetpoint)  # to notice a replay driving the position controller
+    node.watch_alive("replay")  # a replay process is up: it drives the position controller
     replay_until = -1.0  # plant time [s] until which a replay has the position controller
     forces: dict[int, ForceSample] = {}
     damping: dict[int, DampingCommand] = {}
@@ -94,7 +95,9 @@ def run(node: Node, opts: RunOptions) -> None:
                 ),
                 dt,
             )
-            if f.time <= replay_until:  # disengaged: the next guiding starts from the measured pose
+            if f.time <= replay_until or node.peer_alive(
+                "replay"
+            ):  # disengaged: the next guiding starts from the measured pose
                 imp.reset()
             else:
                 node.publish(

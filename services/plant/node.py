@@ -126,7 +126,7 @@ def _loop(node: Node, plant: Plant, opts: RunOptions, dt: float, lockstep: bool)
             deadline = time.monotonic() + (dt if degraded else d.timeouts.lockstep_wait)
         else:
             deadline = tick + dt - GUARD
-        while wd.last_seq < seq or (plant.needs_hand and hand_seq < seq):
+        while node.running and (wd.last_seq < seq or (plant.needs_hand and hand_seq < seq)):
             item = node.next(deadline - time.monotonic())
             if item is None:
                 if time.monotonic() >= deadline:

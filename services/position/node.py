@@ -41,6 +41,9 @@ def run(node: Node, opts: RunOptions) -> None:
         if item is not None:
             msg = item[1]
             if isinstance(msg, JointSetpoint):
+                old = setpoints.get(msg.seq)
+                if old is not None and old.mode != "guiding" and msg.mode == "guiding":
+                    continue  # a replay's setpoint for this cycle wins over the impedance's
                 setpoints[msg.seq] = msg
                 if latest is None or msg.seq > latest.seq:
                     latest = msg
