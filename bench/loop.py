@@ -2,7 +2,7 @@
 
 (a) bare Zenoh ping-pong between two processes (100 B, peers via a local router);
 (b) servo round trip plant -> position -> plant: this process plays the plant (at the
-    deploy file's plant priority), the real position service answers;
+    deploy file's realtime plant priority), the real position service answers;
 (c) full cycle: this process publishes state k, the real sensor, supervisor and impedance
     services answer with setpoint k (plant -> sensor -> impedance -> here), then the servo hop;
 (d) lockstep real-time factor over 10 s of guiding, every service a separate process;
@@ -221,6 +221,16 @@ def _field(line: str, name: str) -> str:
     return line.split(f"{name} ")[1].split(",")[0].split(";")[0].strip() if f"{name} " in line else "?"
 
 
+def _same_router(deploy_path: Path, like: Path) -> Path:
+    """A copy of ``deploy_path`` whose router endpoints are those of ``like`` (one router for all)."""
+    out = deploy_path.with_name(f"{deploy_path.stem}-bench.yaml")
+    text = deploy_path.read_text()
+    ep_new = load_deploy(like).deploy.hosts["local"].router.listen[0].split("/")[-1]
+    ep_old = load_deploy(deploy_path).deploy.hosts["local"].router.listen[0].split("/")[-1]
+    out.write_text(text.replace(ep_old, ep_new))
+    return out
+
+
 def main() -> None:
     """Measure and report."""
     ap = argparse.ArgumentParser(description=__doc__)
@@ -231,10 +241,13 @@ def main() -> None:
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="leadthrough-bench-"))
     dep = deploy_copy(DEPLOY / "single-host.yaml", tmp)
+    (tmp / "rt").mkdir()
+    rt = deploy_copy(DEPLOY / "single-host.yaml", tmp / "rt", **{"mode: lockstep": "mode: realtime"})
     router = _router(dep)
     try:
         a = bare_ping_pong(dep, args.n)
-        b, c = service_round_trips(dep, args.n)
+        # the services as they run in realtime (the servo path under SCHED_FIFO), same router
+        b, c = service_round_trips(_same_router(rt, dep), args.n)
     finally:
         router.terminate()
         router.wait(timeout=10)
@@ -248,8 +261,6 @@ def main() -> None:
     wall = float(_field(lines["done"], "wall").rstrip(" s") or "nan")
     rtf = args.guide_seconds / wall
     print(f"(d) lockstep {args.guide_seconds:.0f} s: wall {wall:.2f} s, real-time factor {rtf:.2f}")
-    (tmp / "rt").mkdir()
-    rt = deploy_copy(DEPLOY / "single-host.yaml", tmp / "rt", **{"mode: lockstep": "mode: realtime"})
     rt_lines, _ = system_run(rt, args.realtime_seconds, tmp / "rt")
     n_cycles = round(args.realtime_seconds * 1000)
     misses = int(_field(rt_lines["done"], "deadline misses") or 0)
