@@ -40,6 +40,8 @@ M = TypeVar("M", bound=Message)
 
 #: Environment variable the launcher sets on a restarted service: how many times it restarted.
 RESTART_ENV = "LEADTHROUGH_RESTART"
+#: Messages an inbox holds at most (about 2 s of every input at 1 kHz); more are dropped and counted.
+INBOX_LIMIT = 20_000
 
 
 class Shutdown(SystemExit):
@@ -103,6 +105,7 @@ class Node:
         self.dof = self.robot.dof
         self.running = True
         self.dropped: Counter[str] = Counter()
+        self.overflow: Counter[str] = Counter()  # messages dropped because the inbox was full
         self._inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
         self._types: dict[str, type[Message]] = {}
         self._session: zenoh.Session | None = None
@@ -130,6 +133,8 @@ class Node:
     def close(self) -> None:
         """Undeclare everything and close the session (idempotent)."""
         self.running = False
+        if sum(self.overflow.values()):
+            self.log(f"inbox overflowed: dropped {dict(self.overflow)}")
         for s in self._subs:
             s.undeclare()
         self._subs.clear()
@@ -156,8 +161,12 @@ class Node:
         if model is not None:
             self._types[key] = model
         inbox = self._inbox
+        overflow = self.overflow
 
         def _cb(sample: zenoh.Sample) -> None:
+            if inbox.qsize() >= INBOX_LIMIT:  # a starved node: bounded memory, the loss is counted
+                overflow[key] += 1
+                return
             inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
 
         self._subs.append(self.session.declare_subscriber(key, _cb))

@@ -221,3 +221,31 @@ def test_up_starts_the_board_emulator(tmp_path: Path) -> None:
     assert any("started local/board-emulator" in ln for ln in up.lines), up.text
     assert run["plant/state"][0]["source"] == "board"
     _contiguous(run, "plant/state", last=N)
+
+
+def test_inbox_is_bounded(tmp_path: Path) -> None:
+    """A node that does not read its inbox drops (and counts) what exceeds INBOX_LIMIT."""
+    from services.runtime import INBOX_LIMIT, Node
+
+    dep = deploy_copy(DEPLOY / "single-host.yaml", tmp_path)
+    router = subprocess.Popen(
+        [sys.executable, "-c", f"from services.run import run_router; run_router({str(dep)!r}, 'local')"]
+    )
+    try:
+        time.sleep(1.5)
+        deploy = load_deploy(dep)
+        with Node("sensor", deploy, "local") as node, zenoh.open(session_config(deploy, "local", mode="client")) as s:
+            node.subscribe(node.keys.force, None)
+            time.sleep(0.5)
+            pub = s.declare_publisher(node.keys.force)
+            for _ in range(INBOX_LIMIT + 500):
+                pub.put(b"x")
+            deadline = time.monotonic() + 20
+            while sum(node.overflow.values()) < 500 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            pub.undeclare()
+            assert node.overflow[node.keys.force] == 500
+            assert node.next_raw(0.1) is not None
+    finally:
+        router.terminate()
+        router.wait(timeout=10)
