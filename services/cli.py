@@ -1,4 +1,4 @@
-"""``leadthrough`` command line: one subcommand per job."""
+"""leadthrough: hand-guiding controller with fuzzy workspace-boundary warnings (one subcommand per job)."""
 
 from __future__ import annotations
 
