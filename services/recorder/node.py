@@ -26,21 +26,28 @@ def run(node: Node, opts: RunOptions) -> None:
     for key in types:
         node.subscribe(key, None)
     bad = 0
+
+    def record(item: tuple[str, bytes]) -> None:
+        nonlocal bad
+        key, payload = item
+        type_name = types.get(key)
+        if type_name is None:
+            return
+        try:
+            seq, t_ns = _header(payload)
+        except (ValueError, KeyError, TypeError):
+            bad += 1  # unreadable: not recorded (the receiving service reports it)
+            return
+        writer.write(key, type_name, payload, t_ns, seq)
+
     try:
         while node.running:
             item = node.next_raw(0.1)
-            if item is None:
-                continue
-            key, payload = item
-            type_name = types.get(key)
-            if type_name is None:
-                continue
-            try:
-                seq, t_ns = _header(payload)
-            except (ValueError, KeyError, TypeError):
-                bad += 1  # unreadable: not recorded (the receiving service reports it)
-                continue
-            writer.write(key, type_name, payload, t_ns, seq)
+            if item is not None:
+                record(item)
+        # stopping: write what is still queued (a recorder behind the loop has a backlog)
+        while (item := node.next_raw(0.0)) is not None:
+            record(item)
     finally:
         writer.finish()
         node.log(f"wrote {writer.count} messages to {path} ({bad} unreadable skipped)")
