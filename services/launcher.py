@@ -180,10 +180,6 @@ class Launcher:
                     c.proc.wait()
         self.say("stopped")
 
-    def pids(self) -> dict[str, int]:
-        """Live child pids by label."""
-        return {c.label: c.proc.pid for c in self.routers + self.services if c.proc is not None}
-
     def run(self) -> int:
         """Start, supervise until the run ends or a signal arrives, stop; return the exit code."""
 

@@ -19,7 +19,6 @@ exits with a callback subscriber still declared hangs: zenoh-python issue 434).
 from __future__ import annotations
 
 import json
-import os
 import queue
 import signal
 import sys
@@ -260,10 +259,6 @@ class Node:
         """Publish a message as JSON on ``key``."""
         self.publisher(key).put(msg.model_dump_json())
 
-    def put_raw(self, key: str, payload: bytes | str) -> None:
-        """Publish raw bytes (tests and tools only)."""
-        self.publisher(key).put(payload)
-
     def event(self, kind: str, *, seq: int | None = None, t: float = 0.0, **fields: Any) -> None:
         """Publish an Event from this service."""
         self._event_seq += 1
@@ -290,8 +285,3 @@ def wait_alive(node: Node, services: list[str], timeout: float) -> list[str]:
         if missing:
             time.sleep(0.05)
     return missing
-
-
-def pid_tag() -> str:
-    """``pid=<n>`` for logs."""
-    return f"pid={os.getpid()}"

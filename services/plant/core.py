@@ -32,7 +32,6 @@ class CommandWatchdog:
         self._brake = True
         self._time = -math.inf
         self._seq = -1
-        self.stale_count = 0
 
     def accept(self, seq: int, t: float, torque: tuple[float, ...], enable: bool, brake: bool) -> bool:
         """Take a command answering state ``seq`` at plant time ``t`` [s]; older ones are ignored."""
@@ -52,6 +51,5 @@ class CommandWatchdog:
     def decide(self, t: float) -> tuple[Actuation, bool]:
         """The actuation for plant time ``t`` [s] and whether the command was stale."""
         if t - self._time > self.stale_after + 1e-9:
-            self.stale_count += 1
             return Actuation((0.0,) * self.dof, False, True), True
         return Actuation(self._torque, self._enable, self._brake), False

@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
@@ -96,12 +95,3 @@ def read_messages(path: Path | str, topics: set[str] | None = None) -> Iterator[
                         yield topic, json.loads(rec.data)
         except (McapError, EOFError, ValueError, KeyError, AssertionError):
             return
-
-
-def summary(path: Path | str) -> dict[str, int]:
-    """Message count per topic of a complete MCAP file."""
-    with open(path, "rb") as f:
-        s = make_reader(f).get_summary()
-        if s is None or s.statistics is None:
-            return {}
-        return {s.channels[c].topic: n for c, n in s.statistics.channel_message_counts.items()}
