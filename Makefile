@@ -32,7 +32,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 
 typecheck: $(STAMP)
-	$(BIN)/mypy contracts services plant_fmu bench
+	$(BIN)/mypy contracts services plant_fmu leadthrough bench
 
 unit: $(STAMP) fmu
 	$(BIN)/python -m pytest -q

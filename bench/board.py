@@ -11,15 +11,15 @@ import argparse
 import os
 
 from bench._readme import percentiles_us, time_calls, update_readme
-from services.board import protocol as P  # noqa: N812
-from services.board.calibration import Calibration
-from services.board.client import BoardClient, StateReceiver
-from services.board.emulator import running_emulator
+from contracts import board as P  # noqa: N812
+from leadthrough.board_emulator.emulator import running_emulator
 from services.common.deploy import DEFAULT_DEPLOY
-from services.common.robot import load_robot
-from services.plant.core import Actuation
+from services.common.robot import START_POSE, load_robot
+from services.plant.board_link import BoardClient, StateReceiver
+from services.plant.calibration import Calibration
 from services.plant.fmu import FmuPlant
 from services.plant.interface import HandInput
+from services.plant.watchdog import Actuation
 
 
 def main() -> None:
@@ -63,7 +63,7 @@ def main() -> None:
     # ---------------------------------------------------------------- servo round trips
     act = Actuation((1.0, -0.5), True, False)
     hand = HandInput((0.45, 0.25), (0.0, 0.0), True)
-    fmu = FmuPlant(robot, 0.001, q0=(0.0, 1.2))
+    fmu = FmuPlant(robot, 0.001, q0=START_POSE)
     try:
         rows.append(("FMU plant: step (in process)", time_calls(lambda k: fmu.step(act, hand), args.cycles)))
     finally:

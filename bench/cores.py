@@ -9,7 +9,7 @@ import argparse
 import math
 
 from bench._readme import percentiles_us, time_calls, update_readme
-from services.common.gains import make_cores
+from leadthrough.gains import make_cores
 from services.impedance.core import ImpedanceInput
 from services.position.core import PositionInput
 

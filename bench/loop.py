@@ -28,11 +28,12 @@ import zenoh
 
 from bench._readme import percentiles_us, update_readme
 from contracts import JointSetpoint, Keys, MotorCommand, PlantState
+from leadthrough.sandbox import isolated_deploy, start_up
+from services.common.config import DEPLOY_DIR as DEPLOY
 from services.common.deploy import load_deploy
 from services.common.robot import load_robot
-from services.run import set_priority
-from services.runtime import session_config
-from tests.svc_util import DEPLOY, deploy_copy, kill_all, start_up
+from services.runtime.node import session_config
+from services.runtime.process import set_priority
 
 PONG = """
 import sys, json, zenoh, queue
@@ -56,7 +57,7 @@ with zenoh.open(c) as s:
 
 def _router(deploy_path: Path) -> subprocess.Popen[bytes]:
     p = subprocess.Popen(
-        [sys.executable, "-m", "services.run", "router", "--deploy", str(deploy_path), "--host", "local"]
+        [sys.executable, "-m", "services.runtime.process", "router", "--deploy", str(deploy_path), "--host", "local"]
     )
     time.sleep(1.0)
     return p
@@ -110,7 +111,7 @@ def service_round_trips(deploy_path: Path, n: int) -> tuple[list[float], list[fl
             [
                 sys.executable,
                 "-m",
-                "services.run",
+                "services.runtime.process",
                 name,
                 "--deploy",
                 str(deploy_path),
@@ -209,7 +210,7 @@ def system_run(deploy_path: Path, duration: float, tmp: Path) -> tuple[dict[str,
                 rss[name] = max(rss.get(name, 0), _rss_kb(pids[-1]))
             time.sleep(0.2)
     finally:
-        kill_all(up)
+        up.kill_all()
     lines = {
         "done": next((ln for ln in up.lines if "plant] done" in ln), ""),
         "period": next((ln for ln in up.lines if "plant] cycle period" in ln), ""),
@@ -240,9 +241,9 @@ def main() -> None:
     ap.add_argument("--no-readme", action="store_true")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="leadthrough-bench-"))
-    dep = deploy_copy(DEPLOY / "single-host.yaml", tmp)
+    dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp)
     (tmp / "rt").mkdir()
-    rt = deploy_copy(DEPLOY / "single-host.yaml", tmp / "rt", **{"mode: lockstep": "mode: realtime"})
+    rt = isolated_deploy(DEPLOY / "single-host.yaml", tmp / "rt", mode="realtime")
     router = _router(dep)
     try:
         a = bare_ping_pong(dep, args.n)

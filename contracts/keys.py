@@ -42,8 +42,8 @@ class Keys:
 
     @property
     def setpoint(self) -> str:
-        """JointSetpoint, published by the impedance service (or a replay)."""
-        return f"{self.root}/impedance/setpoint"
+        """JointSetpoint, published by the impedance service and the replay (the mode says which)."""
+        return f"{self.root}/setpoint"
 
     @property
     def command(self) -> str:
@@ -58,11 +58,6 @@ class Keys:
     def events(self, service: str) -> str:
         """Event stream of one service."""
         return f"{self.root}/events/{service}"
-
-    @property
-    def all_events(self) -> str:
-        """Every service's events."""
-        return f"{self.root}/events/*"
 
     def alive(self, service: str) -> str:
         """Liveliness token of one service."""

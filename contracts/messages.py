@@ -13,10 +13,10 @@ from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, model_validator
 
+from contracts.fields import Finite, NonNeg
+
 SCHEMA_VERSION: Literal[1] = 1
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 JointVec = Annotated[list[Finite], Field(min_length=1, max_length=16)]
 Vec2 = Annotated[tuple[Finite, Finite], Field(description="planar (x, y)")]
 
@@ -107,12 +107,18 @@ class DampingCommand(Message):
 
 
 class JointSetpoint(Message):
-    """Desired joint motion q_des [rad], qd_des [rad/s]; ``mode`` says who drives it."""
+    """Desired joint motion q_des [rad], qd_des [rad/s]; ``mode`` says who drives it.
+
+    ``guiding``: the impedance loop (the operator's hand); ``replay`` / ``hold``: a replayed or
+    offline trajectory, moving or holding its end points, which wins over guiding while it
+    comes; ``idle``: the impedance loop has nothing to drive (enabling switch released, arm at
+    rest), so the position controller holds the arm where it is.
+    """
 
     joint_fields: ClassVar[tuple[str, ...]] = ("q_des", "qd_des")
     q_des: JointVec
     qd_des: JointVec
-    mode: Literal["guiding", "replay", "hold"] = "guiding"
+    mode: Literal["guiding", "replay", "hold", "idle"] = "guiding"
 
 
 class MotorCommand(Message):

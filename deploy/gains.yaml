@@ -11,7 +11,9 @@ impedance:
   max_speed: 0.5                   # [assumption] m/s, reduced hand-guiding speed (ISO 10218-1 style)
   force_deadband: 0.5              # [assumption] N, ~10x the filtered noise: no drift at rest
   force_timeout: 0.020             # s: an older force sample counts as zero force
-  damping_timeout: 0.020           # s: an older damping command -> the supervisors' maximum
+  damping_timeout: 0.020           # s: an older damping command -> fallback_damping
+  fallback_damping: {b_c: 250.0, b_j: [25.0, 25.0]}  # the supervisors' maxima (checked): a silent
+                                   # supervisor makes the arm as heavy as it could ever ask for
   safety:
     enabled: true                  # hard layer beyond the paper; off in the baseline
     kappa_min: 0.025               # [assumption] |q2| >= 7 deg; below the FLC's lower band

@@ -18,18 +18,19 @@ import socket
 import subprocess
 import sys
 import time
-import types
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
 
+from contracts.graph import SERVICES
 from services.common.deploy import LoadedDeploy, load_deploy
-from services.options import RunOptions
-from services.runtime import RESTART_ENV, Shutdown, session_config
+from services.runtime import shutdown
+from services.runtime.node import RESTART_ENV, session_config
+from services.runtime.options import ServiceOptions
+from services.runtime.shutdown import Shutdown
 
 GRACE = 1.5  # s between SIGTERM and SIGKILL
-ORDER = ("recorder", "sensor", "supervisor", "impedance", "position", "operator", "plant")
 
 
 @dataclass
@@ -76,10 +77,17 @@ def _udp_free(address: str) -> bool:
     return True
 
 
+def service_argv(name: str, deploy_path: Path | str, host: str) -> list[str]:
+    """Command line of service ``name`` (or ``router``) of ``host`` (run options appended by the caller)."""
+    return [sys.executable, "-m", "services.runtime.process", name, "--deploy", str(deploy_path), "--host", host]
+
+
 class Launcher:
     """Supervises the routers and services of the chosen hosts of a deploy file."""
 
-    def __init__(self, deploy: LoadedDeploy, hosts: list[str] | None, opts: RunOptions, quiet: bool = False) -> None:
+    def __init__(
+        self, deploy: LoadedDeploy, hosts: list[str] | None, opts: ServiceOptions, quiet: bool = False
+    ) -> None:
         self.deploy = deploy
         d = deploy.deploy
         self.hosts = hosts or list(d.hosts)
@@ -88,10 +96,7 @@ class Launcher:
                 raise SystemExit(f"{deploy.path}: hosts: no host named {h!r}; hosts are {', '.join(d.hosts)}")
         self.opts = opts
         self.quiet = quiet
-        base = [sys.executable, "-m", "services.run"]
-        self.routers = [
-            Child("router", h, [*base, "router", "--deploy", str(deploy.path), "--host", h]) for h in self.hosts
-        ]
+        self.routers = [Child("router", h, service_argv("router", deploy.path, h)) for h in self.hosts]
         self.services: list[Child] = []
         for h in self.hosts:
             board = d.board
@@ -103,12 +108,13 @@ class Launcher:
                 and _udp_free(board.address)
             ):
                 # no robot and no emulator running yet: start the FMU-backed board emulator here
-                argv = [*base[:2], "services.board.emulator", "--deploy", str(deploy.path), "--seed", str(opts.seed)]
+                argv = [sys.executable, "-m", "leadthrough.board_emulator", "--deploy", str(deploy.path)]
+                argv += ["--seed", str(opts.seed)]
                 if opts.q0 is not None:
                     argv.append(f"--q0={opts.q0[0]!r},{opts.q0[1]!r}")
                 self.services.append(Child("board-emulator", h, argv))
-            for name in sorted(d.hosts[h].services, key=ORDER.index):
-                argv = [*base, name, "--deploy", str(deploy.path), "--host", h, *opts.to_args()]
+            for name in sorted(d.hosts[h].services, key=SERVICES.index):
+                argv = [*service_argv(name, deploy.path, h), *opts.to_args()]
                 self.services.append(Child(name, h, argv))
         self._stopping = False
 
@@ -182,12 +188,7 @@ class Launcher:
 
     def run(self) -> int:
         """Start, supervise until the run ends or a signal arrives, stop; return the exit code."""
-
-        def _raise(signum: int, frame: types.FrameType | None) -> None:
-            raise Shutdown(0)
-
-        signal.signal(signal.SIGTERM, _raise)
-        signal.signal(signal.SIGINT, _raise)
+        shutdown.install()
         code = 0
         try:
             self.start()
@@ -204,7 +205,7 @@ class Launcher:
         return code
 
 
-def up(deploy_path: str, hosts: list[str] | None, opts: RunOptions) -> int:
+def up(deploy_path: str, hosts: list[str] | None, opts: ServiceOptions) -> int:
     """``leadthrough up``."""
     return Launcher(load_deploy(deploy_path), hosts, opts).run()
 

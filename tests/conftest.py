@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.common.gains import Cores, Gains, load_gains, make_cores
+from leadthrough.gains import Cores, Gains, load_gains, make_cores
 from services.common.robot import PlanarArm, RobotConfig, load_robot
 
 

@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from services.experiments.runner import run_experiment
+from leadthrough.experiments.harness import run_experiment
 
 pytestmark = pytest.mark.slow
 ANGLE_TOL, KAPPA_TOL, TRACK_TOL = 0.05, 1e-3, 0.005

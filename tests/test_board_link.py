@@ -9,9 +9,9 @@ from collections.abc import Iterator
 
 import pytest
 
-from services.board import protocol as P  # noqa: N812
-from services.board.client import BoardClient, parse_address
-from services.board.emulator import EmulatorProcess, running_emulator
+from contracts import board as P  # noqa: N812
+from leadthrough.board_emulator.emulator import EmulatorProcess, running_emulator
+from services.plant.board_link import BoardClient, parse_address
 
 WATCHDOG = 0.010  # s of board time
 

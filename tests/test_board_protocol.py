@@ -10,10 +10,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from services.board import protocol as P  # noqa: N812
-from services.board.calibration import Calibration
-from services.board.client import StateReceiver, parse_address
+from contracts import board as P  # noqa: N812
 from services.common.robot import BoardCalibration, RobotConfig
+from services.plant.board_link import StateReceiver, parse_address
+from services.plant.calibration import Calibration
 
 u32 = st.integers(0, 2**32 - 1)
 i32 = st.integers(-(2**31), 2**31 - 1)

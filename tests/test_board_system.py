@@ -26,14 +26,15 @@ from typing import Any
 
 import pytest
 
-from services.board.emulator import running_emulator
+from leadthrough.board_emulator.emulator import running_emulator
+from leadthrough.sandbox import isolated_deploy, start_up
+from services.common.config import DEPLOY_DIR as DEPLOY
 from services.common.robot import load_robot
-from tests.svc_util import DEPLOY, deploy_copy, events, kill_all, load_run, start_up
+from tests.svc_util import events, load_run
 
 pytestmark = pytest.mark.slow
 DURATION = 2.0
 N = round(DURATION * 1000)
-BOARD_ADDRESS = "127.0.0.1:47210"  # as in deploy/single-host-board.yaml
 Q_COUNTS, F_TOL, TAU_TOL, MIN_CLEAN = 3, 0.020, 1.0, 300
 
 
@@ -43,7 +44,7 @@ def _up(deploy: Path, tmp: Path, name: str, *extra: str) -> dict[str, Any]:
     try:
         code = run.wait(180)
     finally:
-        kill_all(run)
+        run.kill_all()
     assert code == 0, run.text
     return load_run(rec)
 
@@ -56,9 +57,9 @@ def _first_fallback(run: dict[str, Any]) -> int:
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], dict[str, Any]]:
     tmp = tmp_path_factory.mktemp("board")
-    fmu = _up(deploy_copy(DEPLOY / "single-host.yaml", tmp), tmp, "fmu")
+    fmu = _up(isolated_deploy(DEPLOY / "single-host.yaml", tmp), tmp, "fmu")
     with running_emulator(DEPLOY / "single-host-board.yaml", lockstep=True) as emu:
-        deploy = deploy_copy(DEPLOY / "single-host-board.yaml", tmp, **{BOARD_ADDRESS: emu.address})
+        deploy = isolated_deploy(DEPLOY / "single-host-board.yaml", tmp, overrides={"board": {"address": emu.address}})
         board = _up(deploy, tmp, "board")
     return fmu, board
 
@@ -116,10 +117,8 @@ def test_killing_the_gateway_disables_the_motors_within_10ms(tmp_path: Path) -> 
     """Realtime: SIGKILL the plant service (the gateway) while guiding; the emulator's watchdog
     turns the motors off within 10 ms of board time; the restarted gateway takes over."""
     with running_emulator(DEPLOY / "single-host-board.yaml", lockstep=False) as emu:
-        deploy = deploy_copy(
-            DEPLOY / "single-host-board.yaml",
-            tmp_path,
-            **{BOARD_ADDRESS: emu.address, "mode: lockstep": "mode: realtime"},
+        deploy = isolated_deploy(
+            DEPLOY / "single-host-board.yaml", tmp_path, mode="realtime", overrides={"board": {"address": emu.address}}
         )
         run = start_up(deploy, "--duration", "0", "--state-dir", str(tmp_path / "state"))
         try:
@@ -148,4 +147,4 @@ def test_killing_the_gateway_disables_the_motors_within_10ms(tmp_path: Path) -> 
                 time.sleep(0.1)
             assert any("watchdog cleared" in ln for ln in emu.lines[before:])
         finally:
-            kill_all(run)
+            run.kill_all()

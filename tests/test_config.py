@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 import yaml
 
+from leadthrough.gains import DEFAULT_GAINS, load_gains
 from services.common.config import ConfigError
 from services.common.deploy import load_deploy
-from services.common.gains import DEFAULT_GAINS, load_gains
 from services.common.robot import DEFAULT_ROBOT, load_robot
 
 
@@ -89,11 +89,11 @@ def test_run_options_round_trip() -> None:
     """Every run option reaches the service processes (the launcher passes them as arguments)."""
     import argparse
 
-    from services.options import RunOptions, add_run_arguments, run_options
+    from services.runtime.options import ServiceOptions, add_service_arguments, service_options
 
-    opts = RunOptions(
+    opts = ServiceOptions(
         duration=2.5, record="r.mcap", scenario="s.yaml", seed=3, q0=(-0.5, 1.0), supervisor=False, state_dir="/tmp/x"
     )
     p = argparse.ArgumentParser()
-    add_run_arguments(p)
-    assert run_options(p.parse_args(opts.to_args())) == opts
+    add_service_arguments(p)
+    assert service_options(p.parse_args(opts.to_args())) == opts

@@ -9,7 +9,7 @@ from pydantic import ValidationError
 
 from contracts import MESSAGES, JointSetpoint, Keys, MotorCommand, PlantState, decode
 from contracts.schemas_export import SCHEMA_DIR, export_schemas, schema_text
-from services.cli import main
+from leadthrough.cli import main
 
 
 def _state(**kw: object) -> PlantState:

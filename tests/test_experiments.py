@@ -15,19 +15,19 @@ from typing import Any
 import numpy as np
 import pytest
 
-from services.common.deploy import DEFAULT_DEPLOY
-from services.common.gains import load_gains
-from services.experiments import analysis
-from services.experiments.demo import checks
-from services.experiments.runner import (
+from leadthrough.experiments import analysis
+from leadthrough.experiments.demo import checks
+from leadthrough.experiments.harness import (
     merge_summary,
-    prepare_deploy,
     run_experiment,
     run_system,
     summary_section,
 )
-from services.experiments.teach import replay, taught_path, teach
-from services.options import RunOptions
+from leadthrough.experiments.teach import replay, taught_path, teach
+from leadthrough.gains import load_gains
+from leadthrough.sandbox import isolated_deploy
+from services.common.deploy import DEFAULT_DEPLOY
+from services.runtime.options import ServiceOptions
 
 #: The summary keys the issue asks for (a value of None: a leaf).
 REQUIRED: dict[str, Any] = {
@@ -69,7 +69,7 @@ def _missing(required: dict[str, Any], got: dict[str, Any], prefix: str = "") ->
     return out
 
 
-def _assert_impedance_stood_aside(run: analysis.RunData) -> None:
+def _assert_impedance_stood_aside(run: analysis.Recording) -> None:
     """Once replay setpoints come, the impedance publishes none (at most in the first cycles, before
     it has seen one)."""
     first = int(run.sp_seq[np.argmax(run.sp_replay)])
@@ -87,7 +87,7 @@ def test_position_tracking_experiment(tmp_path: Path) -> None:
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert _missing({"position_tracking": REQUIRED["position_tracking"]}, summary) == []
     # the impedance loop stood aside: once the replay began, every setpoint was the replay's
-    run = analysis.load_run(res.mcap)
+    run = analysis.load_recording(res.mcap)
     _assert_impedance_stood_aside(run)
     assert run.sp_replay.sum() > 0.95 * run.duration * 1000
 
@@ -99,9 +99,9 @@ def pushes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     sc = tmp / "one_push.yaml"
     sc.write_text(ONE_PUSH)
     sup = teach(tmp / "supervised.mcap", scenario=str(sc), isolate=True).mcap
-    deploy = prepare_deploy(DEFAULT_DEPLOY, tmp / "base", isolate=True)
+    deploy = isolated_deploy(DEFAULT_DEPLOY, tmp / "base")
     q0 = (math.radians(-23.62), math.radians(51.88))
-    opts = RunOptions(3.6, str(tmp / "baseline.mcap"), str(sc), q0=q0, supervisor=False, state_dir=str(tmp / "st"))
+    opts = ServiceOptions(3.6, str(tmp / "baseline.mcap"), str(sc), q0=q0, supervisor=False, state_dir=str(tmp / "st"))
     base = run_system(deploy, opts, tmp / "baseline.log").mcap
     return {"supervised": sup, "baseline": base, "dir": tmp}
 
@@ -109,8 +109,8 @@ def pushes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 def test_reactive_operator_turns_back_before_the_singularity(pushes: dict[str, Path]) -> None:
     gains = load_gains()
     low, _ = gains.supervisor.kappa_bands()
-    sup = analysis.singularity_metrics(analysis.load_run(pushes["supervised"]), gains.supervisor)
-    base = analysis.singularity_metrics(analysis.load_run(pushes["baseline"]), gains.supervisor)
+    sup = analysis.singularity_metrics(analysis.load_recording(pushes["supervised"]), gains.supervisor)
+    base = analysis.singularity_metrics(analysis.load_recording(pushes["baseline"]), gains.supervisor)
     # supervised: the damping rose once, the operator felt it and turned back above the lower band
     assert sup["cartesian_damping_events"] == 1, sup
     assert not sup["crossed_kappa_low"] and sup["min_kappa"] > low, sup
@@ -125,9 +125,9 @@ def test_replay_follows_the_taught_path(pushes: dict[str, Path]) -> None:
     section, res = replay(pushes["supervised"], pushes["dir"] / "replay.mcap", speed=1.5, isolate=True)
     assert section["path_rms_error_mm"] <= 1.0, section
     assert section["samples"] > 1000
-    traj, _, _ = taught_path(analysis.load_run(pushes["supervised"]))
+    traj, _, _ = taught_path(analysis.load_recording(pushes["supervised"]))
     assert section["taught_duration_s"] == pytest.approx(traj.duration, abs=1e-3)
-    run = analysis.load_run(res.mcap)
+    run = analysis.load_recording(res.mcap)
     assert not run.enabling.any()  # nobody at the handle: the robot moved alone
     _assert_impedance_stood_aside(run)
 
@@ -135,8 +135,8 @@ def test_replay_follows_the_taught_path(pushes: dict[str, Path]) -> None:
 def test_summary_has_the_issue_keys(pushes: dict[str, Path], tmp_path: Path) -> None:
     """Every section in the demo's shape, built from real recordings, merged into one summary."""
     gains = load_gains()
-    r_sup = analysis.load_run(pushes["supervised"])
-    r_base = analysis.load_run(pushes["baseline"])
+    r_sup = analysis.load_recording(pushes["supervised"])
+    r_base = analysis.load_recording(pushes["baseline"])
     path = tmp_path / "summary.json"
     merge_summary(path, summary_section("singularity", analysis.singularity_metrics(r_sup, gains.supervisor), True))
     merge_summary(path, summary_section("singularity", analysis.singularity_metrics(r_base, gains.supervisor), False))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from simpful import FuzzySet, FuzzySystem, LinguisticVariable
 
-from services.common.gains import Cores, Gains
+from leadthrough.gains import Cores, Gains
 from services.supervisor.fuzzy import MembershipFunction, RuleBase
 
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from services.common.gains import Gains, make_impedance
+from leadthrough.gains import Gains
 from services.common.robot import PlanarArm, fk2, kappa2
 from services.impedance.core import Impedance, ImpedanceInput, ImpedanceOutput
 
@@ -17,7 +17,7 @@ DT = 0.001
 def _imp(arm: PlanarArm, gains: Gains, **changes: object) -> Impedance:
     safety = gains.impedance.safety.model_copy(update=changes.pop("safety", {}))  # type: ignore[arg-type]
     cfg = gains.impedance.model_copy(update={"force_deadband": 0.0, "safety": safety, **changes})
-    return make_impedance(arm, gains.model_copy(update={"impedance": cfg}))
+    return Impedance.for_arm(cfg, arm)
 
 
 def _run(
@@ -82,7 +82,7 @@ def test_setpoint_stays_put_without_force(arm: PlanarArm, gains: Gains) -> None:
 
 
 def test_deadband_removes_small_forces(arm: PlanarArm, gains: Gains) -> None:
-    imp = make_impedance(arm, gains)  # shipped deadband 0.5 N
+    imp = Impedance.for_arm(gains.impedance, arm)  # shipped deadband 0.5 N
     outs = _run(imp, Q0, (0.3, -0.2), 500)
     np.testing.assert_allclose(outs[-1].q_des, Q0, atol=1e-12)
 

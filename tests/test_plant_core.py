@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.plant.core import CommandWatchdog
+from services.plant.watchdog import CommandWatchdog
 
 
 def test_no_command_yet_is_torque_off_and_brake() -> None:

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from services.common.gains import Gains
+from leadthrough.gains import Gains
 from services.position.core import JointGains, PositionConfig, PositionController, PositionInput
 
 DT = 0.001

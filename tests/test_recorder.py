@@ -22,18 +22,21 @@ from mcap.records import Schema
 from mcap.stream_reader import StreamReader
 
 from contracts import ForceSample, Keys
+from leadthrough.sandbox import isolated_deploy
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 from services.common.robot import load_robot
-from services.experiments.runner import prepare_deploy
 from services.recorder.mcap_file import CHUNK_SIZE, read_messages
-from services.runtime import session_config
+from services.runtime.node import session_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _spawn(*args: str) -> subprocess.Popen[bytes]:
     return subprocess.Popen(
-        [sys.executable, "-m", "services.run", *args], cwd=ROOT, stdin=subprocess.DEVNULL, stderr=subprocess.PIPE
+        [sys.executable, "-m", "services.runtime.process", *args],
+        cwd=ROOT,
+        stdin=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
     )
 
 
@@ -63,7 +66,7 @@ def _wait_alive(s: zenoh.Session, keys: Keys, name: str, timeout: float = 20.0) 
 
 
 def test_recorder_killed_mid_run_leaves_a_readable_file(tmp_path: Path) -> None:
-    deploy = prepare_deploy(DEFAULT_DEPLOY, tmp_path, isolate=True)
+    deploy = isolated_deploy(DEFAULT_DEPLOY, tmp_path)
     keys = Keys(load_robot(load_deploy(deploy).robot_path).name)
     out = tmp_path / "killed.mcap"
     router = _spawn("router", "--deploy", str(deploy), "--host", "local")

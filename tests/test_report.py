@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from leadthrough.sandbox import isolated_deploy
 from services.common.deploy import DEFAULT_DEPLOY
-from services.experiments.runner import prepare_deploy
 
 ROOT = Path(__file__).resolve().parents[1]
 EXE = Path(sys.executable).with_name("leadthrough")
@@ -34,7 +34,7 @@ def taught(tmp_path_factory: pytest.TempPathFactory) -> Path:
     tmp = tmp_path_factory.mktemp("report")
     sc = tmp / "short.yaml"
     sc.write_text(SHORT)
-    deploy = prepare_deploy(DEFAULT_DEPLOY, tmp, isolate=True)
+    deploy = isolated_deploy(DEFAULT_DEPLOY, tmp)
     out = tmp / "short.mcap"
     r = _run("teach", "--out", str(out), "--scenario", str(sc), "--deploy", str(deploy))
     assert r.returncode == 0, r.stderr
@@ -59,7 +59,7 @@ def test_report_of_a_guiding_run(taught: Path, tmp_path: Path) -> None:
 
 
 def test_report_of_a_replay_with_its_reference(taught: Path, tmp_path: Path) -> None:
-    deploy = prepare_deploy(DEFAULT_DEPLOY, tmp_path / "d", isolate=True)
+    deploy = isolated_deploy(DEFAULT_DEPLOY, tmp_path / "d")
     rep = tmp_path / "replay.mcap"
     summary = tmp_path / "summary.json"
     args = ["--out", str(rep), "--speed", "2", "--deploy", str(deploy), "--summary", str(summary)]

@@ -16,12 +16,14 @@ import pytest
 import zenoh
 
 from contracts import Keys
+from leadthrough.gains import load_gains
+from leadthrough.sandbox import UpRun, alive, isolated_deploy, start_up
+from services.common.config import DEPLOY_DIR as DEPLOY
 from services.common.deploy import load_deploy
-from services.common.gains import load_gains, make_impedance
 from services.common.robot import PlanarArm, fk2, load_robot
-from services.impedance.core import ImpedanceInput
-from services.runtime import session_config
-from tests.svc_util import DEPLOY, UpRun, alive, deploy_copy, events, kill_all, load_run, start_up
+from services.impedance.core import Impedance, ImpedanceInput
+from services.runtime.node import session_config
+from tests.svc_util import events, load_run
 
 pytestmark = pytest.mark.slow
 TOPICS = ("plant/state", "position/command", "operator/hand", "sensor/force", "supervisor/damping")
@@ -31,12 +33,12 @@ N = round(DURATION * 1000)
 
 def _run(deploy: Path, tmp: Path, *extra: str, timeout: float = 240.0) -> tuple[UpRun, dict[str, Any]]:
     rec = tmp / "run.mcap"
-    deploy = deploy_copy(deploy, tmp) if deploy.parent == DEPLOY else deploy
+    deploy = isolated_deploy(deploy, tmp) if deploy.parent == DEPLOY else deploy
     run = start_up(deploy, "--duration", str(DURATION), "--record", str(rec), "--state-dir", str(tmp / "state"), *extra)
     try:
         code = run.wait(timeout)
     finally:
-        kill_all(run)
+        run.kill_all()
     assert code == 0, run.text
     return run, load_run(rec)
 
@@ -56,7 +58,7 @@ def _contiguous(run: dict[str, Any], topic: str, last: int = N - 1) -> None:
 
 def test_lockstep_no_cycle_lost(lockstep: tuple[UpRun, dict[str, Any]]) -> None:
     _, run = lockstep
-    for topic in (*TOPICS, "impedance/setpoint"):
+    for topic in (*TOPICS, "setpoint"):
         _contiguous(run, topic)
     assert max(run["plant/state"]) == N
 
@@ -65,8 +67,8 @@ def test_lockstep_node_reproduces_the_core(lockstep: tuple[UpRun, dict[str, Any]
     """Feeding the recorded inputs to a fresh impedance core gives the recorded setpoints exactly."""
     _, run = lockstep
     arm = PlanarArm(load_robot())
-    imp = make_impedance(arm, load_gains())
-    st, fo, da, sp = run["plant/state"], run["sensor/force"], run["supervisor/damping"], run["impedance/setpoint"]
+    imp = Impedance.for_arm(load_gains().impedance, arm)
+    st, fo, da, sp = run["plant/state"], run["sensor/force"], run["supervisor/damping"], run["setpoint"]
     worst = 0.0
     for c in range(N):
         f, d, s = fo[c], da[c], st[c]
@@ -95,7 +97,7 @@ def test_lockstep_follows_hand_with_predicted_lag(lockstep: tuple[UpRun, dict[st
     robot = load_robot()
     gains = load_gains()
     l1, l2 = robot.links[0].length, robot.links[1].length
-    st, hand, sp = run["plant/state"], run["operator/hand"], run["impedance/setpoint"]
+    st, hand, sp = run["plant/state"], run["operator/hand"], run["setpoint"]
     moved = math.dist(st[0]["truth"]["ee"], st[2000]["truth"]["ee"])
     assert moved > 0.05, "the arm did not follow the hand"
     # servo: the tool tracks the impedance setpoint (used two cycles later) closely
@@ -129,7 +131,7 @@ def test_lockstep_shutdown_fast_and_clean(lockstep: tuple[UpRun, dict[str, Any]]
 
 
 def test_realtime_reports_misses(tmp_path: Path) -> None:
-    rt = deploy_copy(DEPLOY / "single-host.yaml", tmp_path, **{"mode: lockstep": "mode: realtime"})
+    rt = isolated_deploy(DEPLOY / "single-host.yaml", tmp_path, mode="realtime")
     up, run = _run(rt, tmp_path)
     done = next(ln for ln in up.lines if "plant] done" in ln)
     misses = int(done.split("deadline misses ")[1].split(",")[0])
@@ -150,7 +152,7 @@ def test_two_host_on_one_machine(tmp_path: Path) -> None:
 def test_invalid_message_dropped_counted_reported(tmp_path: Path) -> None:
     """Garbage on the force topic: the impedance drops and reports it, the run goes on."""
     rec = tmp_path / "bad.mcap"
-    dep = deploy_copy(DEPLOY / "single-host.yaml", tmp_path)
+    dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp_path)
     up = start_up(dep, "--duration", "3", "--record", str(rec), "--state-dir", str(tmp_path))
     try:
         assert up.wait_for("started local/plant", 60)
@@ -172,7 +174,7 @@ def test_invalid_message_dropped_counted_reported(tmp_path: Path) -> None:
             time.sleep(0.5)
         assert up.wait(180) == 0, up.text
     finally:
-        kill_all(up)
+        up.kill_all()
     run = load_run(rec)
     bad = [e for e in events(run) if e["kind"] == "invalid_input" and e["service"] == "impedance"]
     assert len(bad) == 3, bad
@@ -181,7 +183,7 @@ def test_invalid_message_dropped_counted_reported(tmp_path: Path) -> None:
 
 
 def test_sigterm_stops_everything(tmp_path: Path) -> None:
-    dep = deploy_copy(DEPLOY / "single-host.yaml", tmp_path)
+    dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp_path)
     up = start_up(dep, "--record", str(tmp_path / "x.mcap"), "--state-dir", str(tmp_path))
     try:
         assert up.wait_for("started local/plant", 60)
@@ -203,7 +205,7 @@ def test_sigterm_stops_everything(tmp_path: Path) -> None:
         code = up.wait(10)
         elapsed = time.monotonic() - t0
     finally:
-        kill_all(up)
+        up.kill_all()
     assert code == 0
     assert elapsed < 2.0, f"shutdown took {elapsed:.2f} s"
     assert not [p for pids in up.pids.values() for p in pids if alive(p)]
@@ -216,7 +218,9 @@ def test_up_starts_the_board_emulator(tmp_path: Path) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    dep = deploy_copy(DEPLOY / "single-host-board.yaml", tmp_path, **{"127.0.0.1:47210": f"127.0.0.1:{port}"})
+    dep = isolated_deploy(
+        DEPLOY / "single-host-board.yaml", tmp_path, overrides={"board": {"address": f"127.0.0.1:{port}"}}
+    )
     up, run = _run(dep, tmp_path)
     assert any("started local/board-emulator" in ln for ln in up.lines), up.text
     assert run["plant/state"][0]["source"] == "board"
@@ -225,11 +229,11 @@ def test_up_starts_the_board_emulator(tmp_path: Path) -> None:
 
 def test_inbox_is_bounded(tmp_path: Path) -> None:
     """A node that does not read its inbox drops (and counts) what exceeds INBOX_LIMIT."""
-    from services.runtime import INBOX_LIMIT, Node
+    from services.runtime.node import INBOX_LIMIT, Node
 
-    dep = deploy_copy(DEPLOY / "single-host.yaml", tmp_path)
+    dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp_path)
     router = subprocess.Popen(
-        [sys.executable, "-c", f"from services.run import run_router; run_router({str(dep)!r}, 'local')"]
+        [sys.executable, "-c", f"from services.runtime.process import run_router; run_router({str(dep)!r}, 'local')"]
     )
     try:
         time.sleep(1.5)

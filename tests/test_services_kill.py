@@ -20,10 +20,12 @@ import pytest
 import zenoh
 
 from contracts import Keys
+from leadthrough.sandbox import UpRun, alive, isolated_deploy, start_up
+from services.common.config import DEPLOY_DIR as DEPLOY
 from services.common.deploy import load_deploy
 from services.common.robot import fk2, jac2, load_robot
-from services.runtime import session_config
-from tests.svc_util import DEPLOY, UpRun, alive, deploy_copy, kill_all, load_run, start_up
+from services.runtime.node import session_config
+from tests.svc_util import load_run
 
 pytestmark = pytest.mark.slow
 
@@ -31,7 +33,7 @@ pytestmark = pytest.mark.slow
 VICTIMS = {
     "sensor": "sensor/force",
     "supervisor": "supervisor/damping",
-    "impedance": "impedance/setpoint",
+    "impedance": "setpoint",
     "position": "position/command",
     "operator": "operator/hand",
     "recorder": None,
@@ -65,7 +67,7 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
     scen = tmp_path / "scenario.yaml"
     scen.write_text(SCENARIO)
     rec = tmp_path / "kill.mcap"
-    dep = deploy_copy(DEPLOY / "single-host.yaml", tmp_path)
+    dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp_path)
     up = start_up(
         dep,
         "--duration",
@@ -103,7 +105,7 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
         up.proc.send_signal(signal.SIGTERM)  # the scenario runs longer than needed: stop here
         assert up.wait(60) == 0, up.text
     finally:
-        kill_all(up)
+        up.kill_all()
     assert not [p for pids in up.pids.values() for p in pids if alive(p)]
 
     parts = sorted(tmp_path.glob("kill*.mcap"))
@@ -111,7 +113,7 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
     run = load_run(*parts)
     robot = load_robot()
     l1, l2 = robot.links[0].length, robot.links[1].length
-    st, sp = run["plant/state"], run["impedance/setpoint"]
+    st, sp = run["plant/state"], run["setpoint"]
     for name, topic in VICTIMS.items():
         k = kills[name]
         if topic is None:
@@ -147,7 +149,7 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
 def test_realtime_plant_brakes_when_commands_stop(tmp_path: Path) -> None:
     """Realtime: SIGKILL the position service; within 10 ms of plant time without commands the
     plant turns the torque off and engages the brake, and releases it once commands return."""
-    dep = deploy_copy(DEPLOY / "single-host.yaml", tmp_path, **{"mode: lockstep": "mode: realtime"})
+    dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp_path, mode="realtime")
     rec = tmp_path / "rt.mcap"
     up = start_up(dep, "--duration", "10", "--record", str(rec), "--state-dir", str(tmp_path / "state"))
     try:
@@ -163,7 +165,7 @@ def test_realtime_plant_brakes_when_commands_stop(tmp_path: Path) -> None:
             sub.undeclare()
         assert up.wait(120) == 0, up.text
     finally:
-        kill_all(up)
+        up.kill_all()
     run = load_run(rec)
     st, cmd = run["plant/state"], run["position/command"]
     last = next(c for c in range(2400, max(st)) if c in cmd and c + 1 not in cmd and c + 2 not in cmd)

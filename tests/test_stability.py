@@ -13,12 +13,12 @@ import pytest
 import scipy.signal
 import yaml
 
-from services.cli import main
+from leadthrough.cli import main
+from leadthrough.stability import models
+from leadthrough.stability.check import Grid
+from leadthrough.stability.cli import check_files
+from leadthrough.stability.margins import disk_margin, frequency_grid, loop_margins, response
 from services.common.config import DEPLOY_DIR
-from services.stability import models
-from services.stability.check import Grid
-from services.stability.cli import check_files
-from services.stability.margins import disk_margin, frequency_grid, loop_margins, response
 
 # NOTES reference case (python-control 0.10.2 section)
 J, B, KP, KI, KD, WF, DT = 0.01, 0.1, 64.8, 626.0, 1.19, 1257.0, 1e-3

@@ -16,7 +16,7 @@ assumes. Feedforward is switched off so that the measured ``Q/E`` is the loop tr
 
 ``L(jw) = Q(jw) / E(jw)`` is estimated by the DFT over whole periods after the start
 transient, ``q`` with the known ramp removed, and compared with the model of
-``services.stability.models.servo_loop`` at the same inertia (``M_ii(q) + J_rotor``; the other
+``leadthrough.stability.models.servo_loop`` at the same inertia (``M_ii(q) + J_rotor``; the other
 joint is held by its servo and by stiction) for every excited frequency up to the model's
 crossover.
 """
@@ -29,13 +29,13 @@ import numpy as np
 import pytest
 
 import plant_fmu.plant as fmu_plant
+from leadthrough.gains import load_gains
+from leadthrough.stability import models
+from leadthrough.stability.check import servo_delay
+from leadthrough.stability.margins import loop_margins, response
 from services.common.deploy import load_deploy
-from services.common.gains import load_gains
 from services.common.robot import PlanarArm, load_robot
 from services.position.core import PositionConfig, PositionController, PositionInput
-from services.stability import models
-from services.stability.check import servo_delay
-from services.stability.margins import loop_margins, response
 
 DT = 0.001
 V_BIAS = 0.3  # rad/s

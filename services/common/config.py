@@ -57,3 +57,21 @@ def load_model(path: Path | str, model: type[M]) -> M:
         return model.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(format_validation_error(path, exc)) from None
+
+
+def load_section(path: Path | str, section: str, model: type[M]) -> M:
+    """Read one top-level ``section`` of the YAML file ``path`` and validate it as ``model``.
+
+    A service loads only its own section of the gains file this way; errors name the file
+    and ``section.field``.
+    """
+    data = read_yaml(path)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: (top level): expected a mapping of sections, got {type(data).__name__}")
+    if section not in data:
+        raise ConfigError(f"{path}: {section}: section missing")
+    try:
+        return model.model_validate(data[section] or {})
+    except ValidationError as exc:
+        lines = [f"{path}: {section}.{_loc(e['loc'])}: {e['msg']}" for e in exc.errors()]
+        raise ConfigError("\n".join(lines)) from None

@@ -8,36 +8,30 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
+from contracts.fields import NonNeg, Pos, Strict
+from contracts.graph import REQUIRED, ServiceName
 from services.common.config import DEPLOY_DIR, ConfigError, load_model
 
-ServiceName = Literal["plant", "sensor", "supervisor", "impedance", "position", "operator", "recorder"]
-SERVICES: tuple[str, ...] = ("plant", "sensor", "supervisor", "impedance", "position", "operator", "recorder")
-Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 DEFAULT_DEPLOY = DEPLOY_DIR / "single-host.yaml"
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class RouterConfig(_Strict):
+class RouterConfig(Strict):
     """The host's Zenoh router: endpoints it listens on and other routers it connects to."""
 
     listen: list[str] = Field(min_length=1)
     connect: list[str] = []
 
 
-class HostConfig(_Strict):
+class HostConfig(Strict):
     """One host: its router and the services it runs."""
 
     router: RouterConfig
     services: list[ServiceName]
 
 
-class RestartPolicy(_Strict):
+class RestartPolicy(Strict):
     """How the launcher restarts a crashed service: at most ``max_restarts``, backoff doubling [s]."""
 
     max_restarts: Annotated[int, Field(ge=0)] = 5
@@ -45,7 +39,7 @@ class RestartPolicy(_Strict):
     backoff_max_s: NonNeg = 5.0
 
 
-class Rates(_Strict):
+class Rates(Strict):
     """Per-service rates [Hz]; each must divide the plant rate."""
 
     plant: Pos = 1000.0
@@ -55,7 +49,7 @@ class Rates(_Strict):
     position: Pos = 1000.0
 
 
-class Latency(_Strict):
+class Latency(Strict):
     """Declared one-way transport latency of each link [s] (what the stability check assumes)."""
 
     plant_position: NonNeg = 0.0003
@@ -66,14 +60,14 @@ class Latency(_Strict):
     impedance_position: NonNeg = 0.0003
 
 
-class Timeouts(_Strict):
+class Timeouts(Strict):
     """Watchdogs [s]: plant without commands, lockstep wait for command k."""
 
     command_stale: Pos = 0.010
     lockstep_wait: Pos = 2.0
 
 
-class BoardConfig(_Strict):
+class BoardConfig(Strict):
     """Where the robot's board is (``plant: board``): its UDP ``HOST:PORT``; ``emulator``: it is
     the FMU-backed board emulator, so the gateway also sends it the simulated hand."""
 
@@ -81,7 +75,7 @@ class BoardConfig(_Strict):
     emulator: bool = True
 
 
-class Deploy(_Strict):
+class Deploy(Strict):
     """A whole deployment."""
 
     robot: str = "robots/fum_scara.yaml"
@@ -106,7 +100,9 @@ class Deploy(_Strict):
                 if s in seen:
                     raise ValueError(f"service {s} is placed on both {seen[s]} and {host}")
                 seen[s] = host
-        missing = [s for s in SERVICES if s not in seen and s not in ("operator", "recorder")]
+        missing = [s for s in REQUIRED if s not in seen]
+        if "replay" in seen:
+            raise ValueError("replay is started per run (leadthrough replay), not placed on a host")
         if missing:
             raise ValueError(f"no host runs {', '.join(missing)}")
         for name in ("sensor", "supervisor", "impedance", "position"):

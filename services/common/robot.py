@@ -18,23 +18,20 @@ from typing import Annotated, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
+from contracts.fields import Finite, NonNeg, Pos, Strict
 from services.common.config import DEPLOY_DIR, load_model
 
+#: The simulated plants' default start pose [rad] (the FMU plant and the board emulator).
+START_POSE: tuple[float, float] = (0.0, 1.2)
+
 FloatArray = NDArray[np.float64]
-Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 DEFAULT_ROBOT = DEPLOY_DIR / "robots" / "fum_scara.yaml"
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class LinkConfig(_Strict):
+class LinkConfig(Strict):
     """One rigid link: length [m], mass [kg], COM distance from its joint [m], inertia [kg*m^2]."""
 
     length: Pos
@@ -43,7 +40,7 @@ class LinkConfig(_Strict):
     inertia: NonNeg
 
 
-class MotorConfig(_Strict):
+class MotorConfig(Strict):
     """Motor and gear: rotor inertia [kg*m^2, motor side], gear ratio, joint-side torque limit [N*m]."""
 
     rotor_inertia: NonNeg
@@ -52,14 +49,14 @@ class MotorConfig(_Strict):
     encoder_counts_per_rev: Annotated[int, Field(gt=0)]
 
 
-class FrictionConfig(_Strict):
+class FrictionConfig(Strict):
     """Joint-side friction: viscous [N*m*s/rad] and Coulomb [N*m]."""
 
     viscous: NonNeg
     coulomb: NonNeg
 
 
-class JointConfig(_Strict):
+class JointConfig(Strict):
     """A revolute joint: range and critical zone [deg], end stop offset past the range [deg]."""
 
     range_deg: tuple[Finite, Finite]
@@ -81,14 +78,14 @@ class JointConfig(_Strict):
         return self
 
 
-class EndStopConfig(_Strict):
+class EndStopConfig(Strict):
     """Hard end stop modelled as a spring [N*m/rad] and damper [N*m*s/rad]."""
 
     stiffness: Pos
     damping: NonNeg
 
 
-class ForceSensorConfig(_Strict):
+class ForceSensorConfig(Strict):
     """2-axis force sensor in the tool frame: range [N], noise std [N], bias [N]."""
 
     range: Pos
@@ -96,14 +93,14 @@ class ForceSensorConfig(_Strict):
     bias: tuple[Finite, Finite]
 
 
-class HandConfig(_Strict):
+class HandConfig(Strict):
     """The operator's hand: spring [N/m] and damper [N*s/m] between anchor and tool point."""
 
     stiffness: NonNeg
     damping: NonNeg
 
 
-class BoardCalibration(_Strict):
+class BoardCalibration(Strict):
     """The robot board's calibration: its integer counts <-> SI units (see docs/board-protocol.md).
 
     Counts per motor revolution and gear ratios are ``joints[i].motor``'s; here per joint:
@@ -132,7 +129,7 @@ class BoardCalibration(_Strict):
         return self
 
 
-class RobotConfig(_Strict):
+class RobotConfig(Strict):
     """Everything about the robot that the services, the FMU and the stability check share."""
 
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]+$")]

@@ -23,8 +23,8 @@ deceleration), so the boundary is reached, not crossed; motion away from it is n
 Fail safe: a force sample older than ``force_timeout``, a damping command older than
 ``damping_timeout`` or a released enabling switch stops the setpoint: zero force and
 ``stop_damping`` [N*s/m] added, so it comes to rest within a few ``M_d / stop_damping``. A
-stale damping command is moreover replaced by the largest damping the supervisors can
-command, so the damping is never less than the supervisors would ask for. While the plant
+stale damping command is moreover replaced by ``fallback_damping``, the largest damping the
+supervisors can command, so the damping is never less than they would ask for. While the plant
 is not ``engaged`` (torque off or brake on) the setpoint follows the measured pose, so
 re-enabling causes no jump.
 """
@@ -37,10 +37,8 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.common.robot import fk2, ik2, jac2
-
-Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+from contracts.fields import NonNeg, Pos
+from services.common.robot import PlanarArm, fk2, ik2, jac2
 
 
 class SafetyConfig(BaseModel):
@@ -54,6 +52,15 @@ class SafetyConfig(BaseModel):
     kappa_margin_deg: NonNeg = 0.5
     joint_margin_deg: NonNeg = 0.0
     brake_decel: Pos = 20.0
+
+
+class FallbackDamping(BaseModel):
+    """Damping used in place of a stale or missing supervisor command: the supervisors' largest
+    outputs, b_c [N*s/m] and b_j [N*m*s/rad] per joint (the gains file checks they are not less)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    b_c: NonNeg
+    b_j: tuple[NonNeg, NonNeg]
 
 
 class ImpedanceConfig(BaseModel):
@@ -70,7 +77,14 @@ class ImpedanceConfig(BaseModel):
     force_timeout: Pos = 0.020
     damping_timeout: Pos = 0.020
     stop_damping: Pos = 5000.0
+    fallback_damping: FallbackDamping
     safety: SafetyConfig = SafetyConfig()
+
+    def baseline(self) -> ImpedanceConfig:
+        """Conventional impedance control (the paper's comparison): supervisors and safety layer off."""
+        return self.model_copy(
+            update={"supervisor_enabled": False, "safety": self.safety.model_copy(update={"enabled": False})}
+        )
 
 
 @dataclass(slots=True)
@@ -114,9 +128,20 @@ class ImpedanceOutput:
 class Impedance:
     """Admittance integrator with fuzzy damping inputs and a hard safety layer (2-link arm).
 
-    ``q_min``/``q_max``: joint ranges [rad]; ``q2_kappa_min``: |q2| [rad] at ``kappa_min``;
-    ``b_c_max``/``b_j_max``: the supervisors' largest outputs, used when they fall silent.
+    ``lengths`` [m]; ``q_min``/``q_max``: joint ranges [rad]; ``q2_kappa_min``: |q2| [rad] at
+    ``kappa_min``. :meth:`for_arm` takes all of these from the robot model.
     """
+
+    @classmethod
+    def for_arm(cls, config: ImpedanceConfig, arm: PlanarArm) -> Impedance:
+        """The impedance core for ``arm`` (its link lengths, joint ranges and kappa floor)."""
+        return cls(
+            config,
+            (arm.lengths[0], arm.lengths[1]),
+            (float(arm.q_min[0]), float(arm.q_min[1])),
+            (float(arm.q_max[0]), float(arm.q_max[1])),
+            arm.q2_at_kappa(config.safety.kappa_min),
+        )
 
     def __init__(
         self,
@@ -125,8 +150,6 @@ class Impedance:
         q_min: tuple[float, float],
         q_max: tuple[float, float],
         q2_kappa_min: float,
-        b_c_max: float,
-        b_j_max: tuple[float, float],
     ) -> None:
         self.cfg = config
         self.l1, self.l2 = lengths
@@ -134,8 +157,6 @@ class Impedance:
         self.lo = (q_min[0] + m, q_min[1] + m)
         self.hi = (q_max[0] - m, q_max[1] - m)
         self.q2_kmin = q2_kappa_min + math.radians(config.safety.kappa_margin_deg)
-        self.b_c_max = b_c_max
-        self.b_j_max = b_j_max
         self._init = False
         self._t_prev = -math.inf
         self.x = (0.0, 0.0)
@@ -195,7 +216,8 @@ class Impedance:
             fx, fy = fx * s, fy * s
         if cfg.supervisor_enabled:
             if damping_stale:
-                b_c, b_j1, b_j2 = self.b_c_max, self.b_j_max[0], self.b_j_max[1]
+                fb = cfg.fallback_damping
+                b_c, b_j1, b_j2 = fb.b_c, fb.b_j[0], fb.b_j[1]
             else:
                 b_c, b_j1, b_j2 = inp.b_c, inp.b_j[0], inp.b_j[1]
         else:

@@ -5,10 +5,9 @@ there, so runs are deterministic; an input still missing is then handled by the 
 staleness rules (zero force and stop; maximum damping). In realtime it computes as soon as
 the force sample arrives, with the newest damping command and state.
 
-A setpoint with mode 'replay' or 'hold' from another publisher (``leadthrough replay``, the
-position-tracking experiment) disengages the impedance loop: it publishes nothing while such
-setpoints keep coming (up to ``REPLAY_HOLDOFF`` of plant time after the last one) and then
-starts again from the measured pose.
+With the enabling switch released and the setpoint at rest it publishes mode ``idle`` (the
+position controller holds the arm) and follows the measured pose, so guiding starts from
+wherever the arm is when the switch is pressed again — also after a replay moved it.
 """
 
 from __future__ import annotations
@@ -16,17 +15,16 @@ from __future__ import annotations
 import time
 
 from contracts import DampingCommand, ForceSample, JointSetpoint, PlantState
-from services.common.gains import make_impedance
 from services.common.robot import PlanarArm
-from services.impedance.core import ImpedanceInput
-from services.options import RunOptions
-from services.runtime import Node
+from services.impedance.core import Impedance, ImpedanceConfig, ImpedanceInput
+from services.runtime.node import Node
+from services.runtime.options import ServiceOptions
 
 INPUT_WAIT = 0.5  # s of wall time a lockstep cycle waits for a missing input (then: absent)
-REPLAY_HOLDOFF = 0.05  # s of plant time the loop stays disengaged after a replay setpoint
+REST_SPEED = 1e-4  # m/s: below this, a setpoint with the enabling switch released is at rest
 
 
-def run(node: Node, opts: RunOptions) -> None:
+def serve(node: Node, opts: ServiceOptions) -> None:
     """Serve until shut down."""
     k = node.keys
     d = node.deploy.deploy
@@ -34,18 +32,12 @@ def run(node: Node, opts: RunOptions) -> None:
     every = round(d.rates.plant / d.rates.impedance)
     sup_every = round(d.rates.plant / d.rates.supervisor)
     dt = every / d.rates.plant
-    gains = node.gains
+    cfg = node.gains("impedance", ImpedanceConfig)
     if not opts.supervisor:  # the baseline: conventional impedance control
-        safety = gains.impedance.safety.model_copy(update={"enabled": False})
-        gains = gains.model_copy(
-            update={"impedance": gains.impedance.model_copy(update={"supervisor_enabled": False, "safety": safety})}
-        )
-    imp = make_impedance(PlanarArm(node.robot), gains)
+        cfg = cfg.baseline()
+    imp = Impedance.for_arm(cfg, PlanarArm(node.robot))
     for key, model in ((k.force, ForceSample), (k.damping, DampingCommand), (k.plant_state, PlantState)):
         node.subscribe(key, model)
-    node.subscribe(k.setpoint, JointSetpoint)  # to notice a replay driving the position controller
-    node.watch_alive("replay")  # a replay process is up: it drives the position controller
-    replay_until = -1.0  # plant time [s] until which a replay has the position controller
     forces: dict[int, ForceSample] = {}
     damping: dict[int, DampingCommand] = {}
     states: dict[int, PlantState] = {}
@@ -63,8 +55,6 @@ def run(node: Node, opts: RunOptions) -> None:
                 damping_absent = False
             elif isinstance(msg, PlantState):
                 states[msg.seq] = msg
-            elif isinstance(msg, JointSetpoint) and msg.mode != "guiding":
-                replay_until = max(replay_until, msg.time + REPLAY_HOLDOFF)
         for c in sorted(forces):
             d_seq = c - c % sup_every
             ready = c in states and (d_seq in damping or damping_absent)
@@ -95,14 +85,19 @@ def run(node: Node, opts: RunOptions) -> None:
                 ),
                 dt,
             )
-            if f.time <= replay_until or node.peer_alive(
-                "replay"
-            ):  # disengaged: the next guiding starts from the measured pose
+            idle = not st.status.enabling and abs(out.v_des[0]) + abs(out.v_des[1]) < REST_SPEED
+            if idle:  # nothing to drive: the next guiding starts from the measured pose
                 imp.reset()
-            else:
-                node.publish(
-                    k.setpoint, JointSetpoint(seq=c, time=f.time, q_des=list(out.q_des), qd_des=list(out.qd_des))
-                )
+            node.publish(
+                k.setpoint,
+                JointSetpoint(
+                    seq=c,
+                    time=f.time,
+                    q_des=list(st.q) if idle else list(out.q_des),
+                    qd_des=[0.0, 0.0] if idle else list(out.qd_des),
+                    mode="idle" if idle else "guiding",
+                ),
+            )
             horizon = c - 8 * max(every, sup_every)
             for store in (damping, states):
                 for s in [s for s in store if s < horizon]:

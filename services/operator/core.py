@@ -36,14 +36,12 @@ from enum import Enum
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
+from contracts.fields import Finite, NonNeg, Pos, Strict
 from services.common.config import DEPLOY_DIR, load_model
 from services.common.robot import fk2, ik2
 
-Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
 Vec = tuple[float, float]
 SCENARIO_DIR = DEPLOY_DIR / "scenarios"
 DEFAULT_SCENARIO = SCENARIO_DIR / "guide.yaml"
@@ -51,11 +49,7 @@ ARC_STEP = math.radians(1.0)  # rad of the larger joint travel per polyline vert
 MIN_SPEED = 0.01  # m/s: below this intended speed the lag criterion does not apply
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class Reaction(_Strict):
+class Reaction(Strict):
     """What a reactive operator counts as resistance, and how it backs off."""
 
     force_threshold: Pos = 25.0  # N, felt contact force
@@ -69,7 +63,7 @@ class Reaction(_Strict):
     pause: NonNeg = 0.3  # s at rest after backing off
 
 
-class Move(_Strict):
+class Move(Strict):
     """One move of the hand: exactly one of ``to`` (offset from the starting tool point [m]),
     ``at`` (base-frame point [m]) or ``joints_deg`` (the tool point at those joint angles [deg],
     reached along the joint-space arc). ``speed`` [m/s] overrides the scenario's hand speed,
@@ -92,7 +86,7 @@ class Move(_Strict):
         return self
 
 
-class Scenario(_Strict):
+class Scenario(Strict):
     """An operator script (a data file in ``deploy/scenarios/``).
 
     ``waypoints`` (offsets [m]) is the short form of ``moves`` with only ``to``. ``q0_deg`` and

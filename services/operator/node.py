@@ -9,11 +9,11 @@ from __future__ import annotations
 from contracts import HandCommand, PlantState
 from services.common.robot import fk2
 from services.operator.core import DEFAULT_SCENARIO, Operator, load_scenario, resolve_scenario
-from services.options import RunOptions
-from services.runtime import Node
+from services.runtime.node import Node
+from services.runtime.options import ServiceOptions
 
 
-def run(node: Node, opts: RunOptions) -> None:
+def serve(node: Node, opts: ServiceOptions) -> None:
     """Serve until shut down."""
     k = node.keys
     scenario = load_scenario(resolve_scenario(opts.scenario) if opts.scenario else DEFAULT_SCENARIO)

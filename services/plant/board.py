@@ -22,16 +22,20 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Literal
 
-from services.board import protocol as P  # noqa: N812
-from services.board.calibration import Calibration
-from services.board.client import BoardClient
-from services.common.deploy import BoardConfig
-from services.plant.core import Actuation
+from contracts import board as P  # noqa: N812
+from services.common.deploy import BoardConfig, LoadedDeploy
+from services.common.robot import RobotConfig
+from services.plant.board_link import BoardClient
+from services.plant.calibration import Calibration
 from services.plant.interface import HandInput, PlantReading
-from services.runtime import Node
+from services.plant.watchdog import Actuation
+
+EventSink = Callable[..., None]  # event(kind, *, t=..., detail=...), as Node.event
+LogSink = Callable[[str], None]
 
 STARTUP_TIMEOUT = 30.0  # s of wall time to wait for the board's first state frame
 SYNC_INTERVAL = 0.1  # s between sync requests while waiting for it
@@ -39,27 +43,32 @@ RETRY = 0.2  # s of wall time before a lockstep command is sent again (a loaded 
 REALTIME_WAIT = 0.003  # s to wait for a fresh state frame in realtime
 LINK_TIMEOUT = 0.05  # s without a valid frame (realtime) before the link counts as lost
 EVENT_INTERVAL = 1.0  # s of wall time between Events of one kind
-EventKind = Literal["invalid_input", "deadline_miss", "fault"]
 _RELEASED = HandInput((0.0, 0.0), (0.0, 0.0), False)
 
 
 class BoardPlant:
-    """The plant in board mode: a UDP link to the board (or its emulator) at ``board.address``."""
+    """The plant in board mode: a UDP link to the board (or its emulator) at ``board.address``.
+
+    ``event`` and ``log`` are where it reports (the plant node passes its ``Node.event`` and
+    ``Node.log``); the gateway knows nothing of the bus.
+    """
 
     source: Literal["fmu", "board"] = "board"
 
-    def __init__(self, node: Node, dt: float) -> None:
-        d = node.deploy.deploy
+    def __init__(self, deploy: LoadedDeploy, robot: RobotConfig, dt: float, event: EventSink, log: LogSink) -> None:
+        d = deploy.deploy
         cfg = d.board or BoardConfig()
-        self.node = node
+        self.deploy_path = deploy.path
+        self.event = event
+        self.log = log
         self.dt = dt
         self.needs_hand = cfg.emulator
         self.lockstep = d.mode == "lockstep"
         self.link_wait = d.timeouts.lockstep_wait
-        self.cal = Calibration.from_robot(node.robot)
-        if self.cal.dof != node.dof:
-            raise ValueError(f"board calibration has {self.cal.dof} joints, the robot {node.dof}")
-        self.client = BoardClient(cfg.address, node.dof, 2, on_reject=self._on_reject)
+        self.cal = Calibration.from_robot(robot)
+        if self.cal.dof != robot.dof:
+            raise ValueError(f"board calibration has {self.cal.dof} joints, the robot {robot.dof}")
+        self.client = BoardClient(cfg.address, robot.dof, 2, on_reject=self._on_reject)
         self.retransmits = 0
         self.late = 0
         self.link_losses = 0
@@ -87,7 +96,7 @@ class BoardPlant:
             return
         self._reported[key] = (now, total)
         t = self._prev.time_us / 1e6 if self._prev is not None else 0.0
-        self.node.event(kind, t=t, detail=f"board: {text} (total {total})"[:1000])
+        self.event(kind, t=t, detail=f"board: {text} (total {total})"[:1000])
 
     def _on_reject(self, reason: str, detail: str) -> None:
         self._report("invalid_input", reason, self.client.receiver.rejected[reason], f"rejected frame, {detail}")
@@ -113,7 +122,7 @@ class BoardPlant:
         s = f.status
         if self._link_lost:
             self._link_lost = False
-            self.node.event("fault", t=f.time_us / 1e6, detail=f"board: link back at state seq {f.seq}")
+            self.event("fault", t=f.time_us / 1e6, detail=f"board: link back at state seq {f.seq}")
         self._reading = PlantReading(
             t=f.time_us / 1e6,
             q=q,
@@ -137,7 +146,7 @@ class BoardPlant:
         if not self._link_lost:
             self._link_lost = True
             self.link_losses += 1
-            self.node.event("fault", t=self._reading.t, detail=f"board: {why}; its watchdog has the motors off")
+            self.event("fault", t=self._reading.t, detail=f"board: {why}; its watchdog has the motors off")
         self.client.receiver.filter.reset()  # a rebooted board starts its sequence afresh
         self._prev = None
         self._reading = replace(self._reading, enabled=False, brake=True, fault=True, qd=(0.0,) * len(self._reading.q))
@@ -155,7 +164,7 @@ class BoardPlant:
                 return f
         host, port = self.client.address
         raise RuntimeError(
-            f"{self.node.deploy.path}: board: no state frame from {host}:{port} within {timeout:g} s "
+            f"{self.deploy_path}: board: no state frame from {host}:{port} within {timeout:g} s "
             "(is the board on, or `leadthrough board-emulator` running?)"
         )
 
@@ -208,7 +217,7 @@ class BoardPlant:
         finally:
             r = self.client.receiver
             rejected = ", ".join(f"{k} {v}" for k, v in sorted(r.rejected.items())) or "none"
-            self.node.log(
+            self.log(
                 f"board link: {r.accepted} state frames, lost {r.lost}, rejected: {rejected}, "
                 f"retransmits {self.retransmits}, late {self.late}, link losses {self.link_losses}"
             )

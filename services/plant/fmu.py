@@ -7,8 +7,8 @@ from typing import Literal
 from plant_fmu.build import build_fmu
 from plant_fmu.plant import PlantInputs, PlantOutputs, ScaraFMU
 from services.common.robot import RobotConfig
-from services.plant.core import Actuation
 from services.plant.interface import HandInput, PlantReading
+from services.plant.watchdog import Actuation
 
 
 class FmuPlant:

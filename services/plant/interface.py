@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
-from services.plant.core import Actuation
+from services.plant.watchdog import Actuation
 
 
 @dataclass(slots=True)

@@ -23,30 +23,31 @@ import time
 from typing import Literal
 
 from contracts import Event, HandCommand, MotorCommand, PlantState, PlantStatus, PlantTruth
+from contracts.graph import SERVICES
 from services.common.config import ConfigError
-from services.common.deploy import SERVICES
-from services.options import RunOptions
-from services.plant.core import CommandWatchdog
+from services.common.robot import START_POSE
 from services.plant.interface import HandInput, Plant, PlantReading
-from services.runtime import Node, wait_alive
+from services.plant.watchdog import CommandWatchdog
+from services.runtime.node import Node, wait_alive
+from services.runtime.options import ServiceOptions
 
 STARTUP_TIMEOUT = 60.0  # s to wait for the other services' liveliness tokens
 GUARD = 0.0002  # s before a realtime deadline reserved for stepping the plant
 
 
-def make_plant(node: Node, opts: RunOptions) -> Plant:
+def make_plant(node: Node, opts: ServiceOptions) -> Plant:
     """The plant the deploy file names."""
     d = node.deploy.deploy
     dt = 1.0 / d.rates.plant
     if d.plant == "fmu":
         from services.plant.fmu import FmuPlant
 
-        return FmuPlant(node.robot, dt, seed=opts.seed, q0=opts.q0 or (0.0, 1.2))
+        return FmuPlant(node.robot, dt, seed=opts.seed, q0=opts.q0 or START_POSE)
     try:
         board = importlib.import_module("services.plant.board")  # the board gateway
     except ImportError as exc:
         raise ConfigError(f"{node.deploy.path}: plant: 'board' gateway is not available: {exc}") from exc
-    plant: Plant = board.BoardPlant(node, dt)
+    plant: Plant = board.BoardPlant(node.deploy, node.robot, dt, node.event, node.log)
     return plant
 
 
@@ -76,7 +77,7 @@ def _state(seq: int, r: PlantReading, source: Literal["fmu", "board"], misses: i
     )
 
 
-def run(node: Node, opts: RunOptions) -> None:
+def serve(node: Node, opts: ServiceOptions) -> None:
     """Run the clock until the duration is reached or shut down."""
     k = node.keys
     d = node.deploy.deploy
@@ -98,7 +99,7 @@ def run(node: Node, opts: RunOptions) -> None:
         plant.close()
 
 
-def _loop(node: Node, plant: Plant, opts: RunOptions, dt: float, lockstep: bool) -> None:
+def _loop(node: Node, plant: Plant, opts: ServiceOptions, dt: float, lockstep: bool) -> None:
     k = node.keys
     d = node.deploy.deploy
     wd = CommandWatchdog(node.dof, d.timeouts.command_stale)

@@ -20,12 +20,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
-Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+from contracts.fields import NonNeg, Pos
 
 
 class JointGains(BaseModel):
@@ -59,6 +57,37 @@ class PositionInput:
     qd_des: tuple[float, ...]
     setpoint_time: float
     enable: bool = True
+
+
+#: Who may drive the position controller, by setpoint mode: higher wins.
+MODE_RANK: dict[str, int] = {"idle": 0, "guiding": 1, "hold": 2, "replay": 2}
+
+
+class SetpointArbiter:
+    """Who drives the position controller, decided in one place by the setpoint's mode.
+
+    A replay (modes ``replay`` and ``hold``) wins over hand guiding while its setpoints keep
+    coming, up to ``holdoff`` [s] of plant time after its newest one; otherwise guiding
+    setpoints drive; ``idle`` means nobody drives, so the controller holds the arm.
+    """
+
+    def __init__(self, holdoff: float) -> None:
+        self.holdoff = holdoff
+        self.replay_until = -math.inf
+
+    def note(self, mode: str, t: float) -> None:
+        """A setpoint of ``mode`` for plant time ``t`` [s] arrived."""
+        if MODE_RANK[mode] == 2:
+            self.replay_until = max(self.replay_until, t + self.holdoff)
+
+    def admits(self, mode: str, t: float) -> bool:
+        """May a setpoint of ``mode`` drive at plant time ``t`` [s]?"""
+        return MODE_RANK[mode] == 2 or t > self.replay_until
+
+    @staticmethod
+    def prefer(new: str, old: str) -> bool:
+        """Does a setpoint of mode ``new`` replace one of mode ``old`` for the same cycle?"""
+        return MODE_RANK[new] >= MODE_RANK[old]
 
 
 @dataclass(slots=True)

@@ -38,7 +38,7 @@ def topic_types(keys: Keys, services: tuple[str, ...]) -> dict[str, str]:
     return out
 
 
-class RunWriter:
+class RecordingWriter:
     """Writes one run's messages into an MCAP file."""
 
     def __init__(self, path: Path | str, chunk_size: int = CHUNK_SIZE) -> None:

@@ -7,13 +7,13 @@ import os
 import time
 from pathlib import Path
 
-from services.common.deploy import SERVICES
-from services.options import RunOptions
-from services.recorder.mcap_file import RunWriter, topic_types
-from services.runtime import RESTART_ENV, Node
+from contracts.graph import SERVICES
+from services.recorder.mcap_file import RecordingWriter, topic_types
+from services.runtime.node import RESTART_ENV, Node
+from services.runtime.options import ServiceOptions
 
 
-def run(node: Node, opts: RunOptions) -> None:
+def serve(node: Node, opts: ServiceOptions) -> None:
     """Record until shut down; the file is finished on SIGTERM/SIGINT."""
     base = Path(opts.record or f"out/runs/run-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
     path = base
@@ -21,7 +21,7 @@ def run(node: Node, opts: RunOptions) -> None:
     if restart:  # restarted by the launcher: keep what the killed recorder wrote, go on in a new part
         path = base.with_name(f"{base.stem}.part{restart}{base.suffix}")
     types = topic_types(node.keys, SERVICES)
-    writer = RunWriter(path)
+    writer = RecordingWriter(path)
     node.log(f"recording to {path}")
     for key in types:
         node.subscribe(key, None)

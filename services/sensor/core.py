@@ -17,7 +17,7 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
-Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+from contracts.fields import Pos
 
 
 class SensorConfig(BaseModel):

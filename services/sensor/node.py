@@ -10,18 +10,18 @@ import json
 from pathlib import Path
 
 from contracts import ForceSample, PlantState
-from services.options import RunOptions
-from services.runtime import Node
-from services.sensor.core import ForceProcessor
+from services.runtime.node import Node
+from services.runtime.options import ServiceOptions
+from services.sensor.core import ForceProcessor, SensorConfig
 
 
-def run(node: Node, opts: RunOptions) -> None:
+def serve(node: Node, opts: ServiceOptions) -> None:
     """Serve until shut down."""
     k = node.keys
     d = node.deploy.deploy
     every = round(d.rates.plant / d.rates.sensor)
     dt = every / d.rates.plant
-    proc = ForceProcessor(node.gains.sensor, node.robot.force_sensor.range)
+    proc = ForceProcessor(node.gains("sensor", SensorConfig), node.robot.force_sensor.range)
     bias_file = Path(opts.state_dir) / f"{node.robot.name}-force-bias.json"
     saved = _load_bias(bias_file)
     node.subscribe(k.plant_state, PlantState)

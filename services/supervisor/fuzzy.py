@@ -19,7 +19,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+from contracts.fields import Finite
 
 _ARITY = {"ramp_down": 2, "ramp_up": 2, "triangle": 3, "trapezoid": 4}
 

@@ -3,18 +3,20 @@
 from __future__ import annotations
 
 from contracts import DampingCommand, PlantState
-from services.options import RunOptions
-from services.runtime import Node
-from services.supervisor.core import Supervisor
+from services.runtime.node import Node
+from services.runtime.options import ServiceOptions
+from services.supervisor.core import Supervisor, SupervisorConfig
 
 
-def run(node: Node, opts: RunOptions) -> None:
+def serve(node: Node, opts: ServiceOptions) -> None:
     """Serve until shut down."""
     k = node.keys
     d = node.deploy.deploy
     every = round(d.rates.plant / d.rates.supervisor)
     l1, l2 = node.robot.links[0].length, node.robot.links[1].length
-    sup = Supervisor(node.gains.supervisor, (l1, l2))
+    cfg = node.gains("supervisor", SupervisorConfig)
+    node.require_joints("supervisor.joints", len(cfg.joints))
+    sup = Supervisor(cfg, (l1, l2))
     node.subscribe(k.plant_state, PlantState)
     while node.running:
         item = node.next(0.1)

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from services.stability.check import LoopCase
-from services.stability.margins import frequency_grid, response
+from leadthrough.stability.check import LoopCase
+from leadthrough.stability.margins import frequency_grid, response
 
 
 def _slug(name: str) -> str:

@@ -1,6 +1,6 @@
 """The report's figures, drawn like the paper's (matplotlib, Agg backend, no pyplot state).
 
-Every function takes a :class:`~services.experiments.analysis.RunData`, the robot and gains, and
+Every function takes a :class:`~leadthrough.experiments.analysis.Recording`, the robot and gains, and
 writes one PNG; they use ``matplotlib.figure.Figure`` directly, so they are safe to call from a
 worker thread.
 """
@@ -15,9 +15,9 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from services.common.gains import Gains
+from leadthrough.experiments.analysis import FloatArray, Recording, fk_points, tracking_errors
+from leadthrough.gains import Gains
 from services.common.robot import RobotConfig
-from services.experiments.analysis import FloatArray, RunData, fk_points, tracking_errors
 
 DPI = 90
 ZONE_COLOR = "#f4b183"
@@ -33,12 +33,12 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
-def _rel(run: RunData, t: FloatArray) -> FloatArray:
+def _rel(run: Recording, t: FloatArray) -> FloatArray:
     """Times relative to the run's first plant state [s]."""
     return t - (run.t[0] if len(run.t) else 0.0)
 
 
-def _mark_events(ax: Axes, run: RunData, zones: tuple[str, ...]) -> None:
+def _mark_events(ax: Axes, run: Recording, zones: tuple[str, ...]) -> None:
     """Number the supervisor's zone entries on a time axis (paper Fig. 16, 17, 23)."""
     n = 0
     for e in run.events:
@@ -49,7 +49,7 @@ def _mark_events(ax: Axes, run: RunData, zones: tuple[str, ...]) -> None:
             ax.annotate(str(n), (t, 1.0), xycoords=("data", "axes fraction"), ha="center", va="bottom", fontsize=8)
 
 
-def force_figure(run: RunData, path: Path) -> Path:
+def force_figure(run: Recording, path: Path) -> Path:
     """Operator force measured by the sensor service (paper Fig. 13 / 19)."""
     fig = Figure(figsize=(7.0, 3.0))
     ax = fig.add_subplot()
@@ -67,7 +67,7 @@ def force_figure(run: RunData, path: Path) -> Path:
     return _save(fig, path)
 
 
-def position_figure(run: RunData, path: Path) -> Path:
+def position_figure(run: Recording, path: Path) -> Path:
     """End-effector position over time, with the hand anchor (paper Fig. 14 / 20)."""
     fig = Figure(figsize=(7.0, 3.0))
     ax = fig.add_subplot()
@@ -87,7 +87,7 @@ def position_figure(run: RunData, path: Path) -> Path:
     return _save(fig, path)
 
 
-def joints_figure(run: RunData, robot: RobotConfig, path: Path) -> Path:
+def joints_figure(run: Recording, robot: RobotConfig, path: Path) -> Path:
     """Joint angles with the critical zones shaded and the ranges drawn (paper Fig. 15 / 21)."""
     fig = Figure(figsize=(7.0, 4.6))
     t = _rel(run, run.t)
@@ -111,7 +111,7 @@ def joints_figure(run: RunData, robot: RobotConfig, path: Path) -> Path:
     return _save(fig, path)
 
 
-def kappa_figure(run: RunData, gains: Gains, path: Path) -> Path:
+def kappa_figure(run: Recording, gains: Gains, path: Path) -> Path:
     """Dexterity with the fuzzy bands and the safety floor (paper Fig. 16 / 22)."""
     low, high = gains.supervisor.kappa_bands()
     fig = Figure(figsize=(7.0, 3.0))
@@ -129,7 +129,7 @@ def kappa_figure(run: RunData, gains: Gains, path: Path) -> Path:
     return _save(fig, path)
 
 
-def damping_figure(run: RunData, path: Path) -> Path:
+def damping_figure(run: Recording, path: Path) -> Path:
     """Cartesian damping B_c and joint damping B_j over time (paper Fig. 17 / 23)."""
     fig = Figure(figsize=(7.0, 4.2))
     t = _rel(run, run.td)
@@ -155,7 +155,7 @@ def _arc(robot: RobotConfig, q1: FloatArray, q2: FloatArray) -> FloatArray:
     return fk_points(np.stack([np.radians(q1), np.radians(q2)], axis=1), robot)
 
 
-def workspace_figure(run: RunData, robot: RobotConfig, gains: Gains, path: Path) -> Path:
+def workspace_figure(run: Recording, robot: RobotConfig, gains: Gains, path: Path) -> Path:
     """The taught path over the dexterity map, with the singular locus, the joint-limit
     boundaries and the critical zones (paper Fig. 4, 18, 24)."""
     l1, l2 = robot.links[0].length, robot.links[1].length
@@ -235,7 +235,7 @@ def workspace_figure(run: RunData, robot: RobotConfig, gains: Gains, path: Path)
     return _save(fig, path)
 
 
-def tracking_figure(run: RunData, delay_cycles: int, path: Path) -> Path:
+def tracking_figure(run: Recording, delay_cycles: int, path: Path) -> Path:
     """Desired and actual joint angles and the tracking error (paper Fig. 12)."""
     idx = {int(s): i for i, s in enumerate(run.sp_seq)}
     t = _rel(run, run.t)

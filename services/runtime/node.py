@@ -20,48 +20,28 @@ from __future__ import annotations
 
 import json
 import queue
-import signal
 import sys
 import time
-import types
 from collections import Counter
+from collections.abc import Sequence
 from typing import Any, TypeVar
 
 import zenoh
 from pydantic import BaseModel, ValidationError
 
 from contracts import Event, Keys, Message, decode
+from services.common.config import ConfigError, load_section
 from services.common.deploy import LoadedDeploy
-from services.common.gains import Gains, check_compatible, load_gains
 from services.common.robot import RobotConfig, load_robot
+from services.runtime import shutdown
 
 M = TypeVar("M", bound=Message)
+C = TypeVar("C", bound=BaseModel)
 
 #: Environment variable the launcher sets on a restarted service: how many times it restarted.
 RESTART_ENV = "LEADTHROUGH_RESTART"
 #: Messages an inbox holds at most (about 2 s of every input at 1 kHz); more are dropped and counted.
 INBOX_LIMIT = 20_000
-
-
-class Shutdown(SystemExit):
-    """Raised in the main thread by SIGTERM/SIGINT."""
-
-
-def install_signal_handlers(node: Node | None = None) -> None:
-    """SIGTERM/SIGINT: with a ``node``, the first one clears ``node.running`` (every node loop
-    waits for input with a timeout of at most 0.1 s, so it ends promptly and its ``with`` block
-    closes the session); a second one, or any without a node, raises :class:`Shutdown` so
-    ``with``/``finally`` blocks still run. (A flag first, because an exception raised while the
-    main thread is inside a C extension can be swallowed as "unraisable".)"""
-
-    def _raise(signum: int, frame: types.FrameType | None) -> None:
-        if node is not None and node.running:
-            node.running = False
-            return
-        raise Shutdown(0)
-
-    signal.signal(signal.SIGTERM, _raise)
-    signal.signal(signal.SIGINT, _raise)
 
 
 def _endpoint_host(endpoint: str) -> str:
@@ -98,8 +78,8 @@ class Node:
         self.deploy = deploy
         self.host = host
         self.robot: RobotConfig = load_robot(deploy.robot_path)
-        self.gains: Gains = load_gains(deploy.gains_path)
-        check_compatible(self.robot, self.gains, deploy.gains_path)
+        if self.robot.dof != 2:
+            raise ConfigError(f"robot {self.robot.name}: the services support 2-joint arms, got {self.robot.dof}")
         self.keys = Keys(self.robot.name)
         self.dof = self.robot.dof
         self.running = True
@@ -112,11 +92,19 @@ class Node:
         self._subs: list[zenoh.Subscriber[Any]] = []
         self._token: zenoh.LivelinessToken | None = None
         self._event_seq = 0
-        self._alive: dict[str, bool] = {}
+
+    def gains(self, section: str, model: type[C]) -> C:
+        """This service's own ``section`` of the gains file, validated as ``model``."""
+        return load_section(self.deploy.gains_path, section, model)
+
+    def require_joints(self, field: str, n: int) -> None:
+        """Raise :class:`ConfigError` unless the gains file's ``field`` has one entry per joint."""
+        if n != self.dof:
+            raise ConfigError(f"{self.deploy.gains_path}: {field}: has {n} entries for {self.dof} joints")
 
     # ---------------------------------------------------------------- lifecycle
     def __enter__(self) -> Node:
-        install_signal_handlers(self)
+        shutdown.install(self)
         self._session = zenoh.open(session_config(self.deploy, self.host))
         return self
 
@@ -169,21 +157,6 @@ class Node:
             inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
 
         self._subs.append(self.session.declare_subscriber(key, _cb))
-
-    def watch_alive(self, service: str) -> None:
-        """Track whether ``service`` holds its liveliness token (see :meth:`peer_alive`)."""
-        key = self.keys.alive(service)
-        state = self._alive
-
-        def _cb(sample: zenoh.Sample) -> None:
-            state[service] = sample.kind == zenoh.SampleKind.PUT
-
-        state[service] = False
-        self._subs.append(self.session.liveliness().declare_subscriber(key, _cb, history=True))
-
-    def peer_alive(self, service: str) -> bool:
-        """True while ``service`` (watched with :meth:`watch_alive`) holds its liveliness token."""
-        return self._alive.get(service, False)
 
     def next_raw(self, timeout: float) -> tuple[str, bytes] | None:
         """Next raw (key, payload) from the inbox, or None after ``timeout`` [s] or on shutdown.
@@ -272,7 +245,7 @@ class Node:
         print(f"[{self.name}] {text}", file=sys.stderr, flush=True)
 
 
-def wait_alive(node: Node, services: list[str], timeout: float) -> list[str]:
+def wait_alive(node: Node, services: Sequence[str], timeout: float) -> list[str]:
     """Wait until every service in ``services`` holds its liveliness token; return those missing."""
     deadline = time.monotonic() + timeout
     missing = list(services)

@@ -1,4 +1,4 @@
-"""Render a :class:`~services.stability.check.Report` as a text table or JSON."""
+"""Render a :class:`~leadthrough.stability.check.Report` as a text table or JSON."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import json
 import math
 from typing import Any
 
-from services.stability.check import Report, Row
+from leadthrough.stability.check import Report, Row
 
 
 def _fmt(value: float, unit: str) -> str:

@@ -16,7 +16,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 
-from services.board import protocol as P  # noqa: N812
+from contracts import board as P  # noqa: N812
 
 RejectHook = Callable[[str, str], None]
 MAX_DATAGRAMS_PER_CALL = 4096  # bounds one receive() under a flood of invalid datagrams

@@ -33,25 +33,21 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from contracts import board as P  # noqa: N812
+from leadthrough.sandbox import wait_for_line
 from plant_fmu.plant import PlantInputs, PlantOutputs, ScaraFMU
-from services.board import protocol as P  # noqa: N812
-from services.board.calibration import Calibration
-from services.common.robot import RobotConfig
+from services.common.robot import START_POSE, RobotConfig
+from services.plant.calibration import Calibration
 
 DT_US = 1000  # board cycle [us] (1 kHz)
 WATCHDOG_US = 10_000  # no valid command for this long [us of board time] -> motors off, brake on
 HAND_STALE_US = 10_000  # a hand frame older than this [us of board time] lets go
 READY = re.compile(r"listening on (\S+):(\d+)")
-DEFAULT_Q0 = (0.0, 1.2)  # rad, as the FMU plant's default start pose
-
-
-class Stop(SystemExit):
-    """Raised by SIGTERM/SIGINT in the emulator's main thread."""
 
 
 @dataclass(slots=True)
@@ -77,7 +73,7 @@ class BoardEmulator:
         *,
         lockstep: bool,
         seed: int = 0,
-        q0: tuple[float, float] = DEFAULT_Q0,
+        q0: tuple[float, float] = START_POSE,
         lockstep_timeout: float = 2.5,
         quiet: bool = False,
     ) -> None:
@@ -363,15 +359,7 @@ class EmulatorProcess:
 
     def wait_for(self, text: str, timeout: float) -> bool:
         """Wait until a stderr line contains ``text`` (or the process ended)."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if any(text in ln for ln in self.lines):
-                return True
-            if self.proc.poll() is not None:
-                time.sleep(0.1)
-                return any(text in ln for ln in self.lines)
-            time.sleep(0.01)
-        return False
+        return wait_for_line(self.lines, self.proc, text, timeout)
 
     def estop(self, pressed: bool) -> None:
         """Press or release the emulated e-stop (SIGUSR1 / SIGUSR2)."""
@@ -390,12 +378,12 @@ def running_emulator(
     echo: bool = False,
     startup_timeout: float = 60.0,
 ) -> Iterator[EmulatorProcess]:
-    """Start ``python -m services.board.emulator`` as a child; yield once its UDP port is bound.
+    """Start ``python -m leadthrough.board_emulator`` as a child; yield once its UDP port is bound.
 
     ``listen`` port 0 picks a free port (read it from ``.address``); ``lockstep`` None follows
     the deploy file's mode; ``echo`` copies its stderr to ours. SIGTERM on exit (SIGKILL after 5 s).
     """
-    argv = [sys.executable, "-m", "services.board.emulator", "--listen", listen, "--seed", str(seed)]
+    argv = [sys.executable, "-m", "leadthrough.board_emulator", "--listen", listen, "--seed", str(seed)]
     if deploy is not None:
         argv += ["--deploy", str(deploy)]
     if lockstep is not None:
@@ -435,38 +423,3 @@ def running_emulator(
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-
-
-@contextmanager
-def board_plant(
-    deploy: str | Path,
-    *,
-    seed: int = 0,
-    q0: tuple[float, float] | None = None,
-    echo: bool = False,
-) -> Iterator[EmulatorProcess]:
-    """Turn the deploy file ``deploy`` (a run's own copy: it is rewritten in place) into a board
-    deploy against a fresh emulator: start the emulator on a free port (lockstep as the file's
-    mode, the FMU plant's ``seed`` and start pose ``q0`` [rad], default 0, 1.2), then set
-    ``plant: board`` and ``board: {address, emulator: true}``. Stops the emulator on exit.
-    This is ``leadthrough experiment NAME --plant board``: wrap the run in it."""
-    import yaml
-
-    path = Path(deploy)
-    with running_emulator(path, seed=seed, q0=q0 or DEFAULT_Q0, echo=echo) as emu:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-        data["plant"] = "board"
-        data["board"] = {"address": emu.address, "emulator": True}
-        path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
-        yield emu
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m services.board.emulator`` (same options as ``leadthrough board-emulator``)."""
-    from services.board.cli import main as cli_main
-
-    return cli_main(argv)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

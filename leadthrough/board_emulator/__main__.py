@@ -17,7 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     m.add_argument("--lockstep", dest="lockstep", action="store_true", default=None, help="one cycle per command")
     m.add_argument("--realtime", dest="lockstep", action="store_false", help="1 kHz on the wall clock")
     p.add_argument("--seed", type=int, default=0, help="FMU force-sensor noise seed")
-    p.add_argument("--q0", default=None, help="start pose Q1,Q2 [rad] (default: 0,1.2)")
+    p.add_argument("--q0", default=None, help="start pose Q1,Q2 [rad] (default: robot.START_POSE)")
     p.add_argument("--lockstep-timeout", type=float, default=None, help="s of wall time (default: lockstep_wait + 0.5)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this much board time [s]; 0 = never")
     p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
@@ -25,17 +25,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_cli(args: argparse.Namespace) -> int:
     """Run the emulator from parsed ``board-emulator`` arguments."""
-    from services.board.client import parse_address
-    from services.board.emulator import DEFAULT_Q0, BoardEmulator, Stop
+    from leadthrough.board_emulator.emulator import BoardEmulator
     from services.common.config import ConfigError
     from services.common.deploy import DEFAULT_DEPLOY, load_deploy
-    from services.common.robot import load_robot
+    from services.common.robot import START_POSE, load_robot
+    from services.plant.board_link import parse_address
+    from services.runtime import shutdown
+    from services.runtime.shutdown import Shutdown
 
     deploy = load_deploy(args.deploy or DEFAULT_DEPLOY)
     d = deploy.deploy
     try:
         listen = parse_address(args.listen or (d.board.address if d.board else "127.0.0.1:47210"))
-        q0 = DEFAULT_Q0
+        q0 = START_POSE
         if args.q0:
             a, b = (float(x) for x in args.q0.split(","))
             q0 = (a, b)
@@ -43,9 +45,6 @@ def run_cli(args: argparse.Namespace) -> int:
         raise ConfigError(f"board-emulator: {exc}") from exc
     lockstep = d.mode == "lockstep" if args.lockstep is None else bool(args.lockstep)
     timeout = args.lockstep_timeout if args.lockstep_timeout is not None else d.timeouts.lockstep_wait + 0.5
-
-    def _stop(signum: int, frame: types.FrameType | None) -> None:
-        raise Stop(0)
 
     emu = BoardEmulator(
         load_robot(deploy.robot_path),
@@ -56,8 +55,7 @@ def run_cli(args: argparse.Namespace) -> int:
         lockstep_timeout=timeout,
         quiet=args.quiet,
     )
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
+    shutdown.install()
 
     def _estop(signum: int, frame: types.FrameType | None) -> None:
         emu.pending_estop = signum == signal.SIGUSR1
@@ -66,7 +64,7 @@ def run_cli(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGUSR2, _estop)
     try:
         emu.run(args.duration)
-    except Stop:
+    except Shutdown:
         pass
     finally:
         emu.close()
@@ -74,7 +72,7 @@ def run_cli(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m services.board.emulator``: the same as ``leadthrough board-emulator``."""
+    """``python -m leadthrough.board_emulator``: the same as ``leadthrough board-emulator``."""
     from services.common.config import ConfigError
 
     p = argparse.ArgumentParser(prog="leadthrough board-emulator", description="The robot's board, emulated.")

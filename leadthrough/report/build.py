@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
+from leadthrough.experiments import analysis
+from leadthrough.gains import Gains, load_gains
+from leadthrough.report import figures
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
-from services.common.gains import Gains, load_gains
 from services.common.robot import RobotConfig, load_robot
-from services.experiments import analysis
-from services.report import figures
 
 CAPTIONS = {
     "force": "External force exerted by the operator, as the sensor service reports it (paper Fig. 13 / 19).",
@@ -85,7 +85,7 @@ def make_report(
     title: str | None = None,
     metrics: dict[str, Any] | None = None,
     reference: Path | str | None = None,
-    run: analysis.RunData | None = None,
+    run: analysis.Recording | None = None,
     only: tuple[str, ...] | None = None,
 ) -> Report:
     """Write the figures and ``index.md`` of the run in ``mcap`` into ``out``.
@@ -96,7 +96,7 @@ def make_report(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     robot, gains, delay = _config(deploy)
-    data = run if run is not None else analysis.load_run(mcap)
+    data = run if run is not None else analysis.load_recording(mcap)
     if len(data.t) == 0:
         raise ValueError(f"{mcap}: no plant states recorded")
     rep = Report(out, kind="replay" if bool(data.sp_replay.any()) else "guiding")
@@ -108,9 +108,9 @@ def make_report(
         if want("tracking"):
             rep.figures["tracking"] = figures.tracking_figure(data, delay, out / "tracking.png")
         if reference is not None and want("path"):
-            from services.experiments.teach import path_errors, taught_path
+            from leadthrough.experiments.teach import path_errors, taught_path
 
-            traj, tt, ee = taught_path(analysis.load_run(reference))
+            traj, tt, ee = taught_path(analysis.load_recording(reference))
             speed = float((metrics or {}).get("speed", 1.0))
             et, err = path_errors(data, traj, tt, ee, speed)
             sel = (data.t >= traj.t0) & (data.t <= traj.t0 + traj.duration / speed)
@@ -133,7 +133,7 @@ def make_report(
 
 
 def write_index(
-    rep: Report, run: analysis.RunData, mcap: Path, title: str | None, metrics: dict[str, Any] | None
+    rep: Report, run: analysis.Recording, mcap: Path, title: str | None, metrics: dict[str, Any] | None
 ) -> Path:
     """``index.md`` of one run's report."""
     ev: dict[str, int] = {}

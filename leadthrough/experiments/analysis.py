@@ -29,12 +29,13 @@ def _arr(rows: list[Any], width: int | None = None) -> FloatArray:
 
 
 @dataclass
-class RunData:
+class Recording:
     """One recorded run as arrays, by topic; times are plant times [s].
 
     state: t, seq, q [rad], ee [m] (ground truth), contact [N] (hand on tool), end_stop, enabling;
-    damping: kappa [-], b_c [N*s/m], b_j [N*m*s/rad]; setpoint: seq, q_des [rad], replay (mode is
-    not 'guiding'); force: the sensor service's base-frame force [N]; hand: anchor [m], engaged;
+    damping: kappa [-], b_c [N*s/m], b_j [N*m*s/rad]; setpoint: seq, q_des [rad], replay (mode
+    'replay' or 'hold'; one per seq, the one the position controller takes); force: the sensor
+    service's base-frame force [N]; hand: anchor [m], engaged;
     events: every Event as a dict; deadline_misses: the plant's count at the end (realtime).
     """
 
@@ -72,18 +73,17 @@ class RunData:
         return [e for e in self.events if e.get("kind") == "zone_entered" and e.get("zone") == zone]
 
 
-def load_run(path: Path | str) -> RunData:
+def load_recording(path: Path | str) -> Recording:
     """Read every message of a run's MCAP (a truncated file is read up to its last chunk)."""
     st: list[tuple[float, int, float, float, float, float, float, float, bool, bool]] = []
     dmp: list[tuple[float, float, float, float, float]] = []
-    sps: list[tuple[int, float, float, float, bool]] = []
+    sp_at: dict[int, tuple[int, float, float, float, bool]] = {}
     frc: list[tuple[float, float, float]] = []
     hnd: list[tuple[float, float, float, bool]] = []
     events: list[dict[str, Any]] = []
     misses = (-1, 0)  # (seq, deadline misses) of the newest state
     for topic, m in read_messages(path):
-        kind = topic.rsplit("/", 2)
-        tail = f"{kind[-2]}/{kind[-1]}"
+        tail = topic.split("/", 2)[-1]  # the key below leadthrough/<robot>/
         if tail == "plant/state":
             tr = m.get("truth") or {}
             ee = tr.get("ee") or (math.nan, math.nan)
@@ -96,14 +96,18 @@ def load_run(path: Path | str) -> RunData:
             )
         elif tail == "supervisor/damping":
             dmp.append((m["time"], m["kappa"], m["b_c"], m["b_j"][0], m["b_j"][1]))
-        elif tail == "impedance/setpoint":
-            sps.append((m["seq"], m["time"], m["q_des"][0], m["q_des"][1], m.get("mode", "guiding") != "guiding"))
+        elif tail == "setpoint":
+            replay = m.get("mode", "guiding") in ("replay", "hold")
+            old = sp_at.get(m["seq"])
+            if old is None or replay or not old[4]:  # the position controller takes a replay's over the impedance's
+                sp_at[m["seq"]] = (m["seq"], m["time"], m["q_des"][0], m["q_des"][1], replay)
         elif tail == "sensor/force":
             frc.append((m["time"], m["force"][0], m["force"][1]))
         elif tail == "operator/hand":
             hnd.append((m["time"], m["anchor"][0], m["anchor"][1], m["engaged"]))
-        elif kind[-2] == "events":
+        elif tail.startswith("events/"):
             events.append(m)
+    sps = sorted(sp_at.values())
     st.sort(key=lambda r: r[1])
     dmp.sort(key=lambda r: r[0])
     frc.sort(key=lambda r: r[0])
@@ -114,7 +118,7 @@ def load_run(path: Path | str) -> RunData:
     pa = _arr([r[:4] for r in sps], 4)
     fa = _arr(frc, 3)
     ha = _arr([r[:3] for r in hnd], 3)
-    return RunData(
+    return Recording(
         path=Path(path),
         t=sa[:, 0],
         seq=sa[:, 1].astype(np.int64),
@@ -158,7 +162,7 @@ def kappa_bands(sup: SupervisorConfig) -> tuple[float, float]:
     return sup.kappa_bands()
 
 
-def singularity_metrics(run: RunData, sup: SupervisorConfig) -> dict[str, Any]:
+def singularity_metrics(run: Recording, sup: SupervisorConfig) -> dict[str, Any]:
     """Cartesian damping events, minimum kappa and whether it went below the lower band."""
     low, _ = kappa_bands(sup)
     kmin = float(run.kappa.min()) if len(run.kappa) else math.nan
@@ -172,12 +176,12 @@ def singularity_metrics(run: RunData, sup: SupervisorConfig) -> dict[str, Any]:
     }
 
 
-def max_abs_joint_deg(run: RunData) -> list[float]:
+def max_abs_joint_deg(run: Recording) -> list[float]:
     """Largest |q_i| [deg] reached, per joint."""
     return [_r(math.degrees(float(np.abs(run.q[:, i]).max())), 2) for i in range(2)]
 
 
-def joint_limit_metrics(run: RunData, sup: SupervisorConfig) -> dict[str, Any]:
+def joint_limit_metrics(run: Recording, sup: SupervisorConfig) -> dict[str, Any]:
     """Joint damping events per joint, max |theta| per joint, end-stop contacts; kappa for reference."""
     kmin = float(run.kappa.min()) if len(run.kappa) else math.nan
     return {
@@ -190,7 +194,7 @@ def joint_limit_metrics(run: RunData, sup: SupervisorConfig) -> dict[str, Any]:
     }
 
 
-def stubborn_metrics(run: RunData, kappa_min: float) -> dict[str, Any]:
+def stubborn_metrics(run: Recording, kappa_min: float) -> dict[str, Any]:
     """End-stop contacts and minimum kappa (the safety layer's two promises)."""
     kmin = float(run.kappa.min()) if len(run.kappa) else math.nan
     return {
@@ -203,7 +207,7 @@ def stubborn_metrics(run: RunData, kappa_min: float) -> dict[str, Any]:
     }
 
 
-def tracking_errors(run: RunData, delay_cycles: int) -> tuple[FloatArray, FloatArray]:
+def tracking_errors(run: Recording, delay_cycles: int) -> tuple[FloatArray, FloatArray]:
     """(t [s], e [rad] n x 2): the position controller's error q_des - q at every cycle whose
     setpoint (the one of cycle k - delay) came from a replay."""
     idx = {int(s): i for i, s in enumerate(run.sp_seq)}
@@ -218,7 +222,7 @@ def tracking_errors(run: RunData, delay_cycles: int) -> tuple[FloatArray, FloatA
     return _arr(ts), _arr(es, 2)
 
 
-def tracking_metrics(run: RunData, delay_cycles: int) -> dict[str, Any]:
+def tracking_metrics(run: Recording, delay_cycles: int) -> dict[str, Any]:
     """rms and max position error per joint [deg] over the replayed part of the run."""
     _, e = tracking_errors(run, delay_cycles)
     if len(e) == 0:

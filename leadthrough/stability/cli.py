@@ -2,7 +2,7 @@
 
 Exit status: 0 every loop passes, 1 any requirement fails (the table names loop and case),
 2 unreadable or invalid input (a :class:`~services.common.config.ConfigError` naming file and
-field; ``services/cli.py`` prints it).
+field; ``leadthrough/cli.py`` prints it).
 """
 
 from __future__ import annotations
@@ -11,12 +11,12 @@ import argparse
 import sys
 from pathlib import Path
 
+from leadthrough.gains import load_gains
+from leadthrough.stability.check import Grid, Report, run_check, worst_cases
+from leadthrough.stability.report import as_json, table
 from services.common.config import ConfigError
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
-from services.common.gains import load_gains
 from services.common.robot import load_robot
-from services.stability.check import Grid, Report, run_check, worst_cases
-from services.stability.report import as_json, table
 
 
 def check_files(
@@ -27,7 +27,7 @@ def check_files(
 ) -> Report:
     """Run the check on files (``None``: the deploy file's robot and gains; the default deploy file).
 
-    ``grid``: sampling density (default :class:`~services.stability.check.Grid`).
+    ``grid``: sampling density (default :class:`~leadthrough.stability.check.Grid`).
     """
     loaded = load_deploy(deploy if deploy is not None else DEFAULT_DEPLOY)
     gains_path = Path(gains).resolve() if gains is not None else loaded.gains_path
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     """The subcommand: print the table (or JSON), optionally write plots; return the exit status."""
     report = check_files(getattr(args, "deploy", None), getattr(args, "gains", None), getattr(args, "robot", None))
     if getattr(args, "plots", None):
-        from services.stability.plots import write_plots
+        from leadthrough.stability.plots import write_plots
 
         try:
             paths = write_plots(worst_cases(report), args.plots)

@@ -8,7 +8,7 @@ script, start pose, duration), records every topic into ``DIR/NAME[-baseline].mc
 analyses the recording and merges its section into ``DIR/summary.json``.
 
 ``position_tracking`` has no operator: a replay process
-(:mod:`services.experiments.replay_node`) plays the offline joint trajectory through the
+(:mod:`services.replay.node`) plays the offline joint trajectory through the
 position controller alone, the impedance loop disengaged by the replay setpoints' mode.
 """
 
@@ -18,27 +18,23 @@ import contextlib
 import json
 import math
 import os
-import socket
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
-import yaml
-
+from leadthrough.experiments import analysis
+from leadthrough.gains import load_gains
+from leadthrough.sandbox import Mode, PlantKind, isolated_deploy
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
-from services.common.gains import load_gains
-from services.experiments import analysis
-from services.experiments.trajectory import TRACKING_START_DEG, tracking_trajectory
-from services.launcher import Child, Launcher
+from services.launcher import Child, Launcher, service_argv
 from services.operator.core import load_scenario, resolve_scenario
-from services.options import RunOptions
+from services.replay.core import TRACKING_START_DEG, tracking_trajectory
+from services.runtime.options import ServiceOptions
 
-Mode = Literal["lockstep", "realtime"]
-Plant = Literal["fmu", "board"]
 Progress = Callable[[float], None]  # called with the fraction [0, 1] of the run's expected wall time
 SETTLE = 0.5  # s of plant time after a replayed trajectory ends
 WALL_PER_PLANT = 1.6  # expected wall seconds per plant second in lockstep on a busy 2-core machine
@@ -84,59 +80,7 @@ class RunResult:
     code: int
 
 
-# ---------------------------------------------------------------------- deploy and processes
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that is free now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that is free now (for a run's own board emulator)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def prepare_deploy(
-    src: Path | str, out_dir: Path, mode: Mode | None = None, isolate: bool = False, plant: Plant | None = None
-) -> Path:
-    """A copy of deploy file ``src`` in ``out_dir`` for one run: ``mode`` set if given, robot and
-    gains paths absolute, and (``isolate``) every router port replaced by a free one so the run
-    cannot meet another on the same machine. ``plant="board"`` switches the copy to the board
-    plant against the FMU-backed emulator on a free UDP port (the launcher starts it)."""
-    src = Path(src).resolve()
-    load_deploy(src)  # validate first: errors name the original file
-    data: dict[str, Any] = yaml.safe_load(src.read_text())
-    if mode is not None:
-        data["mode"] = mode
-    if plant is not None:
-        data["plant"] = plant
-    if data.get("plant") == "board" and (plant == "board" or isolate):
-        data["board"] = {**data.get("board", {}), "address": f"127.0.0.1:{free_udp_port()}", "emulator": True}
-    for key, default in (("robot", "robots/fum_scara.yaml"), ("gains", "gains.yaml")):
-        data[key] = str((src.parent / data.get(key, default)).resolve())
-    if isolate:
-        ports: dict[str, str] = {}
-
-        def _swap(ep: str) -> str:
-            head, sep, port = ep.rpartition(":")
-            if not sep or not port.isdigit():
-                return ep
-            ports.setdefault(port, str(free_port()))
-            return f"{head}:{ports[port]}"
-
-        for h in data["hosts"].values():
-            r = h["router"]
-            r["listen"] = [_swap(e) for e in r.get("listen", [])]
-            r["connect"] = [_swap(e) for e in r.get("connect", [])]
-    out_dir.mkdir(parents=True, exist_ok=True)
-    dst = out_dir / f"deploy-{src.stem}.yaml"
-    dst.write_text(yaml.safe_dump(data, sort_keys=False))
-    return dst
-
-
+# ---------------------------------------------------------------------- processes
 @contextlib.contextmanager
 def _child_output(log: Path) -> Iterator[None]:
     """Send this process's fd 1 and 2 (and so every child's output) to ``log`` meanwhile."""
@@ -159,7 +103,7 @@ def _child_output(log: Path) -> Iterator[None]:
 
 def run_system(
     deploy_path: Path,
-    opts: RunOptions,
+    opts: ServiceOptions,
     log: Path,
     extra: list[tuple[str, list[str]]] | None = None,
     progress: Progress | None = None,
@@ -224,7 +168,7 @@ class Planned:
     stem: str
     supervisor: bool
     deploy: Path
-    opts: RunOptions
+    opts: ServiceOptions
     extra: list[tuple[str, list[str]]]
     log: Path
 
@@ -236,7 +180,7 @@ def plan_experiment(
     mode: Mode | None = None,
     deploy: Path | str = DEFAULT_DEPLOY,
     isolate: bool = False,
-    plant: Plant | None = None,
+    plant: PlantKind | None = None,
 ) -> Planned:
     """Everything experiment ``name`` needs to run, with its files in ``out``."""
     if name not in EXPERIMENTS:
@@ -245,7 +189,7 @@ def plan_experiment(
     out = Path(out)
     work = out / ".run"
     stem = run_file_stem(name, supervisor or not exp.baseline)
-    deploy_copy = prepare_deploy(deploy, work, mode, isolate, plant)
+    deploy_copy = isolated_deploy(deploy, work, mode=mode, isolate=isolate, plant=plant)
     loaded = load_deploy(deploy_copy)
     sc_path = resolve_scenario(exp.scenario)
     sc = load_scenario(sc_path)
@@ -258,7 +202,7 @@ def plan_experiment(
         extra.append(("replay", replay_argv(deploy_copy, loaded.deploy.host_of("position"), tpath)))
         q0 = _q0_rad(TRACKING_START_DEG)
         duration = traj.t_end + SETTLE
-    opts = RunOptions(
+    opts = ServiceOptions(
         duration=duration,
         record=str(out / f"{stem}.mcap"),
         scenario=str(sc_path),
@@ -284,7 +228,7 @@ def run_experiment(
     isolate: bool = False,
     progress: Progress | None = None,
     verbose: bool = False,
-    plant: Plant | None = None,
+    plant: PlantKind | None = None,
 ) -> tuple[dict[str, Any], RunResult]:
     """Run experiment ``name``, merge its section into ``out/summary.json``; return (section, run).
 
@@ -299,29 +243,18 @@ def run_experiment(
 
 
 def replay_argv(deploy_path: Path, host: str, trajectory: Path, speed: float = 1.0) -> list[str]:
-    """Command line of the replay process."""
-    return [
-        sys.executable,
-        "-m",
-        "services.experiments.replay_node",
-        "--deploy",
-        str(deploy_path),
-        "--host",
-        host,
-        "--trajectory",
-        str(trajectory),
-        "--speed",
-        repr(speed),
-    ]
+    """Command line of the replay service for one run."""
+    opts = ServiceOptions(trajectory=str(trajectory), speed=speed)
+    return [*service_argv("replay", deploy_path, host), *opts.to_args()]
 
 
 def analyse(
-    name: str, mcap: Path, deploy_path: Path | str, supervisor: bool = True, run: analysis.RunData | None = None
+    name: str, mcap: Path, deploy_path: Path | str, supervisor: bool = True, run: analysis.Recording | None = None
 ) -> dict[str, Any]:
     """The figures of merit of experiment ``name`` from its recording (``run``: already loaded)."""
     loaded = load_deploy(deploy_path)
     gains = load_gains(loaded.gains_path)
-    data = run if run is not None else analysis.load_run(mcap)
+    data = run if run is not None else analysis.load_recording(mcap)
     out: dict[str, Any]
     if name == "position_tracking":
         out = analysis.tracking_metrics(data, loaded.deploy.setpoint_delay_cycles)
@@ -346,17 +279,24 @@ def summary_section(name: str, metrics: dict[str, Any], supervisor: bool) -> dic
     return {name: metrics}
 
 
+def merge_sections(summary: dict[str, Any], section: dict[str, Any]) -> dict[str, Any]:
+    """``summary`` with ``section`` merged in: a supervised/baseline pair is merged per variant."""
+    out = dict(summary)
+    for key, value in section.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and set(value) <= {"supervised", "baseline"}:
+            out[key] = {**out[key], **value}
+        else:
+            out[key] = value
+    return out
+
+
 def merge_summary(path: Path, section: dict[str, Any]) -> dict[str, Any]:
-    """Merge ``section`` into the JSON file at ``path`` (two levels deep) and write it back."""
+    """Merge ``section`` into the JSON file at ``path`` (:func:`merge_sections`) and write it back."""
     try:
         data: dict[str, Any] = json.loads(path.read_text())
     except (OSError, ValueError):
         data = {}
-    for key, value in section.items():
-        if isinstance(value, dict) and isinstance(data.get(key), dict) and set(value) <= {"supervised", "baseline"}:
-            data[key].update(value)
-        else:
-            data[key] = value
+    data = merge_sections(data, section)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=2) + "\n")
     return data

@@ -24,23 +24,24 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from services.common.deploy import DEFAULT_DEPLOY, load_deploy
-from services.common.gains import load_gains
-from services.experiments import analysis
-from services.experiments.runner import (
+from leadthrough.experiments import analysis
+from leadthrough.experiments.harness import (
     STARTUP_WALL,
     WALL_PER_PLANT,
-    Mode,
     Planned,
     RunError,
     RunResult,
     analyse,
+    merge_sections,
     plan_experiment,
     run_file_stem,
     run_planned,
     summary_section,
 )
-from services.experiments.teach import replay, teach
+from leadthrough.experiments.teach import replay, teach
+from leadthrough.gains import load_gains
+from leadthrough.sandbox import Mode
+from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 from services.operator.core import load_scenario, resolve_scenario
 
 DEFAULT_OUT = Path("out/demo")
@@ -108,9 +109,9 @@ class Step:
 
 def _report(name: str, res: RunResult, planned_deploy: Path, supervisor: bool, title: str) -> dict[str, Any]:
     """Analyse one run and draw its report (runs in the worker thread)."""
-    from services.report.build import make_report
+    from leadthrough.report.build import make_report
 
-    run = analysis.load_run(res.mcap)
+    run = analysis.load_recording(res.mcap)
     metrics = analyse(name, res.mcap, planned_deploy, supervisor, run)
     metrics["wall_s"] = round(res.wall, 1)
     make_report(res.mcap, res.mcap.parent, planned_deploy, title, metrics, run=run)
@@ -313,7 +314,7 @@ def run_demo(
             metrics = fut.result()
             if name in ("teach", "replay"):
                 continue
-            summary.update(_merge(summary, summary_section(name, metrics, variant != "baseline")))
+            summary.update(merge_sections(summary, summary_section(name, metrics, variant != "baseline")))
         bar.finish_step(10.0)
     except RunError as exc:
         bar.line(f"demo: {exc}")
@@ -331,25 +332,15 @@ def run_demo(
     return code
 
 
-def _merge(summary: dict[str, Any], section: dict[str, Any]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in section.items():
-        if isinstance(v, dict) and isinstance(summary.get(k), dict) and set(v) <= {"supervised", "baseline"}:
-            out[k] = {**summary[k], **v}
-        else:
-            out[k] = v
-    return out
-
-
 def _report_teach(res: RunResult, deploy: Path | str) -> dict[str, Any]:
-    from services.report.build import make_report
+    from leadthrough.report.build import make_report
 
     make_report(res.mcap, res.mcap.parent, deploy, "Teaching a pick-and-place path")
     return {}
 
 
 def _report_replay(res: RunResult, taught: Path, deploy: Path | str, section: dict[str, Any]) -> dict[str, Any]:
-    from services.report.build import make_report
+    from leadthrough.report.build import make_report
 
     make_report(res.mcap, res.mcap.parent, deploy, "Replaying the taught path", section, reference=taught)
     return {}

@@ -1,17 +1,19 @@
-"""The gains file (``deploy/gains.yaml``) and the factories that build the cores from it.
+"""The whole gains file (``deploy/gains.yaml``) and the factory that builds every core from it.
 
-Services, experiments, benchmarks, tests and the stability check all build their cores
-here, from the same robot and gains files.
+This stands above the cores: a service loads only its own section
+(:func:`services.common.config.load_section`); whoever needs all of them at once — the
+stability check, the experiments' analysis, the benchmarks, the tests — uses :class:`Gains`,
+which also checks the sections against each other.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, model_validator
 
+from contracts.fields import NonNeg
 from services.common.config import DEPLOY_DIR, ConfigError, load_model
 from services.common.robot import PlanarArm, RobotConfig, load_robot
 from services.impedance.core import Impedance, ImpedanceConfig
@@ -20,8 +22,6 @@ from services.sensor.core import ForceProcessor, SensorConfig
 from services.supervisor.core import Supervisor, SupervisorConfig
 
 DEFAULT_GAINS = DEPLOY_DIR / "gains.yaml"
-Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
 
 class StabilityRequirements(BaseModel):
@@ -57,7 +57,19 @@ class Gains(BaseModel):
         _, hi = self.supervisor.kappa_bands()
         if self.impedance.safety.kappa_min >= hi:
             raise ValueError(f"impedance.safety.kappa_min must be below the upper band {hi}")
+        fb = self.impedance.fallback_damping
+        b_c_max = self.supervisor.singularity.compile().max_output
+        b_j_max = [rb.compile().max_output for rb in self.supervisor.joints]
+        if fb.b_c < b_c_max or any(a < b for a, b in zip(fb.b_j, b_j_max, strict=False)):
+            raise ValueError(
+                f"impedance.fallback_damping ({fb.b_c}, {list(fb.b_j)}) must be at least the supervisors' "
+                f"largest outputs ({b_c_max}, {b_j_max}): a silent supervisor must never make the arm lighter"
+            )
         return self
+
+    def baseline(self) -> Gains:
+        """Conventional impedance control (the paper's comparison): supervisors and safety layer off."""
+        return self.model_copy(update={"impedance": self.impedance.baseline()})
 
 
 def load_gains(path: Path | str = DEFAULT_GAINS) -> Gains:
@@ -89,33 +101,17 @@ class Cores:
     position: PositionController
 
 
-def make_impedance(arm: PlanarArm, gains: Gains, supervisor: Supervisor | None = None) -> Impedance:
-    """The impedance core for ``arm`` with ``gains`` (supervisor maxima taken from the rule bases)."""
-    sup = supervisor or Supervisor(gains.supervisor, (arm.lengths[0], arm.lengths[1]))
-    bj = sup.b_j_max
-    return Impedance(
-        gains.impedance,
-        (arm.lengths[0], arm.lengths[1]),
-        (float(arm.q_min[0]), float(arm.q_min[1])),
-        (float(arm.q_max[0]), float(arm.q_max[1])),
-        arm.q2_at_kappa(gains.impedance.safety.kappa_min),
-        sup.b_c_max,
-        (bj[0], bj[1]),
-    )
-
-
 def make_cores(robot: RobotConfig | None = None, gains: Gains | None = None) -> Cores:
     """Build all four cores (defaults: the shipped FUM SCARA robot and gains files)."""
     robot = robot or load_robot()
     gains = gains or load_gains()
     check_compatible(robot, gains)
     arm = PlanarArm(robot)
-    sup = Supervisor(gains.supervisor, (arm.lengths[0], arm.lengths[1]))
     return Cores(
         arm=arm,
         gains=gains,
         sensor=ForceProcessor(gains.sensor, robot.force_sensor.range),
-        supervisor=sup,
-        impedance=make_impedance(arm, gains, sup),
+        supervisor=Supervisor(gains.supervisor, (arm.lengths[0], arm.lengths[1])),
+        impedance=Impedance.for_arm(gains.impedance, arm),
         position=PositionController(gains.position, tuple(j.motor.torque_max for j in robot.joints)),
     )

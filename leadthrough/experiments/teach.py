@@ -21,22 +21,21 @@ from typing import Any
 
 import numpy as np
 
-from services.common.deploy import DEFAULT_DEPLOY, load_deploy
-from services.experiments import analysis
-from services.experiments.runner import (
+from leadthrough.experiments import analysis
+from leadthrough.experiments.harness import (
     SETTLE,
-    Mode,
     Progress,
     RunError,
     RunResult,
     merge_summary,
-    prepare_deploy,
     replay_argv,
     run_system,
 )
-from services.experiments.trajectory import TRACKING_HOLD, Trajectory
+from leadthrough.sandbox import Mode, isolated_deploy
+from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 from services.operator.core import load_scenario, resolve_scenario
-from services.options import RunOptions
+from services.replay.core import TRACKING_HOLD, Trajectory
+from services.runtime.options import ServiceOptions
 
 DEFAULT_TEACH = "teach"
 
@@ -53,11 +52,11 @@ def teach(
     """Record a guiding run with ``scenario`` into the MCAP file ``out``."""
     out = Path(out)
     work = out.parent / ".run"
-    deploy_copy = prepare_deploy(deploy, work, mode, isolate)
+    deploy_copy = isolated_deploy(deploy, work, mode=mode, isolate=isolate)
     sc_path = resolve_scenario(scenario)
     sc = load_scenario(sc_path)
     q0 = None if sc.q0_deg is None else (math.radians(sc.q0_deg[0]), math.radians(sc.q0_deg[1]))
-    opts = RunOptions(
+    opts = ServiceOptions(
         duration=sc.duration or 10.0,
         record=str(out),
         scenario=str(sc_path),
@@ -67,7 +66,7 @@ def teach(
     return run_system(deploy_copy, opts, out.with_suffix(".log"), progress=progress, verbose=verbose)
 
 
-def taught_path(run: analysis.RunData) -> tuple[Trajectory, np.ndarray, np.ndarray]:
+def taught_path(run: analysis.Recording) -> tuple[Trajectory, np.ndarray, np.ndarray]:
     """(joint trajectory [rad] resampled every 1 ms from the grip to the release, its times [s],
     its tool points [m]) of a taught run."""
     held = np.flatnonzero(run.enabling)
@@ -83,7 +82,7 @@ def taught_path(run: analysis.RunData) -> tuple[Trajectory, np.ndarray, np.ndarr
 
 
 def path_errors(
-    replayed: analysis.RunData, traj: Trajectory, taught_t: np.ndarray, taught_ee: np.ndarray, speed: float
+    replayed: analysis.Recording, traj: Trajectory, taught_t: np.ndarray, taught_ee: np.ndarray, speed: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """(t [s], error [m]) of the replayed tool point against the taught one, over the replay."""
     t = replayed.t
@@ -110,13 +109,13 @@ def replay(
     taught = Path(taught)
     out_path = Path(out) if out is not None else taught.with_name(f"{taught.stem}-replay.mcap")
     work = out_path.parent / ".run"
-    src = analysis.load_run(taught)
+    src = analysis.load_recording(taught)
     traj, tt, ee = taught_path(src)
-    deploy_copy = prepare_deploy(deploy, work, mode, isolate)
+    deploy_copy = isolated_deploy(deploy, work, mode=mode, isolate=isolate)
     loaded = load_deploy(deploy_copy)
     tpath = traj.save(work / f"{out_path.stem}-trajectory.json")
     first = traj.q[0]
-    opts = RunOptions(
+    opts = ServiceOptions(
         duration=traj.t0 + traj.duration / speed + SETTLE,
         record=str(out_path),
         scenario=str(resolve_scenario("hands_off")),
@@ -125,7 +124,7 @@ def replay(
     )
     argv = replay_argv(deploy_copy, loaded.deploy.host_of("position"), tpath, speed)
     res = run_system(deploy_copy, opts, out_path.with_suffix(".log"), [("replay", argv)], progress, verbose)
-    rep = analysis.load_run(res.mcap)
+    rep = analysis.load_recording(res.mcap)
     _, err = path_errors(rep, traj, tt, ee, speed)
     length = float(np.hypot(*np.diff(ee, axis=0).T).sum())
     section = {
@@ -150,7 +149,7 @@ def teach_cli(args: Any) -> int:
     except RunError as exc:
         print(f"teach: {exc}", file=sys.stderr)
         return 1
-    traj, _, ee = taught_path(analysis.load_run(res.mcap))
+    traj, _, ee = taught_path(analysis.load_recording(res.mcap))
     length = float(np.hypot(*np.diff(ee, axis=0).T).sum())
     print(f"taught path: {traj.duration:.2f} s, {length:.3f} m, recorded in {res.mcap} (log {res.log})")
     return 0

@@ -2,7 +2,7 @@
 
 A :class:`Trajectory` is sampled uniformly: ``q[i]`` [rad] at plant time ``t0 + i * dt`` [s].
 Before ``t0`` it holds the first sample, after its end the last. It is stored as JSON so the
-replay process (:mod:`services.experiments.replay_node`) can load it.
+replay process (:mod:`services.replay.node`) can load it.
 
 :func:`tracking_trajectory` is the offline trajectory of the position-tracking experiment
 (paper Fig. 12): slow and fast minimum-jerk moves over the whole joint range.
@@ -11,7 +11,6 @@ replay process (:mod:`services.experiments.replay_node`) can load it.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -100,13 +99,3 @@ def tracking_trajectory(dt: float = 0.001, t0: float = TRACKING_HOLD) -> Traject
         parts.append(np.repeat(qb[None, :], round(TRACKING_PAUSE / dt), axis=0))
         q = qb
     return Trajectory(t0, dt, np.concatenate(parts))
-
-
-def peak_rates(traj: Trajectory) -> tuple[list[float], list[float]]:
-    """Peak |qd| [deg/s] and |qdd| [deg/s^2] per joint."""
-    qd = np.diff(traj.q, axis=0) / traj.dt
-    qdd = np.diff(qd, axis=0) / traj.dt
-    return (
-        [math.degrees(float(v)) for v in np.abs(qd).max(axis=0)],
-        [math.degrees(float(v)) for v in np.abs(qdd).max(axis=0)],
-    )

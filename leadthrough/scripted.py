@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from services.common.gains import make_cores, make_impedance
+from leadthrough.gains import make_cores
 from services.common.robot import fk2
 from services.impedance.core import ImpedanceInput
 from services.position.core import PositionInput
@@ -21,13 +21,7 @@ def run_guide(seconds: float = 4.0, supervisor: bool = True) -> int:
     """Run the scripted guiding for ``seconds`` of simulated time; print a summary; return 0."""
     c = make_cores()
     if not supervisor:
-        imp_cfg = c.gains.impedance.model_copy(
-            update={
-                "supervisor_enabled": False,
-                "safety": c.gains.impedance.safety.model_copy(update={"enabled": False}),
-            }
-        )
-        c.impedance = make_impedance(c.arm, c.gains.model_copy(update={"impedance": imp_cfg}), c.supervisor)
+        c = make_cores(gains=c.gains.baseline())
     l1, l2 = c.arm.lengths[0], c.arm.lengths[1]
     q = (0.0, math.radians(60.0))
     n = int(seconds / DT)

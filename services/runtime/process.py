@@ -1,4 +1,4 @@
-"""Entry point of one service process: ``python -m services.run NAME --deploy F --host H [run options]``.
+"""Entry point of one service process: ``python -m services.runtime.process NAME --deploy F --host H [run options]``.
 
 NAME is a service of the deploy file, or ``router`` for the host's Zenoh router.
 """
@@ -14,18 +14,21 @@ from collections.abc import Callable, Sequence
 
 import zenoh
 
+from contracts.graph import SERVICES
 from services.common.config import ConfigError
-from services.common.deploy import SERVICES, load_deploy
-from services.options import RunOptions, add_run_arguments, run_options
-from services.runtime import Node, Shutdown, install_signal_handlers, session_config
+from services.common.deploy import load_deploy
+from services.runtime import shutdown
+from services.runtime.node import Node, session_config
+from services.runtime.options import ServiceOptions, add_service_arguments, service_options
+from services.runtime.shutdown import Shutdown
 
-Runner = Callable[[Node, RunOptions], None]
+Runner = Callable[[Node, ServiceOptions], None]
 
 
 def run_router(deploy_path: str, host: str) -> int:
     """Run the host's Zenoh router (a Python session in router mode) until SIGTERM/SIGINT."""
     deploy = load_deploy(deploy_path)
-    install_signal_handlers()
+    shutdown.install()
     try:
         with zenoh.open(session_config(deploy, host, mode="router")):
             print(
@@ -56,11 +59,11 @@ def set_priority(name: str, priority: int) -> None:
         )
 
 
-def run_service(name: str, deploy_path: str, host: str, opts: RunOptions) -> int:
+def run_service(name: str, deploy_path: str, host: str, opts: ServiceOptions) -> int:
     """Run service ``name`` until it finishes (the plant, with a duration) or is shut down."""
     if name not in SERVICES:
         raise SystemExit(f"unknown service {name!r}; services are {', '.join(SERVICES)}")
-    runner: Runner = importlib.import_module(f"services.{name}.node").run
+    runner: Runner = importlib.import_module(f"services.{name}.node").serve
     deploy = load_deploy(deploy_path)
     set_priority(name, deploy.deploy.priority_of(name))
     try:
@@ -73,16 +76,16 @@ def run_service(name: str, deploy_path: str, host: str, opts: RunOptions) -> int
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse arguments and run one service or the router."""
-    p = argparse.ArgumentParser(prog="python -m services.run", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m services.runtime.process", description=__doc__)
     p.add_argument("name", help="service name, or 'router'")
     p.add_argument("--deploy", required=True)
     p.add_argument("--host", required=True)
-    add_run_arguments(p)
+    add_service_arguments(p)
     a = p.parse_args(argv)
     try:
         if a.name == "router":
             return run_router(a.deploy, a.host)
-        return run_service(a.name, a.deploy, a.host, run_options(a))
+        return run_service(a.name, a.deploy, a.host, service_options(a))
     except ConfigError as exc:
         print(f"{a.name}: {exc}", file=sys.stderr)
         return 2

@@ -18,37 +18,37 @@ def _contracts_export(args: argparse.Namespace) -> int:
 
 
 def _guide(args: argparse.Namespace) -> int:
-    from services.scripted import run_guide
+    from leadthrough.scripted import run_guide
 
     return run_guide(seconds=args.seconds, supervisor=args.supervisor == "on")
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from services.experiments.demo import cli
+    from leadthrough.experiments.demo import cli
 
     return cli(args)
 
 
 def _experiment(args: argparse.Namespace) -> int:
-    from services.experiments.runner import cli
+    from leadthrough.experiments.harness import cli
 
     return cli(args)
 
 
 def _report(args: argparse.Namespace) -> int:
-    from services.report.build import cli
+    from leadthrough.report.build import cli
 
     return cli(args)
 
 
 def _teach(args: argparse.Namespace) -> int:
-    from services.experiments.teach import teach_cli
+    from leadthrough.experiments.teach import teach_cli
 
     return teach_cli(args)
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from services.experiments.teach import replay_cli
+    from leadthrough.experiments.teach import replay_cli
 
     return replay_cli(args)
 
@@ -61,16 +61,16 @@ def _fmu_build(args: argparse.Namespace) -> int:
 
 
 def _check_stability(args: argparse.Namespace) -> int:
-    from services.stability.cli import run
+    from leadthrough.stability.cli import run
 
     return run(args)
 
 
 def _up(args: argparse.Namespace) -> int:
     from services.launcher import up
-    from services.options import run_options
+    from services.runtime.options import service_options
 
-    return up(args.deploy, args.host or None, run_options(args))
+    return up(args.deploy, args.host or None, service_options(args))
 
 
 def _status(args: argparse.Namespace) -> int:
@@ -80,13 +80,13 @@ def _status(args: argparse.Namespace) -> int:
 
 
 def _router(args: argparse.Namespace) -> int:
-    from services.run import run_router
+    from services.runtime.process import run_router
 
     return run_router(args.deploy, args.host)
 
 
 def _board_emulator(args: argparse.Namespace) -> int:
-    from services.board.cli import run_cli
+    from leadthrough.board_emulator.__main__ import run_cli
 
     return run_cli(args)
 
@@ -108,12 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(func=_guide)
 
     from services.common.deploy import DEFAULT_DEPLOY
-    from services.options import add_run_arguments
+    from services.runtime.options import add_service_arguments
 
     u = sub.add_parser("up", help="start a host's router and services; restart crashed ones; stop on Ctrl-C")
     u.add_argument("deploy", nargs="?", default=str(DEFAULT_DEPLOY), help="deploy YAML (default: single-host)")
     u.add_argument("--host", action="append", help="host(s) of the deploy file to run (default: all)")
-    add_run_arguments(u)
+    add_service_arguments(u)
     u.set_defaults(func=_up)
 
     st = sub.add_parser("status", help="list the live services of a deploy")
@@ -126,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--host", required=True)
     r.set_defaults(func=_router)
 
-    from services.board.cli import add_arguments as add_board_emulator_arguments
+    from leadthrough.board_emulator.__main__ import add_arguments as add_board_emulator_arguments
 
     be = sub.add_parser("board-emulator", help="the robot's board, emulated on the ScaraPlant FMU (UDP)")
     add_board_emulator_arguments(be)

@@ -1,4 +1,4 @@
-"""Run options shared by the launcher and every service process (one argument set for all)."""
+"""Per-run options shared by the launcher and every service process (one argument set for all)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ from dataclasses import dataclass
 
 
 @dataclass
-class RunOptions:
+class ServiceOptions:
     """Per-run settings: plant duration [s] (0 = forever), recording path, operator scenario,
     noise seed, initial joint angles [rad], supervisor on/off, folder for state kept across
-    service restarts."""
+    service restarts; the replay service's trajectory file and speed factor."""
 
     duration: float = 0.0
     record: str | None = None
@@ -19,9 +19,11 @@ class RunOptions:
     q0: tuple[float, float] | None = None
     supervisor: bool = True
     state_dir: str = "out/state"
+    trajectory: str | None = None
+    speed: float = 1.0
 
     def to_args(self) -> list[str]:
-        """Command-line form, parsed back by :func:`add_run_arguments`."""
+        """Command-line form, parsed back by :func:`add_service_arguments`."""
         out = [
             "--duration",
             repr(self.duration),
@@ -38,6 +40,8 @@ class RunOptions:
             out += ["--scenario", self.scenario]
         if self.q0 is not None:
             out.append(f"--q0={self.q0[0]!r},{self.q0[1]!r}")  # one token: a negative Q1 is not an option
+        if self.trajectory:
+            out += ["--trajectory", self.trajectory, "--speed", repr(self.speed)]
         return out
 
 
@@ -48,7 +52,14 @@ def _q0(text: str) -> tuple[float, float]:
     return parts[0], parts[1]
 
 
-def add_run_arguments(p: argparse.ArgumentParser) -> None:
+def _positive(text: str) -> float:
+    v = float(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    return v
+
+
+def add_service_arguments(p: argparse.ArgumentParser) -> None:
     """Add the run options to a parser."""
     p.add_argument("--duration", type=float, default=0.0, help="plant time to run [s]; 0 = until stopped")
     p.add_argument("--record", default=None, help="MCAP file the recorder writes")
@@ -57,11 +68,13 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--q0", type=_q0, default=None, help="initial joint angles Q1,Q2 [rad] (FMU plant)")
     p.add_argument("--supervisor", choices=["on", "off"], default="on", help="off: conventional impedance control")
     p.add_argument("--state-dir", default="out/state", help="folder for state kept across service restarts")
+    p.add_argument("--trajectory", default=None, help="replay service: JSON joint trajectory to play")
+    p.add_argument("--speed", type=_positive, default=1.0, help="replay service: playback speed factor (> 0)")
 
 
-def run_options(ns: argparse.Namespace) -> RunOptions:
-    """RunOptions from parsed arguments."""
-    return RunOptions(
+def service_options(ns: argparse.Namespace) -> ServiceOptions:
+    """ServiceOptions from parsed arguments."""
+    return ServiceOptions(
         duration=ns.duration,
         record=ns.record,
         scenario=ns.scenario,
@@ -69,4 +82,6 @@ def run_options(ns: argparse.Namespace) -> RunOptions:
         q0=ns.q0,
         supervisor=ns.supervisor == "on",
         state_dir=ns.state_dir,
+        trajectory=ns.trajectory,
+        speed=ns.speed,
     )

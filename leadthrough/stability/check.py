@@ -27,12 +27,12 @@ from dataclasses import dataclass, field
 import control as ct
 import numpy as np
 
+from leadthrough.gains import Gains, check_compatible
+from leadthrough.stability import models
+from leadthrough.stability.margins import Margins, loop_margins
 from services.common.config import ConfigError
 from services.common.deploy import Deploy
-from services.common.gains import Gains, check_compatible
 from services.common.robot import PlanarArm, RobotConfig
-from services.stability import models
-from services.stability.margins import Margins, loop_margins
 from services.supervisor.core import Supervisor
 
 

@@ -1,0 +1,1 @@
+"""Replay service: plays a taught or offline joint trajectory through the position controller."""
