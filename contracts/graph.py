@@ -1,12 +1,23 @@
-"""The service registry: every service of a robot's bus, in launch order.
+"""The service registry and the message graph: who publishes what, at which rate, who consumes it.
 
-One list for the deploy files (which services a host may run), the process entry point, the
-launcher (start order: the recorder first, so it sees cycle 0; the plant, the clock, last)
-and the recorder (one event stream per service).
+The one place the bus is declared. The nodes subscribe and publish through it (a node may use
+only the topics it is declared on), the recorder records what it says, the analysis and the
+benchmarks count by it, the launcher checks deploy files against it, and the access-control
+lists are generated from it.
+
+Rates: ``servo`` is the plant rate (1 kHz: plant <-> position), ``chain`` the hand-guiding
+chain's own rate (``rates.chain`` of the deploy file: sensor, supervisor, impedance, operator,
+replay), ``event`` sporadic, ``stats`` about 1 Hz.
+
+The plant publishes its state on ``plant/state/servo`` every cycle except on the chain's ticks
+(every ``plant / chain``-th cycle), where it publishes on ``plant/state/chain`` instead. The
+servo consumers subscribe to ``plant/state/*`` and get every cycle; the chain consumers
+subscribe to ``plant/state/chain`` alone and get their own rate, with no message sent twice.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Literal, get_args
 
 #: Every service, in launch order. ``replay`` is started per run by ``leadthrough replay`` and
@@ -17,3 +28,145 @@ SERVICES: tuple[ServiceName, ...] = get_args(ServiceName)
 REQUIRED: tuple[ServiceName, ...] = ("sensor", "supervisor", "impedance", "position", "plant")
 #: Services a deploy file may place on a host.
 PLACEABLE: tuple[ServiceName, ...] = tuple(s for s in SERVICES if s != "replay")
+
+Rate = Literal["servo", "chain", "event", "stats"]
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One message stream: its key below ``leadthrough/<robot>/`` (``{service}``: one per
+    service), the contracts message it carries, who publishes it, who consumes it, its rate."""
+
+    key: str
+    message: str
+    publishers: tuple[ServiceName, ...]
+    subscribers: tuple[ServiceName, ...]
+    rate: Rate
+    doc: str
+    recorded: bool = True
+
+    @property
+    def per_service(self) -> bool:
+        """One stream per publishing service (``events/{service}``)."""
+        return "{service}" in self.key
+
+    def key_of(self, service: str) -> str:
+        """The key of ``service``'s own stream (per-service topics), else the topic's key."""
+        return self.key.format(service=service) if self.per_service else self.key
+
+
+TOPICS: tuple[Topic, ...] = (
+    Topic(
+        "plant/state/servo",
+        "PlantState",
+        ("plant",),
+        ("position", "recorder"),
+        "servo",
+        "State k at every servo cycle that is not a chain tick.",
+    ),
+    Topic(
+        "plant/state/chain",
+        "PlantState",
+        ("plant",),
+        ("position", "recorder", "sensor", "supervisor", "operator", "replay"),
+        "chain",
+        "State k at the chain's ticks: the hand chain's clock.",
+    ),
+    Topic(
+        "position/command",
+        "MotorCommand",
+        ("position",),
+        ("plant",),
+        "servo",
+        "Torques answering state k; the plant echoes what it applied in its next state.",
+        recorded=False,
+    ),
+    Topic(
+        "sensor/force",
+        "ForceSample",
+        ("sensor",),
+        ("impedance", "operator", "recorder"),
+        "chain",
+        "Tared, filtered base-frame force with the pose and switch it was measured at.",
+    ),
+    Topic(
+        "supervisor/damping",
+        "DampingCommand",
+        ("supervisor",),
+        ("impedance", "recorder"),
+        "chain",
+        "Fuzzy damping B_c, B_j and the dexterity.",
+    ),
+    Topic(
+        "setpoint",
+        "JointSetpoint",
+        ("impedance", "replay"),
+        ("position", "recorder"),
+        "chain",
+        "Where the arm should be at the setpoint's time; the mode says who drives.",
+    ),
+    Topic(
+        "operator/hand",
+        "HandCommand",
+        ("operator",),
+        ("plant", "recorder"),
+        "chain",
+        "The simulated operator's hand anchor (FMU plant and board emulator only).",
+    ),
+    Topic(
+        "events/{service}",
+        "Event",
+        SERVICES,
+        ("recorder",),
+        "event",
+        "Zone entries and exits, watchdogs, faults, rejected inputs.",
+    ),
+    Topic(
+        "stats/{service}",
+        "LoopStats",
+        SERVICES,
+        ("recorder",),
+        "stats",
+        "Each service's loop statistics, about once a second (leadthrough status).",
+    ),
+)
+
+TOPIC_BY_KEY: dict[str, Topic] = {t.key: t for t in TOPICS}
+
+
+def topic(key: str) -> Topic:
+    """The declared topic ``key`` (e.g. ``"sensor/force"``); KeyError names the declared ones."""
+    try:
+        return TOPIC_BY_KEY[key]
+    except KeyError:
+        raise KeyError(f"no topic {key!r} in the message graph; topics are {', '.join(TOPIC_BY_KEY)}") from None
+
+
+def subscriptions(service: str) -> tuple[Topic, ...]:
+    """The topics ``service`` consumes."""
+    return tuple(t for t in TOPICS if service in t.subscribers)
+
+
+def publications(service: str) -> tuple[Topic, ...]:
+    """The topics ``service`` publishes."""
+    return tuple(t for t in TOPICS if service in t.publishers)
+
+
+def message_events_per_ms(plant_hz: float, chain_hz: float, present: set[str]) -> dict[str, float]:
+    """Declared message events per 1 ms of servo time, by topic: every publish and every
+    delivery, counting only the ``present`` services (sporadic events and stats left out)."""
+    rates = {"servo": plant_hz - chain_hz, "chain": chain_hz}
+    out: dict[str, float] = {}
+    for t in TOPICS:
+        if t.rate not in rates or not any(p in present for p in t.publishers):
+            continue
+        if t.key == "plant/state/servo":
+            hz = plant_hz - chain_hz
+        elif t.rate == "servo":
+            hz = plant_hz
+        else:
+            hz = rates[t.rate]
+        pubs = 1 if t.key != "setpoint" else sum(p in present for p in t.publishers)
+        subs = sum(s in present for s in t.subscribers)
+        out[t.key] = hz * pubs * (1 + subs) / 1000.0
+    return out

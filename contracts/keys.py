@@ -1,9 +1,15 @@
-"""Zenoh key expressions, parameterised by robot name: ``leadthrough/<robot>/<service>/<topic>``."""
+"""Zenoh key expressions of one robot's bus: ``leadthrough/<robot>/<topic key>``.
+
+The topic keys come from the message graph (:mod:`contracts.graph`); this turns them into full
+key expressions for a robot.
+"""
 
 from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+
+from contracts.graph import topic
 
 _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
 
@@ -25,39 +31,61 @@ class Keys:
         """``leadthrough/<robot>``."""
         return f"{self.prefix}/{self.robot}"
 
+    def of(self, key: str, service: str = "") -> str:
+        """The full key of declared topic ``key`` (of ``service``, for per-service topics)."""
+        return f"{self.root}/{topic(key).key_of(service)}"
+
+    def topic_of(self, full_key: str) -> str:
+        """The topic key (below the root) of a full key expression."""
+        return full_key[len(self.root) + 1 :] if full_key.startswith(self.root + "/") else full_key
+
     @property
     def plant_state(self) -> str:
-        """PlantState, published by the plant every cycle."""
-        return f"{self.root}/plant/state"
+        """Every PlantState (``plant/state/*``): what the servo consumers subscribe to."""
+        return f"{self.root}/plant/state/*"
+
+    @property
+    def plant_state_servo(self) -> str:
+        """PlantState at the servo cycles that are not chain ticks."""
+        return self.of("plant/state/servo")
+
+    @property
+    def plant_state_chain(self) -> str:
+        """PlantState at the chain's ticks (the hand chain's clock)."""
+        return self.of("plant/state/chain")
 
     @property
     def force(self) -> str:
         """ForceSample, published by the sensor service."""
-        return f"{self.root}/sensor/force"
+        return self.of("sensor/force")
 
     @property
     def damping(self) -> str:
         """DampingCommand, published by the supervisor."""
-        return f"{self.root}/supervisor/damping"
+        return self.of("supervisor/damping")
 
     @property
     def setpoint(self) -> str:
         """JointSetpoint, published by the impedance service and the replay (the mode says which)."""
-        return f"{self.root}/setpoint"
+        return self.of("setpoint")
 
     @property
     def command(self) -> str:
         """MotorCommand, published by the position controller."""
-        return f"{self.root}/position/command"
+        return self.of("position/command")
 
     @property
     def hand(self) -> str:
         """HandCommand, published by the simulated operator."""
-        return f"{self.root}/operator/hand"
+        return self.of("operator/hand")
 
     def events(self, service: str) -> str:
         """Event stream of one service."""
-        return f"{self.root}/events/{service}"
+        return self.of("events/{service}", service)
+
+    def stats(self, service: str) -> str:
+        """Loop statistics of one service."""
+        return self.of("stats/{service}", service)
 
     def alive(self, service: str) -> str:
         """Liveliness token of one service."""
@@ -70,5 +98,5 @@ class Keys:
 
     @property
     def everything(self) -> str:
-        """Every key of this robot (for the recorder)."""
+        """Every key of this robot."""
         return f"{self.root}/**"

@@ -71,11 +71,25 @@ class PlantTruth(BaseModel):
     qd: list[Finite]  # exact joint velocities [rad/s]
 
 
+class Applied(BaseModel):
+    """What the plant applied over the cycle that ended in this state: the command's ``seq``
+    (-1: none), torque [N*m], enable, brake, and what the position controller said of its
+    reference: the age [s] of the measurement behind it (None: no setpoint) and whether it held."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    seq: Annotated[int, Field(ge=-1)] = -1
+    torque: JointVec = [0.0, 0.0]
+    enable: bool = False
+    brake: bool = True
+    setpoint_age: NonNeg | None = None
+    holding: bool = False
+
+
 class PlantState(Message):
     """State k of the plant, published each cycle: the clock of the whole loop.
 
     q [rad] from the encoders, qd [rad/s] estimated by the plant side, force_raw [N] in the
-    force-sensor (tool) frame, before taring.
+    force-sensor (tool) frame, before taring; ``applied``: the command it applied to get here.
     """
 
     joint_fields: ClassVar[tuple[str, ...]] = ("q", "qd")
@@ -84,15 +98,25 @@ class PlantState(Message):
     force_raw: Vec2
     status: PlantStatus = PlantStatus()
     source: Literal["fmu", "board"]
+    applied: Applied = Applied()
     truth: PlantTruth | None = None
 
 
 class ForceSample(Message):
-    """Operator force [N] in the base frame, tared and filtered; invalid samples carry zero force."""
+    """Operator force [N] in the base frame, tared and filtered; invalid samples carry zero force.
 
+    It carries what its consumers need of the state it was computed from (``seq``, ``time``):
+    the joint angles q [rad], the enabling switch, and ``engaged`` (motors on, brake off).
+    ``taring``: the bias is still being collected (the enabling switch is not honoured yet).
+    """
+
+    joint_fields: ClassVar[tuple[str, ...]] = ("q",)
     force: Vec2
     valid: bool
     taring: bool = False
+    q: JointVec
+    enabling: bool = False
+    engaged: bool = False
 
 
 class DampingCommand(Message):
@@ -113,21 +137,32 @@ class JointSetpoint(Message):
     offline trajectory, moving or holding its end points, which wins over guiding while it
     comes; ``idle``: the impedance loop has nothing to drive (enabling switch released, arm at
     rest), so the position controller holds the arm where it is.
+
+    ``time`` is the plant time [s] the arm should be at ``q_des``; ``source_time`` [s] the time of
+    the state it was computed from. Between setpoints the position controller extrapolates
+    with ``qd_des`` (:class:`services.position.core.Reference`).
     """
 
     joint_fields: ClassVar[tuple[str, ...]] = ("q_des", "qd_des")
     q_des: JointVec
     qd_des: JointVec
     mode: Literal["guiding", "replay", "hold", "idle"] = "guiding"
+    source_time: Finite
 
 
 class MotorCommand(Message):
-    """Joint torques [N*m] answering PlantState ``seq``; ``enable`` False means torque off."""
+    """Joint torques [N*m] answering PlantState ``seq``; ``enable`` False means torque off.
+
+    ``setpoint_age`` [s]: how old the measurement behind the reference is (None: no setpoint);
+    ``holding``: the controller holds the arm (no fresh setpoint). The plant echoes both.
+    """
 
     joint_fields: ClassVar[tuple[str, ...]] = ("torque",)
     torque: JointVec
     enable: bool
     brake: bool = False
+    setpoint_age: NonNeg | None = None
+    holding: bool = False
 
 
 class HandCommand(Message):
@@ -157,8 +192,39 @@ class Event(Message):
     detail: Annotated[str, Field(max_length=1000)] = ""
 
 
+class InputStats(BaseModel):
+    """One input of a service over the last stats window: messages received, age on arrival
+    [ms] (the consumer's plant time minus the message's time: p50, p99, max), stale ones."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    received: Annotated[int, Field(ge=0)] = 0
+    age_ms: tuple[Finite, Finite, Finite] = (0.0, 0.0, 0.0)
+    stale: Annotated[int, Field(ge=0)] = 0
+
+
+class LoopStats(Message):
+    """A service's loop statistics over the last window (about 1 s of wall time).
+
+    rate_hz: cycles per second of wall time; cycles: in the window; inputs: per topic key;
+    published: messages per topic key; inbox_depth: messages waiting at the end; cpu_percent:
+    of one core, user + system; extra: service-specific figures (e.g. ``chain_lag_ms_p99``).
+    """
+
+    service: Annotated[str, Field(min_length=1, max_length=64)]
+    window_s: NonNeg
+    rate_hz: NonNeg
+    cycles: Annotated[int, Field(ge=0)]
+    inputs: dict[str, InputStats] = {}
+    published: dict[str, Annotated[int, Field(ge=0)]] = {}
+    inbox_depth: Annotated[int, Field(ge=0)] = 0
+    dropped: Annotated[int, Field(ge=0)] = 0
+    cpu_percent: NonNeg = 0.0
+    extra: dict[str, Finite] = {}
+
+
 MESSAGES: dict[str, type[Message]] = {
-    m.__name__: m for m in (PlantState, ForceSample, DampingCommand, JointSetpoint, MotorCommand, HandCommand, Event)
+    m.__name__: m
+    for m in (PlantState, ForceSample, DampingCommand, JointSetpoint, MotorCommand, HandCommand, Event, LoopStats)
 }
 
 

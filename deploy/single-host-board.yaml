@@ -6,7 +6,7 @@ robot: robots/fum_scara.yaml
 gains: gains.yaml
 plant: board               # the board gateway; the board (or its emulator) at board.address
 mode: lockstep             # lockstep (deterministic, as fast as it goes) | realtime (1 kHz wall clock)
-rates: {plant: 1000, sensor: 1000, supervisor: 1000, impedance: 1000, position: 1000}
+rates: {plant: 1000, chain: 200}  # Hz: servo loop (plant, position); hand chain (sensor, supervisor, impedance, operator)
 latency:                   # declared one-way link latencies [s], used by check-stability
   plant_position: 0.0003
   position_plant: 0.0003
@@ -17,7 +17,6 @@ latency:                   # declared one-way link latencies [s], used by check-
 timeouts: {command_stale: 0.010, lockstep_wait: 2.0}
 restart: {max_restarts: 5, backoff_s: 0.2, backoff_max_s: 5.0}
 scouting_multicast: false
-setpoint_delay_cycles: 2   # position at cycle k uses the setpoint computed from state k-2 (pipelined chain)
 priority: {plant: 60, position: 60, operator: 60}  # realtime mode: SCHED_FIFO for the servo path (and the
                            # simulated hand the FMU plant waits for); needs root or CAP_SYS_NICE, else normal
 hosts:

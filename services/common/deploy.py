@@ -40,13 +40,22 @@ class RestartPolicy(Strict):
 
 
 class Rates(Strict):
-    """Per-service rates [Hz]; each must divide the plant rate."""
+    """Loop rates [Hz]: the plant and the position controller (the servo loop) run at ``plant``;
+    the hand-guiding chain (sensor, supervisor, impedance, simulated operator, replay) at
+    ``chain``, which must divide the plant rate."""
 
-    plant: Pos = 1000.0
-    sensor: Pos = 1000.0
-    supervisor: Pos = 1000.0
-    impedance: Pos = 1000.0
-    position: Pos = 1000.0
+    plant: Annotated[float, Field(gt=0, le=10_000, allow_inf_nan=False)] = 1000.0
+    chain: Annotated[float, Field(gt=0, le=10_000, allow_inf_nan=False)] = 200.0
+
+    @property
+    def chain_every(self) -> int:
+        """Plant cycles per chain tick."""
+        return round(self.plant / self.chain)
+
+    @property
+    def chain_period(self) -> float:
+        """The chain's period [s]."""
+        return self.chain_every / self.plant
 
 
 class Latency(Strict):
@@ -87,7 +96,6 @@ class Deploy(Strict):
     timeouts: Timeouts = Timeouts()
     restart: RestartPolicy = RestartPolicy()
     scouting_multicast: bool = False
-    setpoint_delay_cycles: Annotated[int, Field(ge=1, le=20)] = 2
     priority: dict[ServiceName, Annotated[int, Field(ge=0, le=99)]] = {}
     hosts: dict[str, HostConfig] = Field(min_length=1)
     board: BoardConfig | None = None  # plant: board only (default: BoardConfig())
@@ -105,11 +113,9 @@ class Deploy(Strict):
             raise ValueError("replay is started per run (leadthrough replay), not placed on a host")
         if missing:
             raise ValueError(f"no host runs {', '.join(missing)}")
-        for name in ("sensor", "supervisor", "impedance", "position"):
-            r = getattr(self.rates, name)
-            ratio = self.rates.plant / r
-            if abs(ratio - round(ratio)) > 1e-9:
-                raise ValueError(f"rates.{name} = {r} Hz does not divide the plant rate {self.rates.plant} Hz")
+        ratio = self.rates.plant / self.rates.chain
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(f"rates.chain = {self.rates.chain} Hz does not divide the plant rate {self.rates.plant} Hz")
         return self
 
     def priority_of(self, service: str) -> int:

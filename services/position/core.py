@@ -59,6 +59,65 @@ class PositionInput:
     enable: bool = True
 
 
+class Reference:
+    """The servo-rate joint reference [rad] reconstructed from a slower setpoint stream.
+
+    A setpoint says where the arm should be at its time ``t_s`` (``q_des``) and how fast it moves
+    there (``qd_des``). Until the next one takes over, the reference extrapolates along that
+    velocity, ``r(t) = q_des + qd_des (t - t_s)``, for at most ``horizon`` [s] past ``t_s`` (then
+    it stops there; a setpoint that old is stale anyway). When a new setpoint takes over at
+    time ``t_n``, the old reference and the new one differ by a little (the velocity changed
+    within the step: about ``a T^2`` for acceleration ``a`` and chain period ``T``); that offset
+    is blended out linearly over ``blend`` [s], so the reference is continuous: no steps.
+    """
+
+    def __init__(self, n: int, blend: float, horizon: float) -> None:
+        if not (blend >= 0 and math.isfinite(blend) and horizon > 0 and math.isfinite(horizon)):
+            raise ValueError(f"blend must be >= 0 and horizon > 0 s, got {blend}, {horizon}")
+        self.n = n
+        self.blend = blend
+        self.horizon = horizon
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the setpoint: :attr:`active` is False until the next :meth:`take`."""
+        self.active = False
+        self._q: tuple[float, ...] = (0.0,) * self.n
+        self._qd: tuple[float, ...] = (0.0,) * self.n
+        self._ts = 0.0
+        self._off: tuple[float, ...] = (0.0,) * self.n
+        self._tn = 0.0
+
+    def take(self, t: float, q_des: tuple[float, ...], qd_des: tuple[float, ...], t_s: float) -> None:
+        """A new setpoint (for time ``t_s`` [s]) takes over at plant time ``t`` [s]."""
+        if self.active:
+            old, _ = self.at(t)
+            new = self._extrapolate(q_des, qd_des, t_s, t)
+            self._off = tuple(a - b for a, b in zip(old, new, strict=True))
+        else:
+            self._off = (0.0,) * self.n
+        self._q, self._qd, self._ts, self._tn = tuple(q_des), tuple(qd_des), t_s, t
+        self.active = True
+
+    def _extrapolate(self, q: tuple[float, ...], qd: tuple[float, ...], t_s: float, t: float) -> tuple[float, ...]:
+        h = min(t - t_s, self.horizon)
+        return tuple(a + b * h for a, b in zip(q, qd, strict=True))
+
+    def at(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Reference position [rad] and velocity [rad/s] at plant time ``t`` [s]."""
+        r = self._extrapolate(self._q, self._qd, self._ts, t)
+        qd = self._qd if t - self._ts < self.horizon else (0.0,) * self.n
+        left = 1.0 - (t - self._tn) / self.blend if self.blend > 0 else 0.0
+        if left <= 0.0:
+            return r, qd
+        left = min(left, 1.0)
+        rate = 1.0 / self.blend
+        return (
+            tuple(a + o * left for a, o in zip(r, self._off, strict=True)),
+            tuple(v - o * rate for v, o in zip(qd, self._off, strict=True)),
+        )
+
+
 #: Who may drive the position controller, by setpoint mode: higher wins.
 MODE_RANK: dict[str, int] = {"idle": 0, "guiding": 1, "hold": 2, "replay": 2}
 
