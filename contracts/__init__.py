@@ -21,6 +21,7 @@ from contracts.messages import (
     MotorCommand,
     PlantState,
     PlantStatus,
+    PlantTrace,
     PlantTruth,
     decode,
 )
@@ -35,12 +36,13 @@ __all__ = [
     "HandCommand",
     "InputStats",
     "JointSetpoint",
-    "LoopStats",
     "Keys",
+    "LoopStats",
     "Message",
     "MotorCommand",
     "PlantState",
     "PlantStatus",
+    "PlantTrace",
     "PlantTruth",
     "decode",
 ]

@@ -7,7 +7,8 @@ lists are generated from it.
 
 Rates: ``servo`` is the plant rate (1 kHz: plant <-> position), ``chain`` the hand-guiding
 chain's own rate (``rates.chain`` of the deploy file: sensor, supervisor, impedance, operator,
-replay), ``event`` sporadic, ``stats`` about 1 Hz.
+replay), ``event`` sporadic, ``stats`` about 1 Hz. ``recorded``: the recorder stores it (the servo
+state reaches it batched as ``plant/trace``; motor commands as what the plant applied).
 
 The plant publishes its state on ``plant/state/servo`` every cycle except on the chain's ticks
 (every ``plant / chain``-th cycle), where it publishes on ``plant/state/chain`` instead. The
@@ -60,17 +61,28 @@ TOPICS: tuple[Topic, ...] = (
         "plant/state/servo",
         "PlantState",
         ("plant",),
-        ("position", "recorder"),
+        ("position",),
         "servo",
         "State k at every servo cycle that is not a chain tick.",
+        recorded=False,
     ),
     Topic(
         "plant/state/chain",
         "PlantState",
         ("plant",),
-        ("position", "recorder", "sensor", "supervisor", "operator", "replay"),
+        ("position", "sensor", "supervisor", "operator", "replay"),
         "chain",
         "State k at the chain's ticks: the hand chain's clock.",
+        recorded=False,
+    ),
+    Topic(
+        "plant/trace",
+        "PlantTrace",
+        ("plant",),
+        ("recorder",),
+        "chain",
+        "Every state of the last chain period, in one message: the recording gets all 1 kHz "
+        "states for the cost of one message per tick (recorded as plant/state, one per cycle).",
     ),
     Topic(
         "position/command",

@@ -102,6 +102,12 @@ class PlantState(Message):
     truth: PlantTruth | None = None
 
 
+class PlantTrace(Message):
+    """The states of the last chain period (``seq``/``time``: the newest), for the recorder."""
+
+    states: Annotated[list[PlantState], Field(min_length=1, max_length=100)]
+
+
 class ForceSample(Message):
     """Operator force [N] in the base frame, tared and filtered; invalid samples carry zero force.
 
@@ -224,7 +230,17 @@ class LoopStats(Message):
 
 MESSAGES: dict[str, type[Message]] = {
     m.__name__: m
-    for m in (PlantState, ForceSample, DampingCommand, JointSetpoint, MotorCommand, HandCommand, Event, LoopStats)
+    for m in (
+        PlantState,
+        PlantTrace,
+        ForceSample,
+        DampingCommand,
+        JointSetpoint,
+        MotorCommand,
+        HandCommand,
+        Event,
+        LoopStats,
+    )
 }
 
 

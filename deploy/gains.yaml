@@ -73,7 +73,7 @@ position:
 
 sensor:
   cutoff_hz: 30.0                  # [assumption] each of two first-order stages; hand motion < 5 Hz
-  tare_samples: 200                # samples averaged at start-up as the bias (0.2 s at 1 kHz)
+  tare_time: 0.2                   # s averaged at start-up as the bias (a time: the same at any chain rate)
 
 stability:
   # Required margins for `leadthrough check-stability` (docs/stability.md).

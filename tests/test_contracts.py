@@ -43,7 +43,7 @@ def test_vector_lengths_checked_against_dof() -> None:
     with pytest.raises(ValidationError, match="robot has 2 joints"):
         decode(PlantState, payload, dof=2)
     with pytest.raises(ValidationError, match="differ in length"):
-        JointSetpoint(seq=0, time=0.0, q_des=[0.0, 0.0], qd_des=[0.0])
+        JointSetpoint(seq=0, time=0.0, source_time=0.0, q_des=[0.0, 0.0], qd_des=[0.0])
 
 
 def test_schema_version_and_extra_fields() -> None:
@@ -68,7 +68,10 @@ def test_export_command(tmp_path: Path) -> None:
 
 def test_keys() -> None:
     k = Keys("fum_scara")
-    assert k.plant_state == "leadthrough/fum_scara/plant/state"
+    assert k.plant_state == "leadthrough/fum_scara/plant/state/*"
+    assert k.plant_state_chain == "leadthrough/fum_scara/plant/state/chain"
+    assert k.setpoint == "leadthrough/fum_scara/setpoint"
+    assert k.events("sensor") == "leadthrough/fum_scara/events/sensor"
     assert k.alive("plant") == "leadthrough/fum_scara/alive/plant"
     assert k.everything == "leadthrough/fum_scara/**"
     with pytest.raises(ValueError, match="letters"):

@@ -26,7 +26,7 @@ from leadthrough.experiments.harness import (
 from leadthrough.experiments.teach import replay, taught_path, teach
 from leadthrough.gains import load_gains
 from leadthrough.sandbox import isolated_deploy
-from services.common.deploy import DEFAULT_DEPLOY
+from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 from services.runtime.options import ServiceOptions
 
 #: The summary keys the issue asks for (a value of None: a leaf).
@@ -70,11 +70,11 @@ def _missing(required: dict[str, Any], got: dict[str, Any], prefix: str = "") ->
 
 
 def _assert_impedance_stood_aside(run: analysis.Recording) -> None:
-    """Once replay setpoints come, the impedance publishes none (at most in the first cycles, before
-    it has seen one)."""
+    """Once replay setpoints come, every setpoint the position controller takes is the replay's
+    (the impedance, its enabling switch released, publishes only ``idle`` ones, which lose)."""
     first = int(run.sp_seq[np.argmax(run.sp_replay)])
     guiding = run.sp_seq[~run.sp_replay]
-    late = guiding[guiding > first + 3]
+    late = guiding[guiding > first + 3 * load_deploy(DEFAULT_DEPLOY).deploy.rates.chain_every]
     assert len(late) == 0, f"impedance setpoints during the replay: {late[:10]}"
 
 
@@ -89,7 +89,8 @@ def test_position_tracking_experiment(tmp_path: Path) -> None:
     # the impedance loop stood aside: once the replay began, every setpoint was the replay's
     run = analysis.load_recording(res.mcap)
     _assert_impedance_stood_aside(run)
-    assert run.sp_replay.sum() > 0.95 * run.duration * 1000
+    chain_hz = load_deploy(DEFAULT_DEPLOY).deploy.rates.chain
+    assert run.sp_replay.sum() > 0.95 * run.duration * chain_hz  # one replay setpoint per chain tick
 
 
 @pytest.fixture(scope="module")
@@ -144,7 +145,7 @@ def test_summary_has_the_issue_keys(pushes: dict[str, Path], tmp_path: Path) -> 
     merge_summary(path, summary_section("joint_limit", analysis.joint_limit_metrics(r_base, gains.supervisor), False))
     kmin = gains.impedance.safety.kappa_min
     merge_summary(path, summary_section("stubborn_operator", analysis.stubborn_metrics(r_sup, kmin), True))
-    merge_summary(path, summary_section("position_tracking", analysis.tracking_metrics(r_sup, 2), True))
+    merge_summary(path, summary_section("position_tracking", analysis.tracking_metrics(r_sup), True))
     merge_summary(path, {"replay": {"path_rms_error_mm": 0.1, "path_max_error_mm": 0.3}})
     summary = json.loads(path.read_text())
     assert _missing(REQUIRED, summary) == []

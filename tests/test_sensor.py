@@ -12,7 +12,7 @@ DT = 0.001
 
 
 def _proc(tare: int = 10) -> ForceProcessor:
-    return ForceProcessor(SensorConfig(cutoff_hz=30.0, tare_samples=tare), 200.0)
+    return ForceProcessor(SensorConfig(cutoff_hz=30.0, tare_time=tare * 1e-3), 200.0)
 
 
 def test_tare_removes_bias_and_rotation_to_base_frame() -> None:

@@ -232,7 +232,7 @@ def test_component_models_match_core_difference_equations() -> None:
 
     n = 50
     f_in = np.sin(np.arange(n) * 0.3) * 10.0
-    proc = ForceProcessor(SensorConfig(cutoff_hz=30.0, tare_samples=0), 200.0)
+    proc = ForceProcessor(SensorConfig(cutoff_hz=30.0, tare_time=0.0), 200.0)
     proc.step((0.0, 0.0), (0.0, 0.0), DT)  # primes the filter at zero
     core = [proc.step((float(f), 0.0), (0.0, 0.0), DT).force[0] for f in f_in]
     _, y = ct.forced_response(models.force_filter(30.0, DT), T=np.arange(n) * DT, U=f_in)

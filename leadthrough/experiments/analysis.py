@@ -32,9 +32,11 @@ def _arr(rows: list[Any], width: int | None = None) -> FloatArray:
 class Recording:
     """One recorded run as arrays, by topic; times are plant times [s].
 
-    state: t, seq, q [rad], ee [m] (ground truth), contact [N] (hand on tool), end_stop, enabling;
-    damping: kappa [-], b_c [N*s/m], b_j [N*m*s/rad]; setpoint: seq, q_des [rad], replay (mode
-    'replay' or 'hold'; one per seq, the one the position controller takes); force: the sensor
+    state: t, seq, q [rad], ee [m] (ground truth), contact [N] (hand on tool), end_stop, enabling,
+    sp_age [s] (age of the measurement behind the reference, NaN: none), holding (stale setpoints);
+    damping: kappa [-], b_c [N*s/m], b_j [N*m*s/rad]; setpoint (ordered by time): seq, time,
+    q_des [rad], qd_des [rad/s], replay (mode 'replay' or 'hold'; one per seq, the one the
+    position controller takes); force: the sensor
     service's base-frame force [N]; hand: anchor [m], engaged;
     events: every Event as a dict; deadline_misses: the plant's count at the end (realtime).
     """
@@ -47,6 +49,8 @@ class Recording:
     contact: FloatArray
     end_stop: BoolArray
     enabling: BoolArray
+    sp_age: FloatArray
+    holding: BoolArray
     td: FloatArray
     kappa: FloatArray
     b_c: FloatArray
@@ -54,6 +58,7 @@ class Recording:
     sp_seq: NDArray[np.int64]
     sp_t: FloatArray
     q_des: FloatArray
+    qd_des: FloatArray
     sp_replay: BoolArray
     tf: FloatArray
     force: FloatArray
@@ -75,9 +80,9 @@ class Recording:
 
 def load_recording(path: Path | str) -> Recording:
     """Read every message of a run's MCAP (a truncated file is read up to its last chunk)."""
-    st: list[tuple[float, int, float, float, float, float, float, float, bool, bool]] = []
+    st: list[tuple[float, int, float, float, float, float, float, float, bool, bool, float, bool]] = []
     dmp: list[tuple[float, float, float, float, float]] = []
-    sp_at: dict[int, tuple[int, float, float, float, bool]] = {}
+    sp_at: dict[int, tuple[int, float, float, float, float, float, bool]] = {}
     frc: list[tuple[float, float, float]] = []
     hnd: list[tuple[float, float, float, bool]] = []
     events: list[dict[str, Any]] = []
@@ -91,23 +96,39 @@ def load_recording(path: Path | str) -> Recording:
             s = m["status"]
             if m["seq"] > misses[0]:
                 misses = (m["seq"], int(s.get("deadline_misses", 0)))
+            ap = m.get("applied") or {}
+            age = ap.get("setpoint_age")
             st.append(
-                (m["time"], m["seq"], m["q"][0], m["q"][1], ee[0], ee[1], cf[0], cf[1], s["end_stop"], s["enabling"])
+                (
+                    m["time"],
+                    m["seq"],
+                    m["q"][0],
+                    m["q"][1],
+                    ee[0],
+                    ee[1],
+                    cf[0],
+                    cf[1],
+                    s["end_stop"],
+                    s["enabling"],
+                    math.nan if age is None else float(age),
+                    bool(ap.get("holding", False)),
+                )
             )
         elif tail == "supervisor/damping":
             dmp.append((m["time"], m["kappa"], m["b_c"], m["b_j"][0], m["b_j"][1]))
         elif tail == "setpoint":
             replay = m.get("mode", "guiding") in ("replay", "hold")
             old = sp_at.get(m["seq"])
-            if old is None or replay or not old[4]:  # the position controller takes a replay's over the impedance's
-                sp_at[m["seq"]] = (m["seq"], m["time"], m["q_des"][0], m["q_des"][1], replay)
+            if old is None or replay or not old[6]:  # the position controller takes a replay's over the impedance's
+                qd = m.get("qd_des") or (0.0, 0.0)
+                sp_at[m["seq"]] = (m["seq"], m["time"], m["q_des"][0], m["q_des"][1], qd[0], qd[1], replay)
         elif tail == "sensor/force":
             frc.append((m["time"], m["force"][0], m["force"][1]))
         elif tail == "operator/hand":
             hnd.append((m["time"], m["anchor"][0], m["anchor"][1], m["engaged"]))
         elif tail.startswith("events/"):
             events.append(m)
-    sps = sorted(sp_at.values())
+    sps = sorted(sp_at.values(), key=lambda r: (r[1], r[0]))
     st.sort(key=lambda r: r[1])
     dmp.sort(key=lambda r: r[0])
     frc.sort(key=lambda r: r[0])
@@ -115,7 +136,7 @@ def load_recording(path: Path | str) -> Recording:
     events.sort(key=lambda e: (e.get("time", 0.0), e.get("seq", 0)))
     sa = _arr([r[:8] for r in st], 8)
     da = _arr(dmp, 5)
-    pa = _arr([r[:4] for r in sps], 4)
+    pa = _arr([r[:6] for r in sps], 6)
     fa = _arr(frc, 3)
     ha = _arr([r[:3] for r in hnd], 3)
     return Recording(
@@ -127,6 +148,8 @@ def load_recording(path: Path | str) -> Recording:
         contact=sa[:, 6:8],
         end_stop=np.asarray([r[8] for r in st], dtype=bool),
         enabling=np.asarray([r[9] for r in st], dtype=bool),
+        sp_age=np.asarray([r[10] for r in st], dtype=np.float64),
+        holding=np.asarray([r[11] for r in st], dtype=bool),
         td=da[:, 0],
         kappa=da[:, 1],
         b_c=da[:, 2],
@@ -134,7 +157,8 @@ def load_recording(path: Path | str) -> Recording:
         sp_seq=pa[:, 0].astype(np.int64),
         sp_t=pa[:, 1],
         q_des=pa[:, 2:4],
-        sp_replay=np.asarray([r[4] for r in sps], dtype=bool),
+        qd_des=pa[:, 4:6],
+        sp_replay=np.asarray([r[6] for r in sps], dtype=bool),
         tf=fa[:, 0],
         force=fa[:, 1:3],
         th=ha[:, 0],
@@ -207,24 +231,51 @@ def stubborn_metrics(run: Recording, kappa_min: float) -> dict[str, Any]:
     }
 
 
-def tracking_errors(run: Recording, delay_cycles: int) -> tuple[FloatArray, FloatArray]:
-    """(t [s], e [rad] n x 2): the position controller's error q_des - q at every cycle whose
-    setpoint (the one of cycle k - delay) came from a replay."""
-    idx = {int(s): i for i, s in enumerate(run.sp_seq)}
-    ts: list[float] = []
-    es: list[tuple[float, float]] = []
-    for i, k in enumerate(run.seq):
-        j = idx.get(int(k) - delay_cycles)
-        if j is None or not run.sp_replay[j]:
-            continue
-        ts.append(float(run.t[i]))
-        es.append((float(run.q_des[j, 0] - run.q[i, 0]), float(run.q_des[j, 1] - run.q[i, 1])))
-    return _arr(ts), _arr(es, 2)
+def reference_at_states(run: Recording) -> tuple[BoolArray, FloatArray]:
+    """(replay, r [rad] n x 2): at every recorded state, whether a replay's setpoint drove and
+    the reference the position controller reconstructs from the newest setpoint due then
+    (``q_des + qd_des (t - t_s)``; the blending of :class:`~services.position.core.Reference`
+    lasts one chain period and is left out)."""
+    n = len(run.t)
+    r = np.full((n, 2), np.nan)
+    replay = np.zeros(n, dtype=bool)
+    if not len(run.sp_t):
+        return replay, r
+    j = np.searchsorted(run.sp_t, run.t + 1e-9, side="right") - 1
+    ok = j >= 0
+    jj = j[ok]
+    lead = (run.t[ok] - run.sp_t[jj])[:, None]
+    r[ok] = run.q_des[jj] + run.qd_des[jj] * lead
+    replay[ok] = run.sp_replay[jj]
+    return replay, r
 
 
-def tracking_metrics(run: Recording, delay_cycles: int) -> dict[str, Any]:
+def tracking_errors(run: Recording) -> tuple[FloatArray, FloatArray]:
+    """(t [s], e [rad] n x 2): the position controller's error r - q at every cycle a replay's
+    setpoint drove (r: :func:`reference_at_states`)."""
+    replay, r = reference_at_states(run)
+    return run.t[replay], r[replay] - run.q[replay]
+
+
+def chain_figures(run: Recording) -> dict[str, Any]:
+    """The hand chain seen from the servo loop, over the guiding cycles (enabling switch held):
+    ``chain_lag_ms`` p50/p99 (age of the measurement behind the reference at each cycle) and
+    ``stale_setpoint_fraction`` (cycles the position controller held on stale setpoints)."""
+    g = run.enabling & np.isfinite(run.sp_age)
+    if not g.any():
+        return {"chain_lag_ms": [math.nan, math.nan], "stale_setpoint_fraction": 0.0, "guiding_cycles": 0}
+    age = run.sp_age[g] * 1e3
+    stale = float(run.holding[run.enabling].mean())
+    return {
+        "chain_lag_ms": [_r(float(np.percentile(age, 50)), 2), _r(float(np.percentile(age, 99)), 2)],
+        "stale_setpoint_fraction": _r(stale, 5),
+        "guiding_cycles": int(run.enabling.sum()),
+    }
+
+
+def tracking_metrics(run: Recording) -> dict[str, Any]:
     """rms and max position error per joint [deg] over the replayed part of the run."""
-    _, e = tracking_errors(run, delay_cycles)
+    _, e = tracking_errors(run)
     if len(e) == 0:
         return {"rms_error_deg": [math.nan, math.nan], "max_error_deg": [math.nan, math.nan], "samples": 0}
     rms = np.degrees(np.sqrt((e**2).mean(axis=0)))

@@ -257,7 +257,7 @@ def analyse(
     data = run if run is not None else analysis.load_recording(mcap)
     out: dict[str, Any]
     if name == "position_tracking":
-        out = analysis.tracking_metrics(data, loaded.deploy.setpoint_delay_cycles)
+        out = analysis.tracking_metrics(data)
     elif name == "singularity":
         out = analysis.singularity_metrics(data, gains.supervisor)
     elif name == "joint_limit":

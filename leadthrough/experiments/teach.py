@@ -134,7 +134,7 @@ def replay(
         "taught_duration_s": round(traj.duration, 3),
         "taught_length_m": round(length, 4),
         "samples": len(err),
-        "tracking": analysis.tracking_metrics(rep, loaded.deploy.setpoint_delay_cycles),
+        "tracking": analysis.tracking_metrics(rep),
         "wall_s": round(res.wall, 1),
     }
     return section, res

@@ -50,9 +50,9 @@ class Report:
     kind: str = "guiding"
 
 
-def _config(deploy: Path | str) -> tuple[RobotConfig, Gains, int]:
+def _config(deploy: Path | str) -> tuple[RobotConfig, Gains]:
     d = load_deploy(deploy)
-    return load_robot(d.robot_path), load_gains(d.gains_path), d.deploy.setpoint_delay_cycles
+    return load_robot(d.robot_path), load_gains(d.gains_path)
 
 
 def _fmt(v: Any) -> str:
@@ -95,7 +95,7 @@ def make_report(
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    robot, gains, delay = _config(deploy)
+    robot, gains = _config(deploy)
     data = run if run is not None else analysis.load_recording(mcap)
     if len(data.t) == 0:
         raise ValueError(f"{mcap}: no plant states recorded")
@@ -106,7 +106,7 @@ def make_report(
 
     if rep.kind == "replay":
         if want("tracking"):
-            rep.figures["tracking"] = figures.tracking_figure(data, delay, out / "tracking.png")
+            rep.figures["tracking"] = figures.tracking_figure(data, out / "tracking.png")
         if reference is not None and want("path"):
             from leadthrough.experiments.teach import path_errors, taught_path
 

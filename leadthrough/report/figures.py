@@ -15,7 +15,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from leadthrough.experiments.analysis import FloatArray, Recording, fk_points, tracking_errors
+from leadthrough.experiments.analysis import FloatArray, Recording, fk_points, reference_at_states, tracking_errors
 from leadthrough.gains import Gains
 from services.common.robot import RobotConfig
 
@@ -235,16 +235,11 @@ def workspace_figure(run: Recording, robot: RobotConfig, gains: Gains, path: Pat
     return _save(fig, path)
 
 
-def tracking_figure(run: Recording, delay_cycles: int, path: Path) -> Path:
+def tracking_figure(run: Recording, path: Path) -> Path:
     """Desired and actual joint angles and the tracking error (paper Fig. 12)."""
-    idx = {int(s): i for i, s in enumerate(run.sp_seq)}
     t = _rel(run, run.t)
-    qd = np.full_like(run.q, np.nan)
-    for i, k in enumerate(run.seq):
-        j = idx.get(int(k) - delay_cycles)
-        if j is not None:
-            qd[i] = run.q_des[j]
-    te, e = tracking_errors(run, delay_cycles)
+    _, qd = reference_at_states(run)
+    te, e = tracking_errors(run)
     fig = Figure(figsize=(7.0, 5.6))
     for i in range(2):
         ax = fig.add_subplot(3, 1, i + 1)

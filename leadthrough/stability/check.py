@@ -115,30 +115,27 @@ def inertia_bracket(arm: PlanarArm, samples: int = 721) -> tuple[tuple[float, fl
 
 def servo_delay(deploy: Deploy) -> float:
     """Servo-loop input delay [s]: one position period (computation) + plant->position + position->plant."""
-    return 1.0 / deploy.rates.position + deploy.latency.plant_position + deploy.latency.position_plant
+    return 1.0 / deploy.rates.plant + deploy.latency.plant_position + deploy.latency.position_plant
 
 
 def hand_chain_delay(deploy: Deploy) -> float:
     """Hand-chain delay [s] ahead of the servo.
 
-    The position loop uses the setpoint computed from state k - D (``setpoint_delay_cycles``),
-    so the chain is D periods late; if its transport (sensor, impedance, position links) plus
-    one period were longer, that would count instead. A service slower than the position loop
-    holds its output for its own period: that adds ``1/rate - 1/rate_position`` each (zero for
-    the shipped 1 kHz files).
+    A setpoint takes over one chain period after the measurement it came from (its time);
+    if the chain's transport (sensor, impedance, position links) plus one servo period were
+    longer, that would count instead.
     """
     lat = deploy.latency
     r = deploy.rates
-    tp = 1.0 / r.position
-    hold = sum(max(0.0, 1.0 / x - tp) for x in (r.sensor, r.impedance))
+    tp = 1.0 / r.plant
     transport = lat.plant_sensor + lat.sensor_impedance + lat.impedance_position + tp
-    return max(deploy.setpoint_delay_cycles * tp, transport) + hold
+    return max(r.chain_period, transport)
 
 
 def servo_cases(robot: RobotConfig, gains: Gains, deploy: Deploy, grid: Grid) -> list[LoopCase]:
     """Servo loops of every joint over the inertia bracket (see :func:`inertia_bracket`)."""
     arm = PlanarArm(robot)
-    dt = 1.0 / deploy.rates.position
+    dt = 1.0 / deploy.rates.plant
     delay = servo_delay(deploy)
     latency = deploy.latency.plant_position + deploy.latency.position_plant
     cases = []
@@ -190,11 +187,11 @@ def hand_cases(robot: RobotConfig, gains: Gains, deploy: Deploy, grid: Grid, gai
     k_lo, k_hi = req.hand_stiffness
     if k_lo > k_hi:
         raise ConfigError(f"{gains_path}: stability.hand_stiffness: must be [low, high] with low <= high")
-    dt = 1.0 / deploy.rates.position
+    dt = 1.0 / deploy.rates.plant
     delay = servo_delay(deploy)
     chain = models.fractional_delay(hand_chain_delay(deploy) / dt, dt)
     latency = deploy.latency.plant_sensor + deploy.latency.sensor_impedance + deploy.latency.impedance_position
-    filt = models.force_filter(gains.sensor.cutoff_hz, 1.0 / deploy.rates.sensor)
+    filt = models.force_filter(gains.sensor.cutoff_hz, deploy.rates.chain_period)
     filt = ct.ss(filt.A, filt.B, filt.C, filt.D, dt)
     b_lo, b_hi = damping_range(gains, arm)
     stiffness = np.unique(np.linspace(k_lo, k_hi, grid.stiffness))

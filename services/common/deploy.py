@@ -70,9 +70,11 @@ class Latency(Strict):
 
 
 class Timeouts(Strict):
-    """Watchdogs [s]: plant without commands, lockstep wait for command k."""
+    """Watchdogs [s]: the plant without motor commands (torque off, brake on), the simulated
+    hand without hand commands (it lets go), a lockstep wait for command k."""
 
     command_stale: Pos = 0.010
+    hand_stale: Pos = 0.030
     lockstep_wait: Pos = 2.0
 
 
@@ -115,7 +117,9 @@ class Deploy(Strict):
             raise ValueError(f"no host runs {', '.join(missing)}")
         ratio = self.rates.plant / self.rates.chain
         if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
-            raise ValueError(f"rates.chain = {self.rates.chain} Hz does not divide the plant rate {self.rates.plant} Hz")
+            raise ValueError(
+                f"rates.chain = {self.rates.chain} Hz does not divide the plant rate {self.rates.plant} Hz"
+            )
         return self
 
     def priority_of(self, service: str) -> int:

@@ -275,8 +275,11 @@ class Operator:
         self._s = self._v = 0.0
 
     # ------------------------------------------------------------------ stepping
-    def step(self, t: float, tool: Vec, felt: Vec = (0.0, 0.0)) -> HandOutput:
-        """Anchor at time ``t`` [s] for the measured tool point ``tool`` [m] and felt force ``felt`` [N]."""
+    def step(self, t: float, tool: Vec, felt: Vec = (0.0, 0.0), ready: bool = True) -> HandOutput:
+        """Anchor at time ``t`` [s] for the measured tool point ``tool`` [m] and felt force ``felt`` [N].
+
+        ``ready``: the force sensor has tared; the operator grips only then (and not before
+        ``start_delay``)."""
         dt = 0.0 if self._t_prev is None else max(t - self._t_prev, 0.0)
         self._t_prev = t
         if self._tool_prev is not None and dt > 0.0:
@@ -288,7 +291,7 @@ class Operator:
         if self.origin is None:
             self.origin = tool
         if self.phase is Phase.WAIT:
-            if not self.sc.engage or t < self.sc.start_delay:
+            if not self.sc.engage or t < self.sc.start_delay or not ready:
                 return HandOutput(tool, (0.0, 0.0), False, not self.sc.engage)
             self._anchor = tool
             self._start_move(0, t)

@@ -1,40 +1,59 @@
-"""Operator node (FMU plant only): PlantState k -> HandCommand k from a scenario file.
+"""Operator node (simulated plant only): PlantState at each chain tick -> HandCommand.
 
 The operator feels the plant's ground-truth contact force and sees the tool point (both in
-``PlantState.truth``); each reaction of a reactive operator is logged on stderr.
+``PlantState.truth``); each reaction of a reactive operator is logged on stderr. It grips the
+handle only once the force sensor has tared (it watches the sensor's samples). A hand command
+says where the hand is one chain period later (its ``time``); the plant moves the anchor along
+the hand's velocity in between.
 """
 
 from __future__ import annotations
 
-from contracts import HandCommand, PlantState
+from contracts import ForceSample, HandCommand
 from services.common.robot import fk2
 from services.operator.core import DEFAULT_SCENARIO, Operator, load_scenario, resolve_scenario
 from services.runtime.node import Node
 from services.runtime.options import ServiceOptions
 
+INPUT_WAIT = 0.5  # s of wall time a lockstep tick waits for the previous tick's force sample
+
 
 def serve(node: Node, opts: ServiceOptions) -> None:
     """Serve until shut down."""
-    k = node.keys
+    rates = node.deploy.deploy.rates
+    every, period = rates.chain_every, rates.chain_period
     scenario = load_scenario(resolve_scenario(opts.scenario) if opts.scenario else DEFAULT_SCENARIO)
     l1, l2 = node.robot.links[0].length, node.robot.links[1].length
     op = Operator(scenario, (l1, l2))
     node.log(f"scenario {scenario.name} ({scenario.behaviour}, {len(op.moves)} moves)")
-    node.subscribe(k.plant_state, PlantState)
+    state = node.input("plant/state/chain")
+    force = node.input("sensor/force", keep=8)
+    tared = False
     reported = 0
     while node.running:
-        item = node.next(0.1)
-        if item is None or not isinstance(item[1], PlantState):
+        st = node.next(state, 0.1, latest=node.realtime)
+        if st is None:
             continue
-        st = item[1]
+        if not tared:  # deterministic in lockstep: decide on the previous tick's sample
+            prev = st.seq - every
+            if not node.realtime and prev >= 0:
+                node.wait(lambda: force.get(prev) is not None, INPUT_WAIT)  # noqa: B023 - called within this iteration
+            f: ForceSample | None = force.get(prev) if not node.realtime else force.newest
+            tared = f is not None and not f.taring
         if st.truth is not None:
             tool, felt = st.truth.ee, st.truth.contact_force
         else:
             tool, felt = fk2(st.q[0], st.q[1], l1, l2), (0.0, 0.0)
-        out = op.step(st.time, tool, felt)
+        out = op.step(st.time + period, tool, felt, ready=tared)
         node.publish(
-            k.hand,
-            HandCommand(seq=st.seq, time=st.time, anchor=out.anchor, anchor_velocity=out.velocity, engaged=out.engaged),
+            "operator/hand",
+            HandCommand(
+                seq=st.seq,
+                time=st.time + period,
+                anchor=out.anchor,
+                anchor_velocity=out.velocity,
+                engaged=out.engaged,
+            ),
         )
         for r in op.reactions[reported:]:
             node.log(f"t={r.t:.3f} s move {r.move}: {r.reason}: backing off at ({r.tool[0]:.3f}, {r.tool[1]:.3f}) m")

@@ -1,17 +1,22 @@
 """Plant node: the clock of the loop.
 
-Each cycle k it publishes PlantState k and takes MotorCommand k (and, for the FMU, the
-operator's HandCommand k), then steps the plant by one period.
+Each cycle k it publishes PlantState k — on ``plant/state/chain`` at the hand chain's ticks,
+on ``plant/state/servo`` otherwise — takes MotorCommand k, then steps the plant by one period.
+With the FMU plant (or the board emulator) the simulated operator's hand comes at the chain's
+rate: each HandCommand says where the hand is at its time, and between two the plant moves
+the anchor along the hand's velocity. The state echoes what the plant applied (``applied``).
 
-* ``lockstep``: waits for command k (up to ``timeouts.lockstep_wait`` of wall time). A run is
-  deterministic and goes as fast as the chain answers. When a wait times out the plant goes
+* ``lockstep``: waits for command k and the hand command due at cycle k (up to
+  ``timeouts.lockstep_wait`` of wall time). A run is deterministic and goes as fast as the
+  servo loop answers. When a wait times out the plant goes
   on at wall-clock pace, applying the command watchdog, until commands return.
 * ``realtime``: steps on a wall-clock schedule at the plant rate; whatever arrived by the
   deadline is applied and a late command k counts as a deadline miss; a cycle that starts
   more than one period late resynchronises the schedule (an overrun) instead of bursting.
 
 In both modes the watchdog turns the motors off and engages the brake once the newest
-command is older than ``timeouts.command_stale`` of plant time.
+command is older than ``timeouts.command_stale`` of plant time, and the hand lets go once the
+newest hand command is older than ``timeouts.hand_stale``.
 """
 
 from __future__ import annotations
@@ -22,13 +27,13 @@ import itertools
 import time
 from typing import Literal
 
-from contracts import Event, HandCommand, MotorCommand, PlantState, PlantStatus, PlantTruth
+from contracts import Applied, HandCommand, MotorCommand, PlantState, PlantStatus, PlantTrace, PlantTruth
 from contracts.graph import SERVICES
 from services.common.config import ConfigError
 from services.common.robot import START_POSE
 from services.plant.interface import HandInput, Plant, PlantReading
 from services.plant.watchdog import CommandWatchdog
-from services.runtime.node import Node, wait_alive
+from services.runtime.node import Input, Node, wait_alive
 from services.runtime.options import ServiceOptions
 
 STARTUP_TIMEOUT = 60.0  # s to wait for the other services' liveliness tokens
@@ -51,17 +56,20 @@ def make_plant(node: Node, opts: ServiceOptions) -> Plant:
     return plant
 
 
-def _state(seq: int, r: PlantReading, source: Literal["fmu", "board"], misses: int, timeouts: int) -> PlantState:
+def _state(
+    seq: int, r: PlantReading, source: Literal["fmu", "board"], misses: int, timeouts: int, applied: Applied
+) -> PlantState:
+    # model_construct: our own output, built every cycle; every receiver validates it on decode
     truth = None
     if r.ee is not None and r.contact_force is not None and r.qd_true is not None:
-        truth = PlantTruth(ee=r.ee, contact_force=r.contact_force, qd=list(r.qd_true))
-    return PlantState(
+        truth = PlantTruth.model_construct(ee=r.ee, contact_force=r.contact_force, qd=list(r.qd_true))
+    return PlantState.model_construct(
         seq=seq,
         time=r.t,
         q=list(r.q),
         qd=list(r.qd),
         force_raw=r.force_raw,
-        status=PlantStatus(
+        status=PlantStatus.model_construct(
             enabled=r.enabled,
             brake=r.brake,
             estop=r.estop,
@@ -73,38 +81,56 @@ def _state(seq: int, r: PlantReading, source: Literal["fmu", "board"], misses: i
             command_timeouts=timeouts,
         ),
         source=source,
+        applied=applied,
         truth=truth,
     )
 
 
 def serve(node: Node, opts: ServiceOptions) -> None:
     """Run the clock until the duration is reached or shut down."""
-    k = node.keys
     d = node.deploy.deploy
-    dt = 1.0 / d.rates.plant
-    lockstep = d.mode == "lockstep"
     plant = make_plant(node, opts)
     try:
-        node.subscribe(k.command, MotorCommand)
-        if plant.needs_hand:
-            node.subscribe(k.hand, HandCommand)
-        others = [s for s in SERVICES if s != "plant" and any(s in h.services for h in d.hosts.values())]
-        if not plant.needs_hand:
+        placed = {s for h in d.hosts.values() for s in h.services}
+        hand_expected = plant.needs_hand and "operator" in placed
+        commands = node.input("position/command", keep=8)
+        hands = node.input("operator/hand", keep=8) if hand_expected else None
+        others = [s for s in SERVICES if s != "plant" and (s in placed or s in opts.expect)]
+        if not hand_expected:
             others = [s for s in others if s != "operator"]
         missing = wait_alive(node, others, STARTUP_TIMEOUT)
         if missing:
             node.log(f"starting without {', '.join(missing)} (no liveliness token after {STARTUP_TIMEOUT:.0f} s)")
-        _loop(node, plant, opts, dt, lockstep)
+        _loop(node, plant, opts, commands, hands)
     finally:
         plant.close()
 
 
-def _loop(node: Node, plant: Plant, opts: ServiceOptions, dt: float, lockstep: bool) -> None:
-    k = node.keys
+def _hand_at(h: HandCommand | None, t: float, stale_after: float) -> HandInput | None:
+    """The hand at plant time ``t`` [s] from the newest hand command (None: let go)."""
+    if h is None or t - h.time > stale_after:
+        return None
+    lead = t - h.time
+    a, v = h.anchor, h.anchor_velocity
+    return HandInput((a[0] + v[0] * lead, a[1] + v[1] * lead), v, h.engaged)
+
+
+def _newest_due(inp: Input[HandCommand], t: float) -> HandCommand | None:
+    for s in reversed(inp.seqs()):
+        h = inp.get(s)
+        if h is not None and h.time <= t + 1e-9:
+            return h
+    return None
+
+
+def _loop(
+    node: Node, plant: Plant, opts: ServiceOptions, commands: Input[MotorCommand], hands: Input[HandCommand] | None
+) -> None:
     d = node.deploy.deploy
+    dt = 1.0 / d.rates.plant
+    every = d.rates.chain_every
+    lockstep = not node.realtime
     wd = CommandWatchdog(node.dof, d.timeouts.command_stale)
-    hand: HandInput | None = None
-    hand_seq, hand_time = -1, -1.0
     n_end = round(opts.duration / dt) if opts.duration > 0 else None
     misses = timeouts = 0
     degraded = False  # lockstep after a timed-out wait: pace on the wall clock until commands return
@@ -114,40 +140,54 @@ def _loop(node: Node, plant: Plant, opts: ServiceOptions, dt: float, lockstep: b
     start = time.monotonic()
     tick = start  # wall time cycle `seq` began (realtime schedule / degraded lockstep pacing)
     overruns = 0
-    node.event("started", t=reading.t, detail=f"{plant.source} plant, {d.mode}, {d.rates.plant:g} Hz")
+    applied = Applied(torque=[0.0] * node.dof)
+    last: MotorCommand | None = None
+    trace: list[PlantState] = []  # this chain period's states, for the recorder
+    node.event(
+        "started",
+        t=reading.t,
+        detail=f"{plant.source} plant, {d.mode}, {d.rates.plant:g} Hz, chain {d.rates.chain:g} Hz",
+    )
     # wall time of each state publish, for the period jitter figure (the last 100 s: bounded)
     stamps: collections.deque[float] = collections.deque(maxlen=100_000)
     while node.running and (n_end is None or seq <= n_end):
         stamps.append(time.monotonic())
-        node.publish(k.plant_state, _state(seq, reading, plant.source, misses, timeouts))
+        state = _state(seq, reading, plant.source, misses, timeouts, applied)
+        trace.append(state)
+        node.publish("plant/state/chain" if seq % every == 0 else "plant/state/servo", state)
+        if seq % every == every - 1 or (n_end is not None and seq == n_end):
+            node.publish("plant/trace", PlantTrace(seq=seq, time=state.time, states=trace))
+            trace = []
         if n_end is not None and seq == n_end:
             break
-        # ------------------------------------------------ collect command seq (and hand seq)
+        # ------------------------------------------------ collect command seq (and the hand due now)
+        due = (seq // every - 1) * every  # the chain tick whose hand command is due at this cycle
         if lockstep:
             deadline = time.monotonic() + (dt if degraded else d.timeouts.lockstep_wait)
         else:
             deadline = tick + dt - GUARD
-        while node.running and (wd.last_seq < seq or (plant.needs_hand and hand_seq < seq)):
-            item = node.next(deadline - time.monotonic())
-            if item is None:
-                if time.monotonic() >= deadline:
-                    break
-                continue
-            msg = item[1]
-            if isinstance(msg, MotorCommand):
-                wd.accept(msg.seq, msg.time, tuple(msg.torque), msg.enable, msg.brake)
-            elif isinstance(msg, HandCommand) and msg.seq > hand_seq:
-                hand = HandInput(msg.anchor, msg.anchor_velocity, msg.engaged)
-                hand_seq, hand_time = msg.seq, msg.time
-        if wd.last_seq < seq or (plant.needs_hand and hand_seq < seq):
+
+        def ready(s: int = seq, h_due: int = due) -> bool:
+            return commands.get(s) is not None and (
+                hands is None or h_due < 0 or not lockstep or hands.get(h_due) is not None
+            )
+
+        node.wait(ready, max(0.0, deadline - time.monotonic()))
+        for s in commands.seqs():
+            c = commands.get(s)
+            if c is not None and s <= seq and wd.accept(c.seq, c.time, tuple(c.torque), c.enable, c.brake):
+                last = c
+        node.cycles += 1
+        node.maybe_publish_stats()
+        if not ready():
             if lockstep:
                 if not degraded:
                     timeouts += 1
-                    what = "command" if wd.last_seq < seq else "hand command"
+                    what = "command" if commands.get(seq) is None else "hand command"
                     detail = f"no {what} for cycle {seq}: pacing on the wall clock"
                     node.event("watchdog", seq=seq, t=reading.t, detail=detail)
                 degraded = True
-            elif wd.last_seq < seq:
+            elif commands.get(seq) is None:
                 misses += 1
         elif lockstep:
             degraded = False
@@ -156,8 +196,15 @@ def _loop(node: Node, plant: Plant, opts: ServiceOptions, dt: float, lockstep: b
             what = "stale: torque off, brake on" if stale else "back: torque on"
             node.event("watchdog", seq=seq, t=reading.t, detail=f"motor commands {what}")
             was_stale = stale
-        if hand is not None and reading.t - hand_time > d.timeouts.command_stale:
-            hand = None  # the operator went silent: the hand lets go (enabling switch released)
+        hand = _hand_at(_newest_due(hands, reading.t), reading.t, d.timeouts.hand_stale) if hands else None
+        applied = Applied.model_construct(
+            seq=-1 if stale else wd.last_seq,
+            torque=list(act.torque),
+            enable=act.enable,
+            brake=act.brake,
+            setpoint_age=None if stale or last is None else last.setpoint_age,
+            holding=False if stale or last is None else last.holding,
+        )
         reading = plant.step(act, hand)
         seq += 1
         if not lockstep or degraded:
@@ -168,15 +215,11 @@ def _loop(node: Node, plant: Plant, opts: ServiceOptions, dt: float, lockstep: b
             elif wait < -dt:  # more than a cycle behind: resynchronise instead of bursting
                 overruns += 1
                 tick = time.monotonic()
-    node.publish(
-        k.events(node.name),
-        Event(
-            seq=seq,
-            time=reading.t,
-            kind="stopped",
-            service=node.name,
-            detail=f"cycles {seq}, deadline misses {misses}, overruns {overruns}, command timeouts {timeouts}",
-        ),
+    node.event(
+        "stopped",
+        seq=seq,
+        t=reading.t,
+        detail=f"cycles {seq}, deadline misses {misses}, overruns {overruns}, command timeouts {timeouts}",
     )
     periods = sorted(b - a for a, b in itertools.pairwise(stamps)) or [0.0]
     p50, p99 = periods[len(periods) // 2], periods[int(0.99 * len(periods))]

@@ -1,22 +1,30 @@
-"""Position node: PlantState k + JointSetpoint (k - D) -> MotorCommand k.
+"""Position node: PlantState k + the setpoint for time t_k -> MotorCommand k, at the servo rate.
 
-The servo round trip is plant -> position -> plant; the hand-guiding chain runs pipelined
-beside it, so cycle k uses the setpoint computed from state k - D (D = the deploy file's
-``setpoint_delay_cycles``). Who drives is decided by the setpoint's mode
-(:class:`~services.position.core.SetpointArbiter`): a replay wins over guiding, ``idle`` holds.
-In lockstep the node waits (up to ``INPUT_WAIT`` of wall time) for exactly the setpoint of that
-cycle from the source that drives, so runs are deterministic; if it does not come, the core's
-stale rule holds the measured position and the node stops waiting until setpoints return. In
-realtime it uses the newest setpoint it has.
+The servo round trip is plant -> position -> plant; the hand-guiding chain runs beside it at
+its own rate. A setpoint says where the arm should be at its ``time`` (one chain period after
+the measurement it came from); the node takes the newest setpoint whose time has come, from
+the source that drives (:class:`~services.position.core.SetpointArbiter`: a replay wins over
+guiding, ``idle`` holds), and follows the smooth 1 kHz reference
+:class:`~services.position.core.Reference` reconstructs from it. In lockstep it waits (up to
+``INPUT_WAIT`` of wall time) for exactly the setpoint due at this cycle, so runs are
+deterministic; in realtime it uses what has arrived.
+
+A setpoint older than ``setpoint_timeout`` makes the controller hold the arm; the node says so
+with an Event when holding starts and ends, counts the cycles, and tells the plant in each
+command (``holding``, ``setpoint_age``) so the recording shows it.
 """
 
 from __future__ import annotations
 
-import time
-
 from contracts import JointSetpoint, MotorCommand, PlantState
-from services.position.core import PositionConfig, PositionController, PositionInput, SetpointArbiter
-from services.runtime.node import Node
+from services.position.core import (
+    PositionConfig,
+    PositionController,
+    PositionInput,
+    Reference,
+    SetpointArbiter,
+)
+from services.runtime.node import Input, Node
 from services.runtime.options import ServiceOptions
 
 INPUT_WAIT = 0.5  # s of wall time a lockstep cycle waits for its setpoint (then: absent)
@@ -25,67 +33,93 @@ REPLAY_HOLDOFF = 0.05  # s of plant time a replay keeps the controller after its
 
 def serve(node: Node, opts: ServiceOptions) -> None:
     """Serve until shut down."""
-    k = node.keys
-    d = node.deploy.deploy
-    lockstep = d.mode == "lockstep"
-    delay = d.setpoint_delay_cycles
-    imp_every = round(d.rates.plant / d.rates.impedance)
-    dt = 1.0 / d.rates.position
+    rates = node.deploy.deploy.rates
+    every, period = rates.chain_every, rates.chain_period
+    dt = 1.0 / rates.plant
     cfg = node.gains("position", PositionConfig)
     node.require_joints("position.joints", len(cfg.joints))
     ctrl = PositionController(cfg, tuple(j.motor.torque_max for j in node.robot.joints))
+    ref = Reference(node.dof, blend=period, horizon=cfg.setpoint_timeout)
     arbiter = SetpointArbiter(REPLAY_HOLDOFF)
-    node.subscribe(k.plant_state, PlantState)
-    node.subscribe(k.setpoint, JointSetpoint)
-    setpoints: dict[int, JointSetpoint] = {}
-    latest: JointSetpoint | None = None
-    waiting_for_setpoints = True  # False after a wait timed out, until a setpoint arrives again
-    state: PlantState | None = None
-    state_since = 0.0
+    state = node.input("plant/state/*", keep=4)
+    setpoints: Input[JointSetpoint] = node.input(
+        "setpoint",
+        keep=4,
+        prefer=lambda new, old: arbiter.prefer(new.mode, old.mode),
+        on_put=lambda sp: arbiter.note(sp.mode, sp.time),
+    )
+    current: JointSetpoint | None = None  # the setpoint the reference follows
+    waiting = True  # lockstep: wait for due setpoints (False after a wait timed out, until one comes)
+    holding = False
+    stale_cycles = guiding_cycles = 0
     while node.running:
-        item = node.next(0.005 if state is not None else 0.1)
-        if item is not None:
-            msg = item[1]
-            if isinstance(msg, JointSetpoint):
-                arbiter.note(msg.mode, msg.time)
-                old = setpoints.get(msg.seq)
-                if old is None or arbiter.prefer(msg.mode, old.mode):
-                    setpoints[msg.seq] = msg
-                if latest is None or msg.seq > latest.seq or (msg.seq == latest.seq and msg is setpoints[msg.seq]):
-                    latest = setpoints[msg.seq]
-                waiting_for_setpoints = True
-            elif isinstance(msg, PlantState):
-                state, state_since = msg, time.monotonic()
-        if state is None:
+        st: PlantState | None = node.next(state, 0.1, latest=node.realtime)
+        if st is None:
             continue
-        want = state.seq - delay
-        want -= want % imp_every
-        sp = setpoints.get(want) if lockstep else latest
-        if sp is not None and not arbiter.admits(sp.mode, state.time):
-            sp = None  # a replay drives: wait for its setpoint
-        if lockstep and sp is None and want >= 0 and waiting_for_setpoints and latest is not None:
-            if time.monotonic() - state_since < INPUT_WAIT:
-                continue
-            waiting_for_setpoints = False
-            node.event("watchdog", seq=state.seq, t=state.time, detail=f"setpoint {want} missing: holding position")
-        if sp is None and lockstep and latest is not None and latest.seq < want:
-            sp = latest  # older than wanted: the core's stale rule decides
-        drive = sp is not None and sp.mode != "idle"
-        enable = not (state.status.estop or state.status.fault)
+        due = (st.seq // every - 1) * every  # the tick whose setpoint is due now (time <= t_k)
+        t = st.time
+        skip = node.realtime or due < 0 or not waiting
+
+        def arrived(due: int = due, t: float = t) -> bool:
+            return _due(setpoints, due, arbiter, t) is not None
+
+        if not skip and not node.wait(arrived, INPUT_WAIT) and node.running and current is not None:
+            waiting = False
+            node.event("watchdog", seq=st.seq, t=t, detail=f"setpoint {due} missing: holding position")
+        sp = _newest_due(setpoints, arbiter, st.time)
+        if sp is not None and (current is None or sp.seq != current.seq or sp.mode != current.mode):
+            waiting = True
+            if sp.mode == "idle":
+                ref.reset()
+            else:
+                ref.take(st.time, tuple(sp.q_des), tuple(sp.qd_des), sp.time)
+            current = sp
+        drive = current is not None and current.mode != "idle" and ref.active
+        if drive and current is not None:
+            q_des, qd_des = ref.at(st.time)
+            sp_time = current.time
+        else:
+            q_des, qd_des, sp_time = tuple(st.q), (0.0,) * node.dof, -1.0
+        enable = not (st.status.estop or st.status.fault)
         out = ctrl.step(
-            PositionInput(
-                t=state.time,
-                q=tuple(state.q),
-                q_des=tuple(sp.q_des) if sp and drive else tuple(state.q),
-                qd_des=tuple(sp.qd_des) if sp and drive else (0.0,) * len(state.q),
-                setpoint_time=sp.time if sp and drive else -1.0,
-                enable=enable,
-            ),
+            PositionInput(t=st.time, q=tuple(st.q), q_des=q_des, qd_des=qd_des, setpoint_time=sp_time, enable=enable),
             dt,
         )
+        stale = drive and out.holding
+        if stale != holding:
+            holding = stale
+            age = st.time - current.time if current is not None else 0.0
+            what = f"setpoints stale (newest {age * 1e3:.0f} ms old): holding the arm" if stale else "setpoints back"
+            node.event("watchdog", seq=st.seq, t=st.time, detail=what)
+        if st.status.enabling:
+            guiding_cycles += 1
+            stale_cycles += stale
+        age_s = st.time - current.source_time if current is not None and current.mode != "idle" else None
         node.publish(
-            k.command, MotorCommand(seq=state.seq, time=state.time, torque=list(out.torque), enable=out.enable)
+            "position/command",
+            MotorCommand.model_construct(  # built every cycle; the plant validates it on decode
+                seq=st.seq,
+                time=st.time,
+                torque=list(out.torque),
+                enable=out.enable,
+                setpoint_age=max(age_s, 0.0) if age_s is not None else None,
+                holding=stale,
+            ),
         )
-        state = None
-        for s in [s for s in setpoints if s < want - 8 * imp_every]:
-            del setpoints[s]
+        node.extra["stale_setpoint_fraction"] = stale_cycles / guiding_cycles if guiding_cycles else 0.0
+        node.extra["setpoint_age_ms"] = (age_s or 0.0) * 1e3
+
+
+def _due(inp: Input[JointSetpoint], seq: int, arbiter: SetpointArbiter, t: float) -> JointSetpoint | None:
+    """The setpoint of tick ``seq`` if it has come from the source that drives at time ``t`` [s]."""
+    sp = inp.get(seq)
+    return sp if sp is not None and arbiter.admits(sp.mode, t) else None
+
+
+def _newest_due(inp: Input[JointSetpoint], arbiter: SetpointArbiter, t: float) -> JointSetpoint | None:
+    """The newest setpoint whose time has come (``<= t`` [s]) and whose source may drive."""
+    for s in reversed(inp.seqs()):
+        sp = inp.get(s)
+        if sp is not None and sp.time <= t + 1e-9 and arbiter.admits(sp.mode, t):
+            return sp
+    return None

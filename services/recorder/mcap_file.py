@@ -17,25 +17,10 @@ from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from contracts import MESSAGES, Keys
+from contracts import MESSAGES
 from contracts.schemas_export import schema_text
 
 CHUNK_SIZE = 256 * 1024  # bytes: ~0.1 s of a 1 kHz run per chunk
-
-
-def topic_types(keys: Keys, services: tuple[str, ...]) -> dict[str, str]:
-    """Message type name for each key expression of a robot's bus."""
-    out = {
-        keys.plant_state: "PlantState",
-        keys.force: "ForceSample",
-        keys.damping: "DampingCommand",
-        keys.setpoint: "JointSetpoint",
-        keys.command: "MotorCommand",
-        keys.hand: "HandCommand",
-    }
-    for s in services:
-        out[keys.events(s)] = "Event"
-    return out
 
 
 class RecordingWriter:

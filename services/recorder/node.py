@@ -1,4 +1,11 @@
-"""Recorder node: every topic of the robot into one MCAP file (``--record PATH``)."""
+"""Recorder node: every topic the message graph routes to it into one MCAP file (``--record PATH``).
+
+The plant's state is one topic ``plant/state`` with a message per servo cycle: it arrives
+batched, one ``plant/trace`` per chain period (so the recorder costs the servo loop nothing
+per cycle), and is written out state by state. Motor commands are not subscribed: each state
+echoes the command the plant applied (``PlantState.applied``), which is what the recording
+should show.
+"""
 
 from __future__ import annotations
 
@@ -7,9 +14,12 @@ import os
 import time
 from pathlib import Path
 
-from contracts.graph import SERVICES
-from services.recorder.mcap_file import RecordingWriter, topic_types
-from services.runtime.node import RESTART_ENV, Node
+from pydantic import ValidationError
+
+from contracts import PlantTrace, decode
+from contracts.graph import subscriptions
+from services.recorder.mcap_file import RecordingWriter
+from services.runtime.node import RESTART_ENV, Node, RawInput
 from services.runtime.options import ServiceOptions
 
 
@@ -20,34 +30,45 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     restart = int(os.environ.get(RESTART_ENV, "0"))
     if restart:  # restarted by the launcher: keep what the killed recorder wrote, go on in a new part
         path = base.with_name(f"{base.stem}.part{restart}{base.suffix}")
-    types = topic_types(node.keys, SERVICES)
+    inputs: list[tuple[RawInput, str]] = []
+    for t in subscriptions(node.name):
+        inputs.append((node.raw_input(t.key.replace("{service}", "*")), t.message))
     writer = RecordingWriter(path)
     node.log(f"recording to {path}")
-    for key in types:
-        node.subscribe(key, None)
     bad = 0
 
-    def record(item: tuple[str, bytes]) -> None:
+    def drain() -> None:
         nonlocal bad
-        key, payload = item
-        type_name = types.get(key)
-        if type_name is None:
-            return
-        try:
-            seq, t_ns = _header(payload)
-        except (ValueError, KeyError, TypeError):
-            bad += 1  # unreadable: not recorded (the receiving service reports it)
-            return
-        writer.write(key, type_name, payload, t_ns, seq)
+        for inp, type_name in inputs:
+            while inp.items:
+                key, payload = inp.items.popleft()
+                if type_name == "PlantTrace":
+                    try:
+                        trace = decode(PlantTrace, payload, dof=node.dof)
+                    except ValidationError:
+                        bad += 1
+                        continue
+                    topic = f"{node.keys.root}/plant/state"
+                    for st in trace.states:
+                        writer.write(topic, "PlantState", st.model_dump_json().encode(), round(st.time * 1e9), st.seq)
+                    continue
+                try:
+                    seq, t_ns = _header(payload)
+                except (ValueError, KeyError, TypeError):
+                    bad += 1  # unreadable: not recorded (the receiving service reports it)
+                    continue
+                writer.write(key, type_name, payload, t_ns, seq)
 
     try:
         while node.running:
-            item = node.next_raw(0.1)
-            if item is not None:
-                record(item)
+            if node.pump(0.1):
+                node.cycles += 1
+            drain()
+            node.maybe_publish_stats()
         # stopping: write what is still queued (a recorder behind the loop has a backlog)
-        while (item := node.next_raw(0.0)) is not None:
-            record(item)
+        while node.pump(0.0):
+            pass
+        drain()
     finally:
         writer.finish()
         node.log(f"wrote {writer.count} messages to {path} ({bad} unreadable skipped)")

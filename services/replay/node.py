@@ -1,16 +1,15 @@
-"""Replay node: PlantState k -> JointSetpoint k from a joint trajectory (``--trajectory T.json``).
+"""Replay node: PlantState at each chain tick -> JointSetpoint from a joint trajectory (``--trajectory T.json``).
 
-Each PlantState k is answered with JointSetpoint k, mode ``replay`` while the trajectory moves
-and ``hold`` before and after it; the position controller lets such setpoints win over hand
-guiding (:class:`~services.position.core.SetpointArbiter`), so it follows the trajectory alone.
-The position controller uses setpoint k at cycle ``k + D`` (``setpoint_delay_cycles``), so
-setpoint k carries the trajectory at ``t_k + D * dt``: the arm is asked to be at q(t) at plant
-time t.
+Each chain tick j is answered with the trajectory where the arm should be one chain period
+later (the setpoint's ``time``), mode ``replay`` while it moves and ``hold`` before and after;
+the position controller lets such setpoints win over hand guiding
+(:class:`~services.position.core.SetpointArbiter`) and extrapolates them along ``qd_des``
+between ticks, so it follows the trajectory alone.
 """
 
 from __future__ import annotations
 
-from contracts import JointSetpoint, PlantState
+from contracts import JointSetpoint
 from services.common.config import ConfigError
 from services.replay.core import Trajectory
 from services.runtime.node import Node
@@ -18,27 +17,31 @@ from services.runtime.options import ServiceOptions
 
 
 def serve(node: Node, opts: ServiceOptions) -> None:
-    """Answer every PlantState with the trajectory's setpoint until shut down."""
+    """Answer every chain tick with the trajectory's setpoint until shut down."""
     if not opts.trajectory:
         raise ConfigError("replay: --trajectory FILE is required")
     traj = Trajectory.load(opts.trajectory)
-    d = node.deploy.deploy
-    lead = d.setpoint_delay_cycles / d.rates.plant  # s: the pipeline delay to the position controller
-    node.subscribe(node.keys.plant_state, PlantState)
+    period = node.deploy.deploy.rates.chain_period
+    state = node.input("plant/state/chain")
     first = True
     while node.running:
-        item = node.next(0.1)
-        if item is None or not isinstance(item[1], PlantState):
+        st = node.next(state, 0.1, latest=node.realtime)
+        if st is None:
             continue
-        st = item[1]
         if first:
             first = False
             if st.time > traj.t0:
                 node.log(f"joined at plant time {st.time:.3f} s, after the trajectory began ({traj.t0:.3f} s)")
-        q, qd, moving = traj.sample(st.time + lead, opts.speed)
+        t = st.time + period
+        q, qd, moving = traj.sample(t, opts.speed)
         node.publish(
-            node.keys.setpoint,
+            "setpoint",
             JointSetpoint(
-                seq=st.seq, time=st.time, q_des=list(q), qd_des=list(qd), mode="replay" if moving else "hold"
+                seq=st.seq,
+                time=t,
+                source_time=st.time,
+                q_des=list(q),
+                qd_des=list(qd),
+                mode="replay" if moving else "hold",
             ),
         )

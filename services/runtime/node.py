@@ -1,35 +1,44 @@
-"""The thin part every service shares: Zenoh session, inbox, publishing, shutdown.
+"""The thin part every service shares: Zenoh session, declared inputs, publishing, statistics.
 
 A node is a short loop over its inputs (dora-rs style)::
 
     with Node("sensor", deploy, host) as node:
-        node.subscribe(node.keys.plant_state, PlantState)
+        state = node.input("plant/state/chain")          # a declared topic of contracts.graph
         while node.running:
-            msg = node.next(timeout=0.1)      # (key, message) or None; bad payloads are counted
+            st = node.next(state, timeout=0.1)            # the next PlantState, or None
             ...
-            node.publish(node.keys.force, sample)
+            node.publish("sensor/force", sample)
 
-Subscriptions push raw payloads from Zenoh's callback thread into one queue; decoding (and
-so validation) happens in the node's own thread, where a malformed message is dropped,
-counted, and reported as an ``invalid_input`` Event, never raised. SIGTERM and SIGINT become
-SystemExit, so the ``with`` block always undeclares and closes the session (a process that
-exits with a callback subscriber still declared hangs: zenoh-python issue 434).
+Inputs and outputs are the ones the message graph (:mod:`contracts.graph`) declares for the
+service; anything else is an error at start-up. Subscriptions push raw payloads from Zenoh's
+callback thread into one inbox; decoding (and so validation) happens in the node's own thread,
+where a malformed message is dropped, counted and reported as an ``invalid_input`` Event, never
+raised. Each :class:`Input` keeps the recent messages of its topic by ``seq``, so a node joins
+its inputs to a cycle with :meth:`Input.get` and :meth:`Node.wait` instead of buffers of its own.
+
+Every node publishes :class:`~contracts.LoopStats` about once a second (cycles, rate, each
+input's age on arrival, stale inputs, inbox depth, CPU). SIGTERM and SIGINT clear ``running``
+first (:mod:`services.runtime.shutdown`), so the ``with`` block always undeclares and closes
+the session (a process that exits with a callback subscriber still declared hangs:
+zenoh-python issue 434).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import queue
 import sys
 import time
-from collections import Counter
-from collections.abc import Sequence
-from typing import Any, TypeVar
+from collections import Counter, OrderedDict, deque
+from collections.abc import Callable, Sequence
+from typing import Any, Generic, TypeVar
 
 import zenoh
 from pydantic import BaseModel, ValidationError
 
-from contracts import Event, Keys, Message, decode
+from contracts import MESSAGES, Event, InputStats, Keys, LoopStats, Message, decode
+from contracts.graph import TOPICS, Topic
 from services.common.config import ConfigError, load_section
 from services.common.deploy import LoadedDeploy
 from services.common.robot import RobotConfig, load_robot
@@ -42,6 +51,8 @@ C = TypeVar("C", bound=BaseModel)
 RESTART_ENV = "LEADTHROUGH_RESTART"
 #: Messages an inbox holds at most (about 2 s of every input at 1 kHz); more are dropped and counted.
 INBOX_LIMIT = 20_000
+#: Wall time [s] between two LoopStats of a node.
+STATS_INTERVAL = 1.0
 
 
 def _endpoint_host(endpoint: str) -> str:
@@ -70,8 +81,110 @@ def session_config(deploy: LoadedDeploy, host: str, mode: str = "peer") -> zenoh
     return c
 
 
+def _matching(pattern: str) -> list[Topic]:
+    """Declared topics a key pattern below the root matches (``*``: any one chunk)."""
+    parts = pattern.split("/")
+    out = []
+    for t in TOPICS:
+        tp = t.key.split("/")
+        if len(tp) == len(parts) and all(p in ("*", q) or q == "{service}" for p, q in zip(parts, tp, strict=True)):
+            out.append(t)
+    return out
+
+
+def _percentiles(xs: Sequence[float]) -> tuple[float, float, float]:
+    if not xs:
+        return (0.0, 0.0, 0.0)
+    s = sorted(xs)
+    return (s[len(s) // 2], s[min(len(s) - 1, int(0.99 * len(s)))], s[-1])
+
+
+class Input(Generic[M]):
+    """One declared input of a node: the recent messages of a topic pattern, by ``seq``.
+
+    ``keep`` bounds how many seqs it remembers; ``prefer(new, old)`` decides whether a second
+    message for the same seq replaces the first (default: yes); ``on_put`` sees every message
+    as it arrives. Messages not yet taken by :meth:`Node.next` wait in arrival order.
+    """
+
+    def __init__(
+        self,
+        pattern: str,
+        model: type[M],
+        keep: int,
+        prefer: Callable[[M, M], bool] | None = None,
+        on_put: Callable[[M], None] | None = None,
+    ) -> None:
+        self.pattern = pattern
+        self.model = model
+        self.keep = keep
+        self.prefer = prefer
+        self.on_put = on_put
+        self._by_seq: OrderedDict[int, M] = OrderedDict()
+        self._fresh: deque[M] = deque()
+        self.newest: M | None = None
+        self.received = 0
+        self.skipped = 0  # arrived but passed over for a newer one (realtime catching up)
+        self.stale = 0  # counted by the node's own rules (e.g. a setpoint too old to use)
+        self._ages: list[float] = []
+
+    def _put(self, msg: M, age: float) -> None:
+        self.received += 1
+        if self.on_put is not None:
+            self.on_put(msg)
+        self._ages.append(age)
+        old = self._by_seq.get(msg.seq)
+        if old is None or self.prefer is None or self.prefer(msg, old):
+            self._by_seq[msg.seq] = msg
+            self._by_seq.move_to_end(msg.seq)
+            while len(self._by_seq) > self.keep:
+                self._by_seq.popitem(last=False)
+        if self.newest is None or msg.seq >= self.newest.seq:
+            self.newest = self._by_seq.get(msg.seq, msg)
+        self._fresh.append(msg)
+        if len(self._fresh) > 4 * self.keep:
+            self._fresh.popleft()
+            self.skipped += 1
+
+    def get(self, seq: int) -> M | None:
+        """The message of cycle ``seq`` (the preferred one, if several came), or None."""
+        return self._by_seq.get(seq)
+
+    def seqs(self) -> list[int]:
+        """The seqs remembered, in ascending order."""
+        return sorted(self._by_seq)
+
+    def take(self, latest: bool) -> M | None:
+        """The next message not yet taken (``latest``: the newest, passing over the rest)."""
+        if not self._fresh:
+            return None
+        if latest and len(self._fresh) > 1:
+            self.skipped += len(self._fresh) - 1
+            m = self._fresh[-1]
+            self._fresh.clear()
+            return m
+        return self._fresh.popleft()
+
+    def window_stats(self) -> InputStats:
+        """Statistics since the last call (then reset)."""
+        p = _percentiles(self._ages)
+        out = InputStats(received=len(self._ages), age_ms=(p[0] * 1e3, p[1] * 1e3, p[2] * 1e3), stale=self.stale)
+        self._ages = []
+        self.stale = 0
+        return out
+
+
+class RawInput:
+    """A recorder's input: raw (key, payload) pairs in arrival order, bounded."""
+
+    def __init__(self, pattern: str) -> None:
+        self.pattern = pattern
+        self.items: deque[tuple[str, bytes]] = deque()
+        self.received = 0
+
+
 class Node:
-    """A service's connection to the bus: session, liveliness token, inbox and counters."""
+    """A service's connection to the bus: session, liveliness token, declared inputs, counters."""
 
     def __init__(self, name: str, deploy: LoadedDeploy, host: str) -> None:
         self.name = name
@@ -82,16 +195,26 @@ class Node:
             raise ConfigError(f"robot {self.robot.name}: the services support 2-joint arms, got {self.robot.dof}")
         self.keys = Keys(self.robot.name)
         self.dof = self.robot.dof
+        self.realtime = deploy.deploy.mode == "realtime"
         self.running = True
         self.dropped: Counter[str] = Counter()
         self.overflow: Counter[str] = Counter()  # messages dropped because the inbox was full
-        self._inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
-        self._types: dict[str, type[Message]] = {}
+        self.published: Counter[str] = Counter()
+        self.extra: dict[str, float] = {}  # service-specific figures for the next LoopStats
+        self._inbox: queue.SimpleQueue[tuple[int, str, bytes]] = queue.SimpleQueue()
+        self._inputs: list[Input[Any] | RawInput] = []
         self._session: zenoh.Session | None = None
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list[zenoh.Subscriber[Any]] = []
         self._token: zenoh.LivelinessToken | None = None
         self._event_seq = 0
+        self._stats_seq = 0
+        self._t_max = 0.0  # newest plant time seen on any input [s]
+        self._wall_at_max = time.monotonic()
+        self.cycles = 0
+        self._stats_wall = time.monotonic()
+        self._stats_cpu = time.process_time()
+        self._stats_cycles = 0
 
     def gains(self, section: str, model: type[C]) -> C:
         """This service's own ``section`` of the gains file, validated as ``model``."""
@@ -142,73 +265,137 @@ class Node:
             raise RuntimeError("node is not open: use it in a `with` block")
         return self._session
 
-    # ---------------------------------------------------------------- I/O
-    def subscribe(self, key: str, model: type[Message] | None) -> None:
-        """Route samples on ``key`` into the inbox, to be decoded as ``model`` (None: raw bytes)."""
-        if model is not None:
-            self._types[key] = model
+    # ---------------------------------------------------------------- inputs
+    def _declared(self, pattern: str) -> list[Topic]:
+        topics = _matching(pattern)
+        if not topics:
+            raise ConfigError(f"{self.name}: no topic {pattern!r} in the message graph (contracts/graph.py)")
+        foreign = [t.key for t in topics if self.name not in t.subscribers]
+        if foreign:
+            raise ConfigError(f"{self.name}: not a declared subscriber of {', '.join(foreign)} (contracts/graph.py)")
+        return topics
+
+    def _subscribe(self, pattern: str, index: int) -> None:
         inbox = self._inbox
         overflow = self.overflow
+        key = f"{self.keys.root}/{pattern}"
 
         def _cb(sample: zenoh.Sample) -> None:
             if inbox.qsize() >= INBOX_LIMIT:  # a starved node: bounded memory, the loss is counted
-                overflow[key] += 1
+                overflow[pattern] += 1
                 return
-            inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+            inbox.put((index, str(sample.key_expr), sample.payload.to_bytes()))
 
         self._subs.append(self.session.declare_subscriber(key, _cb))
 
-    def next_raw(self, timeout: float) -> tuple[str, bytes] | None:
-        """Next raw (key, payload) from the inbox, or None after ``timeout`` [s] or on shutdown.
+    def input(
+        self,
+        pattern: str,
+        *,
+        keep: int = 64,
+        prefer: Callable[[Any, Any], bool] | None = None,
+        on_put: Callable[[Any], None] | None = None,
+    ) -> Input[Any]:
+        """Declare an input: topic key ``pattern`` below the robot's root (``*`` for one chunk),
+        decoded as the message the graph declares for it (see :class:`Input` for the options)."""
+        topics = self._declared(pattern)
+        names = {t.message for t in topics}
+        if len(names) != 1:
+            raise ConfigError(f"{self.name}: {pattern!r} matches topics of different messages {sorted(names)}")
+        inp: Input[Any] = Input(pattern, MESSAGES[names.pop()], keep, prefer, on_put)
+        self._inputs.append(inp)
+        self._subscribe(pattern, len(self._inputs) - 1)
+        return inp
 
-        Waits in slices of at most 0.1 s: a signal handler that clears ``running`` does not
-        interrupt a blocked queue wait (the wait resumes), so the flag is checked between slices.
-        """
+    def raw_input(self, pattern: str) -> RawInput:
+        """Declare a raw input (the recorder): payloads are handed over undecoded."""
+        self._declared(pattern)
+        inp = RawInput(pattern)
+        self._inputs.append(inp)
+        self._subscribe(pattern, len(self._inputs) - 1)
+        return inp
+
+    def clock(self) -> float:
+        """This node's estimate of the plant time now [s]: the newest time seen on any input,
+        advanced by the wall time since then in realtime. A message's own time counts only as
+        far as it is plausible (never ahead of this estimate by more than a second)."""
+        if self.realtime:
+            return self._t_max + (time.monotonic() - self._wall_at_max)
+        return self._t_max
+
+    def pump(self, timeout: float) -> bool:
+        """Take one item from the inbox (waiting up to ``timeout`` [s]) and route it to its
+        input; False if none came. Waits in slices of at most 0.1 s, checking ``running``."""
         if self._token is None:
             self._declare_token()
         deadline = time.monotonic() + timeout
         while True:
             left = deadline - time.monotonic()
             try:
-                return self._inbox.get(timeout=min(left, 0.1)) if left > 0 else self._inbox.get_nowait()
+                index, key, payload = self._inbox.get(timeout=min(left, 0.1)) if left > 0 else self._inbox.get_nowait()
+                break
             except queue.Empty:
                 if left <= 0.1 or not self.running:
-                    return None
+                    return False
+        inp = self._inputs[index]
+        if isinstance(inp, RawInput):
+            inp.items.append((key, payload))
+            inp.received += 1
+            return True
+        msg = self._decode(key, inp.model, payload)
+        if msg is None:
+            return True
+        now = self.clock()
+        if msg.time > self._t_max and (self._t_max == 0.0 or msg.time < now + 1.0):
+            self._t_max, self._wall_at_max = msg.time, time.monotonic()
+            now = msg.time
+        inp._put(msg, max(0.0, now - msg.time))
+        return True
 
-    def next(self, timeout: float) -> tuple[str, Message] | None:
-        """Next decoded (key, message), or None after ``timeout`` [s]; invalid payloads are dropped."""
+    def wait(self, ready: Callable[[], bool], timeout: float) -> bool:
+        """Route inbox items until ``ready()`` holds or ``timeout`` [s] passes; return ``ready()``."""
+        deadline = time.monotonic() + timeout
+        while not ready():
+            left = deadline - time.monotonic()
+            if left <= 0 or not self.running or not self.pump(left):
+                return ready()
+        return True
+
+    def next(self, inp: Input[M], timeout: float, latest: bool = False) -> M | None:
+        """The next message of ``inp`` not yet taken (``latest``: the newest, skipping a backlog),
+        or None after ``timeout`` [s]; counts a cycle and publishes LoopStats when due."""
         deadline = time.monotonic() + timeout
         while True:
-            item = self.next_raw(max(0.0, deadline - time.monotonic()))
-            if item is None:
+            m = inp.take(latest)
+            if m is not None:
+                self.cycles += 1
+                self.maybe_publish_stats()
+                return m
+            left = deadline - time.monotonic()
+            self.maybe_publish_stats()
+            if left <= 0 or not self.running:
                 return None
-            key, payload = item
-            msg = self.decode(key, payload)
-            if msg is not None:
-                return key, msg
-            if time.monotonic() >= deadline:
-                return None
+            self.pump(left)
 
-    def decode(self, key: str, payload: bytes) -> Message | None:
-        """Validate ``payload`` for ``key``; on failure count it, publish an Event and return None."""
-        model = self._types.get(key)
-        if model is None:
-            return None
+    def _decode(self, key: str, model: type[M], payload: bytes) -> M | None:
+        """Validate ``payload``; on failure count it, publish an Event and return None."""
         try:
             return decode(model, payload, dof=self.dof if model.joint_fields else None)
         except ValidationError as exc:
-            self.dropped[key] += 1
+            topic = self.keys.topic_of(key)
+            self.dropped[topic] += 1
             first = exc.errors()[0]
             loc = ".".join(str(p) for p in first["loc"])
-            n = self.dropped[key]
-            detail = f"{key}: {model.__name__}: {loc}: {first['msg']} (dropped {n})"
+            n = self.dropped[topic]
+            detail = f"{topic}: {model.__name__}: {loc}: {first['msg']} (dropped {n})"
             if n <= 10 or n % 1000 == 0:
                 self.log(f"dropped an invalid message: {detail}")
             self.event("invalid_input", detail=detail[:1000])
             return None
 
+    # ---------------------------------------------------------------- outputs
     def publisher(self, key: str) -> zenoh.Publisher:
-        """A real-time-priority, express publisher for ``key`` (cached).
+        """A real-time-priority, express publisher for the full ``key`` (cached).
 
         Congestion control: BLOCK in lockstep (no message may be lost: the run is
         deterministic); DROP in realtime, so a subscriber that falls behind (the recorder,
@@ -216,33 +403,63 @@ class Node:
         """
         pub = self._pubs.get(key)
         if pub is None:
-            cc = (
-                zenoh.CongestionControl.BLOCK if self.deploy.deploy.mode == "lockstep" else zenoh.CongestionControl.DROP
-            )
+            cc = zenoh.CongestionControl.DROP if self.realtime else zenoh.CongestionControl.BLOCK
             pub = self.session.declare_publisher(
-                key,
-                congestion_control=cc,
-                priority=zenoh.Priority.REAL_TIME,
-                express=True,
+                key, congestion_control=cc, priority=zenoh.Priority.REAL_TIME, express=True
             )
             self._pubs[key] = pub
         return pub
 
-    def publish(self, key: str, msg: BaseModel) -> None:
-        """Publish a message as JSON on ``key``."""
-        self.publisher(key).put(msg.model_dump_json())
+    def publish(self, topic_key: str, msg: BaseModel) -> None:
+        """Publish ``msg`` as JSON on declared topic ``topic_key`` (its own stream for per-service topics)."""
+        t = TOPIC_INDEX.get(topic_key)
+        if t is None or self.name not in t.publishers:
+            raise ConfigError(f"{self.name}: not a declared publisher of {topic_key!r} (contracts/graph.py)")
+        self.publisher(self.keys.of(topic_key, self.name)).put(msg.model_dump_json())
+        self.published[topic_key] += 1
 
-    def event(self, kind: str, *, seq: int | None = None, t: float = 0.0, **fields: Any) -> None:
-        """Publish an Event from this service."""
+    def event(self, kind: str, *, seq: int | None = None, t: float | None = None, **fields: Any) -> None:
+        """Publish an Event from this service (``t``: plant time [s], default :meth:`clock`)."""
         self._event_seq += 1
+        tt = self.clock() if t is None else t
         ev = Event.model_validate(
-            {"seq": self._event_seq if seq is None else seq, "time": t, "kind": kind, "service": self.name, **fields}
+            {"seq": self._event_seq if seq is None else seq, "time": tt, "kind": kind, "service": self.name, **fields}
         )
-        self.publish(self.keys.events(self.name), ev)
+        self.publish("events/{service}", ev)
+
+    def maybe_publish_stats(self) -> None:
+        """Publish LoopStats if ``STATS_INTERVAL`` has passed (:meth:`next` calls it; a clock calls it itself)."""
+        now = time.monotonic()
+        window = now - self._stats_wall
+        if window < STATS_INTERVAL:
+            return
+        cpu = time.process_time()
+        cycles = self.cycles - self._stats_cycles
+        inputs = {i.pattern: i.window_stats() for i in self._inputs if isinstance(i, Input)}
+        self._stats_seq += 1
+        stats = LoopStats(
+            seq=self._stats_seq,
+            time=max(self.clock(), 0.0),
+            service=self.name,
+            window_s=window,
+            rate_hz=cycles / window,
+            cycles=cycles,
+            inputs=inputs,
+            published=dict(self.published),
+            inbox_depth=self._inbox.qsize(),
+            dropped=sum(self.dropped.values()) + sum(self.overflow.values()),
+            cpu_percent=100.0 * (cpu - self._stats_cpu) / window,
+            extra={k: v for k, v in self.extra.items() if math.isfinite(v)},
+        )
+        self._stats_wall, self._stats_cpu, self._stats_cycles = now, cpu, self.cycles
+        self.publish("stats/{service}", stats)
 
     def log(self, text: str) -> None:
         """One line to stderr, prefixed with the service name."""
         print(f"[{self.name}] {text}", file=sys.stderr, flush=True)
+
+
+TOPIC_INDEX: dict[str, Topic] = {t.key: t for t in TOPICS}
 
 
 def wait_alive(node: Node, services: Sequence[str], timeout: float) -> list[str]:

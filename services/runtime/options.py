@@ -10,7 +10,8 @@ from dataclasses import dataclass
 class ServiceOptions:
     """Per-run settings: plant duration [s] (0 = forever), recording path, operator scenario,
     noise seed, initial joint angles [rad], supervisor on/off, folder for state kept across
-    service restarts; the replay service's trajectory file and speed factor."""
+    service restarts; the replay service's trajectory file and speed factor; services started
+    for this run beside the deploy file's (the plant waits for them too)."""
 
     duration: float = 0.0
     record: str | None = None
@@ -21,6 +22,7 @@ class ServiceOptions:
     state_dir: str = "out/state"
     trajectory: str | None = None
     speed: float = 1.0
+    expect: tuple[str, ...] = ()
 
     def to_args(self) -> list[str]:
         """Command-line form, parsed back by :func:`add_service_arguments`."""
@@ -42,6 +44,8 @@ class ServiceOptions:
             out.append(f"--q0={self.q0[0]!r},{self.q0[1]!r}")  # one token: a negative Q1 is not an option
         if self.trajectory:
             out += ["--trajectory", self.trajectory, "--speed", repr(self.speed)]
+        for name in self.expect:
+            out += ["--expect", name]
         return out
 
 
@@ -70,6 +74,9 @@ def add_service_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--state-dir", default="out/state", help="folder for state kept across service restarts")
     p.add_argument("--trajectory", default=None, help="replay service: JSON joint trajectory to play")
     p.add_argument("--speed", type=_positive, default=1.0, help="replay service: playback speed factor (> 0)")
+    p.add_argument(
+        "--expect", action="append", default=[], help="a service started for this run (the plant waits for it)"
+    )
 
 
 def service_options(ns: argparse.Namespace) -> ServiceOptions:
@@ -84,4 +91,5 @@ def service_options(ns: argparse.Namespace) -> ServiceOptions:
         state_dir=ns.state_dir,
         trajectory=ns.trajectory,
         speed=ns.speed,
+        expect=tuple(ns.expect),
     )

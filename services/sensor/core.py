@@ -1,7 +1,7 @@
 """Sensor core: raw tool-frame force -> tared, filtered, base-frame force sample.
 
 Steps per sample: reject non-finite or out-of-range readings (``range`` [N] per axis) as
-invalid; average the first ``tare_samples`` valid readings taken while nobody holds the handle
+invalid; average the valid readings of the first ``tare_time`` [s] taken while nobody holds the handle
 (enabling switch released) as the bias, or take a bias saved earlier (:meth:`set_bias`, e.g.
 after a restart while the operator holds on); subtract it; rotate by the tool angle
 ``q1 + ... + qn`` into the base frame; low-pass with a critically damped 2nd-order filter at
@@ -21,11 +21,12 @@ from contracts.fields import Pos
 
 
 class SensorConfig(BaseModel):
-    """Force-processing settings: filter cutoff [Hz] of each stage, tare length [samples]."""
+    """Force-processing settings: filter cutoff [Hz] of each stage, tare length [s] (a time,
+    so the tare lasts as long at any sample rate; 0 = no tare)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     cutoff_hz: Pos = 30.0
-    tare_samples: Annotated[int, Field(ge=0)] = 200
+    tare_time: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 0.2
 
 
 @dataclass(slots=True)
@@ -48,6 +49,8 @@ class ForceProcessor:
     def reset(self) -> None:
         """Start again: new tare, empty filter."""
         self._n = 0
+        self._t = 0.0  # s of tare collected
+        self._done = self.cfg.tare_time == 0.0
         self._sum = [0.0, 0.0]
         self.bias = (0.0, 0.0)
         self._s1 = [0.0, 0.0]
@@ -57,12 +60,12 @@ class ForceProcessor:
     def set_bias(self, bias: tuple[float, float]) -> None:
         """Use a known bias [N, tool frame] instead of taring."""
         self.bias = (float(bias[0]), float(bias[1]))
-        self._n = self.cfg.tare_samples
+        self._done = True
 
     @property
     def tared(self) -> bool:
         """True once the bias is known."""
-        return self._n >= self.cfg.tare_samples
+        return self._done
 
     def step(self, raw: tuple[float, float], q: tuple[float, ...], dt: float, held: bool = False) -> ForceOutput:
         """Process one raw reading ``raw`` [N, tool frame] at joint angles ``q`` [rad].
@@ -74,14 +77,16 @@ class ForceProcessor:
         if not (math.isfinite(fx) and math.isfinite(fy) and abs(fx) <= r and abs(fy) <= r) or not all(
             math.isfinite(a) for a in q
         ):
-            return ForceOutput((0.0, 0.0), False, self._n < self.cfg.tare_samples)
-        if self._n < self.cfg.tare_samples:
+            return ForceOutput((0.0, 0.0), False, not self._done)
+        if not self._done:
             if held:  # cannot tare while the handle is gripped
                 return ForceOutput((0.0, 0.0), False, True)
             self._sum[0] += fx
             self._sum[1] += fy
             self._n += 1
+            self._t += dt
             self.bias = (self._sum[0] / self._n, self._sum[1] / self._n)
+            self._done = self._t >= self.cfg.tare_time - 1e-9
             return ForceOutput((0.0, 0.0), True, True)
         fx -= self.bias[0]
         fy -= self.bias[1]

@@ -1,7 +1,10 @@
-"""Sensor node: PlantState k (raw tool-frame force) -> ForceSample k (base frame, tared, filtered).
+"""Sensor node: PlantState at each chain tick (raw tool-frame force) -> ForceSample (base frame,
+tared, filtered), carrying the pose and switch state it was measured at.
 
 The bias found by taring is saved in the run's state folder, so a sensor service restarted
-while the operator grips the handle (and so cannot tare) carries on with it.
+while the operator grips the handle (and so cannot tare) carries on with it. A tare that
+cannot finish because the handle is held says so: an Event (again every ``TARE_NAG`` s) and
+``taring`` in every sample, so the enabling switch is not honoured until the tare is done.
 """
 
 from __future__ import annotations
@@ -9,41 +12,54 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from contracts import ForceSample, PlantState
+from contracts import ForceSample
 from services.runtime.node import Node
 from services.runtime.options import ServiceOptions
 from services.sensor.core import ForceProcessor, SensorConfig
 
+TARE_NAG = 2.0  # s of plant time between two "cannot tare" Events
+
 
 def serve(node: Node, opts: ServiceOptions) -> None:
     """Serve until shut down."""
-    k = node.keys
-    d = node.deploy.deploy
-    every = round(d.rates.plant / d.rates.sensor)
-    dt = every / d.rates.plant
+    rates = node.deploy.deploy.rates
+    dt = rates.chain_period
     proc = ForceProcessor(node.gains("sensor", SensorConfig), node.robot.force_sensor.range)
     bias_file = Path(opts.state_dir) / f"{node.robot.name}-force-bias.json"
     saved = _load_bias(bias_file)
-    node.subscribe(k.plant_state, PlantState)
+    state = node.input("plant/state/chain")
     invalid = 0
+    nag_at = 0.0
     while node.running:
-        item = node.next(0.1)
-        if item is None or not isinstance(item[1], PlantState):
+        st = node.next(state, 0.1, latest=node.realtime)
+        if st is None:
             continue
-        st = item[1]
-        if st.seq % every:
-            continue
-        if not proc.tared and st.status.enabling and saved is not None:
+        held = st.status.enabling
+        if not proc.tared and held and saved is not None:
             proc.set_bias(saved)
             node.log(f"handle held at start: using the saved bias {saved} N")
         was_tared = proc.tared
-        out = proc.step(st.force_raw, tuple(st.q), dt, held=st.status.enabling)
+        out = proc.step(st.force_raw, tuple(st.q), dt, held=held)
         if proc.tared and not was_tared:
             _save_bias(bias_file, proc.bias)
+            node.event("started", seq=st.seq, t=st.time, detail=f"force sensor tared: bias {proc.bias} N")
+        elif out.taring and held and st.time >= nag_at:
+            nag_at = st.time + TARE_NAG
+            node.event("fault", seq=st.seq, t=st.time, detail="cannot tare: the handle is held; release it to tare")
         node.publish(
-            k.force, ForceSample(seq=st.seq, time=st.time, force=out.force, valid=out.valid, taring=out.taring)
+            "sensor/force",
+            ForceSample(
+                seq=st.seq,
+                time=st.time,
+                force=out.force,
+                valid=out.valid,
+                taring=out.taring,
+                q=list(st.q),
+                enabling=held,
+                engaged=st.status.enabled and not st.status.brake,
+            ),
         )
-        if not out.valid:
+        if not out.valid and not out.taring:
             invalid += 1
             if invalid == 1 or invalid % 1000 == 0:
                 node.event(

@@ -1,8 +1,8 @@
-"""Supervisor node: PlantState k -> DampingCommand k, plus an Event per zone entry or exit."""
+"""Supervisor node: PlantState at each chain tick -> DampingCommand, plus an Event per zone entry or exit."""
 
 from __future__ import annotations
 
-from contracts import DampingCommand, PlantState
+from contracts import DampingCommand
 from services.runtime.node import Node
 from services.runtime.options import ServiceOptions
 from services.supervisor.core import Supervisor, SupervisorConfig
@@ -10,24 +10,17 @@ from services.supervisor.core import Supervisor, SupervisorConfig
 
 def serve(node: Node, opts: ServiceOptions) -> None:
     """Serve until shut down."""
-    k = node.keys
-    d = node.deploy.deploy
-    every = round(d.rates.plant / d.rates.supervisor)
-    l1, l2 = node.robot.links[0].length, node.robot.links[1].length
     cfg = node.gains("supervisor", SupervisorConfig)
     node.require_joints("supervisor.joints", len(cfg.joints))
-    sup = Supervisor(cfg, (l1, l2))
-    node.subscribe(k.plant_state, PlantState)
+    sup = Supervisor(cfg, (node.robot.links[0].length, node.robot.links[1].length))
+    state = node.input("plant/state/chain")
     while node.running:
-        item = node.next(0.1)
-        if item is None or not isinstance(item[1], PlantState):
-            continue
-        st = item[1]
-        if st.seq % every:
+        st = node.next(state, 0.1, latest=node.realtime)
+        if st is None:
             continue
         out = sup.step(tuple(st.q))
         node.publish(
-            k.damping,
+            "supervisor/damping",
             DampingCommand(
                 seq=st.seq,
                 time=st.time,
