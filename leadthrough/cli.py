@@ -76,7 +76,7 @@ def _up(args: argparse.Namespace) -> int:
 def _status(args: argparse.Namespace) -> int:
     from services.launcher import status
 
-    return status(args.deploy, args.host)
+    return status(args.deploy, args.host, args.watch)
 
 
 def _router(args: argparse.Namespace) -> int:
@@ -116,9 +116,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_service_arguments(u)
     u.set_defaults(func=_up)
 
-    st = sub.add_parser("status", help="list the live services of a deploy")
+    st = sub.add_parser("status", help="the live services of a deploy and their loop statistics")
     st.add_argument("deploy", nargs="?", default=str(DEFAULT_DEPLOY))
     st.add_argument("--host", default=None, help="host whose router to ask (default: the first)")
+    st.add_argument("--watch", type=float, default=0.0, metavar="S", help="refresh every S seconds until Ctrl-C")
     st.set_defaults(func=_status)
 
     r = sub.add_parser("router", help="run one host's Zenoh router")

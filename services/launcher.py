@@ -23,6 +23,7 @@ from pathlib import Path
 
 import zenoh
 
+from contracts import LoopStats
 from contracts.graph import SERVICES
 from services.common.deploy import LoadedDeploy, load_deploy
 from services.runtime import shutdown
@@ -210,26 +211,73 @@ def up(deploy_path: str, hosts: list[str] | None, opts: ServiceOptions) -> int:
     return Launcher(load_deploy(deploy_path), hosts, opts).run()
 
 
-def status(deploy_path: str, host: str | None) -> int:
-    """``leadthrough status``: list the live services (their liveliness tokens) of the deploy's robot."""
-    from contracts import Keys
+def _stats_line(name: str, up: bool, st: LoopStats | None) -> str:
+    """One row of ``leadthrough status``."""
+    if st is None:
+        return f"{name:11s} {'up' if up else 'DOWN':5s} {'(no loop statistics yet)'}"
+    worst = max(st.inputs.values(), key=lambda i: i.age_ms[1], default=None)
+    age = (
+        f"{worst.age_ms[0]:5.1f} {worst.age_ms[1]:6.1f} {worst.age_ms[2]:6.1f}"
+        if worst
+        else f"{'-':>5} {'-':>6} {'-':>6}"
+    )
+    stale = sum(i.stale for i in st.inputs.values())
+    extra = ", ".join(f"{k} {v:.3g}" for k, v in sorted(st.extra.items()))
+    return (
+        f"{name:11s} {'up' if up else 'DOWN':5s} {st.rate_hz:7.0f} {st.cpu_percent:5.0f} {age} {stale:5d} "
+        f"{st.dropped:6d} {st.inbox_depth:5d}  {extra}"
+    )
+
+
+def status(deploy_path: str, host: str | None, watch: float = 0.0) -> int:
+    """``leadthrough status``: the live services of the deploy's robot (their liveliness tokens)
+    and each one's loop statistics (rate, CPU, input age p50/p99/max, stale inputs, dropped
+    messages, inbox depth); ``watch`` > 0 refreshes every that many seconds until Ctrl-C."""
+    from contracts import Keys, LoopStats, decode
     from services.common.robot import load_robot
 
     deploy = load_deploy(deploy_path)
     h = host or next(iter(deploy.deploy.hosts))
     keys = Keys(load_robot(deploy.robot_path).name)
     conf = session_config(deploy, h, mode="client")
+    expected = [s for hh in deploy.deploy.hosts.values() for s in hh.services]
+    latest: dict[str, LoopStats] = {}
+
+    def _on_stats(sample: zenoh.Sample) -> None:
+        try:
+            st = decode(LoopStats, sample.payload.to_bytes())
+        except ValueError:
+            return  # not ours to report: the services count what they reject
+        latest[st.service] = st
+
+    shutdown.install()
+    code = 1
     try:
         with zenoh.open(conf) as s:
-            live = sorted(
-                str(r.ok.key_expr).rsplit("/", 1)[-1]
-                for r in s.liveliness().get(keys.all_alive, timeout=1.0)
-                if r.ok is not None
-            )
+            sub = s.declare_subscriber(f"{keys.root}/stats/*", _on_stats)
+            try:
+                while True:
+                    time.sleep(max(watch, 1.2))  # LoopStats come about once a second
+                    live = {
+                        str(r.ok.key_expr).rsplit("/", 1)[-1]
+                        for r in s.liveliness().get(keys.all_alive, timeout=1.0)
+                        if r.ok is not None
+                    }
+                    print(
+                        f"{'service':11s} {'state':5s} {'rate/Hz':>7} {'cpu%':>5} {'age ms p50':>10} {'p99':>6} "
+                        f"{'max':>6} {'stale':>5} {'droppd':>6} {'inbox':>5}"
+                    )
+                    for name in [*expected, *sorted(set(latest) - set(expected))]:
+                        print(_stats_line(name, name in live, latest.get(name)))
+                    code = 0 if all(name in live for name in expected) else 1
+                    if watch <= 0:
+                        break
+                    print(flush=True)
+            finally:
+                sub.undeclare()
     except zenoh.ZError as exc:
-        print(f"status: cannot reach the router of {h}: {exc}", file=sys.stderr)
+        print(f"status: cannot reach the router of {h}: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 1
-    expected = [s for hh in deploy.deploy.hosts.values() for s in hh.services]
-    for name in expected:
-        print(f"{name:11s} {'up' if name in live else 'DOWN'}")
-    return 0 if all(name in live for name in expected) else 1
+    except Shutdown:
+        pass
+    return code

@@ -79,7 +79,9 @@ def test_recorder_killed_mid_run_leaves_a_readable_file(tmp_path: Path) -> None:
             _wait_alive(s, keys, "recorder")
             pub = s.declare_publisher(keys.force, congestion_control=zenoh.CongestionControl.BLOCK)
             for i in range(n):
-                pub.put(ForceSample(seq=i, time=i * 0.001, force=(1.0, -2.0), valid=True, q=[0.0, 1.0]).model_dump_json())
+                pub.put(
+                    ForceSample(seq=i, time=i * 0.001, force=(1.0, -2.0), valid=True, q=[0.0, 1.0]).model_dump_json()
+                )
             deadline = time.monotonic() + 20.0
             while out.stat().st_size < 4 * CHUNK_SIZE and time.monotonic() < deadline:
                 time.sleep(0.05)

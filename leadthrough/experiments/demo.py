@@ -36,6 +36,7 @@ from leadthrough.experiments.harness import (
     plan_experiment,
     run_file_stem,
     run_planned,
+    stale_failure,
     summary_section,
 )
 from leadthrough.experiments.teach import replay, teach
@@ -152,6 +153,27 @@ def checks(summary: dict[str, Any], kappa_min: float) -> list[tuple[str, bool, s
                 f"min kappa {b['min_kappa']}",
             )
         )
+    rt = get("realtime", "singularity")
+    if rt:
+        ok = rt["cartesian_damping_events"] == 4 and not rt["crossed_kappa_low"]
+        out.append(
+            (
+                "singularity realtime: 4 Cartesian damping events, kappa never below the lower band",
+                ok,
+                f"{rt['cartesian_damping_events']} events, min kappa {rt['min_kappa']}, "
+                f"deadline misses {rt['deadline_misses']}",
+            )
+        )
+    rt = get("realtime", "joint_limit")
+    if rt:
+        ok = list(rt["joint_damping_events"]) == [1, 1] and rt["end_stop_contacts"] == 0
+        out.append(
+            (
+                "joint_limit realtime: one joint damping event per joint, no end-stop contact",
+                ok,
+                f"events {rt['joint_damping_events']}, end-stop contacts {rt['end_stop_contacts']}",
+            )
+        )
     s, b = get("joint_limit", "supervised"), get("joint_limit", "baseline")
     if s:
         ok = list(s["joint_damping_events"]) == [1, 1] and s["end_stop_contacts"] == 0
@@ -188,6 +210,18 @@ def checks(summary: dict[str, Any], kappa_min: float) -> list[tuple[str, bool, s
     if rp:
         ok = rp["path_rms_error_mm"] <= 1.0
         out.append(("replay: path rms <= 1 mm", ok, f"rms {rp['path_rms_error_mm']} mm"))
+    for name, section in summary.items():
+        if not isinstance(section, dict):
+            continue
+        nested = set(section) <= {"supervised", "baseline"} or name == "realtime"
+        pairs = section.items() if nested else [("", section)]
+        for variant, m in pairs:
+            if not isinstance(m, dict) or "stale_setpoint_fraction" not in m:
+                continue
+            why = stale_failure(m)
+            fresh = f"stale {100 * m['stale_setpoint_fraction']:.2f} %, chain lag p50/p99 {m['chain_lag_ms']} ms"
+            label = f"{name} {variant}".strip()
+            out.append((f"{label}: setpoints fresh in >= 99 % of guiding cycles", why is None, why or fresh))
     return out
 
 
@@ -263,18 +297,21 @@ def run_demo(
     summary: dict[str, Any] = {}
     pool = ThreadPoolExecutor(max_workers=1)
 
-    def experiment(name: str, supervisor: bool, title: str) -> Step:
-        folder = out / run_file_stem(name, supervisor)
-        p: Planned = plan_experiment(name, folder, supervisor, mode, deploy, isolate)
+    def experiment(name: str, supervisor: bool, title: str, run_mode: Mode | None = None) -> Step:
+        m = run_mode or mode
+        suffix = "-realtime" if m != mode else ""
+        folder = out / f"{run_file_stem(name, supervisor)}{suffix}"
+        p: Planned = plan_experiment(name, folder, supervisor, m, deploy, isolate)
 
         def _go(progress: Callable[[float], None]) -> None:
             res = run_planned(p, progress)
             fut = pool.submit(_report, name, res, p.deploy, supervisor, title)
-            futures.append((name, "supervised" if supervisor else "baseline", fut))
+            variant = "realtime" if suffix else ("supervised" if supervisor else "baseline")
+            futures.append((name, variant, fut))
             kind = "replayed trajectory" if name == "position_tracking" else "hand guiding"
-            runs.append((p.stem, title, kind))
+            runs.append((f"{p.stem}{suffix}", title, kind))
 
-        return Step(title, p.opts.duration, _go)
+        return Step(title, p.opts.duration * (1.0 / WALL_PER_PLANT if suffix else 1.0), _go)
 
     teach_mcap = out / "teach" / "teach.mcap"
     replay_mcap = out / "replay" / "replay.mcap"
@@ -301,6 +338,11 @@ def run_demo(
         Step("Teach", teach_sc.duration or 10.0, _teach),
         Step("Replay", (teach_sc.duration or 10.0) + 1.5, _replay),
     ]
+    if mode == "lockstep":  # what a robot runs: the wall clock, every service at its own rate
+        steps += [
+            experiment("singularity", True, "Singularity, supervised, realtime", "realtime"),
+            experiment("joint_limit", True, "Joint limits, supervised, realtime", "realtime"),
+        ]
     bar = ProgressBar(con, sum(s.weight for s in steps) + 10.0)
     code = 0
     try:
@@ -313,6 +355,9 @@ def run_demo(
         for name, variant, fut in futures:
             metrics = fut.result()
             if name in ("teach", "replay"):
+                continue
+            if variant == "realtime":
+                summary.setdefault("realtime", {})[name] = metrics
                 continue
             summary.update(merge_sections(summary, summary_section(name, metrics, variant != "baseline")))
         bar.finish_step(10.0)

@@ -268,7 +268,25 @@ def analyse(
         raise KeyError(name)
     out["watchdog_events"] = sum(1 for e in data.events if e.get("kind") == "watchdog")
     out["deadline_misses"] = data.deadline_misses
+    out["mode"] = loaded.deploy.mode
+    if name != "position_tracking":
+        out.update(analysis.chain_figures(data))
     return out
+
+
+#: Guiding cycles that may run on stale setpoints before an experiment fails [-].
+STALE_LIMIT = 0.01
+
+
+def stale_failure(metrics: dict[str, Any]) -> str | None:
+    """The line saying why an experiment failed on stale setpoints, or None."""
+    f = metrics.get("stale_setpoint_fraction")
+    if f is None or f <= STALE_LIMIT:
+        return None
+    return (
+        f"{100 * f:.1f} % of the guiding cycles ran on stale setpoints (limit {100 * STALE_LIMIT:.0f} %): "
+        f"the hand chain did not keep up (chain lag p50/p99 {metrics.get('chain_lag_ms')} ms)"
+    )
 
 
 def summary_section(name: str, metrics: dict[str, Any], supervisor: bool) -> dict[str, Any]:
@@ -320,4 +338,8 @@ def cli(args: Any) -> int:
         return 1
     print(json.dumps(summary_section(args.name, section, args.supervisor == "on"), indent=2))
     print(f"recording {res.mcap}, log {res.log}, {res.duration:.1f} s plant time in {res.wall:.1f} s", file=sys.stderr)
+    why = stale_failure(section)
+    if why is not None:
+        print(f"experiment {args.name}: FAIL: {why}", file=sys.stderr)
+        return 1
     return 0

@@ -1,0 +1,35 @@
+"""Hand guiding in realtime, the way a robot runs it: every service a process, the wall clock.
+
+The test fails when the arm does not follow the hand: the tool must travel with the hand
+anchor, the hand chain must keep the setpoints fresh, and the supervisor must warn as in
+lockstep (the singularity experiment: four damping events, kappa never below the band).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from leadthrough.experiments import analysis
+from leadthrough.experiments.harness import run_experiment
+
+pytestmark = pytest.mark.slow
+
+
+def test_realtime_guiding_follows_the_hand(tmp_path: Path) -> None:
+    section, res = run_experiment("singularity", tmp_path, mode="realtime", isolate=True)
+    run = analysis.load_recording(res.mcap)
+    # the arm follows the hand: the tool travels, and stays near the anchor while gripped
+    engaged = np.interp(run.t, run.th, run.engaged.astype(float)) > 0.5
+    anchor = np.column_stack([np.interp(run.t, run.th, run.anchor[:, i]) for i in range(2)])
+    gap = np.hypot(*(anchor[engaged] - run.ee[engaged]).T)
+    travel = float(np.hypot(*(run.ee.max(axis=0) - run.ee.min(axis=0))))
+    assert travel > 0.05, f"the tool moved only {travel * 1e3:.0f} mm"
+    assert np.percentile(gap, 95) < 0.03, f"tool lags the hand by {np.percentile(gap, 95) * 1e3:.0f} mm (p95)"
+    # the chain keeps up, and the supervisor warns as it does in lockstep
+    assert section["stale_setpoint_fraction"] <= 0.01, section
+    assert section["cartesian_damping_events"] == 4, section
+    assert not section["crossed_kappa_low"], section
+    assert section["chain_lag_ms"][1] < 25.0, section
