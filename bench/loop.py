@@ -1,12 +1,15 @@
-"""Loop timing of the distributed system, all figures from one run on this machine.
+"""Loop timing and cost of the distributed system, all figures from one run on this machine.
 
-(a) bare Zenoh ping-pong between two processes (100 B, peers via a local router);
+(a) bare Zenoh ping-pong between two processes (400 B, peers via a local router);
 (b) servo round trip plant -> position -> plant: this process plays the plant (at the
     deploy file's realtime plant priority), the real position service answers;
-(c) full cycle: this process publishes state k, the real sensor, supervisor and impedance
-    services answer with setpoint k (plant -> sensor -> impedance -> here), then the servo hop;
+(c) chain: this process publishes a chain tick, the real sensor, supervisor and impedance
+    services answer with its setpoint (plant -> sensor -> impedance -> here);
 (d) lockstep real-time factor over 10 s of guiding, every service a separate process;
-(e) deadline misses and cycle-period jitter at 1 kHz real time over 30 s;
+(e) realtime guiding (the singularity scenario) with SCHED_FIFO and (e') without: deadline
+    misses, cycle-period jitter, whole-system CPU from /proc (every service and the router),
+    message events per 1 ms of servo time by topic (every publish and every delivery, recorder
+    included, counted by the services themselves), chain lag and stale setpoints;
 (f) peak RSS per service (VmHWM) during (d).
 
 Run: ``python -m bench.loop`` (writes the figures into README.md; ``--no-readme`` to print only).
@@ -28,10 +31,12 @@ import zenoh
 
 from bench._readme import percentiles_us, update_readme
 from contracts import JointSetpoint, Keys, MotorCommand, PlantState
+from leadthrough.experiments import analysis
 from leadthrough.sandbox import isolated_deploy, start_up
 from services.common.config import DEPLOY_DIR as DEPLOY
 from services.common.deploy import load_deploy
 from services.common.robot import load_robot
+from services.recorder.mcap_file import read_messages
 from services.runtime.node import session_config
 from services.runtime.process import set_priority
 
@@ -84,7 +89,7 @@ def bare_ping_pong(deploy_path: Path, n: int) -> list[float]:
         time.sleep(1.5)
         for _ in range(n + 200):
             t = time.perf_counter()
-            pub.put(b"x" * 100)
+            pub.put(b"x" * 400)
             q.get(timeout=5)
             rtts.append(time.perf_counter() - t)
         pub.put(b"stop")
@@ -100,6 +105,9 @@ def _state(seq: int, q: tuple[float, float]) -> bytes:
         .model_dump_json()
         .encode()
     )
+
+
+EVERY = 5  # plant cycles per chain tick in the shipped deploy files (1000 / 200 Hz)
 
 
 def service_round_trips(deploy_path: Path, n: int) -> tuple[list[float], list[float]]:
@@ -134,12 +142,15 @@ def service_round_trips(deploy_path: Path, n: int) -> tuple[list[float], list[fl
                 s.declare_subscriber(key, lambda m: q.put((str(m.key_expr), m.payload.to_bytes(), time.perf_counter())))
                 for key in (keys.command, keys.setpoint)
             ]
-            pub = s.declare_publisher(
-                keys.plant_state,
-                congestion_control=zenoh.CongestionControl.BLOCK,
-                priority=zenoh.Priority.REAL_TIME,
-                express=True,
-            )
+            pubs = [
+                s.declare_publisher(
+                    key,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    priority=zenoh.Priority.REAL_TIME,
+                    express=True,
+                )
+                for key in (keys.plant_state_servo, keys.plant_state_chain)
+            ]
             deadline = time.monotonic() + 60
             while time.monotonic() < deadline:  # wait for the services' liveliness tokens
                 live = {
@@ -151,17 +162,17 @@ def service_round_trips(deploy_path: Path, n: int) -> tuple[list[float], list[fl
                     break
                 time.sleep(0.2)
             time.sleep(1.0)  # let the subscriptions propagate
-            for seq in range(n + 300):
+            for seq in range(0, EVERY * (n + 300), EVERY):  # every state a chain tick: both answer
                 payload = _state(seq, (0.0, 1.2))
                 t0 = time.perf_counter()
-                pub.put(payload)
+                pubs[1].put(payload)
                 got_cmd = got_sp = None
                 deadline = t0 + 2.0
                 while got_cmd is None or got_sp is None:
                     try:
                         key, data, t = q.get(timeout=max(0.0, deadline - time.perf_counter()))
                     except queue.Empty:
-                        if seq < 300:  # warm-up: a first message may be lost while routes settle
+                        if seq < 300 * EVERY:  # warm-up: a first message may be lost while routes settle
                             break
                         raise
                     msg_seq = json.loads(data)["seq"]
@@ -173,12 +184,13 @@ def service_round_trips(deploy_path: Path, n: int) -> tuple[list[float], list[fl
                     else:
                         JointSetpoint.model_validate_json(data)
                         got_sp = t
-                if seq >= 300 and got_cmd is not None and got_sp is not None:
+                if seq >= 300 * EVERY and got_cmd is not None and got_sp is not None:
                     servo.append(got_cmd - t0)
                     chain.append(got_sp - t0)
             for sub in subs:
                 sub.undeclare()
-            pub.undeclare()
+            for pub in pubs:
+                pub.undeclare()
     finally:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         for p in procs:
@@ -198,16 +210,55 @@ def _rss_kb(pid: int) -> int:
     return 0
 
 
-def system_run(deploy_path: Path, duration: float, tmp: Path) -> tuple[dict[str, str], dict[str, int]]:
-    """Run the whole system; return the plant's summary lines and the peak RSS [kB] per service."""
-    up = start_up(
-        deploy_path, "--duration", str(duration), "--record", str(tmp / "bench.mcap"), "--state-dir", str(tmp)
-    )
+def _service_pids() -> dict[int, str]:
+    out = {}
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if "services.runtime.process " in cmd:
+            out[int(pid)] = cmd
+    return out
+
+
+def _cpu_ticks(pid: int) -> int:
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return int(f[11]) + int(f[12])
+    except OSError:
+        return 0
+
+
+def system_run(
+    deploy_path: Path, duration: float, tmp: Path, scenario: str | None = None
+) -> tuple[dict[str, str], dict[str, int], dict[str, float], Path]:
+    """Run the whole system; return the plant's summary lines, the peak RSS [kB] per service,
+    the CPU [% of one core] per service over the middle of the run (from /proc), and the MCAP."""
+    rec = tmp / "bench.mcap"
+    args = ["--duration", str(duration), "--record", str(rec), "--state-dir", str(tmp)]
+    if scenario:
+        args += ["--scenario", scenario]
+    up = start_up(deploy_path, *args)
     rss: dict[str, int] = {}
+    cpu: dict[str, float] = {}
+    t_cpu: tuple[float, dict[int, int]] | None = None
+    t0 = time.monotonic()
     try:
         while up.proc.poll() is None:
             for name, pids in list(up.pids.items()):
                 rss[name] = max(rss.get(name, 0), _rss_kb(pids[-1]))
+            now = time.monotonic()
+            if t_cpu is None and now - t0 > 5.0:  # after start-up: every process of this run
+                mine = {p: c for p, c in _service_pids().items() if str(deploy_path) in c}
+                t_cpu = (now, {p: _cpu_ticks(p) for p in mine})
+                names = {p: c.split("services.runtime.process ")[1].split()[0] for p, c in mine.items()}
+            elif t_cpu is not None and not cpu and now - t_cpu[0] > max(3.0, 0.5 * duration - 5.0):
+                hz = os.sysconf("SC_CLK_TCK")
+                for p, c0 in t_cpu[1].items():
+                    cpu[names[p]] = cpu.get(names[p], 0.0) + 100.0 * (_cpu_ticks(p) - c0) / hz / (now - t_cpu[0])
             time.sleep(0.2)
     finally:
         up.kill_all()
@@ -215,7 +266,43 @@ def system_run(deploy_path: Path, duration: float, tmp: Path) -> tuple[dict[str,
         "done": next((ln for ln in up.lines if "plant] done" in ln), ""),
         "period": next((ln for ln in up.lines if "plant] cycle period" in ln), ""),
     }
-    return lines, rss
+    return lines, rss, cpu, rec
+
+
+def message_events(mcap: Path) -> tuple[dict[str, float], float]:
+    """Message events per 1 ms of servo time by topic (publishes and deliveries, as the
+    services counted them in their LoopStats), and the servo time covered [s]."""
+    pub: dict[str, dict[str, int]] = {}  # service -> topic -> cumulative publishes (last stats)
+    first_pub: dict[str, dict[str, int]] = {}
+    rx: dict[str, int] = {}
+    t_first: dict[str, float] = {}
+    t_last: dict[str, float] = {}
+    for topic, m in read_messages(mcap):
+        if "/stats/" not in topic:
+            continue
+        svc = m["service"]
+        if svc not in first_pub:  # the first window is start-up: count from its end
+            first_pub[svc] = dict(m["published"])
+            t_first[svc] = m["time"]
+            continue
+        pub[svc] = dict(m["published"])
+        t_last[svc] = m["time"]
+        for pattern, i in m["inputs"].items():
+            key = "plant/state/*" if pattern.startswith("plant/state") else pattern
+            rx[key] = rx.get(key, 0) + int(i["received"])
+    span = max((t_last[s] - t_first[s] for s in t_last), default=0.0)
+    out: dict[str, float] = {}
+    for svc, topics in pub.items():
+        for t, n in topics.items():
+            if t.startswith(("stats/", "events/")):
+                continue
+            key = "plant/state/*" if t.startswith("plant/state") else t
+            out[key] = out.get(key, 0.0) + (n - first_pub[svc].get(t, 0))
+    for key, n in rx.items():
+        if key.startswith(("stats/", "events/")):
+            continue
+        out[key] = out.get(key, 0.0) + n
+    return ({k: v / (span * 1000.0) for k, v in out.items()} if span > 0 else {}), span
 
 
 def _field(line: str, name: str) -> str:
@@ -232,18 +319,47 @@ def _same_router(deploy_path: Path, like: Path) -> Path:
     return out
 
 
+def _realtime(dep: Path, seconds: float, tmp: Path, label: str) -> dict[str, object]:
+    lines, _, cpu, rec = system_run(dep, seconds, tmp, scenario="singularity")
+    n_cycles = round(seconds * 1000)
+    misses = int(_field(lines["done"], "deadline misses") or 0)
+    run = analysis.load_recording(rec)
+    chain = analysis.chain_figures(run)
+    events, _ = message_events(rec)
+    total_cpu = sum(cpu.values())
+    print(
+        f"({label}) realtime {seconds:.0f} s: misses {misses} ({100 * misses / n_cycles:.2f} %), "
+        f"CPU {total_cpu:.0f} % of one core = {total_cpu / 2:.0f} % of two, "
+        f"events {sum(events.values()):.2f} per ms, chain lag {chain['chain_lag_ms']} ms, "
+        f"stale {100 * float(chain['stale_setpoint_fraction']):.2f} %; {lines['period'].split('] ')[-1]}"
+    )
+    return {
+        "misses": misses,
+        "cycles": n_cycles,
+        "cpu": cpu,
+        "events": events,
+        "chain": chain,
+        "period": lines["period"],
+    }
+
+
 def main() -> None:
     """Measure and report."""
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("-n", type=int, default=3000, help="round trips per latency figure")
     ap.add_argument("--guide-seconds", type=float, default=10.0)
-    ap.add_argument("--realtime-seconds", type=float, default=30.0)
+    ap.add_argument("--realtime-seconds", type=float, default=15.0)
     ap.add_argument("--no-readme", action="store_true")
     args = ap.parse_args()
+    load0 = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="leadthrough-bench-"))
     dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp)
     (tmp / "rt").mkdir()
     rt = isolated_deploy(DEPLOY / "single-host.yaml", tmp / "rt", mode="realtime")
+    (tmp / "rt-normal").mkdir()
+    rt_normal = isolated_deploy(
+        DEPLOY / "single-host.yaml", tmp / "rt-normal", mode="realtime", overrides={"priority": {}}
+    )
     router = _router(dep)
     try:
         a = bare_ping_pong(dep, args.n)
@@ -257,35 +373,51 @@ def main() -> None:
     c50, c99 = percentiles_us(c)
     print(f"(a) bare ping-pong        p50 {a50:7.0f} us  p99 {a99:7.0f} us")
     print(f"(b) servo round trip      p50 {b50:7.0f} us  p99 {b99:7.0f} us  ({b50 / a50:.2f} x (a))")
-    print(f"(c) state -> setpoint     p50 {c50:7.0f} us  p99 {c99:7.0f} us")
-    lines, rss = system_run(dep, args.guide_seconds, tmp)
+    print(f"(c) chain tick -> setpoint p50 {c50:7.0f} us  p99 {c99:7.0f} us")
+    lines, rss, _, _ = system_run(dep, args.guide_seconds, tmp)
     wall = float(_field(lines["done"], "wall").rstrip(" s") or "nan")
     rtf = args.guide_seconds / wall
     print(f"(d) lockstep {args.guide_seconds:.0f} s: wall {wall:.2f} s, real-time factor {rtf:.2f}")
-    rt_lines, _ = system_run(rt, args.realtime_seconds, tmp / "rt")
-    n_cycles = round(args.realtime_seconds * 1000)
-    misses = int(_field(rt_lines["done"], "deadline misses") or 0)
-    overruns = _field(rt_lines["done"], "overruns")
-    per = rt_lines["period"]
-    print(
-        f"(e) realtime {args.realtime_seconds:.0f} s: misses {misses} ({100 * misses / n_cycles:.1f} %), "
-        f"overruns {overruns}; {per.split('] ')[-1]}"
-    )
+    e = _realtime(rt, args.realtime_seconds, tmp / "rt", "e")
+    e2 = _realtime(rt_normal, args.realtime_seconds, tmp / "rt-normal", "e'")
     for name, kb in sorted(rss.items()):
         print(f"(f) peak RSS {name:11s} {kb / 1024:6.1f} MB")
+    ev: dict[str, float] = e["events"]  # type: ignore[assignment]
+    cpu: dict[str, float] = e["cpu"]  # type: ignore[assignment]
+    cpu2: dict[str, float] = e2["cpu"]  # type: ignore[assignment]
+
+    def _rt_row(label: str, r: dict[str, object], target: str) -> str:
+        c: dict[str, float] = r["cpu"]  # type: ignore[assignment]
+        ch: dict[str, object] = r["chain"]  # type: ignore[assignment]
+        m, n = int(r["misses"]), int(r["cycles"])  # type: ignore[call-overload]
+        return (
+            f"| {label} | {m} ({100 * m / n:.2f} %), target {target} | {sum(c.values()) / 2:.0f} % | "
+            f"{ch['chain_lag_ms']} | {100 * float(ch['stale_setpoint_fraction']):.2f} % | "  # type: ignore[arg-type]
+            f"{str(r['period']).split('] ')[-1]} |\n"
+        )
+
     body = (
         "| figure | p50 | p99 | target |\n| --- | ---: | ---: | --- |\n"
-        f"| (a) bare Zenoh ping-pong, 2 processes | {a50:.0f} µs | {a99:.0f} µs | |\n"
+        f"| (a) bare Zenoh ping-pong, 2 processes, 400 B | {a50:.0f} µs | {a99:.0f} µs | |\n"
         f"| (b) servo round trip plant → position → plant | {b50:.0f} µs | {b99:.0f} µs | p50 ≤ 1.5 × (a): "
         f"{b50 / a50:.2f} × |\n"
-        f"| (c) state k → sensor → impedance → setpoint k | {c50:.0f} µs | {c99:.0f} µs | |\n"
-        f"\n(d) lockstep, {args.guide_seconds:.0f} s of guiding, 8 processes: wall {wall:.2f} s, "
-        f"**real-time factor {rtf:.2f}** (target ≥ 1.0).\n\n"
-        f"(e) realtime 1 kHz, {args.realtime_seconds:.0f} s: **{misses} deadline misses "
-        f"({100 * misses / n_cycles:.1f} %)** (target ≤ 1 %), {overruns} overruns; {per.split('] ')[-1]}.\n\n"
-        "(f) peak RSS per service (target ≤ 120 MB): "
+        f"| (c) chain tick → sensor, supervisor → impedance → setpoint | {c50:.0f} µs | {c99:.0f} µs | |\n"
+        f"\n(d) lockstep, {args.guide_seconds:.0f} s of guiding, every service its own process: wall {wall:.2f} s, "
+        f"**real-time factor {rtf:.2f}** (target ≥ 2).\n\n"
+        f"(e) realtime guiding, singularity scenario, {args.realtime_seconds:.0f} s:\n\n"
+        "| run | deadline misses | CPU (of 2 cores, /proc) | chain lag p50, p99 [ms] | stale setpoints "
+        "| cycle period |\n"
+        "| --- | --- | ---: | --- | ---: | --- |\n"
+        + _rt_row("SCHED_FIFO servo path", e, "≤ 0.1 %")
+        + _rt_row("normal priority", e2, "≤ 0.5 %")
+        + "\nCPU by service with SCHED_FIFO (% of one core; target for the whole system ≤ 50 % of two): "
+        + ", ".join(f"{n} {v:.0f}" for n, v in sorted(cpu.items(), key=lambda x: -x[1]))
+        + f"; normal priority: {sum(cpu2.values()) / 2:.0f} % of two.\n\n"
+        + f"Message events per 1 ms of servo time (target ≤ 10, aim 8): **{sum(ev.values()):.2f}**: "
+        + ", ".join(f"`{k}` {v:.2f}" for k, v in sorted(ev.items(), key=lambda x: -x[1]))
+        + ".\n\n(f) peak RSS per service: "
         + ", ".join(f"{n} {kb / 1024:.0f} MB" for n, kb in sorted(rss.items()))
-        + f".\n\nLoad average during the run: {os.getloadavg()[0]:.1f} (2 cores)."
+        + f".\n\nLoad average before the run {load0:.1f}, after {os.getloadavg()[0]:.1f} (2 cores)."
     )
     if not args.no_readme:
         update_readme("loop", body)

@@ -82,7 +82,9 @@ def test_board_run_matches_the_fmu_run(runs: tuple[dict[str, Any], dict[str, Any
     robot = load_robot()
     quantum = [2 * math.pi / (j.motor.encoder_counts_per_rev * j.motor.gear_ratio) for j in robot.joints]
     sa, sb = fmu["plant/state"], board["plant/state"]
-    ca, cb = fmu["position/command"], board["position/command"]
+    # what each plant applied (the command of the cycle before, echoed in the state)
+    ca = {k: s["applied"] for k, s in sa.items()}
+    cb = {k: s["applied"] for k, s in sb.items()}
     worst_q = [0.0, 0.0]
     worst_f = worst_t = 0.0
     for k in range(end):

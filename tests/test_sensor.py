@@ -51,3 +51,23 @@ def test_invalid_readings_give_invalid_zero_sample(raw: tuple[float, float]) -> 
 def test_nan_joint_angle_is_invalid() -> None:
     out = _proc(tare=0).step((1.0, 0.0), (float("nan"), 0.0), DT)
     assert not out.valid
+
+
+@pytest.mark.parametrize("dt", [0.001, 0.005, 0.01])
+def test_tare_lasts_the_same_time_at_any_rate(dt: float) -> None:
+    """The tare is a time (0.2 s), not a sample count: a slower chain tares as fast."""
+    p = ForceProcessor(SensorConfig(cutoff_hz=30.0, tare_time=0.2), 200.0)
+    t = 0.0
+    while p.step((0.5, -0.3), (0.0, 0.0), dt).taring:
+        t += dt
+        assert t < 1.0
+    assert t == pytest.approx(0.2, abs=1e-9)  # the first tared sample comes 0.2 s in
+    assert p.bias == pytest.approx((0.5, -0.3))
+
+
+def test_no_tare_while_the_handle_is_held() -> None:
+    p = _proc()
+    for _ in range(100):
+        out = p.step((0.5, -0.3), (0.0, 0.0), DT, held=True)
+        assert out.taring and not out.valid and out.force == (0.0, 0.0)
+    assert not p.tared

@@ -16,6 +16,7 @@ import pytest
 import zenoh
 
 from contracts import Keys
+from leadthrough.experiments import analysis
 from leadthrough.gains import load_gains
 from leadthrough.sandbox import UpRun, alive, isolated_deploy, start_up
 from services.common.config import DEPLOY_DIR as DEPLOY
@@ -26,9 +27,16 @@ from services.runtime.node import session_config
 from tests.svc_util import events, load_run
 
 pytestmark = pytest.mark.slow
-TOPICS = ("plant/state", "position/command", "operator/hand", "sensor/force", "supervisor/damping")
+TOPICS = ("plant/state", "operator/hand", "sensor/force", "supervisor/damping", "setpoint")
 DURATION = 5.0
 N = round(DURATION * 1000)
+EVERY = load_deploy(DEPLOY / "single-host.yaml").deploy.rates.chain_every  # plant cycles per chain tick
+CHAIN_DT = load_deploy(DEPLOY / "single-host.yaml").deploy.rates.chain_period
+
+
+def run_path(run: tuple[UpRun, dict[str, Any]]) -> Path:
+    """The recording of a :func:`_run`."""
+    return Path(run[1]["_path"])
 
 
 def _run(deploy: Path, tmp: Path, *extra: str, timeout: float = 240.0) -> tuple[UpRun, dict[str, Any]]:
@@ -40,7 +48,9 @@ def _run(deploy: Path, tmp: Path, *extra: str, timeout: float = 240.0) -> tuple[
     finally:
         run.kill_all()
     assert code == 0, run.text
-    return run, load_run(rec)
+    data: dict[str, Any] = load_run(rec)
+    data["_path"] = str(rec)
+    return run, data
 
 
 @pytest.fixture(scope="module")
@@ -49,16 +59,19 @@ def lockstep(tmp_path_factory: pytest.TempPathFactory) -> tuple[UpRun, dict[str,
 
 
 def _contiguous(run: dict[str, Any], topic: str, last: int = N - 1) -> None:
-    """Every cycle from 0 to at least ``last`` is there, with no gap."""
+    """Every cycle (every chain tick, for the chain's topics) from 0 to at least ``last`` is
+    there, with no gap."""
     seqs = sorted(run[topic])
-    gaps = sorted(set(range(seqs[-1] + 1)) - set(seqs))
+    step = 1 if topic == "plant/state" else EVERY
+    last -= last % step
+    gaps = sorted(set(range(0, seqs[-1] + 1, step)) - set(seqs))
     assert seqs[0] == 0 and not gaps, f"{topic}: {len(seqs)} messages, gaps at {gaps[:10]}"
     assert seqs[-1] >= last, f"{topic}: ends at {seqs[-1]}"
 
 
 def test_lockstep_no_cycle_lost(lockstep: tuple[UpRun, dict[str, Any]]) -> None:
     _, run = lockstep
-    for topic in (*TOPICS, "setpoint"):
+    for topic in TOPICS:
         _contiguous(run, topic)
     assert max(run["plant/state"]) == N
 
@@ -68,26 +81,30 @@ def test_lockstep_node_reproduces_the_core(lockstep: tuple[UpRun, dict[str, Any]
     _, run = lockstep
     arm = PlanarArm(load_robot())
     imp = Impedance.for_arm(load_gains().impedance, arm)
-    st, fo, da, sp = run["plant/state"], run["sensor/force"], run["supervisor/damping"], run["setpoint"]
+    fo, da, sp = run["sensor/force"], run["supervisor/damping"], run["setpoint"]
     worst = 0.0
-    for c in range(N):
-        f, d, s = fo[c], da[c], st[c]
+    for c in range(0, N, EVERY):
+        f, d = fo[c], da[c]
         out = imp.step(
             ImpedanceInput(
                 t=f["time"],
-                q=(s["q"][0], s["q"][1]),
+                q=(f["q"][0], f["q"][1]),
                 force=tuple(f["force"]),
                 force_valid=f["valid"] and not f["taring"],
                 force_time=f["time"],
                 b_c=d["b_c"],
                 b_j=(d["b_j"][0], d["b_j"][1]),
                 damping_time=d["time"],
-                engaged=s["status"]["enabled"] and not s["status"]["brake"],
-                enabling=s["status"]["enabling"],
+                engaged=f["engaged"],
+                enabling=f["enabling"] and not f["taring"],
             ),
-            0.001,
+            CHAIN_DT,
         )
-        worst = max(worst, abs(out.q_des[0] - sp[c]["q_des"][0]), abs(out.q_des[1] - sp[c]["q_des"][1]))
+        want = out.q_des
+        if sp[c]["mode"] == "idle":  # the node resets the core and sends the measured pose
+            imp.reset()
+            want = (f["q"][0], f["q"][1])
+        worst = max(worst, abs(want[0] - sp[c]["q_des"][0]), abs(want[1] - sp[c]["q_des"][1]))
     waits = [e["detail"] for e in events(run) if e["kind"] == "watchdog"]
     assert worst < 1e-12, f"not deterministic ({worst:.3g} rad); watchdog events: {waits}"
 
@@ -97,18 +114,17 @@ def test_lockstep_follows_hand_with_predicted_lag(lockstep: tuple[UpRun, dict[st
     robot = load_robot()
     gains = load_gains()
     l1, l2 = robot.links[0].length, robot.links[1].length
-    st, hand, sp = run["plant/state"], run["operator/hand"], run["setpoint"]
+    st, hand = run["plant/state"], run["operator/hand"]
     moved = math.dist(st[0]["truth"]["ee"], st[2000]["truth"]["ee"])
     assert moved > 0.05, "the arm did not follow the hand"
-    # servo: the tool tracks the impedance setpoint (used two cycles later) closely
-    track = [
-        math.dist(st[c]["truth"]["ee"], fk2(sp[c - 2]["q_des"][0], sp[c - 2]["q_des"][1], l1, l2))
-        for c in range(600, N - 1)
-    ]
+    # servo: the tool tracks the reference the position controller builds from the setpoints
+    rec = analysis.load_recording(run_path(lockstep))
+    _, ref = analysis.reference_at_states(rec)
+    track = [math.dist(rec.ee[i], fk2(ref[i, 0], ref[i, 1], l1, l2)) for i in range(600, N - 1)]
     assert max(track) < 2e-3
     # admittance lag: at constant hand speed v the spring stretches by (B_d v + deadband) / K_h
     lags, predicted = [], []
-    for c in range(600, N):
+    for c in range(600, N, EVERY):
         h = hand[c]
         v = math.hypot(*h["anchor_velocity"])
         if (
@@ -117,9 +133,10 @@ def test_lockstep_follows_hand_with_predicted_lag(lockstep: tuple[UpRun, dict[st
             or not all(hand[c - j]["anchor_velocity"] == h["anchor_velocity"] for j in (300, 600))
         ):
             continue  # not yet steady on this segment
-        lags.append(math.dist(h["anchor"], st[c]["truth"]["ee"]))
+        c_at = c + EVERY  # the hand command is for one chain period later
+        lags.append(math.dist(h["anchor"], st[c_at]["truth"]["ee"]))
         predicted.append((gains.impedance.damping[0] * v + gains.impedance.force_deadband) / robot.hand.stiffness)
-    assert len(lags) > 300
+    assert len(lags) > 300 // EVERY
     np.testing.assert_allclose(np.median(lags), np.median(predicted), rtol=0.15)
 
 
@@ -168,7 +185,7 @@ def test_invalid_message_dropped_counted_reported(tmp_path: Path) -> None:
             for payload in (
                 b"not json",
                 b'{"seq": 1, "time": "x"}',
-                b'{"seq": 5, "time": 0.0, "force": [NaN, 0], "valid": true}',
+                b'{"seq": 5, "time": 0.0, "force": [NaN, 0], "valid": true, "q": [0, 1]}',
             ):
                 s.put(keys.force, payload)
             time.sleep(0.5)
@@ -191,7 +208,7 @@ def test_sigterm_stops_everything(tmp_path: Path) -> None:
         exe = Path(sys.executable).with_name("leadthrough")
         st = subprocess.run([str(exe), "status", str(dep)], capture_output=True, text=True, timeout=60)
         assert st.returncode == 0, st.stdout + st.stderr
-        assert {ln.split()[0] for ln in st.stdout.splitlines() if ln.endswith(" up")} == {
+        assert {ln.split()[0] for ln in st.stdout.splitlines()[1:] if ln.split()[1] == "up"} == {
             "plant",
             "sensor",
             "supervisor",
@@ -238,8 +255,11 @@ def test_inbox_is_bounded(tmp_path: Path) -> None:
     try:
         time.sleep(1.5)
         deploy = load_deploy(dep)
-        with Node("sensor", deploy, "local") as node, zenoh.open(session_config(deploy, "local", mode="client")) as s:
-            node.subscribe(node.keys.force, None)
+        with (
+            Node("impedance", deploy, "local") as node,
+            zenoh.open(session_config(deploy, "local", mode="client")) as s,
+        ):
+            node.raw_input("sensor/force")
             time.sleep(0.5)
             pub = s.declare_publisher(node.keys.force)
             for _ in range(INBOX_LIMIT + 500):
@@ -248,8 +268,8 @@ def test_inbox_is_bounded(tmp_path: Path) -> None:
             while sum(node.overflow.values()) < 500 and time.monotonic() < deadline:
                 time.sleep(0.05)
             pub.undeclare()
-            assert node.overflow[node.keys.force] == 500
-            assert node.next_raw(0.1) is not None
+            assert node.overflow["sensor/force"] == 500
+            assert node.pump(0.1)
     finally:
         router.terminate()
         router.wait(timeout=10)

@@ -34,7 +34,7 @@ VICTIMS = {
     "sensor": "sensor/force",
     "supervisor": "supervisor/damping",
     "impedance": "setpoint",
-    "position": "position/command",
+    "position": "applied",  # the commands the plant applied (echoed in its states)
     "operator": "operator/hand",
     "recorder": None,
 }
@@ -114,13 +114,19 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
     robot = load_robot()
     l1, l2 = robot.links[0].length, robot.links[1].length
     st, sp = run["plant/state"], run["setpoint"]
+    every = load_deploy(dep).deploy.rates.chain_every
     for name, topic in VICTIMS.items():
         k = kills[name]
         if topic is None:
             continue
-        have = run[topic]
-        gap = next(c for c in range(k - 5, max(have) + 1) if c not in have)
-        back = next(c for c in range(gap, max(have) + 1) if c in have)
+        if topic == "applied":  # command k is applied in state k + 1
+            have = {s["applied"]["seq"] for s in st.values() if s["applied"]["seq"] >= 0}
+            step = 1
+        else:
+            have, step = set(run[topic]), every
+        start = k - 5 * step - (k - 5 * step) % step
+        gap = next(c for c in range(start, max(have) + 1, step) if c not in have)
+        back = next(c for c in range(gap, max(have) + 1, step) if c in have)
         # at rest (or braked) within 50 ms of plant time, and held while the service is down
         down = [c for c in range(gap, back) if c in st]
         if len(down) > 50:
@@ -137,10 +143,10 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
     jumps = [
         math.dist(fk2(sp[a]["q_des"][0], sp[a]["q_des"][1], l1, l2), fk2(sp[b]["q_des"][0], sp[b]["q_des"][1], l1, l2))
         for a, b in itertools.pairwise(seq_sp)
-        if b == a + 1
+        if b == a + every
     ]
     assert max(jumps) < 1e-3, max(jumps)
-    resumed = [b for a, b in itertools.pairwise(seq_sp) if b > a + 1 and b in st]
+    resumed = [b for a, b in itertools.pairwise(seq_sp) if b > a + every and b in st]
     assert resumed
     for b in resumed:
         assert math.dist(fk2(sp[b]["q_des"][0], sp[b]["q_des"][1], l1, l2), st[b]["truth"]["ee"]) < 1e-3, b
@@ -167,10 +173,10 @@ def test_realtime_plant_brakes_when_commands_stop(tmp_path: Path) -> None:
     finally:
         up.kill_all()
     run = load_run(rec)
-    st, cmd = run["plant/state"], run["position/command"]
-    last = next(c for c in range(2400, max(st)) if c in cmd and c + 1 not in cmd and c + 2 not in cmd)
-    braked = next(c for c in range(last, max(st)) if st[c]["status"]["brake"])
-    t_last = cmd[last]["time"]
+    st = run["plant/state"]
+    braked = next(c for c in range(2400, max(st)) if st[c]["status"]["brake"])
+    last = max(st[c]["applied"]["seq"] for c in range(2400, braked))  # the newest command applied
+    t_last = st[last]["time"]  # a command has its state's time
     assert st[braked]["time"] - t_last <= 0.010 + 0.0025  # 10 ms, the cycle it is noticed in, the next state
     assert not st[braked]["status"]["enabled"]
     back = next(c for c in range(braked, max(st)) if not st[c]["status"]["brake"])

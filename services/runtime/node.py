@@ -181,6 +181,12 @@ class RawInput:
         self.pattern = pattern
         self.items: deque[tuple[str, bytes]] = deque()
         self.received = 0
+        self._counted = 0
+
+    def window_stats(self) -> InputStats:
+        """Messages received since the last call (no ages: the payloads are not decoded here)."""
+        n, self._counted = self.received - self._counted, self.received
+        return InputStats(received=n)
 
 
 class Node:
@@ -435,7 +441,7 @@ class Node:
             return
         cpu = time.process_time()
         cycles = self.cycles - self._stats_cycles
-        inputs = {i.pattern: i.window_stats() for i in self._inputs if isinstance(i, Input)}
+        inputs = {i.pattern: i.window_stats() for i in self._inputs}
         self._stats_seq += 1
         stats = LoopStats(
             seq=self._stats_seq,
