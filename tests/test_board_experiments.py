@@ -6,7 +6,8 @@ Tolerance: the board path quantises joint angles to encoder counts (6.3e-6 rad o
 counts (1-2 mN*m) and force to ADC counts (4 mN). These move the arm by a few encoder counts
 at first; near a zone, where the damping and the reactive operator respond to them, the
 difference grows to ~0.02-0.06 deg (measured at 1 kHz: joint_limit max |q2| 114.70 vs 114.72
-deg; with the chain at 200 Hz max |q1| 103.09 vs 103.03 deg). Asserted: angles within 0.1 deg, dexterity within 1e-3, tracking errors within 0.005 deg, forces and
+deg; with the chain at 200 Hz max |q1| 103.09 vs 103.03 deg). Asserted: angles within 0.1 deg,
+dexterity within 1e-3, tracking errors within 0.005 deg, forces and
 damping peaks within 5 %, and every count (zone entries, damping events, end-stop contacts)
 exactly. (Summary figures are rounded to 0.01 deg.)
 """
