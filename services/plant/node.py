@@ -134,6 +134,7 @@ def _loop(
     n_end = round(opts.duration / dt) if opts.duration > 0 else None
     misses = timeouts = 0
     degraded = False  # lockstep after a timed-out wait: pace on the wall clock until commands return
+    hand_absent = False  # lockstep after a timed-out wait for a hand: do not wait for hands
     reading = plant.reading()
     seq = 0
     was_stale = False
@@ -167,27 +168,37 @@ def _loop(
         else:
             deadline = tick + dt - GUARD
 
-        def ready(s: int = seq, h_due: int = due) -> bool:
-            return commands.get(s) is not None and (
-                hands is None or h_due < 0 or not lockstep or hands.get(h_due) is not None
-            )
+        def has_command(s: int = seq) -> bool:
+            return commands.get(s) is not None
 
-        node.wait(ready, max(0.0, deadline - time.monotonic()))
+        def has_hand(h_due: int = due, absent: bool = hand_absent) -> bool:
+            return hands is None or h_due < 0 or not lockstep or absent or hands.get(h_due) is not None
+
+        node.wait(lambda: has_command() and has_hand(), max(0.0, deadline - time.monotonic()))
         for s in commands.seqs():
             c = commands.get(s)
             if c is not None and s <= seq and wd.accept(c.seq, c.time, tuple(c.torque), c.enable, c.brake):
                 last = c
         node.cycles += 1
         node.maybe_publish_stats()
-        if not ready():
+        if lockstep and hands is not None and due >= 0:
+            # a missing hand is waited for once; then the hand lets go (hand_stale) and the loop
+            # goes on without waiting for it until hand commands come again
+            got = hands.get(due) is not None
+            if not got and not hand_absent:
+                timeouts += 1
+                node.event(
+                    "watchdog", seq=seq, t=reading.t, detail=f"no hand command for cycle {seq}: going on without"
+                )
+            hand_absent = not got
+        if not has_command():
             if lockstep:
                 if not degraded:
                     timeouts += 1
-                    what = "command" if commands.get(seq) is None else "hand command"
-                    detail = f"no {what} for cycle {seq}: pacing on the wall clock"
+                    detail = f"no command for cycle {seq}: pacing on the wall clock"
                     node.event("watchdog", seq=seq, t=reading.t, detail=detail)
                 degraded = True
-            elif commands.get(seq) is None:
+            else:
                 misses += 1
         elif lockstep:
             degraded = False
