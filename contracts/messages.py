@@ -1,6 +1,8 @@
 """Pydantic v2 models of every message on the bus (JSON on the wire).
 
-All floats are finite (NaN and inf are rejected with "Input should be a finite number").
+All floats are finite (NaN and inf are rejected with "Input should be a finite number") and
+physically bounded (times in [0, TIME_MAX], |q| <= ANGLE_MAX, forces within FORCE_MAX, damping
+in [0, DAMPING_MAX], ...: :mod:`contracts.fields`), so a valid message cannot overflow a core.
 Joint vectors share one length; validated with ``context={"dof": n}`` they must have
 exactly ``n`` entries. Cartesian vectors are planar (x, y). Every message carries
 ``schema_version``, a cycle sequence number ``seq`` and a time ``time`` [s] (plant time
@@ -11,14 +13,37 @@ from __future__ import annotations
 
 from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, model_validator
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
-from contracts.fields import Finite, NonNeg
+from contracts.fields import (
+    Angle,
+    Count,
+    Damping,
+    Finite,
+    Force,
+    JointSpeed,
+    Position,
+    Speed,
+    TaredForce,
+    Time,
+    Torque,
+    Value,
+)
 
 SCHEMA_VERSION: Literal[1] = 1
 
+#: Unbounded (finite only): for new fields prefer a bounded vector below.
 JointVec = Annotated[list[Finite], Field(min_length=1, max_length=16)]
 Vec2 = Annotated[tuple[Finite, Finite], Field(description="planar (x, y)")]
+AngleVec = Annotated[list[Angle], Field(min_length=1, max_length=16)]
+JointSpeedVec = Annotated[list[JointSpeed], Field(min_length=1, max_length=16)]
+TorqueVec = Annotated[list[Torque], Field(min_length=1, max_length=16)]
+DampingVec = Annotated[list[Damping], Field(min_length=1, max_length=16)]
+ForceVec2 = Annotated[tuple[Force, Force], Field(description="planar (x, y) [N]")]
+TaredForceVec2 = Annotated[tuple[TaredForce, TaredForce], Field(description="planar (x, y) [N]")]
+PositionVec2 = Annotated[tuple[Position, Position], Field(description="planar (x, y) [m]")]
+SpeedVec2 = Annotated[tuple[Speed, Speed], Field(description="planar (x, y) [m/s]")]
 
 T = TypeVar("T", bound="Message")
 
@@ -30,8 +55,8 @@ class Message(BaseModel):
     joint_fields: ClassVar[tuple[str, ...]] = ()
 
     schema_version: Literal[1] = SCHEMA_VERSION
-    seq: Annotated[int, Field(ge=0)]
-    time: Finite
+    seq: Count
+    time: Time
 
     @model_validator(mode="after")
     def _joint_lengths(self, info: ValidationInfo) -> Message:
@@ -58,17 +83,17 @@ class PlantStatus(BaseModel):
     fault: bool = False
     end_stop: bool = False
     enabling: bool = False  # the handle's enabling switch is held (FMU: the hand is engaged)
-    deadline_misses: Annotated[int, Field(ge=0)] = 0
-    command_timeouts: Annotated[int, Field(ge=0)] = 0
+    deadline_misses: Count = 0
+    command_timeouts: Count = 0
 
 
 class PlantTruth(BaseModel):
     """Simulation ground truth (FMU plant only), for logging and tests."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    ee: Vec2  # tool-point position [m]
-    contact_force: Vec2  # hand force on the tool, base frame [N]
-    qd: list[Finite]  # exact joint velocities [rad/s]
+    ee: PositionVec2  # tool-point position [m]
+    contact_force: TaredForceVec2  # hand force on the tool, base frame [N]
+    qd: Annotated[list[JointSpeed], Field(max_length=16)]  # exact joint velocities [rad/s]
 
 
 class PlantState(Message):
@@ -79,9 +104,9 @@ class PlantState(Message):
     """
 
     joint_fields: ClassVar[tuple[str, ...]] = ("q", "qd")
-    q: JointVec
-    qd: JointVec
-    force_raw: Vec2
+    q: AngleVec
+    qd: JointSpeedVec
+    force_raw: ForceVec2
     status: PlantStatus = PlantStatus()
     source: Literal["fmu", "board"]
     truth: PlantTruth | None = None
@@ -90,7 +115,7 @@ class PlantState(Message):
 class ForceSample(Message):
     """Operator force [N] in the base frame, tared and filtered; invalid samples carry zero force."""
 
-    force: Vec2
+    force: TaredForceVec2
     valid: bool
     taring: bool = False
 
@@ -100,8 +125,8 @@ class DampingCommand(Message):
 
     joint_fields: ClassVar[tuple[str, ...]] = ("b_j", "joint_zones")
     kappa: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
-    b_c: NonNeg
-    b_j: Annotated[list[NonNeg], Field(min_length=1, max_length=16)]
+    b_c: Damping
+    b_j: DampingVec
     singular_zone: bool
     joint_zones: Annotated[list[bool], Field(min_length=1, max_length=16)]
 
@@ -116,8 +141,8 @@ class JointSetpoint(Message):
     """
 
     joint_fields: ClassVar[tuple[str, ...]] = ("q_des", "qd_des")
-    q_des: JointVec
-    qd_des: JointVec
+    q_des: AngleVec
+    qd_des: JointSpeedVec
     mode: Literal["guiding", "replay", "hold", "idle"] = "guiding"
 
 
@@ -125,7 +150,7 @@ class MotorCommand(Message):
     """Joint torques [N*m] answering PlantState ``seq``; ``enable`` False means torque off."""
 
     joint_fields: ClassVar[tuple[str, ...]] = ("torque",)
-    torque: JointVec
+    torque: TorqueVec
     enable: bool
     brake: bool = False
 
@@ -133,8 +158,8 @@ class MotorCommand(Message):
 class HandCommand(Message):
     """Simulated operator's hand anchor: position [m], velocity [m/s], engaged (gripping)."""
 
-    anchor: Vec2
-    anchor_velocity: Vec2
+    anchor: PositionVec2
+    anchor_velocity: SpeedVec2
     engaged: bool
 
 
@@ -152,8 +177,8 @@ class Event(Message):
         "stopped",
     ]
     service: Annotated[str, Field(min_length=1, max_length=64)]
-    zone: str | None = None
-    value: Finite | None = None
+    zone: Annotated[str, Field(max_length=64)] | None = None
+    value: Value | None = None
     detail: Annotated[str, Field(max_length=1000)] = ""
 
 
@@ -162,8 +187,28 @@ MESSAGES: dict[str, type[Message]] = {
 }
 
 
+#: Largest payload [bytes] a message may have (a PlantState is ~350 bytes, an Event ~1.2 kB at most).
+MAX_PAYLOAD_BYTES = 16 * 1024
+
+
 def decode(model: type[T], payload: bytes | bytearray | memoryview | str, dof: int | None = None) -> T:
-    """Validate a JSON payload as ``model``; raises pydantic.ValidationError on any problem."""
+    """Validate a JSON payload as ``model``; raises pydantic.ValidationError on any problem,
+    including a payload longer than :data:`MAX_PAYLOAD_BYTES` (rejected before parsing)."""
     context: dict[str, Any] | None = {"dof": dof} if dof is not None else None
     data = payload if isinstance(payload, str | bytes | bytearray) else bytes(payload)
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise ValidationError.from_exception_data(
+            model.__name__,
+            [
+                InitErrorDetails(
+                    type=PydanticCustomError(
+                        "payload_too_large",
+                        "payload longer than the {limit} bytes a message may have",
+                        {"limit": MAX_PAYLOAD_BYTES},
+                    ),
+                    loc=(),
+                    input=None,
+                )
+            ],
+        )
     return model.model_validate_json(data, context=context)
