@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import queue
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Sequence
@@ -30,6 +31,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from contracts import Event, Keys, Message, decode
+from contracts.messages import MAX_PAYLOAD_BYTES
 from services.common.config import ConfigError, load_section
 from services.common.deploy import LoadedDeploy
 from services.common.robot import RobotConfig, load_robot
@@ -42,6 +44,8 @@ C = TypeVar("C", bound=BaseModel)
 RESTART_ENV = "LEADTHROUGH_RESTART"
 #: Messages an inbox holds at most (about 2 s of every input at 1 kHz); more are dropped and counted.
 INBOX_LIMIT = 20_000
+#: Payload bytes an inbox holds at most (20 000 messages of ~400 bytes are 8 MB); more are dropped and counted.
+INBOX_BYTES = 32 * 1024 * 1024
 
 
 def _endpoint_host(endpoint: str) -> str:
@@ -86,6 +90,8 @@ class Node:
         self.dropped: Counter[str] = Counter()
         self.overflow: Counter[str] = Counter()  # messages dropped because the inbox was full
         self._inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        self._inbox_bytes = [0]  # payload bytes queued (changed under _inbox_lock)
+        self._inbox_lock = threading.Lock()
         self._types: dict[str, type[Message]] = {}
         self._session: zenoh.Session | None = None
         self._pubs: dict[str, zenoh.Publisher] = {}
@@ -149,12 +155,18 @@ class Node:
             self._types[key] = model
         inbox = self._inbox
         overflow = self.overflow
+        held, lock = self._inbox_bytes, self._inbox_lock
 
         def _cb(sample: zenoh.Sample) -> None:
-            if inbox.qsize() >= INBOX_LIMIT:  # a starved node: bounded memory, the loss is counted
-                overflow[key] += 1
-                return
-            inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+            # an over-long payload keeps only its first MAX_PAYLOAD_BYTES + 1 bytes: enough for
+            # decode to reject, count and report it, and the inbox stays bounded in bytes
+            data = sample.payload.to_bytes()[: MAX_PAYLOAD_BYTES + 1]
+            with lock:  # a starved node or a flood: bounded memory, the loss is counted
+                if inbox.qsize() >= INBOX_LIMIT or held[0] + len(data) > INBOX_BYTES:
+                    overflow[key] += 1
+                    return
+                held[0] += len(data)
+            inbox.put((str(sample.key_expr), data))
 
         self._subs.append(self.session.declare_subscriber(key, _cb))
 
@@ -170,7 +182,10 @@ class Node:
         while True:
             left = deadline - time.monotonic()
             try:
-                return self._inbox.get(timeout=min(left, 0.1)) if left > 0 else self._inbox.get_nowait()
+                item = self._inbox.get(timeout=min(left, 0.1)) if left > 0 else self._inbox.get_nowait()
+                with self._inbox_lock:
+                    self._inbox_bytes[0] -= len(item[1])
+                return item
             except queue.Empty:
                 if left <= 0.1 or not self.running:
                     return None
