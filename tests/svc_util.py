@@ -1,19 +1,45 @@
-"""Test-only readers of recorded runs (the process and deploy helpers are in :mod:`leadthrough.sandbox`)."""
+"""Test-only readers of recorded runs (the process and deploy helpers are in :mod:`leadthrough.sandbox`).
+
+Recordings are read with mcap's standard reader: a finished file must have its summary, and
+the summary's message counts must equal the messages in the file. Only a part the test
+itself killed may be read to its last chunk, and it must be named as such.
+"""
 
 from __future__ import annotations
 
+import json
+from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+from mcap.reader import make_reader
 
 from services.recorder.mcap_file import read_messages
 
 
-def load_run(*paths: Path) -> dict[str, dict[int, dict[str, Any]]]:
+def read_standard(path: Path) -> Iterator[tuple[str, dict[str, Any]]]:
+    """(topic, message) of a finished MCAP via ``make_reader``; asserts its summary's counts."""
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None, f"{path}: no summary"
+        seen: Counter[str] = Counter()
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            seen[channel.topic] += 1
+            yield channel.topic, json.loads(message.data)
+    expected = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    assert dict(seen) == expected, f"{path}: summary counts {expected}, file holds {dict(seen)}"
+
+
+def load_run(*paths: Path, killed: tuple[Path, ...] = ()) -> dict[str, dict[int, dict[str, Any]]]:
     """Messages of one or more MCAP parts by key below ``leadthrough/<robot>/`` (e.g.
-    'plant/state') and seq; events by arrival order."""
+    'plant/state') and seq; events by arrival order. ``killed``: parts whose recorder the test
+    SIGKILLed (read to their last complete chunk); every other part must be a finished MCAP."""
     out: dict[str, dict[int, dict[str, Any]]] = {}
     for p in paths:
-        for topic, msg in read_messages(p):
+        msgs = read_messages(p, truncated=True) if p in killed else read_standard(p)
+        for topic, msg in msgs:
             suffix = topic.split("/", 2)[-1]
             if suffix.startswith("events/"):
                 out.setdefault(suffix, {})[len(out.get(suffix, {}))] = msg

@@ -110,7 +110,7 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
 
     parts = sorted(tmp_path.glob("kill*.mcap"))
     assert len(parts) == 2, parts  # the recorder was killed and wrote a second part
-    run = load_run(*parts)
+    run = load_run(*parts, killed=(rec,))  # the second part was stopped cleanly: standard MCAP
     robot = load_robot()
     l1, l2 = robot.links[0].length, robot.links[1].length
     st, sp = run["plant/state"], run["setpoint"]

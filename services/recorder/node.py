@@ -1,12 +1,17 @@
-"""Recorder node: every topic of the robot into one MCAP file (``--record PATH``)."""
+"""Recorder node: every topic of the robot into one MCAP file (``--record PATH``).
+
+Only messages that validate against their topic's contracts model are stored (each one
+bounded in bytes and in its numbers by the contracts); the rest are dropped, counted and
+reported as ``invalid_input`` Events like in every other service.
+"""
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from pathlib import Path
 
+from contracts import MESSAGES
 from contracts.graph import SERVICES
 from services.recorder.mcap_file import RecordingWriter, topic_types
 from services.runtime.node import RESTART_ENV, Node
@@ -23,22 +28,23 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     types = topic_types(node.keys, SERVICES)
     writer = RecordingWriter(path)
     node.log(f"recording to {path}")
-    for key in types:
-        node.subscribe(key, None)
+    for key, type_name in types.items():
+        node.subscribe(key, MESSAGES[type_name])
     bad = 0
 
     def record(item: tuple[str, bytes]) -> None:
+        """Store one payload if it validates as its topic's message (else it is counted and reported)."""
         nonlocal bad
         key, payload = item
         type_name = types.get(key)
         if type_name is None:
             return
-        try:
-            seq, t_ns = _header(payload)
-        except (ValueError, KeyError, TypeError):
-            bad += 1  # unreadable: not recorded (the receiving service reports it)
+        msg = node.decode(key, payload)  # bounded size, schema and physical bounds: contracts.decode
+        if msg is None:
+            bad += 1
             return
-        writer.write(key, type_name, payload, t_ns, seq)
+        # contracts bound time to [0, TIME_MAX]: the log time fits MCAP's unsigned 64-bit ns
+        writer.write(key, type_name, payload, round(msg.time * 1e9), msg.seq)
 
     try:
         while node.running:
@@ -50,20 +56,4 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             record(item)
     finally:
         writer.finish()
-        node.log(f"wrote {writer.count} messages to {path} ({bad} unreadable skipped)")
-
-
-_PREFIX = b'{"schema_version":1,"seq":'
-
-
-def _header(payload: bytes) -> tuple[int, int]:
-    """(seq, time [ns]) of a contracts message. The contracts serialise ``schema_version``,
-    ``seq`` and ``time`` first, so a slice is read instead of parsing the whole JSON (this
-    runs for every message on the bus); anything else falls back to ``json.loads``."""
-    if payload.startswith(_PREFIX):
-        i = payload.find(b',"time":', len(_PREFIX))
-        end = payload.find(b",", i + 8)
-        if i > 0 and end > 0:
-            return int(payload[len(_PREFIX) : i]), int(float(payload[i + 8 : end]) * 1e9)
-    head = json.loads(payload)
-    return int(head["seq"]), int(float(head["time"]) * 1e9)
+        node.log(f"wrote {writer.count} messages to {path} ({bad} invalid skipped)")
