@@ -203,3 +203,47 @@ def test_not_engaged_follows_measured_pose(arm: PlanarArm, gains: Gains) -> None
 def test_bad_dt_rejected(arm: PlanarArm, gains: Gains) -> None:
     with pytest.raises(ValueError, match="dt"):
         _imp(arm, gains).step(ImpedanceInput(t=0.0, q=Q0, force=(0, 0), force_valid=True, force_time=0.0), 0.0)
+
+
+@pytest.mark.parametrize("supervised", [True, False], ids=["supervised", "baseline"])
+def test_no_windup_past_the_reach(arm: PlanarArm, gains: Gains, supervised: bool) -> None:
+    """Stretched start (q2 = 0), 60 N outward for 2 s, then 60 N inward: the Cartesian state
+    follows the projected pose (it never leaves the reach), so the arm setpoint leaves the
+    stretched pose within 20 ms of the push back. Supervised: the real supervisor core's
+    damping at the setpoint and the safety layer; baseline: neither."""
+    from services.supervisor.core import Supervisor
+
+    cfg = gains.impedance if supervised else gains.impedance.baseline()
+    imp = Impedance.for_arm(cfg, arm)
+    sup = Supervisor(gains.supervisor, (arm.lengths[0], arm.lengths[1]))
+    reach = arm.lengths[0] + arm.lengths[1]
+    q = (0.3, 0.0)
+    out_dir = (math.cos(0.3), math.sin(0.3))
+    n_out, n_in = 2000, 100
+    leave: int | None = None
+    for k in range(n_out + n_in):
+        t = k * DT
+        s = 60.0 if k < n_out else -60.0
+        d = sup.step(q)
+        o = imp.step(
+            ImpedanceInput(
+                t=t,
+                q=q,
+                force=(s * out_dir[0], s * out_dir[1]),
+                force_valid=True,
+                force_time=t,
+                b_c=d.b_c,
+                b_j=(d.b_j[0], d.b_j[1]),
+                damping_time=t,
+            ),
+            DT,
+        )
+        q = o.q_des  # an ideal position loop: the arm is where the setpoint is
+        if k < n_out:
+            assert math.hypot(*o.x_des) <= reach + 1e-9, (k, o.x_des)
+            assert math.hypot(*o.v_des) < 1e-6, (k, o.v_des)  # pushing against the reach: no motion
+            assert abs(o.q_des[1]) < 1e-6
+        elif leave is None and abs(o.q_des[1]) > math.radians(1.0):
+            leave = k - n_out + 1
+    print(f"left the stretched pose {leave} ms after the push back")
+    assert leave is not None and leave * DT <= 0.020, leave

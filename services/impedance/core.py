@@ -15,6 +15,10 @@ damping: ``lambda^2 = eps^2 - sigma_min^2`` when ``sigma_min < eps``), and the m
 further bounded to ``joint_damping_cartesian_max`` [N*s/m], so neither blows up near the
 singularity.
 
+No windup: a candidate point out of the arm's reach is projected onto it by the IK, and the
+Cartesian state ``X_d``, ``V_d`` follows the projected pose (safety layer on or off), so a
+setpoint pushed against the reach moves back the moment the force turns.
+
 Safety layer (beyond the paper): the joint setpoint stays inside the joint ranges and on the
 safe side of ``kappa_min`` (for a 2-link arm, a bound on |q2|). Approaching a bound, the joint
 velocity towards it is limited to ``sqrt(2 a d)`` (``d`` distance left, ``a`` braking
@@ -252,6 +256,10 @@ class Impedance:
         q1c = self.q[0] + _wrap(q1c - self.q[0])
         limited = (False, False, False)
         x_new = xc
+        if not self._reachable(xc):
+            # ik2 projected the point onto the reach: the Cartesian state follows the projected
+            # pose (no windup past the reach; pushing back moves the arm at once)
+            x_new = fk2(q1c, q2c, self.l1, self.l2)
         if cfg.safety.enabled and not self._inside((q1c, q2c), dt):
             (q1c, q2c), limited = self._limit((q1c, q2c), xc, dt)
             x_new = fk2(q1c, q2c, self.l1, self.l2)
@@ -262,6 +270,11 @@ class Impedance:
         return ImpedanceOutput(
             self.q, qd, self.x, self.v, (b11, b12, b12, b22), force_stale, damping_stale, limited, stopping
         )
+
+    def _reachable(self, x: tuple[float, float]) -> bool:
+        """True if the 2-link arm reaches ``x`` [m] exactly (ik2 needs no projection)."""
+        r2 = x[0] * x[0] + x[1] * x[1]
+        return (self.l1 - self.l2) ** 2 <= r2 <= (self.l1 + self.l2) ** 2
 
     def _mapped_joint_damping(self, b1: float, b2: float) -> tuple[float, float, float]:
         """J^-T diag(b1, b2) J^-1 with a damped least-squares J^-1, bounded [N*s/m]."""
