@@ -50,9 +50,7 @@ SPEED_MAX = 100.0
 VALUE_MAX = 1e12
 
 
-Time = Annotated[
-    float, Field(ge=0, le=TIME_MAX, allow_inf_nan=False, description=f"time [s], 0 <= t <= {TIME_MAX:g}")
-]
+Time = Annotated[float, Field(ge=0, le=TIME_MAX, allow_inf_nan=False, description=f"time [s], 0 <= t <= {TIME_MAX:g}")]
 Count = Annotated[int, Field(ge=0, le=COUNT_MAX)]
 Angle = Annotated[float, Field(ge=-ANGLE_MAX, le=ANGLE_MAX, allow_inf_nan=False, description="joint angle [rad]")]
 JointSpeed = Annotated[
@@ -67,8 +65,8 @@ TaredForce = Annotated[
 Position = Annotated[
     float, Field(ge=-POSITION_MAX, le=POSITION_MAX, allow_inf_nan=False, description="Cartesian position [m]")
 ]
-Speed = Annotated[float, Field(ge=-SPEED_MAX, le=SPEED_MAX, allow_inf_nan=False, description="Cartesian velocity [m/s]")]
-Value = Annotated[float, Field(ge=-VALUE_MAX, le=VALUE_MAX, allow_inf_nan=False)]
-Damping = Annotated[
-    float, Field(ge=0, le=DAMPING_MAX, allow_inf_nan=False, description="damping [N*s/m or N*m*s/rad]")
+Speed = Annotated[
+    float, Field(ge=-SPEED_MAX, le=SPEED_MAX, allow_inf_nan=False, description="Cartesian velocity [m/s]")
 ]
+Value = Annotated[float, Field(ge=-VALUE_MAX, le=VALUE_MAX, allow_inf_nan=False)]
+Damping = Annotated[float, Field(ge=0, le=DAMPING_MAX, allow_inf_nan=False, description="damping [N*s/m or N*m*s/rad]")]

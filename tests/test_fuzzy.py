@@ -83,9 +83,9 @@ def test_supervisor_zone_events(cores: Cores) -> None:
     assert {(e.zone, e.entered) for e in out.events} == {("singularity", False), ("joint1", False)}
 
 
-def test_supervisor_rejects_nan(cores: Cores) -> None:
-    with pytest.raises(ValueError, match="finite"):
-        cores.supervisor.step((float("nan"), 0.0))
+def test_supervisor_nan_gives_the_largest_damping(cores: Cores) -> None:
+    out = cores.supervisor.step((float("nan"), 0.0))
+    assert out.b_c == cores.supervisor.b_c_max and out.b_j == cores.supervisor.b_j_max
 
 
 def test_membership_validation() -> None:

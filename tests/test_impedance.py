@@ -200,9 +200,9 @@ def test_not_engaged_follows_measured_pose(arm: PlanarArm, gains: Gains) -> None
     assert o.q_des == q and o.v_des == (0.0, 0.0)
 
 
-def test_bad_dt_rejected(arm: PlanarArm, gains: Gains) -> None:
-    with pytest.raises(ValueError, match="dt"):
-        _imp(arm, gains).step(ImpedanceInput(t=0.0, q=Q0, force=(0, 0), force_valid=True, force_time=0.0), 0.0)
+def test_bad_dt_holds(arm: PlanarArm, gains: Gains) -> None:
+    o = _imp(arm, gains).step(ImpedanceInput(t=0.0, q=Q0, force=(0, 0), force_valid=True, force_time=0.0), 0.0)
+    assert "dt" in o.fault and o.stopping and o.qd_des == (0.0, 0.0)
 
 
 @pytest.mark.parametrize("supervised", [True, False], ids=["supervised", "baseline"])

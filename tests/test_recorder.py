@@ -8,9 +8,10 @@ Zenoh session) and read the files back with mcap's standard reader.
 
 from __future__ import annotations
 
+import itertools
 import json
-import re
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -27,7 +28,7 @@ from contracts import Event, ForceSample, Keys, PlantState
 from leadthrough.sandbox import isolated_deploy
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 from services.common.robot import load_robot
-from services.recorder.mcap_file import CHUNK_SIZE, NotFinished, RecordingWriter, read_messages
+from services.recorder.mcap_file import CHUNK_SIZE, NotFinishedError, RecordingWriter, read_messages
 from services.runtime.node import session_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,7 +90,7 @@ def test_recorder_killed_mid_run_leaves_a_readable_file(tmp_path: Path) -> None:
             recorder.wait(timeout=10)
             pub.undeclare()
         assert recorder.returncode == -signal.SIGKILL
-        with pytest.raises(NotFinished):  # a killed recorder's file is not passed off as finished
+        with pytest.raises(NotFinishedError):  # a killed recorder's file is not passed off as finished
             list(read_messages(out))
         msgs = list(read_messages(out, truncated=True))
         seqs = [m["seq"] for topic, m in msgs if topic == keys.force]
@@ -155,7 +156,7 @@ def test_cut_recording_reads_to_its_last_complete_chunk(tmp_path: Path) -> None:
     data = out.read_bytes()  # what a SIGKILL here would leave: every complete chunk
     w.finish()
     # the file grows by one whole chunk at a time: (size, messages in the chunks on disk)
-    flushed = {s: n for (s0, _), (s, n) in zip(on_disk, on_disk[1:], strict=False) if s > s0}
+    flushed = {s: n for (s0, _), (s, n) in itertools.pairwise(on_disk) if s > s0}
     assert len(flushed) >= 5 and max(flushed) == len(data)
     cut = tmp_path / "cut.mcap"
     for size in sorted(set(flushed) | {len(data) - 3, len(data) // 2, 100, 9, 0}):

@@ -41,7 +41,7 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from contracts.fields import NonNeg, Pos
+from contracts.fields import ANGLE_MAX, DAMPING_MAX, FORCE_MAX, JOINT_SPEED_MAX, TIME_MAX, NonNeg, Pos
 from services.common.robot import PlanarArm, fk2, ik2, jac2
 
 
@@ -127,6 +127,9 @@ class ImpedanceOutput:
     damping_stale: bool
     limited: tuple[bool, bool, bool]  # joint1 range, joint2 range, kappa floor
     stopping: bool = False  # force stale or enabling switch released
+    fault: str = (
+        ""  # nonsense input (why): the setpoint holds, at rest; before any valid step it is (0, 0): do not drive
+    )
 
 
 class Impedance:
@@ -190,10 +193,32 @@ class Impedance:
         self._init = True
 
     def step(self, inp: ImpedanceInput, dt: float) -> ImpedanceOutput:
-        """Advance the desired motion by ``dt`` [s] and return the joint setpoint."""
+        """Advance the desired motion by ``dt`` [s] and return the joint setpoint.
+
+        Inputs are range-checked before any arithmetic. A nonsense step (``dt`` outside
+        [DT_MIN, DT_MAX], a non-finite time or one outside [-1, TIME_MAX], a non-finite ``q`` or one
+        beyond ANGLE_MAX) holds the setpoint at rest and says why in ``fault``; the next valid
+        step starts again from the measured pose. A nonsense force counts as zero force, a
+        nonsense damping command as a stale one (the fallback, the largest damping).
+        """
         cfg = self.cfg
-        if not (dt > 0.0 and math.isfinite(dt)):
-            raise ValueError(f"dt must be a positive finite time step, got {dt}")
+        fault = _nonsense(inp, dt)
+        if fault:
+            self._init = False  # the next valid step starts again from the measured pose
+            self.v = (0.0, 0.0)
+            b = cfg.damping
+            return ImpedanceOutput(
+                self.q,
+                (0.0, 0.0),
+                self.x,
+                (0.0, 0.0),
+                (b[0], 0.0, 0.0, b[1]),
+                True,
+                True,
+                (False, False, False),
+                True,
+                fault,
+            )
         # not engaged, or not stepped for longer than the position loop's patience (it has
         # been holding the measured pose): start again from the measured pose
         if not self._init or not inp.engaged or inp.t - self._t_prev > cfg.force_timeout:
@@ -207,12 +232,14 @@ class Impedance:
         # --- inputs, with fail-safe substitutions
         force_stale = (inp.t - inp.force_time) > cfg.force_timeout
         damping_stale = cfg.supervisor_enabled and (
-            inp.damping_time < 0 or (inp.t - inp.damping_time) > cfg.damping_timeout
+            inp.damping_time < 0
+            or (inp.t - inp.damping_time) > cfg.damping_timeout
+            or not all(math.isfinite(b) and b >= 0.0 for b in (inp.b_c, *inp.b_j))  # not a damping command
         )
         stopping = force_stale or damping_stale or not inp.enabling
         fx, fy = inp.force
-        if stopping or not inp.force_valid or not (math.isfinite(fx) and math.isfinite(fy)):
-            fx = fy = 0.0
+        if stopping or not inp.force_valid or not (abs(fx) <= 2 * FORCE_MAX and abs(fy) <= 2 * FORCE_MAX):
+            fx = fy = 0.0  # also NaN and inf: outside any sensor's range
         else:
             n = math.hypot(fx, fy)
             db = cfg.force_deadband
@@ -222,8 +249,8 @@ class Impedance:
             if damping_stale:
                 fb = cfg.fallback_damping
                 b_c, b_j1, b_j2 = fb.b_c, fb.b_j[0], fb.b_j[1]
-            else:
-                b_c, b_j1, b_j2 = inp.b_c, inp.b_j[0], inp.b_j[1]
+            else:  # at most DAMPING_MAX (a larger command gets the largest; products stay finite)
+                b_c, b_j1, b_j2 = (min(b, DAMPING_MAX) for b in (inp.b_c, inp.b_j[0], inp.b_j[1]))
         else:
             b_c = b_j1 = b_j2 = 0.0
         # --- total damping B = B_d + B_c I + J^-T B_j J^-1  (J at the current setpoint)
@@ -263,7 +290,12 @@ class Impedance:
         if cfg.safety.enabled and not self._inside((q1c, q2c), dt):
             (q1c, q2c), limited = self._limit((q1c, q2c), xc, dt)
             x_new = fk2(q1c, q2c, self.l1, self.l2)
-        qd = ((q1c - self.q[0]) / dt, (q2c - self.q[1]) / dt)
+        if not (abs(q1c) <= ANGLE_MAX and abs(q2c) <= ANGLE_MAX):  # wound up by turns: begin again
+            self._start(inp.q)
+            q1c, q2c = self.q
+            x_new = self.x
+        vmax = JOINT_SPEED_MAX  # the contracts' bound: a setpoint message can always carry it
+        qd = (min(max((q1c - self.q[0]) / dt, -vmax), vmax), min(max((q2c - self.q[1]) / dt, -vmax), vmax))
         self.v = ((x_new[0] - self.x[0]) / dt, (x_new[1] - self.x[1]) / dt)
         self.x = x_new
         self.q = (q1c, q2c)
@@ -361,6 +393,23 @@ class Impedance:
         elif qn < lo and qn < qi:
             qn, side = min(lo, qi), -1
         return qn, side
+
+
+#: Shortest and longest time step [s] a step may take (1e-5 s: a 100 kHz loop; a stalled loop
+#: restarts from the measured pose anyway).
+DT_MIN, DT_MAX = 1e-5, 1.0
+
+
+def _nonsense(inp: ImpedanceInput, dt: float) -> str:
+    """Why ``inp`` and ``dt`` cannot be stepped ("" if they can)."""
+    if not DT_MIN <= dt <= DT_MAX:
+        return f"dt {dt} s outside [{DT_MIN:g}, {DT_MAX:g}]"
+    for name, t in (("t", inp.t), ("force_time", inp.force_time), ("damping_time", inp.damping_time)):
+        if not -1.0 <= t <= TIME_MAX:
+            return f"{name} {t} s outside [-1, {TIME_MAX:g}]"
+    if not all(abs(a) <= ANGLE_MAX for a in inp.q):
+        return f"q {inp.q} rad not finite or beyond {ANGLE_MAX} rad"
+    return ""
 
 
 def _wrap(a: float) -> float:

@@ -38,7 +38,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from contracts.fields import Finite, NonNeg, Pos, Strict
+from contracts.fields import FORCE_MAX, POSITION_MAX, TIME_MAX, Finite, NonNeg, Pos, Strict
 from services.common.config import DEPLOY_DIR, load_model
 from services.common.robot import fk2, ik2
 
@@ -235,6 +235,7 @@ class Operator:
         self._tool_v: Vec = (0.0, 0.0)
         self._pause_end = 0.0
         self._hold_end = 0.0
+        self._last = HandOutput((0.0, 0.0), (0.0, 0.0), False, False)  # before any valid step: not gripping
 
     # ------------------------------------------------------------------ planning
     def _target(self, m: Move, start: Vec) -> list[Vec]:
@@ -276,7 +277,24 @@ class Operator:
 
     # ------------------------------------------------------------------ stepping
     def step(self, t: float, tool: Vec, felt: Vec = (0.0, 0.0)) -> HandOutput:
-        """Anchor at time ``t`` [s] for the measured tool point ``tool`` [m] and felt force ``felt`` [N]."""
+        """Anchor at time ``t`` [s] for the measured tool point ``tool`` [m] and felt force ``felt`` [N].
+
+        Nonsense inputs (a time outside [0, TIME_MAX], a tool point beyond POSITION_MAX, a force
+        beyond twice FORCE_MAX, NaN anywhere) change nothing: the hand stays where it was, at rest.
+        """
+        if not (
+            0.0 <= t <= TIME_MAX
+            and all(abs(x) <= POSITION_MAX for x in tool)
+            and all(abs(f) <= 2 * FORCE_MAX for f in felt)
+        ):
+            return HandOutput(self._last.anchor, (0.0, 0.0), self._last.engaged, self._last.done)
+        out = self._step(t, tool, felt)
+        lim = POSITION_MAX  # the hand stays where a HandCommand can say it is (clamped: an absurd start pose)
+        out.anchor = (min(max(out.anchor[0], -lim), lim), min(max(out.anchor[1], -lim), lim))
+        self._last = out
+        return out
+
+    def _step(self, t: float, tool: Vec, felt: Vec) -> HandOutput:
         dt = 0.0 if self._t_prev is None else max(t - self._t_prev, 0.0)
         self._t_prev = t
         if self._tool_prev is not None and dt > 0.0:

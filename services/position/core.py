@@ -12,8 +12,9 @@ this discrete law. The joint velocity estimate is the encoder difference through
 filter (``velocity_filter_tau``), reported for logging.
 
 Fail safe: a setpoint older than ``setpoint_timeout`` [s] is replaced by "hold the measured
-position at the moment it went stale, zero velocity"; a non-finite input or output gives zero
-torque with ``enable`` off. Pure: no I/O, no clock.
+position at the moment it went stale, zero velocity"; a non-finite or out-of-range input
+(``dt`` outside (0, 1] s, |q| beyond ANGLE_MAX) or a non-finite output gives zero torque with
+``enable`` off and ``fault`` set. Pure: no I/O, no clock.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from contracts.fields import NonNeg, Pos
+from contracts.fields import ANGLE_MAX, JOINT_SPEED_MAX, TIME_MAX, NonNeg, Pos
 
 
 class JointGains(BaseModel):
@@ -132,16 +133,18 @@ class PositionController:
     def step(self, inp: PositionInput, dt: float) -> PositionOutput:
         """One control cycle of length ``dt`` [s]; returns the joint torques."""
         n = self.n
-        if not (dt > 0.0 and math.isfinite(dt)):
-            raise ValueError(f"dt must be a positive finite time step, got {dt}")
         if len(inp.q) != n or len(inp.q_des) != n or len(inp.qd_des) != n:
             raise ValueError(f"q, q_des and qd_des must have {n} entries")
         zero = (0.0,) * n
-        if not math.isfinite(sum(inp.q)):
+        # nonsense time step, time or measured angles: torque off (fault), before any arithmetic
+        if not (0.0 < dt <= 1.0 and abs(inp.t) <= TIME_MAX and all(abs(a) <= ANGLE_MAX for a in inp.q)):
             self.reset()
             return PositionOutput(zero, False, zero, False, (False,) * n, True)
-        stale = inp.setpoint_time < 0 or (inp.t - inp.setpoint_time) > self.cfg.setpoint_timeout
-        setpoint_bad = not math.isfinite(sum(inp.q_des) + sum(inp.qd_des))
+        # stale unless provably fresh (a NaN setpoint time is stale)
+        stale = not (inp.setpoint_time >= 0.0 and inp.t - inp.setpoint_time <= self.cfg.setpoint_timeout)
+        setpoint_bad = not (
+            all(abs(a) <= ANGLE_MAX for a in inp.q_des) and all(abs(v) <= JOINT_SPEED_MAX for v in inp.qd_des)
+        )  # NaN or beyond the contracts' bounds: hold
         if stale or setpoint_bad:
             if self._hold is None:
                 self._hold = tuple(inp.q)

@@ -31,7 +31,7 @@ from contracts.schemas_export import schema_text
 CHUNK_SIZE = 256 * 1024  # bytes: ~0.1 s of a 1 kHz run per chunk
 
 
-class NotFinished(ValueError):
+class NotFinishedError(ValueError):
     """An MCAP file without its summary and footer (a recorder that was killed)."""
 
 
@@ -127,7 +127,7 @@ def read_messages(
     """Yield (topic, decoded JSON) in file order.
 
     A finished recording is read with mcap's standard reader (``make_reader``). A file
-    without its footer raises :class:`NotFinished`, unless ``truncated`` is set (the part
+    without its footer raises :class:`NotFinishedError`, unless ``truncated`` is set (the part
     a killed recorder left): then it is read with mcap's stream reader up to its last
     complete chunk, and only the end of the file stops it.
     """
@@ -138,7 +138,7 @@ def read_messages(
                     yield channel.topic, json.loads(message.data)
         return
     if not truncated:
-        raise NotFinished(f"{path}: not a finished MCAP (no footer; was the recorder killed?)")
+        raise NotFinishedError(f"{path}: not a finished MCAP (no footer; was the recorder killed?)")
     size = Path(path).stat().st_size
     with open(path, "rb") as f:
         channels: dict[int, Channel] = {}

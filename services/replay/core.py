@@ -11,11 +11,14 @@ replay process (:mod:`services.replay.node`) can load it.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+
+from contracts.fields import ANGLE_MAX, TIME_MAX
 
 FloatArray = NDArray[np.float64]
 
@@ -53,6 +56,8 @@ class Trajectory:
         """(q [rad], qd [rad/s], moving) at plant time ``t`` [s], played ``speed`` times as fast."""
         u = (t - self.t0) * speed / self.dt
         n = len(self.q)
+        if not math.isfinite(u):  # a nonsense time or speed: hold the first sample, not moving
+            u = 0.0
         if u <= 0.0 or u >= n - 1:
             row = self.q[0] if u <= 0.0 else self.q[-1]
             return (float(row[0]), float(row[1])), (0.0, 0.0), False
@@ -78,7 +83,12 @@ class Trajectory:
         q = np.asarray(d["q"], dtype=np.float64)
         if q.ndim != 2 or q.shape[1] != 2 or len(q) < 2:
             raise ValueError(f"{path}: q must be a list of at least two [q1, q2] pairs")
-        return Trajectory(float(d["t0"]), float(d["dt"]), q)
+        if not np.all(np.abs(q) <= ANGLE_MAX):
+            raise ValueError(f"{path}: q must be finite joint angles within {ANGLE_MAX} rad")
+        t0, dt = float(d["t0"]), float(d["dt"])
+        if not (0.0 <= t0 <= TIME_MAX and 1e-6 <= dt <= 1.0):
+            raise ValueError(f"{path}: t0 must be in [0, {TIME_MAX:g}] s and dt in [1e-6, 1] s")
+        return Trajectory(t0, dt, q)
 
 
 def min_jerk(q_a: FloatArray, q_b: FloatArray, duration: float, dt: float) -> FloatArray:

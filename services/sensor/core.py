@@ -1,9 +1,10 @@
 """Sensor core: raw tool-frame force -> tared, filtered, base-frame force sample.
 
-Steps per sample: reject non-finite or out-of-range readings (``range`` [N] per axis) as
-invalid; average the first ``tare_samples`` valid readings taken while nobody holds the handle
-(enabling switch released) as the bias, or take a bias saved earlier (:meth:`set_bias`, e.g.
-after a restart while the operator holds on); subtract it; rotate by the tool angle
+Steps per sample: reject non-finite or out-of-range readings (``range`` [N] per axis), joint
+angles beyond ANGLE_MAX and time steps outside (0, DT_MAX] as invalid; average the first
+``tare_samples`` valid readings taken while nobody holds the handle (enabling switch released)
+as the bias, or take a bias saved earlier (:meth:`set_bias`, e.g. after a restart while the
+operator holds on); subtract it; rotate by the tool angle
 ``q1 + ... + qn`` into the base frame; low-pass with a critically damped 2nd-order filter at
 ``cutoff_hz`` (two first-order stages with that corner, discretised exactly). An invalid sample reports zero
 force and does not update the filter. Pure: no I/O, no clock.
@@ -17,7 +18,10 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from contracts.fields import Pos
+from contracts.fields import ANGLE_MAX, Pos
+
+#: Longest time step [s] between two samples the filter accepts.
+DT_MAX = 1.0
 
 
 class SensorConfig(BaseModel):
@@ -71,9 +75,9 @@ class ForceProcessor:
         """
         r = self.range
         fx, fy = raw
-        if not (math.isfinite(fx) and math.isfinite(fy) and abs(fx) <= r and abs(fy) <= r) or not all(
-            math.isfinite(a) for a in q
-        ):
+        # range checks before arithmetic (NaN fails every comparison): a nonsense reading, angle
+        # or time step gives an invalid, zero sample and leaves the filter alone
+        if not (abs(fx) <= r and abs(fy) <= r and all(abs(a) <= ANGLE_MAX for a in q) and 0.0 < dt <= DT_MAX):
             return ForceOutput((0.0, 0.0), False, self._n < self.cfg.tare_samples)
         if self._n < self.cfg.tare_samples:
             if held:  # cannot tare while the handle is gripped

@@ -14,6 +14,7 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from contracts.fields import ANGLE_MAX
 from services.common.robot import kappa2
 from services.supervisor.fuzzy import RuleBase, TakagiSugeno
 
@@ -76,12 +77,15 @@ class Supervisor:
         return tuple(f.max_output for f in self.joint)
 
     def step(self, q: tuple[float, ...]) -> SupervisorOutput:
-        """Evaluate both supervisors at joint angles ``q`` [rad] (length = number of joints)."""
-        if len(q) != len(self.joint):
-            raise ValueError(f"q has {len(q)} entries, the supervisor has {len(self.joint)} joints")
-        for a in q:
-            if not math.isfinite(a):
-                raise ValueError(f"q must be finite, got {q}")
+        """Evaluate both supervisors at joint angles ``q`` [rad] (length = number of joints).
+
+        Nonsense ``q`` (wrong length, not finite, beyond ANGLE_MAX) fails safe: the largest
+        damping each supervisor can output, every zone flagged, kappa 0, no zone events (the
+        zone state is kept for when the angles make sense again).
+        """
+        if len(q) != len(self.joint) or not all(abs(a) <= ANGLE_MAX for a in q):
+            n = len(self.joint)
+            return SupervisorOutput(0.0, self.b_c_max, self.b_j_max, True, (True,) * n, ())
         kappa = kappa2(q[1], self.l1, self.l2)
         b_c = self.sing(kappa)
         thr = self._thr
