@@ -5,8 +5,16 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from typing import NoReturn
 
 Handler = Callable[[argparse.Namespace], int]
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line (and exit 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
 def _contracts_export(args: argparse.Namespace) -> int:
@@ -93,7 +101,7 @@ def _board_emulator(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with all subcommands."""
-    p = argparse.ArgumentParser(prog="leadthrough", description=__doc__)
+    p = _Parser(prog="leadthrough", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     c = sub.add_parser("contracts", help="message contracts: export JSON Schemas")
@@ -102,8 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
     ce.add_argument("dir", help="output folder")
     ce.set_defaults(func=_contracts_export)
 
+    from services.runtime.options import duration, speed_factor
+
     g = sub.add_parser("guide", help="scripted hand-guiding run of the four cores (no Zenoh, no FMU)")
-    g.add_argument("--seconds", type=float, default=4.0, help="simulated time [s]")
+    g.add_argument("--seconds", type=duration, default=4.0, help="simulated time [s]")
     g.add_argument("--supervisor", choices=["on", "off"], default="on")
     g.set_defaults(func=_guide)
 
@@ -174,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     rl = sub.add_parser("replay", help="play a taught path back through the position controller alone")
     rl.add_argument("path", help="the taught run's MCAP (from `leadthrough teach`)")
-    rl.add_argument("--speed", type=float, default=1.0, help="playback speed factor")
+    rl.add_argument("--speed", type=speed_factor, default=1.0, help="playback speed factor in (0, 100]")
     rl.add_argument("--out", default=None, help="MCAP of the replay (default: PATH-replay.mcap)")
     rl.add_argument("--summary", default=None, help="merge the replay section into this summary.json")
     _run_flags(rl)

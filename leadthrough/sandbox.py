@@ -165,8 +165,10 @@ class UpRun:
                     os.kill(pid, signal.SIGKILL)
 
 
-def start_up(deploy: Path, *args: str) -> UpRun:
-    """Start ``leadthrough up DEPLOY ARGS`` (the real console script) in the background."""
+def start_up(deploy: Path, *args: str, new_session: bool = False) -> UpRun:
+    """Start ``leadthrough up DEPLOY ARGS`` (the real console script) in the background;
+    ``new_session``: as the leader of its own session and process group, like a command in a
+    terminal (``os.killpg(run.proc.pid, SIGINT)`` is then a terminal's Ctrl-C)."""
     exe = Path(sys.executable).with_name("leadthrough")
     proc = subprocess.Popen(
         [str(exe), "up", str(deploy), *args],
@@ -175,6 +177,7 @@ def start_up(deploy: Path, *args: str) -> UpRun:
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=new_session,
     )
     run = UpRun(proc)
     threading.Thread(target=run._reader, daemon=True).start()

@@ -5,13 +5,22 @@ first so it sees cycle 0; the plant waits for everyone's liveliness token anyway
 ``plant: board`` and ``board.emulator: true`` the FMU-backed board emulator is started too, on
 the plant's host, before the services, unless something already listens at ``board.address``. A crashed
 service is restarted after a backoff that doubles up to ``restart.backoff_max_s``, at most
-``restart.max_restarts`` times. When the plant finishes its ``--duration`` the run is over:
-everything is stopped and ``up`` exits 0. Ctrl-C or SIGTERM stops everything cleanly
-(SIGTERM to each child, SIGKILL after a grace period).
+``restart.max_restarts`` times; a service that keeps crashing past that stops the run safely
+(the controllers first, so the plant's watchdog brakes the arm, then the plant) and ``up``
+exits 1. When the plant finishes its ``--duration`` the run is over: everything is stopped and
+``up`` exits 0. Ctrl-C or SIGTERM stops everything cleanly (SIGTERM to each child once,
+SIGKILL after a grace period).
+
+``up`` refuses to start, in one line and with exit 1, when a router endpoint of its hosts is
+already taken (another run of the same deploy file, or another program) or the robot's
+services are already live on the bus. Children run in their own session (a terminal's Ctrl-C
+reaches only the launcher, which stops each child once) and die with the launcher, even when
+it is SIGKILLed (:func:`services.runtime.process.die_with_parent`).
 """
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import socket
@@ -28,9 +37,15 @@ from services.common.deploy import LoadedDeploy, load_deploy
 from services.runtime import shutdown
 from services.runtime.node import RESTART_ENV, session_config
 from services.runtime.options import ServiceOptions
+from services.runtime.process import PARENT_ENV, error_line
 from services.runtime.shutdown import Shutdown
 
 GRACE = 1.5  # s between SIGTERM and SIGKILL
+BRAKE_WAIT = 0.5  # s of braked plant (recorded) after its watchdog trips, on a safe stop
+
+
+class RefusedError(Exception):
+    """``up`` cannot start: the reason is one line for the user."""
 
 
 @dataclass
@@ -75,6 +90,35 @@ def _udp_free(address: str) -> bool:
         except OSError:
             return False
     return True
+
+
+def _tcp_taken(endpoint: str) -> bool:
+    """True if something listens on the ``tcp/HOST:PORT`` endpoint on this machine."""
+    proto, _, rest = endpoint.partition("/")
+    host, _, port = rest.rpartition(":")
+    if proto != "tcp" or not port.isdigit() or int(port) == 0:
+        return False
+    with socket.socket(socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # a TIME_WAIT socket is not "taken"
+        try:
+            s.bind((host.strip("[]"), int(port)))
+        except OSError:
+            return True
+    return False
+
+
+def live_services(deploy: LoadedDeploy, host: str, timeout: float = 1.0) -> list[str]:
+    """Services of the deploy's robot holding a liveliness token, asked through ``host``'s router."""
+    from contracts import Keys
+    from services.common.robot import load_robot
+
+    keys = Keys(load_robot(deploy.robot_path).name)
+    with zenoh.open(session_config(deploy, host, mode="client")) as s:
+        return sorted(
+            str(r.ok.key_expr).rsplit("/", 1)[-1]
+            for r in s.liveliness().get(keys.all_alive, timeout=timeout)
+            if r.ok is not None
+        )
 
 
 def service_argv(name: str, deploy_path: Path | str, host: str) -> list[str]:
@@ -124,18 +168,47 @@ class Launcher:
             print(f"[up] {text}", file=sys.stderr, flush=True)
 
     def _spawn(self, c: Child) -> None:
-        env = {**os.environ, RESTART_ENV: str(c.restarts)}
-        c.proc = subprocess.Popen(c.argv, cwd=Path.cwd(), stdin=subprocess.DEVNULL, env=env)
+        env = {**os.environ, RESTART_ENV: str(c.restarts), PARENT_ENV: str(os.getpid())}
+        c.proc = subprocess.Popen(
+            c.argv, cwd=Path.cwd(), stdin=subprocess.DEVNULL, env=env, start_new_session=True
+        )  # own session: a terminal's Ctrl-C reaches only the launcher, which stops each child once
         c.started_at = time.monotonic()
         self.say(f"started {c.label} pid={c.proc.pid}")
 
+    def preflight(self) -> None:
+        """Raise :class:`RefusedError` if a router endpoint of these hosts is taken (saying whether
+        this robot's services are live behind it)."""
+        d = self.deploy.deploy
+        for h in self.hosts:
+            for ep in d.hosts[h].router.listen:
+                if not _tcp_taken(ep):
+                    continue
+                try:
+                    live = live_services(self.deploy, h)
+                except zenoh.ZError:
+                    live = []
+                if live:
+                    raise RefusedError(
+                        f"{ep} (router of host {h}) is taken and {', '.join(live)} are live on it: "
+                        f"this deploy is already up (stop it first, or use other ports)"
+                    )
+                raise RefusedError(f"{ep} (router of host {h}) is taken by another program: free it or change the port")
+
     def start(self) -> None:
-        """Start the routers (waiting for their ports), then the services."""
+        """Start the routers (waiting for their ports), check the bus is free, then start the services."""
+        self.preflight()
         for r in self.routers:
             self._spawn(r)
             ep = self.deploy.deploy.hosts[r.host].router.listen[0]
             if not _port_open(ep, 10.0):
-                raise RuntimeError(f"router of {r.host} did not open {ep}")
+                raise RefusedError(f"the router of host {r.host} did not open {ep}")
+        mine = {s for h in self.hosts for s in self.deploy.deploy.hosts[h].services}
+        try:  # another run of this robot reachable through our routers (e.g. another host's)
+            live = sorted(mine & set(live_services(self.deploy, self.hosts[0])))
+        except zenoh.ZError:
+            live = []
+        if live:
+            raise RefusedError(f"{', '.join(live)} of this robot are already live on the bus: another run is up")
         for c in self.services:
             self._spawn(c)
 
@@ -157,7 +230,11 @@ class Launcher:
                 self.say(f"{c.label} finished the run")
                 return 0
             if c.restarts >= pol.max_restarts:
-                self.say(f"{c.label} exited with {code}; restarted {c.restarts} times already: giving up")
+                self.say(
+                    f"{c.label} keeps crashing (exit {code}, restarted {c.restarts} times): "
+                    "stopping the run safely (controllers first: the plant brakes)"
+                )
+                self._safe_stop()
                 return 1
             backoff = min(pol.backoff_s * 2**c.restarts, pol.backoff_max_s)
             c.restarts += 1
@@ -165,26 +242,43 @@ class Launcher:
             self.say(f"{c.label} exited with {code}; restart {c.restarts} in {backoff:.2f} s")
         return None
 
+    def _safe_stop(self) -> None:
+        """Stop the controllers, give the plant's command watchdog time to brake, then stop the rest."""
+        controllers = [c for c in self.services if c.name not in ("plant", "recorder", "board-emulator")]
+        self._stop_group(controllers)
+        if any(c.name == "plant" and c.proc is not None for c in self.services):
+            d = self.deploy.deploy
+            # lockstep: the plant first waits lockstep_wait for the command, then its watchdog brakes
+            wait = (d.timeouts.lockstep_wait if d.mode == "lockstep" else 0.0) + d.timeouts.command_stale
+            time.sleep(wait + BRAKE_WAIT)
+        self.stop()
+
+    def _stop_group(self, group: list[Child]) -> None:
+        """SIGTERM each live child of ``group`` once; SIGKILL those that outlive the grace period."""
+        live = [c for c in group if c.proc is not None and c.proc.poll() is None]
+        for c in live:
+            assert c.proc is not None
+            c.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + GRACE
+        for c in live:
+            assert c.proc is not None
+            try:
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self.say(f"{c.label} did not stop within {GRACE} s of SIGTERM: killing it")
+                c.proc.kill()
+                c.proc.wait()
+
     def stop(self) -> None:
         """SIGTERM every child (services first, routers last), SIGKILL what outlives the grace period."""
         if self._stopping:
             return
         self._stopping = True
-        for group in (self.services, self.routers):
-            live = [c for c in group if c.proc is not None and c.proc.poll() is None]
-            for c in live:
-                assert c.proc is not None
-                c.proc.send_signal(signal.SIGTERM)
-            deadline = time.monotonic() + GRACE
-            for c in live:
-                assert c.proc is not None
-                try:
-                    c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    self.say(f"{c.label} ignored SIGTERM: killing")
-                    c.proc.kill()
-                    c.proc.wait()
-        self.say("stopped")
+        started = any(c.history or c.proc is not None for c in self.routers + self.services)
+        self._stop_group(self.services)
+        self._stop_group(self.routers)
+        if started:
+            self.say("stopped")
 
     def run(self) -> int:
         """Start, supervise until the run ends or a signal arrives, stop; return the exit code."""
@@ -200,14 +294,47 @@ class Launcher:
                 time.sleep(0.02)
         except Shutdown:
             code = 0
+        except RefusedError as exc:
+            print(f"up: {exc}", file=sys.stderr, flush=True)
+            code = 1
         finally:
             self.stop()
         return code
 
 
+def check_options(deploy: LoadedDeploy, opts: ServiceOptions) -> None:
+    """Raise ConfigError (one line) for run options that cannot work, before anything starts:
+    an unknown or invalid scenario, a missing trajectory, an unwritable recording path, an
+    initial pose outside the joint ranges."""
+    from services.common.config import ConfigError
+    from services.common.robot import load_robot
+    from services.operator.core import check_scenario
+
+    if opts.scenario:
+        check_scenario(opts.scenario)
+    if opts.trajectory and not Path(opts.trajectory).is_file():
+        raise ConfigError(f"--trajectory: no such file {opts.trajectory}")
+    if opts.record:
+        folder = Path(opts.record).resolve().parent
+        try:
+            folder.mkdir(parents=True, exist_ok=True)  # the recorder would make it anyway
+        except OSError as exc:
+            raise ConfigError(f"--record: cannot make the folder of {opts.record}: {exc.strerror}") from None
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise ConfigError(f"--record: cannot write into {folder}")
+    if opts.q0 is not None:
+        robot = load_robot(deploy.robot_path)
+        for i, (q, j) in enumerate(zip(opts.q0, robot.joints, strict=False)):
+            lo, hi = j.range_deg
+            if not math.radians(lo) <= q <= math.radians(hi):
+                raise ConfigError(f"--q0: joint {i + 1} at {q} rad is outside its range [{lo}, {hi}] deg")
+
+
 def up(deploy_path: str, hosts: list[str] | None, opts: ServiceOptions) -> int:
-    """``leadthrough up``."""
-    return Launcher(load_deploy(deploy_path), hosts, opts).run()
+    """``leadthrough up``: check the options, then start and supervise."""
+    deploy = load_deploy(deploy_path)
+    check_options(deploy, opts)
+    return Launcher(deploy, hosts, opts).run()
 
 
 def status(deploy_path: str, host: str | None) -> int:
@@ -227,7 +354,8 @@ def status(deploy_path: str, host: str | None) -> int:
                 if r.ok is not None
             )
     except zenoh.ZError as exc:
-        print(f"status: cannot reach the router of {h}: {exc}", file=sys.stderr)
+        ep = ", ".join(deploy.deploy.hosts[h].router.listen)
+        print(f"status: cannot reach the router of host {h} at {ep} ({error_line(exc)}): is it up?", file=sys.stderr)
         return 1
     expected = [s for hh in deploy.deploy.hosts.values() for s in hh.services]
     for name in expected:

@@ -78,6 +78,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="leadthrough board-emulator", description="The robot's board, emulated.")
     add_arguments(p)
     args = p.parse_args(argv)
+    from services.runtime.process import die_with_parent
+
+    die_with_parent()  # started by `leadthrough up`: stop with it
     try:
         return run_cli(args)
     except ConfigError as exc:

@@ -142,6 +142,9 @@ def replay(
 
 def teach_cli(args: Any) -> int:
     """``leadthrough teach``."""
+    from services.operator.core import check_scenario
+
+    check_scenario(args.scenario)  # fail fast (ConfigError: one line) before starting anything
     try:
         res = teach(
             args.out, args.scenario, args.mode, args.deploy or DEFAULT_DEPLOY, args.isolate, verbose=args.verbose
@@ -157,6 +160,9 @@ def teach_cli(args: Any) -> int:
 
 def replay_cli(args: Any) -> int:
     """``leadthrough replay``."""
+    if not Path(args.path).is_file():
+        print(f"replay: no such file {args.path} (the taught run's MCAP, from `leadthrough teach`)", file=sys.stderr)
+        return 2
     try:
         section, res = replay(
             args.path,
@@ -167,7 +173,7 @@ def replay_cli(args: Any) -> int:
             args.isolate,
             verbose=args.verbose,
         )
-    except (RunError, ValueError) as exc:
+    except (RunError, ValueError, OSError) as exc:
         print(f"replay: {exc}", file=sys.stderr)
         return 1
     if args.summary:

@@ -39,7 +39,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from contracts.fields import FORCE_MAX, POSITION_MAX, TIME_MAX, Finite, NonNeg, Pos, Strict
-from services.common.config import DEPLOY_DIR, load_model
+from services.common.config import DEPLOY_DIR, ConfigError, load_model
 from services.common.robot import fk2, ik2
 
 Vec = tuple[float, float]
@@ -135,6 +135,21 @@ def resolve_scenario(name_or_path: str) -> Path:
         return p
     q = SCENARIO_DIR / (name_or_path if name_or_path.endswith(".yaml") else f"{name_or_path}.yaml")
     return q if q.is_file() else p
+
+
+def scenario_names() -> list[str]:
+    """Names of the scenarios shipped in ``deploy/scenarios/``."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+
+
+def check_scenario(name_or_path: str) -> Path:
+    """The scenario file for ``name_or_path``, loaded once to validate it; raises ConfigError
+    naming the scenarios there are when it is neither a file nor a shipped scenario."""
+    p = resolve_scenario(name_or_path)
+    if not p.is_file():
+        raise ConfigError(f"no scenario {name_or_path!r}: give a YAML file or one of {', '.join(scenario_names())}")
+    load_scenario(p)
+    return p
 
 
 @dataclass(slots=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from dataclasses import dataclass
 
 
@@ -45,31 +46,61 @@ class ServiceOptions:
         return out
 
 
+def _number(text: str) -> float:
+    """A finite float (argparse turns the ValueError into a one-line usage error)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return v
+
+
 def _q0(text: str) -> tuple[float, float]:
-    parts = [float(p) for p in text.split(",")]
+    parts = [_number(p) for p in text.split(",")]
     if len(parts) != 2:
         raise argparse.ArgumentTypeError("--q0 takes two joint angles in rad: Q1,Q2")
     return parts[0], parts[1]
 
 
-def _positive(text: str) -> float:
-    v = float(text)
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+def speed_factor(text: str) -> float:
+    """A playback speed factor in (0, 100]."""
+    v = _number(text)
+    if not 0 < v <= 100:
+        raise argparse.ArgumentTypeError(f"must be in (0, 100], got {text}")
+    return v
+
+
+def duration(text: str) -> float:
+    """A plant time [s] in [0, 1e6] (0: until stopped)."""
+    v = _number(text)
+    if not 0 <= v <= 1e6:
+        raise argparse.ArgumentTypeError(f"must be a plant time in [0, 1e6] s (0 = until stopped), got {text}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= v < 2**32:
+        raise argparse.ArgumentTypeError(f"must be in [0, 2**32), got {text}")
     return v
 
 
 def add_service_arguments(p: argparse.ArgumentParser) -> None:
     """Add the run options to a parser."""
-    p.add_argument("--duration", type=float, default=0.0, help="plant time to run [s]; 0 = until stopped")
+    p.add_argument("--duration", type=duration, default=0.0, help="plant time to run [s]; 0 = until stopped")
     p.add_argument("--record", default=None, help="MCAP file the recorder writes")
     p.add_argument("--scenario", default=None, help="operator scenario YAML")
-    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed of the FMU plant")
+    p.add_argument("--seed", type=_seed, default=0, help="sensor-noise seed of the FMU plant")
     p.add_argument("--q0", type=_q0, default=None, help="initial joint angles Q1,Q2 [rad] (FMU plant)")
     p.add_argument("--supervisor", choices=["on", "off"], default="on", help="off: conventional impedance control")
     p.add_argument("--state-dir", default="out/state", help="folder for state kept across service restarts")
     p.add_argument("--trajectory", default=None, help="replay service: JSON joint trajectory to play")
-    p.add_argument("--speed", type=_positive, default=1.0, help="replay service: playback speed factor (> 0)")
+    p.add_argument("--speed", type=speed_factor, default=1.0, help="replay service: playback speed factor (> 0)")
 
 
 def service_options(ns: argparse.Namespace) -> ServiceOptions:

@@ -6,8 +6,11 @@ NAME is a service of the deploy file, or ``router`` for the host's Zenoh router.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import importlib
 import os
+import re
+import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -23,6 +26,35 @@ from services.runtime.options import ServiceOptions, add_service_arguments, serv
 from services.runtime.shutdown import Shutdown
 
 Runner = Callable[[Node, ServiceOptions], None]
+
+#: Environment variable the launcher sets on its children: its own pid (see :func:`die_with_parent`).
+PARENT_ENV = "LEADTHROUGH_PARENT"
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+_RUST_LOCATION = re.compile(r"\s*\bat \S+\.rs:\d+\.?")
+
+
+def die_with_parent() -> None:
+    """Get SIGTERM when the launcher that started this process dies (even by SIGKILL).
+
+    Linux ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` through ctypes; SIGTERM, not SIGKILL, so the
+    process still shuts down cleanly (the recorder finishes its file, the plant brakes the
+    board). Only when started by the launcher (``LEADTHROUGH_PARENT`` set); if the launcher
+    is already gone, the signal is sent at once.
+    """
+    parent = int(os.environ.get(PARENT_ENV, "0") or 0)
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+        print(f"cannot ask to die with the launcher: errno {ctypes.get_errno()}", file=sys.stderr)
+    if os.getppid() != parent:  # the launcher died before prctl: nobody will signal us
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+def error_line(exc: BaseException) -> str:
+    """One line for the user from an exception: no traceback, no Rust source location."""
+    text = _RUST_LOCATION.sub("", str(exc)).strip()
+    return " ".join(text.split()) or type(exc).__name__
 
 
 def run_router(deploy_path: str, host: str) -> int:
@@ -82,6 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--host", required=True)
     add_service_arguments(p)
     a = p.parse_args(argv)
+    die_with_parent()
     try:
         if a.name == "router":
             return run_router(a.deploy, a.host)
@@ -89,6 +122,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"{a.name}: {exc}", file=sys.stderr)
         return 2
+    except zenoh.ZError as exc:  # e.g. the router's port is taken: one line, no Rust path
+        print(f"{a.name}: {error_line(exc)}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # e.g. a recording that cannot be written
+        print(f"{a.name}: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":
