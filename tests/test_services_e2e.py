@@ -4,6 +4,7 @@ Zenoh, the real FMU) on the shipped deploy files."""
 from __future__ import annotations
 
 import math
+import re
 import signal
 import subprocess
 import sys
@@ -14,6 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
+from mcap.reader import make_reader
 
 from contracts import Keys
 from leadthrough.gains import load_gains
@@ -61,6 +63,22 @@ def test_lockstep_no_cycle_lost(lockstep: tuple[UpRun, dict[str, Any]]) -> None:
     for topic in (*TOPICS, "setpoint"):
         _contiguous(run, topic)
     assert max(run["plant/state"]) == N
+
+
+def test_lockstep_recording_is_standard_mcap_with_every_message(lockstep: tuple[UpRun, dict[str, Any]]) -> None:
+    """The recording has a summary (``make_reader``); its message count equals what the
+    recorder says it wrote, and every plant state published (cycles 0..N: lockstep loses
+    none) is in it, once."""
+    up, run = lockstep
+    path = next(m.group(1) for ln in up.lines if (m := re.search(r"\[recorder\] recording to (\S+)", ln)))
+    wrote = next(int(m.group(1)) for ln in up.lines if (m := re.search(r"\[recorder\] wrote (\d+) messages", ln)))
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.message_count == wrote
+    by_topic = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    keys = Keys(load_robot().name)
+    assert by_topic[keys.plant_state] == N + 1 == len(run["plant/state"])
 
 
 def test_lockstep_node_reproduces_the_core(lockstep: tuple[UpRun, dict[str, Any]]) -> None:
