@@ -15,6 +15,7 @@ position controller alone, the impedance loop disengaged by the replay setpoints
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -116,6 +117,8 @@ def run_system(
     finished its run.
     """
     deploy = load_deploy(deploy_path)
+    # the plant waits for the run's own processes too (a replay joining late would miss ticks)
+    opts = dataclasses.replace(opts, expect=tuple(name for name, _ in extra or []))
     ln = Launcher(deploy, None, opts, quiet=not verbose)
     host = deploy.deploy.host_of("position")
     at = next((i for i, c in enumerate(ln.services) if c.name == "plant"), len(ln.services))

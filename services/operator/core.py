@@ -38,8 +38,8 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from contracts.fields import Finite, NonNeg, Pos, Strict
-from services.common.config import DEPLOY_DIR, load_model
+from contracts.fields import FORCE_MAX, POSITION_MAX, TIME_MAX, Finite, NonNeg, Pos, Strict
+from services.common.config import DEPLOY_DIR, ConfigError, load_model
 from services.common.robot import fk2, ik2
 
 Vec = tuple[float, float]
@@ -135,6 +135,21 @@ def resolve_scenario(name_or_path: str) -> Path:
         return p
     q = SCENARIO_DIR / (name_or_path if name_or_path.endswith(".yaml") else f"{name_or_path}.yaml")
     return q if q.is_file() else p
+
+
+def scenario_names() -> list[str]:
+    """Names of the scenarios shipped in ``deploy/scenarios/``."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+
+
+def check_scenario(name_or_path: str) -> Path:
+    """The scenario file for ``name_or_path``, loaded once to validate it; raises ConfigError
+    naming the scenarios there are when it is neither a file nor a shipped scenario."""
+    p = resolve_scenario(name_or_path)
+    if not p.is_file():
+        raise ConfigError(f"no scenario {name_or_path!r}: give a YAML file or one of {', '.join(scenario_names())}")
+    load_scenario(p)
+    return p
 
 
 @dataclass(slots=True)
@@ -235,6 +250,7 @@ class Operator:
         self._tool_v: Vec = (0.0, 0.0)
         self._pause_end = 0.0
         self._hold_end = 0.0
+        self._last = HandOutput((0.0, 0.0), (0.0, 0.0), False, False)  # before any valid step: not gripping
 
     # ------------------------------------------------------------------ planning
     def _target(self, m: Move, start: Vec) -> list[Vec]:
@@ -279,7 +295,24 @@ class Operator:
         """Anchor at time ``t`` [s] for the measured tool point ``tool`` [m] and felt force ``felt`` [N].
 
         ``ready``: the force sensor has tared; the operator grips only then (and not before
-        ``start_delay``)."""
+        ``start_delay``).
+
+        Nonsense inputs (a time outside [0, TIME_MAX], a tool point beyond POSITION_MAX, a force
+        beyond twice FORCE_MAX, NaN anywhere) change nothing: the hand stays where it was, at rest.
+        """
+        if not (
+            0.0 <= t <= TIME_MAX
+            and all(abs(x) <= POSITION_MAX for x in tool)
+            and all(abs(f) <= 2 * FORCE_MAX for f in felt)
+        ):
+            return HandOutput(self._last.anchor, (0.0, 0.0), self._last.engaged, self._last.done)
+        out = self._step(t, tool, felt, ready)
+        lim = POSITION_MAX  # the hand stays where a HandCommand can say it is (clamped: an absurd start pose)
+        out.anchor = (min(max(out.anchor[0], -lim), lim), min(max(out.anchor[1], -lim), lim))
+        self._last = out
+        return out
+
+    def _step(self, t: float, tool: Vec, felt: Vec, ready: bool) -> HandOutput:
         dt = 0.0 if self._t_prev is None else max(t - self._t_prev, 0.0)
         self._t_prev = t
         if self._tool_prev is not None and dt > 0.0:

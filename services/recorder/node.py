@@ -5,18 +5,19 @@ batched, one ``plant/trace`` per chain period (so the recorder costs the servo l
 per cycle), and is written out state by state. Motor commands are not subscribed: each state
 echoes the command the plant applied (``PlantState.applied``), which is what the recording
 should show.
+
+Only messages that validate against their topic's contracts model are stored (each one
+bounded in bytes and in its numbers by the contracts); the rest are dropped, counted and
+reported as ``invalid_input`` Events like in every other service.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from pathlib import Path
 
-from pydantic import ValidationError
-
-from contracts import PlantTrace, decode
+from contracts import MESSAGES, PlantTrace
 from contracts.graph import subscriptions
 from services.recorder.mcap_file import RecordingWriter
 from services.runtime.node import RESTART_ENV, Node, RawInput
@@ -40,24 +41,20 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     def drain() -> None:
         nonlocal bad
         for inp, type_name in inputs:
+            model = MESSAGES[type_name]
             while inp.items:
                 key, payload = inp.items.popleft()
-                if type_name == "PlantTrace":
-                    try:
-                        trace = decode(PlantTrace, payload, dof=node.dof)
-                    except ValidationError:
-                        bad += 1
-                        continue
+                msg = node.decode_as(model, key, payload)  # bounded size, schema, physical bounds
+                if msg is None:
+                    bad += 1
+                    continue
+                if isinstance(msg, PlantTrace):  # one message per servo cycle, as plant/state
                     topic = f"{node.keys.root}/plant/state"
-                    for st in trace.states:
+                    for st in msg.states:
                         writer.write(topic, "PlantState", st.model_dump_json().encode(), round(st.time * 1e9), st.seq)
                     continue
-                try:
-                    seq, t_ns = _header(payload)
-                except (ValueError, KeyError, TypeError):
-                    bad += 1  # unreadable: not recorded (the receiving service reports it)
-                    continue
-                writer.write(key, type_name, payload, t_ns, seq)
+                # contracts bound time to [0, TIME_MAX]: the log time fits MCAP's unsigned 64-bit ns
+                writer.write(key, type_name, payload, round(msg.time * 1e9), msg.seq)
 
     try:
         while node.running:
@@ -71,20 +68,4 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         drain()
     finally:
         writer.finish()
-        node.log(f"wrote {writer.count} messages to {path} ({bad} unreadable skipped)")
-
-
-_PREFIX = b'{"schema_version":1,"seq":'
-
-
-def _header(payload: bytes) -> tuple[int, int]:
-    """(seq, time [ns]) of a contracts message. The contracts serialise ``schema_version``,
-    ``seq`` and ``time`` first, so a slice is read instead of parsing the whole JSON (this
-    runs for every message on the bus); anything else falls back to ``json.loads``."""
-    if payload.startswith(_PREFIX):
-        i = payload.find(b',"time":', len(_PREFIX))
-        end = payload.find(b",", i + 8)
-        if i > 0 and end > 0:
-            return int(payload[len(_PREFIX) : i]), int(float(payload[i + 8 : end]) * 1e9)
-    head = json.loads(payload)
-    return int(head["seq"]), int(float(head["time"]) * 1e9)
+        node.log(f"wrote {writer.count} messages to {path} ({bad} invalid skipped)")

@@ -29,6 +29,7 @@ import json
 import math
 import queue
 import sys
+import threading
 import time
 from collections import Counter, OrderedDict, deque
 from collections.abc import Callable, Sequence
@@ -39,6 +40,7 @@ from pydantic import BaseModel, ValidationError
 
 from contracts import MESSAGES, Event, InputStats, Keys, LoopStats, Message, decode
 from contracts.graph import TOPICS, Topic
+from contracts.messages import MAX_PAYLOAD_BYTES
 from services.common.config import ConfigError, load_section
 from services.common.deploy import LoadedDeploy
 from services.common.robot import RobotConfig, load_robot
@@ -53,6 +55,8 @@ RESTART_ENV = "LEADTHROUGH_RESTART"
 INBOX_LIMIT = 20_000
 #: Wall time [s] between two LoopStats of a node.
 STATS_INTERVAL = 1.0
+#: Payload bytes an inbox holds at most (20 000 messages of ~400 bytes are 8 MB); more are dropped and counted.
+INBOX_BYTES = 32 * 1024 * 1024
 
 
 def _endpoint_host(endpoint: str) -> str:
@@ -209,6 +213,8 @@ class Node:
         self.extra: dict[str, float] = {}  # service-specific figures for the next LoopStats
         self._inbox: queue.SimpleQueue[tuple[int, str, bytes]] = queue.SimpleQueue()
         self._inputs: list[Input[Any] | RawInput] = []
+        self._inbox_bytes = [0]  # payload bytes queued (changed under _inbox_lock)
+        self._inbox_lock = threading.Lock()
         self._session: zenoh.Session | None = None
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list[zenoh.Subscriber[Any]] = []
@@ -285,12 +291,18 @@ class Node:
         inbox = self._inbox
         overflow = self.overflow
         key = f"{self.keys.root}/{pattern}"
+        held, lock = self._inbox_bytes, self._inbox_lock
 
         def _cb(sample: zenoh.Sample) -> None:
-            if inbox.qsize() >= INBOX_LIMIT:  # a starved node: bounded memory, the loss is counted
-                overflow[pattern] += 1
-                return
-            inbox.put((index, str(sample.key_expr), sample.payload.to_bytes()))
+            # an over-long payload keeps only its first MAX_PAYLOAD_BYTES + 1 bytes: enough for
+            # decode to reject, count and report it, and the inbox stays bounded in bytes
+            data = sample.payload.to_bytes()[: MAX_PAYLOAD_BYTES + 1]
+            with lock:  # a starved node or a flood: bounded memory, the loss is counted
+                if inbox.qsize() >= INBOX_LIMIT or held[0] + len(data) > INBOX_BYTES:
+                    overflow[pattern] += 1
+                    return
+                held[0] += len(data)
+            inbox.put((index, str(sample.key_expr), data))
 
         self._subs.append(self.session.declare_subscriber(key, _cb))
 
@@ -339,6 +351,8 @@ class Node:
             left = deadline - time.monotonic()
             try:
                 index, key, payload = self._inbox.get(timeout=min(left, 0.1)) if left > 0 else self._inbox.get_nowait()
+                with self._inbox_lock:
+                    self._inbox_bytes[0] -= len(payload)
                 break
             except queue.Empty:
                 if left <= 0.1 or not self.running:
@@ -348,7 +362,7 @@ class Node:
             inp.items.append((key, payload))
             inp.received += 1
             return True
-        msg = self._decode(key, inp.model, payload)
+        msg = self.decode_as(inp.model, key, payload)
         if msg is None:
             return True
         now = self.clock()
@@ -383,7 +397,7 @@ class Node:
                 return None
             self.pump(left)
 
-    def _decode(self, key: str, model: type[M], payload: bytes) -> M | None:
+    def decode_as(self, model: type[M], key: str, payload: bytes) -> M | None:
         """Validate ``payload``; on failure count it, publish an Event and return None."""
         try:
             return decode(model, payload, dof=self.dof if model.joint_fields else None)
@@ -394,9 +408,9 @@ class Node:
             loc = ".".join(str(p) for p in first["loc"])
             n = self.dropped[topic]
             detail = f"{topic}: {model.__name__}: {loc}: {first['msg']} (dropped {n})"
-            if n <= 10 or n % 1000 == 0:
+            if n <= 10 or n % 1000 == 0:  # a flood is reported, not amplified: the count says the rest
                 self.log(f"dropped an invalid message: {detail}")
-            self.event("invalid_input", detail=detail[:1000])
+                self.event("invalid_input", detail=detail[:1000])
             return None
 
     # ---------------------------------------------------------------- outputs
