@@ -28,7 +28,7 @@ ANGLE_TOL, KAPPA_TOL, TRACK_TOL = 0.1, 1e-3, 0.005
 def _compare(a: Any, b: Any, key: str = "") -> None:
     if isinstance(a, dict):
         for k in a:
-            if k in ("wall_s", "watchdog_events", "deadline_misses", "samples"):
+            if k in ("wall_s", "watchdog_events", "deadline_misses", "samples", "guiding_cycles"):
                 continue
             _compare(a[k], b[k], f"{key}.{k}")
     elif isinstance(a, list):

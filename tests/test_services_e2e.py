@@ -91,7 +91,9 @@ def test_lockstep_recording_is_standard_mcap_with_every_message(lockstep: tuple[
     assert summary.statistics.message_count == wrote
     by_topic = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
     keys = Keys(load_robot().name)
-    assert by_topic[keys.plant_state] == N + 1 == len(run["plant/state"])
+    assert by_topic[f"{keys.root}/plant/state"] == N + 1 == len(run["plant/state"])
+    for topic in ("sensor/force", "supervisor/damping", "setpoint", "operator/hand"):  # one per chain tick
+        assert by_topic[keys.of(topic)] == len(run[topic]) >= N // EVERY, topic
 
 
 def test_lockstep_node_reproduces_the_core(lockstep: tuple[UpRun, dict[str, Any]]) -> None:

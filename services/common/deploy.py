@@ -74,7 +74,7 @@ class Timeouts(Strict):
     hand without hand commands (it lets go), a lockstep wait for command k."""
 
     command_stale: Pos = 0.010
-    hand_stale: Pos = 0.030
+    hand_stale: Pos = 0.020
     lockstep_wait: Pos = 2.0
 
 
