@@ -58,35 +58,28 @@ supervisor:
         - {if: PH, then: 1.0}
 
 position:
-  # [assumption] PID per joint, scaled from a 1 kHz reference design (crossover ~100 rad/s)
-  # to each joint's worst-case inertia (rotor reflected + max M_ii); verified by check-stability.
-  # Retuned by the stability check (issue 6): the first set (kp 6000/900, ki 40000/6000,
-  # kd 120/18) had PM 42.6 deg (joint 1) and 45.0 deg (joint 2) at the lowest inertia the joint
-  # can see (other joint free) with the 1.6 ms servo delay (1 computation sample + 0.6 ms
-  # transport). kp x0.6, ki x0.75, kd x0.9 makes the loops derivative-dominated: PM >= 50 deg over
-  # the whole inertia range, crossover 80-140 rad/s (joint 1) and 95-125 rad/s (joint 2).
+  # [assumption] PID per joint, verified by check-stability against deploy/requirements.yaml.
+  # kp, kd: scaled from a 1 kHz reference design (crossover ~100 rad/s) to each joint's inertia
+  # (rotor reflected + M_ii) and made derivative-dominated (issue 6: kp 6000/900 -> 3600/540,
+  # kd 120/18 -> 108/16.2), so the servo loops keep PM >= 50 deg with the 1.6 ms servo delay
+  # (1 computation sample + 0.6 ms transport) at every elbow angle, hand on or off.
+  # ki (issue 14): 30000/4500 put the integrator zeros at ki/kp = 8.3 rad/s, right at the hand
+  # loop's crossover (6-8 rad/s), where the joint-2 servo is only a few times stiffer than a
+  # tensed arm; their phase lag cost the hand loop ~7 deg (PM 16 deg against a 3000 N/m arm).
+  # ki/kp = 2.8 rad/s (10000/1500) moves them a factor 2.5 below it; the integral still removes
+  # the Coulomb friction (2 / 1 N*m: 0.6 / 1.9 mrad static error) within ~0.4 s.
+  # ff_velocity: the joint's viscous friction [N*m*s/rad], so the PID does not have to supply it.
   joints:
-    - {kp: 3600.0, ki: 30000.0, kd: 108.0, tau_d: 0.0008, ff_velocity: 1.0, ff_acceleration: 0.0}
-    - {kp: 540.0,  ki: 4500.0,  kd: 16.2,  tau_d: 0.0008, ff_velocity: 0.5, ff_acceleration: 0.0}
+    - {kp: 3600.0, ki: 10000.0, kd: 108.0, tau_d: 0.0008, ff_velocity: 1.0, ff_acceleration: 0.0}
+    - {kp: 540.0,  ki: 1500.0,  kd: 16.2,  tau_d: 0.0008, ff_velocity: 0.5, ff_acceleration: 0.0}
   velocity_filter_tau: 0.002       # s
   setpoint_timeout: 0.020          # s: an older setpoint -> hold the measured position
 
 sensor:
-  cutoff_hz: 30.0                  # [assumption] each of two first-order stages; hand motion < 5 Hz
+  # [assumption] corner of each of two first-order stages, run at the chain rate (200 Hz). Hand
+  # motion is < 5 Hz; 30 Hz cost the hand loop 2.5 deg more than 50 Hz (group delay 10.6 vs
+  # 6.4 ms at its ~7 rad/s crossover), which it cannot spare. At 50 Hz the filtered noise is
+  # ~0.13 N rms for the 0.2 N sensor, still below a quarter of the 0.5 N force deadband.
+  cutoff_hz: 50.0
   tare_samples: 200                # samples averaged at start-up as the bias (0.2 s at 1 kHz)
 
-stability:
-  # Required margins for `leadthrough check-stability` (docs/stability.md).
-  gain_margin_db: 6.0              # every loop
-  phase_margin_deg: 45.0           # servo loops
-  delay_margin_factor: 2.0         # every loop: delay margin >= this x its declared latency
-  disk_margin: 0.4                 # every loop, balanced disk margin alpha
-  # Hand-guiding loop PM. The operator's arm against the paper's admittance is a mass-spring-
-  # damper, M_d s^2 + (B_d + B_h) s + K_h: at K_h = 2000 N/m, M_d = 25 kg, B_d = 125 N*s/m its
-  # damping ratio is 0.32 and even the ideal continuous loop has PM ~35 deg, so 45 deg would
-  # reject the paper's Table 2 impedance. 25 deg (damping ratio ~0.22) still catches losses of
-  # more than ~10 deg from the force filter, the delays and the servo; GM, disk and delay
-  # margins above apply unchanged.
-  hand_phase_margin_deg: 25.0
-  hand_stiffness: [0.0, 2000.0]    # N/m range of the operator's arm
-  hand_damping: 20.0               # N*s/m

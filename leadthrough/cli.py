@@ -190,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--gains", help="gains YAML (default: the deploy file's)")
     s.add_argument("--robot", help="robot YAML (default: the deploy file's)")
     s.add_argument("--deploy", default=None, help="deploy YAML (default: deploy/single-host.yaml)")
+    s.add_argument("--requirements", help="required margins and operator arm (default: deploy/requirements.yaml)")
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
     s.add_argument("--plots", metavar="DIR", help="write Bode/Nyquist PNGs into DIR")
     s.set_defaults(func=_check_stability)

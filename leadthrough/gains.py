@@ -13,7 +13,6 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, model_validator
 
-from contracts.fields import NonNeg
 from services.common.config import DEPLOY_DIR, ConfigError, load_model
 from services.common.robot import PlanarArm, RobotConfig, load_robot
 from services.impedance.core import Impedance, ImpedanceConfig
@@ -24,19 +23,6 @@ from services.supervisor.core import Supervisor, SupervisorConfig
 DEFAULT_GAINS = DEPLOY_DIR / "gains.yaml"
 
 
-class StabilityRequirements(BaseModel):
-    """Margins the stability check requires, and the operator's arm range it checks against."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    gain_margin_db: NonNeg = 6.0
-    phase_margin_deg: NonNeg = 45.0
-    delay_margin_factor: NonNeg = 2.0
-    disk_margin: NonNeg = 0.4
-    hand_phase_margin_deg: NonNeg = 25.0
-    hand_stiffness: tuple[NonNeg, NonNeg] = (0.0, 2000.0)
-    hand_damping: NonNeg = 20.0
-
-
 class Gains(BaseModel):
     """Everything in ``gains.yaml``."""
 
@@ -45,7 +31,16 @@ class Gains(BaseModel):
     supervisor: SupervisorConfig
     position: PositionConfig
     sensor: SensorConfig = SensorConfig()
-    stability: StabilityRequirements = StabilityRequirements()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_requirements(cls, data: object) -> object:
+        if isinstance(data, dict) and "stability" in data:
+            raise ValueError(
+                "stability: a gains file cannot set its own stability requirements; they live in "
+                "deploy/requirements.yaml (check-stability --requirements F)"
+            )
+        return data
 
     @model_validator(mode="after")
     def _check(self) -> Gains:

@@ -1,21 +1,23 @@
-"""The stability check: build every loop from the robot, gains and deploy files, grade the margins.
+"""The stability check: build every loop from the robot, gains and deploy files, grade it against the requirements.
 
-Two families of loops (derivations in ``docs/stability.md``):
+Two loop families, both on the coupled two-joint arm (``leadthrough/stability/coupled.py``,
+derivations in ``docs/stability.md``):
 
-* **servo joint i** -- per joint, ``1 / (J s^2 + b s)`` under the position core's discrete PID
-  at the position rate, with one sample of computation delay plus the declared transport
-  latency ``plant_position + position_plant``. ``J`` is swept over the whole inertia the joint
-  can see: from the smallest Schur complement ``M_ii - M_ij^2 / M_jj`` (the other joint free,
-  fastest crossover) to the largest ``M_ii`` (the other joint locked), rotor included.
-* **hand guiding** -- the operator's arm (``K_h``, ``B_h``) against the admittance
-  ``1 / (M_d s + B)`` integrated to a position, through the force filter, the transport
-  delay ``max(setpoint_delay_cycles periods, plant_sensor + sensor_impedance + impedance_position + 1 period)``,
-  and the closed servo loop of each joint at sampled configurations. With an isotropic hand and
-  admittance the Cartesian loop ``J diag(T_1, T_2) J^-1`` has the eigen-loops ``T_1`` and
-  ``T_2``, so the two SISO loops per configuration are exact for the decoupled servo model.
+* **servo joint i** -- the loop-at-a-time servo loop of joint i at the plant rate (the other
+  joint's servo closed, the operator's hand on the handle or not), the position core's exact
+  discrete PID, one computation sample plus ``plant_position + position_plant``; over elbow
+  angles from 0 to the joint-2 limit.
+* **hand guiding** -- the multirate loop lifted to the chain rate: the operator's arm (K_h,
+  B_h, m_h) acting on the robot, the force sampled at the chain tick, the sensor filter and
+  the admittance at the chain rate, the setpoint taken over a whole number of plant samples
+  later and reconstructed into the 1 kHz reference, both joints' servo loops. Broken at the
+  measured force (2 x 2); its margins are the smallest of the characteristic loci (both axes
+  perturbed alike: a common gain, phase or delay of the chain) and the loop-at-a-time loops in
+  ``directions`` directions; over elbow angles from the kappa floor to the joint-2 limit, the
+  damping the supervisors command there and their fallback maximum, and the operator's arm
+  ranges.
 
-Every loop must have all closed-loop poles inside the unit circle and meet the gains file's
-``stability:`` requirements.
+Every closed loop must have all poles inside the unit circle and meet ``deploy/requirements.yaml``.
 """
 
 from __future__ import annotations
@@ -23,40 +25,44 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from itertools import product
 
 import control as ct
 import numpy as np
 
 from leadthrough.gains import Gains, check_compatible
-from leadthrough.stability import models
-from leadthrough.stability.margins import Margins, loop_margins
-from services.common.config import ConfigError
+from leadthrough.stability import coupled
+from leadthrough.stability.margins import (
+    Margins,
+    loop_at_a_time,
+    loop_margins,
+    mimo_response,
+    sampled_margins,
+    tracked_eigenvalues,
+)
+from leadthrough.stability.requirements import Requirements
 from services.common.deploy import Deploy
 from services.common.robot import PlanarArm, RobotConfig
+from services.impedance.core import Impedance
 from services.supervisor.core import Supervisor
 
-
-@dataclass(frozen=True)
-class Grid:
-    """How finely the check samples: inertias per joint, configurations, K_h and B values."""
-
-    inertias: int = 5
-    configurations: int = 5
-    stiffness: int = 5
-    damping: int = 4
+HAND = "hand guiding"
 
 
 @dataclass(frozen=True)
 class LoopCase:
-    """One analysed loop: its family name, where it is (case parameters), the model and margins.
+    """One analysed loop: its family, where it is (case parameters), its margins.
 
-    ``latency`` [s]: the declared transport latency of that loop (for the delay-margin requirement).
+    ``latency`` [s]: the loop's declared transport latency, ``sample`` [s]: its own period (the
+    delay-margin floor is counted in these); ``model``: the SISO loop (servo) or the 2 x 2 loop
+    broken at the measured force (hand).
     """
 
     loop: str
     case: dict[str, float]
     margins: Margins
     latency: float
+    sample: float
     model: ct.StateSpace = field(repr=False, compare=False)
 
 
@@ -76,7 +82,7 @@ class Row:
 
 @dataclass
 class Report:
-    """All rows, the analysed cases and the run time [s]."""
+    """All rows, the analysed cases, the run time [s] and the input files."""
 
     rows: list[Row]
     cases: list[LoopCase]
@@ -89,167 +95,184 @@ class Report:
         return all(r.passed for r in self.rows)
 
 
-# ---------------------------------------------------------------------- inertia bracket
+# ---------------------------------------------------------------------- timing and parameters
 
 
-def inertia_bracket(arm: PlanarArm, samples: int = 721) -> tuple[tuple[float, float], ...]:
-    """Per joint ``(J_min, J_max)`` [kg*m^2] over the joint-2 range, rotor inertia included.
+def servo_timing(gains: Gains, deploy: Deploy) -> coupled.Servo:
+    """The position core's gains and the servo delay: one plant period + plant_position + position_plant [s]."""
+    dt = 1.0 / deploy.rates.plant
+    js = gains.position.joints
 
-    ``J_max = max_q M_ii(q)`` (the other joint held still by its servo); ``J_min = min_q
-    (M_ii - M_ij^2 / M_jj)``, the inertia joint i sees when the other joint is free (above the
-    other servo's bandwidth). The true effective inertia lies between the two.
-    """
-    q2 = np.linspace(arm.q_min[1], arm.q_max[1], samples)
-    mats = np.array([arm.mass_matrix(np.array([0.0, a]), include_rotor=True) for a in q2])
-    out = []
-    for i in range(2):
-        j = 1 - i
-        locked = mats[:, i, i]
-        free = mats[:, i, i] - mats[:, i, j] ** 2 / mats[:, j, j]
-        out.append((float(free.min()), float(locked.max())))
-    return tuple(out)
+    def arr(key: str) -> np.ndarray:
+        return np.array([float(getattr(g, key)) for g in js])
+
+    delay = dt + deploy.latency.plant_position + deploy.latency.position_plant
+    return coupled.Servo(
+        arr("kp"), arr("ki"), arr("kd"), arr("tau_d"), arr("ff_velocity"), arr("ff_acceleration"), dt, delay
+    )
 
 
-# ---------------------------------------------------------------------- loops
-
-
-def servo_delay(deploy: Deploy) -> float:
-    """Servo-loop input delay [s]: one position period (computation) + plant->position + position->plant."""
-    return 1.0 / deploy.rates.position + deploy.latency.plant_position + deploy.latency.position_plant
-
-
-def hand_chain_delay(deploy: Deploy) -> float:
-    """Hand-chain delay [s] ahead of the servo.
-
-    The position loop uses the setpoint computed from state k - D (``setpoint_delay_cycles``),
-    so the chain is D periods late; if its transport (sensor, impedance, position links) plus
-    one period were longer, that would count instead. A service slower than the position loop
-    holds its output for its own period: that adds ``1/rate - 1/rate_position`` each (zero for
-    the shipped 1 kHz files).
-    """
+def chain_latency(deploy: Deploy) -> float:
+    """Declared transport of the hand chain, plant -> sensor -> impedance -> position [s]."""
     lat = deploy.latency
-    r = deploy.rates
-    tp = 1.0 / r.position
-    hold = sum(max(0.0, 1.0 / x - tp) for x in (r.sensor, r.impedance))
-    transport = lat.plant_sensor + lat.sensor_impedance + lat.impedance_position + tp
-    return max(deploy.setpoint_delay_cycles * tp, transport) + hold
+    return lat.plant_sensor + lat.sensor_impedance + lat.impedance_position
 
 
-def servo_cases(robot: RobotConfig, gains: Gains, deploy: Deploy, grid: Grid) -> list[LoopCase]:
-    """Servo loops of every joint over the inertia bracket (see :func:`inertia_bracket`)."""
+def takeover_samples(deploy: Deploy) -> int:
+    """Plant samples from a chain tick to the position controller taking its setpoint over.
+
+    The setpoint is for one chain period after the measurement; a transport below that is
+    absorbed, a longer one makes the position controller take it at the first plant sample
+    after it arrives (whole samples: a sampled pipeline has no fractional delay).
+    """
+    n = deploy.rates.chain_every
+    arrival = math.ceil(chain_latency(deploy) * deploy.rates.plant - 1e-9)
+    return max(n, arrival)
+
+
+def arm_at(
+    robot: RobotConfig, q2: float, hand: tuple[float, float, float] = (0.0, 0.0, 0.0)
+) -> coupled.ArmLinear:
+    """The linearised arm at ``(0, q2)`` [rad] with the operator's arm ``(K_h, B_h, m_h)`` on the handle."""
     arm = PlanarArm(robot)
-    dt = 1.0 / deploy.rates.position
-    delay = servo_delay(deploy)
-    latency = deploy.latency.plant_position + deploy.latency.position_plant
-    cases = []
-    for i, (jmin, jmax) in enumerate(inertia_bracket(arm)):
-        g = gains.position.joints[i]
-        b = robot.joints[i].friction.viscous
-        for inertia in np.linspace(jmin, jmax, grid.inertias):
-            loop = models.servo_loop(float(inertia), b, g.kp, g.ki, g.kd, g.tau_d, dt, delay)
-            cases.append(
-                LoopCase(
-                    f"servo joint {i + 1}",
-                    {"inertia": float(inertia), "viscous": b, "delay": delay},
-                    loop_margins(loop),
-                    latency,
-                    loop,
-                )
-            )
-    return cases
+    q = np.array([0.0, q2])
+    gear = [j.motor.gear for j in robot.joints]
+    compliant = all(g is not None for g in gear)
+    return coupled.ArmLinear(
+        arm.mass_matrix(q, include_rotor=False),
+        np.asarray(arm.reflected_inertia(), dtype=float),
+        np.array([j.friction.viscous for j in robot.joints]),
+        arm.jacobian(q),
+        hand[0],
+        hand[1],
+        hand[2],
+        np.array([g.stiffness for g in gear if g is not None]) if compliant else None,
+        np.array([g.damping for g in gear if g is not None]) if compliant else None,
+    )
 
 
-def damping_range(gains: Gains, arm: PlanarArm) -> tuple[float, float]:
-    """Smallest and largest Cartesian damping [N*s/m] the impedance core can apply.
-
-    ``B_d`` alone up to ``B_d + B_c,max + joint_damping_cartesian_max`` (the core bounds the
-    mapped joint damping to that value); without the supervisors, ``B_d`` only.
-    """
-    imp = gains.impedance
-    lo, hi = min(imp.damping), max(imp.damping)
-    if imp.supervisor_enabled:
-        sup = Supervisor(gains.supervisor, (arm.lengths[0], arm.lengths[1]))
-        hi += sup.b_c_max + imp.joint_damping_cartesian_max
-    return lo, hi
-
-
-def hand_configurations(gains: Gains, arm: PlanarArm, n: int) -> list[float]:
-    """Sampled elbow angles q2 [rad] from the kappa floor (safety layer) to the joint-2 limit.
-
-    The servo inertia depends on q2 only (and is even in q2), so positive q2 cover the workspace.
-    """
-    lo = arm.q2_at_kappa(gains.impedance.safety.kappa_min) if gains.impedance.safety.enabled else 0.0
-    hi = float(max(abs(arm.q_min[1]), abs(arm.q_max[1])))
+def elbow_angles(lo: float, hi: float, n: int) -> list[float]:
+    """``n`` elbow angles [rad] from ``lo`` to ``hi`` (the dynamics depend on q2 only, and are even in it)."""
     return [float(x) for x in np.linspace(lo, hi, n)]
 
 
-def hand_cases(robot: RobotConfig, gains: Gains, deploy: Deploy, grid: Grid, gains_path: str) -> list[LoopCase]:
-    """Hand-guiding loops over configurations x joint eigen-directions x K_h x B (x M_d)."""
+def operator_cases(req: Requirements) -> list[tuple[float, float, float]]:
+    """``(K_h, B_h, m_h)`` over the operator ranges: stiffness sampled, damping and mass at both ends."""
+    op = req.operator
+    ks = np.unique(np.linspace(op.stiffness.low, op.stiffness.high, op.stiffness_points))
+    bs = sorted({op.damping.low, op.damping.high})
+    ms = sorted({op.mass.low, op.mass.high})
+    return [(float(k), float(b), float(m)) for k, b, m in product(ks, bs, ms) if k > 0 or b > 0 or m > 0]
+
+
+# ---------------------------------------------------------------------- servo loops
+
+
+def servo_cases(robot: RobotConfig, gains: Gains, deploy: Deploy, req: Requirements) -> list[LoopCase]:
+    """Loop-at-a-time servo loops of both joints, hand released and held (stiffest, heaviest arm)."""
     arm = PlanarArm(robot)
-    req = gains.stability
-    k_lo, k_hi = req.hand_stiffness
-    if k_lo > k_hi:
-        raise ConfigError(f"{gains_path}: stability.hand_stiffness: must be [low, high] with low <= high")
-    dt = 1.0 / deploy.rates.position
-    delay = servo_delay(deploy)
-    chain = models.fractional_delay(hand_chain_delay(deploy) / dt, dt)
-    latency = deploy.latency.plant_sensor + deploy.latency.sensor_impedance + deploy.latency.impedance_position
-    filt = models.force_filter(gains.sensor.cutoff_hz, 1.0 / deploy.rates.sensor)
-    filt = ct.ss(filt.A, filt.B, filt.C, filt.D, dt)
-    b_lo, b_hi = damping_range(gains, arm)
-    stiffness = np.unique(np.linspace(k_lo, k_hi, grid.stiffness))
-    dampings = np.unique(np.linspace(b_lo, b_hi, grid.damping))
-    masses = sorted(set(gains.impedance.mass))
-    rot = arm.reflected_inertia()
-    servo_cache: dict[tuple[int, float], ct.StateSpace] = {}
-    adm_cache: dict[tuple[float, float], ct.StateSpace] = {}
+    servo = servo_timing(gains, deploy)
+    latency = deploy.latency.plant_position + deploy.latency.position_plant
+    op = req.operator
+    hands = sorted({(0.0, 0.0, 0.0), (op.stiffness.high, op.damping.low, op.mass.high)})
+    q2_max = float(max(abs(arm.q_min[1]), abs(arm.q_max[1])))
     cases = []
-    for q2 in hand_configurations(gains, arm, grid.configurations):
-        m_q = arm.mass_matrix(np.array([0.0, q2]), include_rotor=False)
-        for i in range(2):
-            inertia = float(m_q[i, i] + rot[i])
-            key = (i, round(inertia, 12))
-            if key not in servo_cache:
-                g = gains.position.joints[i]
-                servo_cache[key] = models.servo_closed(
-                    inertia,
-                    robot.joints[i].friction.viscous,
-                    g.kp,
-                    g.ki,
-                    g.kd,
-                    g.tau_d,
-                    g.ff_velocity,
-                    g.ff_acceleration,
-                    dt,
-                    delay,
-                )
-            servo = servo_cache[key]
-            for mass in masses:
-                for b in dampings:
-                    akey = (mass, float(b))
-                    if akey not in adm_cache:
-                        adm_cache[akey] = models.admittance(mass, float(b), dt)
-                    for k in stiffness:
-                        if k == 0.0 and req.hand_damping == 0.0:
-                            continue  # no hand, no loop
-                        loop = models.hand_loop(servo, filt, adm_cache[akey], chain, float(k), req.hand_damping)
-                        cases.append(
-                            LoopCase(
-                                "hand guiding",
-                                {
-                                    "q2_deg": math.degrees(q2),
-                                    "direction": float(i + 1),
-                                    "inertia": inertia,
-                                    "mass": mass,
-                                    "damping": float(b),
-                                    "hand_stiffness": float(k),
-                                    "hand_damping": req.hand_damping,
-                                },
-                                loop_margins(loop, neutral_modes=1 if k == 0.0 else 0),
-                                latency,
-                                loop,
-                            )
-                        )
+    for q2 in elbow_angles(0.0, q2_max, 2 * req.configurations - 1):
+        for hand in hands:
+            lin = arm_at(robot, q2, hand)
+            for i in range(2):
+                loop = coupled.servo_loop(lin, servo, i)
+                case = {"q2_deg": math.degrees(q2), "hand_stiffness": hand[0], "hand_mass": hand[2]}
+                cases.append(LoopCase(f"servo joint {i + 1}", case, loop_margins(loop), latency, servo.dt, loop))
+    return cases
+
+
+# ---------------------------------------------------------------------- hand loop
+
+
+def damping_cases(gains: Gains, robot: RobotConfig, q2: float) -> dict[str, np.ndarray]:
+    """The Cartesian damping B [N*s/m] (2, 2) at ``(0, q2)``: what the supervisors command there, and their fallback.
+
+    The fallback (a silent supervisor) is the largest damping they can ever command; without
+    supervisors only ``B_d`` applies.
+    """
+    arm = PlanarArm(robot)
+    imp = Impedance.for_arm(gains.impedance, arm)
+    q = (0.0, q2)
+    out: dict[str, np.ndarray] = {}
+
+    def mat(b: tuple[float, float, float]) -> np.ndarray:
+        return np.array([[b[0], b[1]], [b[1], b[2]]])
+
+    if gains.impedance.supervisor_enabled:
+        sup = Supervisor(gains.supervisor, (arm.lengths[0], arm.lengths[1])).step(q)
+        out["supervisor"] = mat(imp.damping_at(q, sup.b_c, (sup.b_j[0], sup.b_j[1])))
+        fb = gains.impedance.fallback_damping
+        out["fallback"] = mat(imp.damping_at(q, fb.b_c, fb.b_j))
+    else:
+        out["B_d"] = mat(imp.damping_at(q, 0.0, (0.0, 0.0)))
+    return out
+
+
+def hand_margins(model: coupled.HandModel, req: Requirements, neutral: bool) -> Margins:
+    """Margins of the 2 x 2 hand loop: the worst of its characteristic loci and of its loop-at-a-time loops.
+
+    ``neutral``: the operator's arm has no stiffness, so the guided arm's position is free in
+    both axes, an integrator the force cannot see (two closed-loop eigenvalues at ``z = 1``,
+    left out).
+    """
+    loop = model.loop()
+    dt = float(loop.dt)
+    w = np.geomspace(1e-2, math.pi / dt * (1 - 1e-6), req.frequency_points)
+    lw = mimo_response(loop, w)
+    sets = [sampled_margins(w, ev, dt) for ev in tracked_eigenvalues(lw).T]
+    sets += [sampled_margins(w, loop_at_a_time(lw, a), dt) for a in np.linspace(0, math.pi, req.directions, endpoint=False)]
+    pm = min(sets, key=lambda m: m.phase_margin_deg)
+    poles = np.linalg.eigvals(np.asarray(model.closed().A))
+    for _ in range(2 if neutral else 0):
+        k = int(np.argmin(np.abs(poles - 1.0)))
+        if abs(poles[k] - 1.0) < 1e-6:
+            poles = np.delete(poles, k)
+    max_pole = float(np.max(np.abs(poles))) if poles.size else 0.0
+    stable = max_pole < 1.0 - 1e-9
+    return Margins(
+        min(m.gain_margin_db for m in sets),
+        pm.phase_margin_deg,
+        pm.crossover,
+        min(m.delay_margin for m in sets),
+        min(m.disk_margin for m in sets) if stable else 0.0,
+        max_pole,
+    )
+
+
+def hand_cases(robot: RobotConfig, gains: Gains, deploy: Deploy, req: Requirements) -> list[LoopCase]:
+    """The lifted hand loop over elbow angles x damping cases x operator arms."""
+    arm = PlanarArm(robot)
+    servo = servo_timing(gains, deploy)
+    safety = gains.impedance.safety
+    lo = arm.q2_at_kappa(safety.kappa_min) if safety.enabled else math.radians(1.0)
+    q2_max = float(max(abs(arm.q_min[1]), abs(arm.q_max[1])))
+    take = takeover_samples(deploy)
+    t_c = deploy.rates.chain_period
+    latency = chain_latency(deploy)
+    cases = []
+    for q2 in elbow_angles(lo, q2_max, req.configurations):
+        for name, damping in damping_cases(gains, robot, q2).items():
+            chain = coupled.Chain(
+                deploy.rates.chain_every, take, gains.sensor.cutoff_hz, np.array(gains.impedance.mass), damping
+            )
+            for hand in operator_cases(req):
+                model = coupled.hand_model(arm_at(robot, q2, hand), servo, chain)
+                case = {
+                    "q2_deg": math.degrees(q2),
+                    "damping": float(np.max(np.linalg.eigvalsh(damping))),
+                    "fallback": 1.0 if name == "fallback" else 0.0,
+                    "hand_stiffness": hand[0],
+                    "hand_damping": hand[1],
+                    "hand_mass": hand[2],
+                }
+                m = hand_margins(model, req, neutral=hand[0] == 0.0)
+                cases.append(LoopCase(HAND, case, m, latency, t_c, model.loop()))
     return cases
 
 
@@ -259,56 +282,43 @@ def hand_cases(robot: RobotConfig, gains: Gains, deploy: Deploy, grid: Grid, gai
 def _describe(case: LoopCase) -> str:
     c = case.case
     if case.loop.startswith("servo"):
-        return f"J={c['inertia']:.3f} kg·m², delay {c['delay'] * 1e3:.2f} ms"
+        hand = f"hand {c['hand_stiffness']:.0f} N/m, {c['hand_mass']:g} kg" if c["hand_stiffness"] else "hand off"
+        return f"q2={c['q2_deg']:.0f}°, {hand}"
+    sup = "fallback" if c["fallback"] else "B"
     return (
-        f"q2={c['q2_deg']:.0f}°, joint-{c['direction']:.0f} direction, M={c['mass']:g} kg, "
-        f"B={c['damping']:.0f} N·s/m, K_h={c['hand_stiffness']:.0f} N/m"
+        f"q2={c['q2_deg']:.0f}°, {sup} ≤{c['damping']:.0f} N·s/m, K_h={c['hand_stiffness']:.0f} N/m, "
+        f"B_h={c['hand_damping']:g} N·s/m, m_h={c['hand_mass']:g} kg"
     )
 
 
-def grade(cases: list[LoopCase], gains: Gains) -> list[Row]:
+def delay_requirement(case: LoopCase, req: Requirements) -> float:
+    """Required delay margin [s]: ``factor`` x declared latency, never below ``min_samples`` of the loop's period."""
+    return max(req.delay_margin_factor * case.latency, req.delay_margin_min_samples * case.sample)
+
+
+def grade(cases: list[LoopCase], req: Requirements) -> list[Row]:
     """One row per loop family and metric: the worst case over the grid against the requirement."""
-    req = gains.stability
     rows: list[Row] = []
     for loop in dict.fromkeys(c.loop for c in cases):
         group = [c for c in cases if c.loop == loop]
-        pm_req = req.hand_phase_margin_deg if loop == "hand guiding" else req.phase_margin_deg
-
-        def worst(key: str, group: list[LoopCase] = group) -> LoopCase:
-            return min(group, key=lambda x: float(getattr(x.margins, key)))
-
-        def dm_ratio(c: LoopCase) -> float:
-            need = req.delay_margin_factor * c.latency
-            return c.margins.delay_margin / need if need > 0 else math.inf
-
+        lr = req.hand if loop == HAND else req.servo
         unstable = [c for c in group if not c.margins.stable]
         wp = max(group, key=lambda c: c.margins.max_pole)
         rows.append(
             Row(loop, "closed-loop |pole| max", wp.margins.max_pole, 1.0, "", not unstable, _describe(wp), wp.case)
         )
         for key, metric, required, unit in (
-            ("gain_margin_db", "gain margin", req.gain_margin_db, "dB"),
-            ("phase_margin_deg", "phase margin", pm_req, "deg"),
-            ("disk_margin", "disk margin", req.disk_margin, ""),
+            ("gain_margin_db", "gain margin", lr.gain_margin_db, "dB"),
+            ("phase_margin_deg", "phase margin", lr.phase_margin_deg, "deg"),
+            ("disk_margin", "disk margin", lr.disk_margin, ""),
         ):
-            w = worst(key)
+            w = min(group, key=lambda x, k=key: float(getattr(x.margins, k)))
             value = float(getattr(w.margins, key))
-            ok = value >= required and not unstable
-            rows.append(Row(loop, metric, value, required, unit, ok, _describe(w), w.case))
-        wd = min(group, key=dm_ratio)
-        need = req.delay_margin_factor * wd.latency
-        rows.append(
-            Row(
-                loop,
-                "delay margin",
-                wd.margins.delay_margin,
-                need,
-                "s",
-                wd.margins.delay_margin >= need and not unstable,
-                _describe(wd),
-                wd.case,
-            )
-        )
+            rows.append(Row(loop, metric, value, required, unit, value >= required and not unstable, _describe(w), w.case))
+        wd = min(group, key=lambda c: c.margins.delay_margin / delay_requirement(c, req))
+        need = delay_requirement(wd, req)
+        ok = wd.margins.delay_margin >= need and not unstable
+        rows.append(Row(loop, "delay margin", wd.margins.delay_margin, need, "s", ok, _describe(wd), wd.case))
     return rows
 
 
@@ -316,17 +326,16 @@ def run_check(
     robot: RobotConfig,
     gains: Gains,
     deploy: Deploy,
-    grid: Grid | None = None,
+    req: Requirements,
     inputs: dict[str, str] | None = None,
 ) -> Report:
     """Build and grade every loop; ``inputs`` names the files (for the report and error messages)."""
     t0 = time.perf_counter()
     names = inputs or {}
     check_compatible(robot, gains, names.get("gains", "gains"))
-    grid = grid or Grid()
-    cases = servo_cases(robot, gains, deploy, grid)
-    cases += hand_cases(robot, gains, deploy, grid, names.get("gains", "gains"))
-    rows = grade(cases, gains)
+    cases = servo_cases(robot, gains, deploy, req)
+    cases += hand_cases(robot, gains, deploy, req)
+    rows = grade(cases, req)
     return Report(rows, cases, time.perf_counter() - t0, dict(names))
 
 

@@ -12,7 +12,8 @@ import sys
 from pathlib import Path
 
 from leadthrough.gains import load_gains
-from leadthrough.stability.check import Grid, Report, run_check, worst_cases
+from leadthrough.stability.check import Report, run_check, worst_cases
+from leadthrough.stability.requirements import DEFAULT_REQUIREMENTS, load_requirements
 from leadthrough.stability.report import as_json, table
 from services.common.config import ConfigError
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
@@ -23,20 +24,20 @@ def check_files(
     deploy: Path | str | None = None,
     gains: Path | str | None = None,
     robot: Path | str | None = None,
-    grid: Grid | None = None,
+    requirements: Path | str | None = None,
 ) -> Report:
-    """Run the check on files (``None``: the deploy file's robot and gains; the default deploy file).
-
-    ``grid``: sampling density (default :class:`~leadthrough.stability.check.Grid`).
-    """
+    """Run the check on files (``None``: the deploy file's robot and gains, the default deploy file,
+    ``deploy/requirements.yaml``)."""
     loaded = load_deploy(deploy if deploy is not None else DEFAULT_DEPLOY)
     gains_path = Path(gains).resolve() if gains is not None else loaded.gains_path
     robot_path = Path(robot).resolve() if robot is not None else loaded.robot_path
+    req_path = Path(requirements).resolve() if requirements is not None else DEFAULT_REQUIREMENTS
     g = load_gains(gains_path)
     r = load_robot(robot_path)
-    inputs = {"deploy": str(loaded.path), "gains": str(gains_path), "robot": str(robot_path)}
+    req = load_requirements(req_path)
+    inputs = {"deploy": str(loaded.path), "gains": str(gains_path), "robot": str(robot_path), "requirements": str(req_path)}
     try:
-        return run_check(r, g, loaded.deploy, grid=grid, inputs=inputs)
+        return run_check(r, g, loaded.deploy, req, inputs=inputs)
     except ConfigError:
         raise
     except (ValueError, ArithmeticError, np_linalg_error()) as exc:
@@ -52,7 +53,12 @@ def np_linalg_error() -> type[Exception]:
 
 def run(args: argparse.Namespace) -> int:
     """The subcommand: print the table (or JSON), optionally write plots; return the exit status."""
-    report = check_files(getattr(args, "deploy", None), getattr(args, "gains", None), getattr(args, "robot", None))
+    report = check_files(
+        getattr(args, "deploy", None),
+        getattr(args, "gains", None),
+        getattr(args, "robot", None),
+        getattr(args, "requirements", None),
+    )
     if getattr(args, "plots", None):
         from leadthrough.stability.plots import write_plots
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import control as ct
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 from numpy.typing import NDArray
 
@@ -107,7 +108,7 @@ def loop_margins(loop: ct.StateSpace, omega: FloatArray | None = None, neutral_m
     if not dt or dt <= 0:
         raise ValueError("loop must be a discrete system with dt > 0")
     w = frequency_grid(dt) if omega is None else omega
-    lw = response(loop, w)
+    lw = mimo_response(loop, w)[:, 0, 0]
 
     def at(x: float) -> complex:
         return complex(response(loop, np.array([x]))[0])
@@ -155,3 +156,112 @@ def loop_margins(loop: ct.StateSpace, omega: FloatArray | None = None, neutral_m
     max_pole = float(np.max(np.abs(poles))) if poles.size else 0.0
     disk = disk_margin(lw) if max_pole < 1.0 else 0.0
     return Margins(gm, pm, wc, dm, disk, max_pole, tuple(gms), tuple(w180))
+
+
+# ---------------------------------------------------------------------- MIMO loops from sampled responses
+
+
+def mimo_response(sys: ct.StateSpace, omega: FloatArray) -> ComplexArray:
+    """``G(exp(j w dt))`` of a discrete MIMO system at ``omega`` [rad/s], shape (len(omega), p, m).
+
+    Complex Schur form ``A = U T U^H`` once, then ``(zI - T) y = U^H B`` by vectorised back-substitution:
+    ``O(n^2)`` per frequency instead of a dense solve (the lifted hand loop has ~40 states).
+    Repeated eigenvalues (delay chains, integrators) are fine.
+    """
+    a = np.asarray(sys.A, dtype=float)
+    b = np.asarray(sys.B, dtype=float)
+    c = np.asarray(sys.C, dtype=float)
+    d = np.asarray(sys.D, dtype=float)
+    z = np.exp(1j * np.asarray(omega, dtype=float) * float(sys.dt))
+    n = a.shape[0]
+    if n == 0:
+        return np.broadcast_to(d.astype(np.complex128), (z.size, *d.shape)).copy()
+    t, u = scipy.linalg.schur(a, output="complex")
+    bt = u.conj().T @ b  # (n, m)
+    m = b.shape[1]
+    x = np.zeros((n, m, z.size), dtype=np.complex128)  # frequency last: contiguous rows
+    for i in range(n - 1, -1, -1):
+        acc = np.tensordot(t[i, i + 1 :], x[i + 1 :], axes=(0, 0)) if i + 1 < n else 0.0
+        x[i] = (bt[i][:, None] + acc) / (z - t[i, i])[None, :]
+    cu = c @ u
+    out = np.tensordot(cu, x, axes=(1, 0))  # (p, m, w)
+    return np.asarray(np.moveaxis(out, -1, 0) + d[None, :, :], dtype=np.complex128)
+
+
+@dataclass(frozen=True)
+class SampledMargins:
+    """Margins read off a sampled SISO response: GM [dB], PM [deg], crossover [rad/s], delay margin [s], disk alpha."""
+
+    gain_margin_db: float
+    phase_margin_deg: float
+    crossover: float
+    delay_margin: float
+    disk_margin: float
+
+
+def sampled_margins(w: FloatArray, lw: ComplexArray, dt: float) -> SampledMargins:
+    """Every gain and phase crossing of the sampled response ``lw`` at ``w`` [rad/s], interpolated.
+
+    Crossings are located between grid points by linear interpolation in ``log w`` (of
+    ``log|L|`` for gain crossings, of ``Im L / |L|`` for phase crossings); on the check's
+    4000-point grid that is well below 0.1 deg / 0.1 dB. The Nyquist frequency ``pi/dt`` counts
+    as a phase crossing when ``L`` is real negative there. Delay margin: smallest PM / w_c.
+    """
+    lw = np.asarray(lw)
+    lg = np.log(w)
+    mag = np.abs(lw)
+    pms: list[float] = []
+    wcs: list[float] = []
+    lm = np.log(mag)
+    for i in np.nonzero(np.diff(np.sign(lm)))[0]:
+        s = lm[i] / (lm[i] - lm[i + 1])
+        wc = float(np.exp(lg[i] + s * (lg[i + 1] - lg[i])))
+        ph0 = np.angle(lw[i])
+        dph = math.remainder(float(np.angle(lw[i + 1]) - ph0), 2 * math.pi)
+        ph = ph0 + s * dph
+        pms.append(math.degrees(math.remainder(ph + math.pi, 2 * math.pi)))
+        wcs.append(wc)
+    gms: list[float] = []
+    im = lw.imag / np.maximum(mag, 1e-300)
+    for i in np.nonzero(np.diff(np.sign(im)))[0]:
+        if lw.real[i] >= 0 and lw.real[i + 1] >= 0:
+            continue
+        s = im[i] / (im[i] - im[i + 1])
+        g = math.exp(lm[i] + s * (lm[i + 1] - lm[i]))
+        gms.append(-20.0 * math.log10(g))
+    if w[-1] >= math.pi / dt * (1 - 1e-5) and lw.real[-1] < 0 and abs(im[-1]) < 1e-3:
+        gms.append(-20.0 * math.log10(mag[-1]))
+    if pms:
+        k = int(np.argmin(pms))
+        pm, wc = pms[k], wcs[k]
+        dm = min(math.radians(p) / x if p > 0 else 0.0 for p, x in zip(pms, wcs, strict=True))
+    else:
+        pm, wc, dm = math.inf, math.nan, math.inf
+    gm = min((abs(g) for g in gms), default=math.inf)
+    return SampledMargins(gm, pm, wc, dm, disk_margin(lw))
+
+
+def tracked_eigenvalues(lw: ComplexArray) -> ComplexArray:
+    """Eigenvalues of the 2 x 2 responses ``lw`` (n, 2, 2) as two continuous loci, shape (n, 2).
+
+    ``lambda = tr/2 +- r``, ``r = sqrt(tr^2/4 - det)``; the square root's sign is chosen per
+    frequency so that ``r`` moves continuously (a flip where the principal root jumps).
+    """
+    tr = lw[:, 0, 0] + lw[:, 1, 1]
+    det = lw[:, 0, 0] * lw[:, 1, 1] - lw[:, 0, 1] * lw[:, 1, 0]
+    r = np.sqrt(tr * tr / 4 - det)
+    flip = np.abs(r[1:] - r[:-1]) > np.abs(r[1:] + r[:-1])
+    sign = np.concatenate([[1.0], np.cumprod(np.where(flip, -1.0, 1.0))])
+    r = r * sign
+    return np.stack([tr / 2 + r, tr / 2 - r], axis=1)
+
+
+def loop_at_a_time(lw: ComplexArray, angle: float) -> ComplexArray:
+    """SISO loop of the 2 x 2 loop ``lw`` (n, 2, 2) broken in direction ``angle`` [rad], the orthogonal one closed.
+
+    In the rotated frame ``R = [d, e]``: ``L_d = l_dd - l_de l_ed / (1 + l_ee)``.
+    """
+    c, s = math.cos(angle), math.sin(angle)
+    r = np.array([[c, -s], [s, c]])
+    lr = np.einsum("ji,wjk,kl->wil", r, lw, r)
+    return np.asarray(lr[:, 0, 0] - lr[:, 0, 1] * lr[:, 1, 0] / (1.0 + lr[:, 1, 1]), dtype=np.complex128)

@@ -40,13 +40,28 @@ class LinkConfig(Strict):
     inertia: NonNeg
 
 
+class GearCompliance(Strict):
+    """Torsional compliance of a gear, joint side: stiffness [N*m/rad] and damping [N*m*s/rad].
+
+    Given, the joint is a two-mass system (rotor and link coupled through the gear) with the
+    encoder on the motor side; absent, the joint is rigid.
+    """
+
+    stiffness: Pos
+    damping: NonNeg
+
+
 class MotorConfig(Strict):
-    """Motor and gear: rotor inertia [kg*m^2, motor side], gear ratio, joint-side torque limit [N*m]."""
+    """Motor and gear: rotor inertia [kg*m^2, motor side], gear ratio, joint-side torque limit [N*m].
+
+    ``gear``: optional gear compliance (the stability check models it; the FMU simulates it).
+    """
 
     rotor_inertia: NonNeg
     gear_ratio: Pos
     torque_max: Pos
     encoder_counts_per_rev: Annotated[int, Field(gt=0)]
+    gear: GearCompliance | None = None
 
 
 class FrictionConfig(Strict):

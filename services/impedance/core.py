@@ -263,6 +263,25 @@ class Impedance:
             self.q, qd, self.x, self.v, (b11, b12, b12, b22), force_stale, damping_stale, limited, stopping
         )
 
+    def damping_at(
+        self, q: tuple[float, float], b_c: float, b_j: tuple[float, float]
+    ) -> tuple[float, float, float]:
+        """The total Cartesian damping ``(B11, B12, B22)`` [N*s/m] this core applies at setpoint ``q`` [rad].
+
+        ``b_c`` [N*s/m] and ``b_j`` [N*m*s/rad] are supervisor outputs (ignored when the
+        supervisors are off), as in :meth:`step` without the stopping damping. For the
+        stability check, which linearises about ``q``; the core's state is left unchanged.
+        """
+        if not self.cfg.supervisor_enabled:
+            b_c, b_j = 0.0, (0.0, 0.0)
+        saved = self.q
+        self.q = (q[0], q[1])
+        try:
+            c11, c12, c22 = self._mapped_joint_damping(b_j[0], b_j[1]) if max(b_j) > 0.0 else (0.0, 0.0, 0.0)
+        finally:
+            self.q = saved
+        return self.cfg.damping[0] + b_c + c11, c12, self.cfg.damping[1] + b_c + c22
+
     def _mapped_joint_damping(self, b1: float, b2: float) -> tuple[float, float, float]:
         """J^-T diag(b1, b2) J^-1 with a damped least-squares J^-1, bounded [N*s/m]."""
         j11, j12, j21, j22 = jac2(self.q[0], self.q[1], self.l1, self.l2)
