@@ -103,7 +103,9 @@ class ArmLinear:
     mass: link mass matrix M(q0) without rotors (2, 2); rotor: joint-side rotor inertia
     ``J_m N^2`` per joint; viscous: friction [N*m*s/rad]; jacobian: J(q0) (2, 2);
     hand_stiffness K_h [N/m], hand_damping B_h [N*s/m], hand_mass m_h [kg] (isotropic);
-    gear_stiffness [N*m/rad] and gear_damping [N*m*s/rad] per joint (None: rigid joints).
+    gear_stiffness [N*m/rad] and gear_damping [N*m*s/rad] per joint (None: rigid joints);
+    hand_on_robot: False leaves the operator's force off the joints (the model before issue 14,
+    kept so the validation tests can show that it fails them).
     """
 
     mass: FloatArray
@@ -115,6 +117,7 @@ class ArmLinear:
     hand_mass: float = 0.0
     gear_stiffness: FloatArray | None = None
     gear_damping: FloatArray | None = None
+    hand_on_robot: bool = True
 
     @property
     def compliant(self) -> bool:
@@ -134,9 +137,10 @@ def plant_continuous(arm: ArmLinear) -> tuple[FloatArray, FloatArray, FloatArray
     ``[C_f, D_f]`` (the hand mass makes the force depend on the acceleration, hence on tau).
     """
     jac = arm.jacobian
-    kh = arm.hand_stiffness * jac.T @ jac  # joint-side hand stiffness
-    bh = arm.hand_damping * jac.T @ jac
-    m_link = arm.mass + arm.hand_mass * jac.T @ jac
+    on = 1.0 if arm.hand_on_robot else 0.0
+    kh = on * arm.hand_stiffness * jac.T @ jac  # joint-side hand stiffness
+    bh = on * arm.hand_damping * jac.T @ jac
+    m_link = arm.mass + on * arm.hand_mass * jac.T @ jac
     z2 = np.zeros((2, 2))
     i2 = np.eye(2)
     bv = np.diag(arm.viscous)
@@ -144,7 +148,7 @@ def plant_continuous(arm: ArmLinear) -> tuple[FloatArray, FloatArray, FloatArray
         m_t = m_link + np.diag(arm.rotor)
         mi = np.linalg.inv(m_t)
         a = np.block([[z2, i2], [-mi @ kh, -mi @ (bv + bh)]])
-        b = np.block([[z2, z2], [mi, mi @ (arm.hand_stiffness * jac.T)]])
+        b = np.block([[z2, z2], [mi, mi @ (on * arm.hand_stiffness * jac.T)]])
         c_enc = np.hstack([i2, z2])
         acc = a[2:, :], b[2:, :]  # q'' = acc_x x + acc_u u
         pos, vel = np.hstack([i2, z2]), np.hstack([z2, i2])
@@ -168,7 +172,7 @@ def plant_continuous(arm: ArmLinear) -> tuple[FloatArray, FloatArray, FloatArray
         a[6:8, 4:6] = mr_i @ cg
         a[6:8, 6:8] = mr_i @ (-cg - bv)
         b = np.zeros((8, 4))
-        b[4:6, 2:4] = ml_i @ (arm.hand_stiffness * jac.T)
+        b[4:6, 2:4] = ml_i @ (on * arm.hand_stiffness * jac.T)
         b[6:8, 0:2] = mr_i
         c_enc = np.zeros((2, 8))
         c_enc[:, 2:4] = i2  # motor-side encoder
@@ -198,7 +202,8 @@ class Servo:
     """The position core's settings for both joints and the servo timing.
 
     kp, ki, kd, tau_d, ff_velocity, ff_acceleration: per joint (length 2); dt: plant period
-    ``T`` [s]; delay: from the measurement to the torque acting [s], ``>= T``.
+    ``T`` [s]; delay: from the measurement to the torque acting [s], ``>= 0`` (the check uses
+    one computation sample plus the declared transport; the in-process FMU runs have none).
     """
 
     kp: FloatArray
@@ -212,13 +217,13 @@ class Servo:
 
     @property
     def split(self) -> tuple[int, float]:
-        """``(n, f)``: ``delay = n T + f``, ``n >= 1``, ``0 <= f < T``."""
+        """``(n, f)``: ``delay = n T + f``, ``n >= 0``, ``0 <= f < T``."""
+        if not (self.delay >= 0 and math.isfinite(self.delay) and self.dt > 0):
+            raise ValueError(f"need a servo delay >= 0 and dt > 0, got {self.delay}, {self.dt}")
         n = math.floor(self.delay / self.dt + 1e-9)
         f = self.delay - n * self.dt
         if f < 1e-12 * self.dt:
             f = 0.0
-        if n < 1:
-            raise ValueError(f"servo delay {self.delay} s is below one plant period {self.dt} s")
         return n, f
 
 
@@ -269,7 +274,7 @@ def _plant_step(s: dict[str, FloatArray], plant: _Plant, u: FloatArray, p_a: Flo
     """Advance the plant one sample with the delayed torques and shift the torque memory."""
     n = plant.n_delay
     mem = s["u"]
-    u_new = mem[2 * (n - 1) : 2 * n]  # u_{k-n}
+    u_new = mem[2 * (n - 1) : 2 * n] if n else u  # u_{k-n}
     u_old = mem[2 * n : 2 * n + 2]  # u_{k-n-1}
     x = plant.step(s["x"], u_old, u_new, p_a)
     return {"x": x, "u": np.vstack([u, mem[: 2 * n]])}
