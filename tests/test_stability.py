@@ -15,40 +15,57 @@ import yaml
 
 from leadthrough.cli import main
 from leadthrough.stability import models
-from leadthrough.stability.check import Grid
 from leadthrough.stability.cli import check_files
 from leadthrough.stability.margins import disk_margin, frequency_grid, loop_margins, response
 from services.common.config import DEPLOY_DIR
 
 # NOTES reference case (python-control 0.10.2 section)
 J, B, KP, KI, KD, WF, DT = 0.01, 0.1, 64.8, 626.0, 1.19, 1257.0, 1e-3
+FIXTURE = Path(__file__).parent / "fixtures" / "shipped-issue14"
+
+
+def _set(tree: Any, path: str, value: Any) -> None:
+    node = tree
+    *head, last = path.split(".")
+    for key in head:
+        node = node[int(key)] if isinstance(node, list) else node.setdefault(key, {})
+    node[int(last) if isinstance(node, list) else last] = value
 
 
 def _write_variant(
-    tmp_path: Path, gains: dict[str, Any] | None = None, latency: dict[str, float] | None = None
-) -> Path:
-    """A deploy file in tmp_path with the shipped robot, and gains/latency overridden (nested keys)."""
+    tmp_path: Path,
+    gains: dict[str, Any] | None = None,
+    latency: dict[str, float] | None = None,
+    requirements: dict[str, Any] | None = None,
+) -> tuple[Path, Path]:
+    """Deploy and requirements files in tmp_path with the shipped robot; gains, latency and requirements overridden."""
     g = yaml.safe_load((DEPLOY_DIR / "gains.yaml").read_text())
     for path, value in (gains or {}).items():
-        node = g
-        *head, last = path.split(".")
-        for key in head:
-            node = node[int(key)] if isinstance(node, list) else node.setdefault(key, {})
-        node[int(last) if isinstance(node, list) else last] = value
+        _set(g, path, value)
+    r = yaml.safe_load((DEPLOY_DIR / "requirements.yaml").read_text())
+    r["configurations"] = 3  # coarse: the failing loops are found on 3 elbow angles too
+    for path, value in (requirements or {}).items():
+        _set(r, path, value)
     d = yaml.safe_load((DEPLOY_DIR / "single-host.yaml").read_text())
     d["robot"] = str(DEPLOY_DIR / "robots" / "fum_scara.yaml")
     d["gains"] = "gains.yaml"
     d["latency"].update(latency or {})
     (tmp_path / "gains.yaml").write_text(yaml.safe_dump(g))
     (tmp_path / "deploy.yaml").write_text(yaml.safe_dump(d))
-    return tmp_path / "deploy.yaml"
+    (tmp_path / "requirements.yaml").write_text(yaml.safe_dump(r))
+    return tmp_path / "deploy.yaml", tmp_path / "requirements.yaml"
 
 
-COARSE = Grid(inertias=3, configurations=3, stiffness=3, damping=2)
+def _report(files: tuple[Path, Path]) -> Any:
+    return check_files(files[0], requirements=files[1])
 
 
-def _failing(deploy: Path) -> set[tuple[str, str]]:
-    return {(r.loop, r.metric) for r in check_files(deploy, grid=COARSE).rows if not r.passed}
+def _failing(files: tuple[Path, Path]) -> set[tuple[str, str]]:
+    return {(r.loop, r.metric) for r in _report(files).rows if not r.passed}
+
+
+def _cli(files: tuple[Path, Path], *extra: str) -> int:
+    return main(["check-stability", "--deploy", str(files[0]), "--requirements", str(files[1]), *extra])
 
 
 # ---------------------------------------------------------------------- shipped files
@@ -64,10 +81,21 @@ def test_shipped_gains_pass(name: str, capsys: pytest.CaptureFixture[str]) -> No
     assert "FAIL" not in out
 
 
+@pytest.mark.parametrize("name", ["single-host.yaml", "two-host.yaml"])
+def test_pre_issue_14_gains_fail_in_the_hand_loop(name: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """The gains shipped before issue 14 (kept as a fixture) fail the hand loop, and only it."""
+    assert main(["check-stability", "--deploy", str(FIXTURE / name), "--json"]) == 1
+    data = json.loads(capsys.readouterr().out)
+    failing = {(r["loop"], r["metric"]) for r in data["rows"] if not r["passed"]}
+    assert ("hand guiding", "phase margin") in failing
+    assert all(loop == "hand guiding" for loop, _ in failing)
+
+
 def test_json_and_plots(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code = main(["check-stability", "--json", "--plots", str(tmp_path / "plots")])
     data = json.loads(capsys.readouterr().out)
     assert code == 0 and data["passed"] is True
+    assert data["inputs"]["requirements"].endswith("requirements.yaml")
     metrics = {(r["loop"], r["metric"]) for r in data["rows"]}
     assert ("hand guiding", "phase margin") in metrics and ("servo joint 2", "delay margin") in metrics
     pngs = sorted(p.name for p in (tmp_path / "plots").glob("*.png"))
@@ -79,55 +107,99 @@ def test_json_and_plots(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
 
 
 def test_derivative_gain_too_high_fails_servo_loop(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    deploy = _write_variant(tmp_path, {"position.joints.0.kd": 300.0})
-    failing = _failing(deploy)
+    files = _write_variant(tmp_path, {"position.joints.0.kd": 300.0})
+    failing = _failing(files)
     assert ("servo joint 1", "gain margin") in failing and ("servo joint 1", "phase margin") in failing
     assert not any(loop == "servo joint 2" for loop, _ in failing)
-    assert main(["check-stability", "--deploy", str(deploy)]) == 1
+    assert _cli(files) == 1
     assert "FAIL: servo joint 1 gain margin" in capsys.readouterr().out
 
 
 def test_low_virtual_mass_against_stiff_hand_fails_hand_loop(tmp_path: Path) -> None:
-    stiff = {"stability.hand_stiffness": [0.0, 5000.0]}
-    # the shipped 25 kg keeps a 6 dB gain margin against a 5000 N/m hand, 1 kg does not
-    assert ("hand guiding", "gain margin") not in _failing(_write_variant(tmp_path, stiff))
-    low = _failing(_write_variant(tmp_path, {**stiff, "impedance.mass": [1.0, 1.0]}))
-    assert ("hand guiding", "gain margin") in low
+    low = _failing(_write_variant(tmp_path, {"impedance.mass": [5.0, 5.0]}))
+    assert ("hand guiding", "gain margin") in low or ("hand guiding", "closed-loop |pole| max") in low
     assert all(loop == "hand guiding" for loop, _ in low)
-    # stiffer still, the light admittance is unstable outright
-    unstable = _failing(
-        _write_variant(tmp_path, {"stability.hand_stiffness": [0.0, 10000.0], "impedance.mass": [1.0, 1.0]})
-    )
+    unstable = _failing(_write_variant(tmp_path, {"impedance.mass": [1.0, 1.0]}))
     assert ("hand guiding", "closed-loop |pole| max") in unstable
 
 
+def test_operator_arm_mass_matters(tmp_path: Path) -> None:
+    """A heavier operator arm on the handle costs the hand loop margin (it was not modelled before issue 14)."""
+    light = _report(_write_variant(tmp_path, requirements={"operator.mass.high": 0.0}))
+    heavy = _report(_write_variant(tmp_path, requirements={"operator.mass.high": 8.0}))
+
+    def gm(report: Any) -> float:
+        return float(next(r.value for r in report.rows if r.loop == "hand guiding" and r.metric == "gain margin"))
+
+    assert gm(heavy) < gm(light) - 3.0
+
+
 def test_latency_beyond_delay_margin_fails_servo_loop(tmp_path: Path) -> None:
-    report = check_files(_write_variant(tmp_path, latency={"plant_position": 0.004}), grid=COARSE)
-    rows = {(r.loop, r.metric): r for r in report.rows}
+    files = _write_variant(tmp_path, latency={"plant_position": 0.004})
+    rows = {(r.loop, r.metric): r for r in _report(files).rows}
     dm = rows[("servo joint 1", "delay margin")]
     assert not dm.passed and dm.value < dm.required
     assert not rows[("servo joint 2", "delay margin")].passed
-    assert all(r.passed for r in report.rows if r.loop == "hand guiding" and r.metric != "delay margin")
+
+
+def test_delay_margin_floor_is_one_sample(tmp_path: Path) -> None:
+    """Zero declared latency does not make the delay-margin requirement zero."""
+    zero = {
+        k: 0.0 for k in ("plant_position", "position_plant", "plant_sensor", "sensor_impedance", "impedance_position")
+    }
+    rows = {(r.loop, r.metric): r for r in _report(_write_variant(tmp_path, latency=zero)).rows}
+    assert rows[("servo joint 1", "delay margin")].required == pytest.approx(1e-3)
+    assert rows[("hand guiding", "delay margin")].required == pytest.approx(5e-3)
+    files = _write_variant(tmp_path, requirements={"delay_margin_min_samples": 0.5})
+    assert _cli(files) == 2
+
+
+def test_chain_transport_counts_in_whole_samples(tmp_path: Path) -> None:
+    from leadthrough.stability.check import takeover_samples
+    from services.common.deploy import load_deploy
+
+    assert takeover_samples(load_deploy(DEPLOY_DIR / "two-host.yaml").deploy) == 5  # 2.3 ms: absorbed
+    files = _write_variant(tmp_path, latency={"sensor_impedance": 0.004, "impedance_position": 0.0021})
+    assert takeover_samples(load_deploy(files[0]).deploy) == 7  # 6.4 ms -> the 7th plant sample
+    rows = {(r.loop, r.metric): r for r in _report(files).rows}
+    base = {(r.loop, r.metric): r for r in _report(_write_variant(tmp_path)).rows}
+    assert rows[("hand guiding", "phase margin")].value < base[("hand guiding", "phase margin")].value
+
+
+# ---------------------------------------------------------------------- a gains file cannot lower its bar
+
+
+def test_gains_file_cannot_set_requirements(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    files = _write_variant(tmp_path, {"position.joints.0.kd": 54.0, "stability": {"phase_margin_deg": 0.0}})
+    assert _cli(files) == 2
+    err = capsys.readouterr().err
+    assert "stability" in err and "requirements.yaml" in err
+    # without the section the halved derivative gain fails the shipped requirements
+    files = _write_variant(tmp_path, {"position.joints.0.kd": 54.0})
+    assert ("servo joint 1", "phase margin") in _failing(files)
 
 
 # ---------------------------------------------------------------------- invalid input: exit 2
 
 
 def test_invalid_field_exits_2_naming_file_and_field(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    deploy = _write_variant(tmp_path, {"position.joints.1.kp": -5.0})
-    assert main(["check-stability", "--deploy", str(deploy)]) == 2
+    files = _write_variant(tmp_path, {"position.joints.1.kp": -5.0})
+    assert _cli(files) == 2
     err = capsys.readouterr().err
     assert str(tmp_path / "gains.yaml") in err and "position.joints[1].kp" in err
 
 
-def test_reversed_hand_range_and_missing_file_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    deploy = _write_variant(tmp_path, {"stability.hand_stiffness": [2000.0, 0.0]})
-    assert main(["check-stability", "--deploy", str(deploy)]) == 2
-    assert "stability.hand_stiffness" in capsys.readouterr().err
+def test_reversed_operator_range_and_missing_files_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    files = _write_variant(tmp_path, requirements={"operator.stiffness": {"low": 3000.0, "high": 0.0}})
+    assert _cli(files) == 2
+    err = capsys.readouterr().err
+    assert "requirements.yaml" in err and "operator.stiffness" in err
     assert main(["check-stability", "--deploy", str(tmp_path / "nope.yaml")]) == 2
     assert "nope.yaml" in capsys.readouterr().err
     assert main(["check-stability", "--robot", str(tmp_path / "robot.yaml")]) == 2
     assert "robot.yaml" in capsys.readouterr().err
+    assert main(["check-stability", "--requirements", str(tmp_path / "req.yaml")]) == 2
+    assert "req.yaml" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------- reference margins

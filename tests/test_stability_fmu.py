@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import control as ct
 import numpy as np
 import pytest
 import scipy.optimize
@@ -90,10 +91,10 @@ def _measure_servo(joint: int, q2: float, hand: tuple[float, float] | None) -> t
     return w, spec_q / spec_e
 
 
-def _errors(w: np.ndarray, measured: np.ndarray, loop: object, w_max: float) -> tuple[float, float, str]:
+def _errors(w: np.ndarray, measured: np.ndarray, loop: ct.StateSpace, w_max: float) -> tuple[float, float, str]:
     """Largest gain [dB] and phase [deg] error of the model ``loop`` for w <= w_max, and a printable table."""
     keep = w <= w_max
-    model = response(loop, w[keep])  # type: ignore[arg-type]
+    model = response(loop, w[keep])
     ge = 20 * np.log10(np.abs(measured[keep]) / np.abs(model))
     pe = np.degrees(np.angle(measured[keep] / model))
     table = "\n".join(
@@ -185,10 +186,13 @@ def _measure_hand(q2: float, hand: tuple[float, float], direction: int) -> np.nd
         cl.move_anchor((float(anchor[0]), float(anchor[1])))
         for _ in range(round(T_END / cl.dt)):
             cl.step()
-        return cl.log.array("tick_ee")[i0:] - ee0
+        out: np.ndarray = cl.log.array("tick_ee")[i0:] - ee0
+        return out
 
 
-def _model_hand(q2: float, hand: tuple[float, float], direction: int, mutant: str = "") -> tuple[np.ndarray, np.ndarray]:
+def _model_hand(
+    q2: float, hand: tuple[float, float], direction: int, mutant: str = ""
+) -> tuple[np.ndarray, np.ndarray]:
     """The lifted model's tool-point deviation for the same step (n, 2), and its closed-loop poles in s [1/s]."""
     gains = _gains()
     robot = load_robot()
@@ -199,7 +203,11 @@ def _model_hand(q2: float, hand: tuple[float, float], direction: int, mutant: st
     if mutant == "inertia":
         arm = dataclasses.replace(arm, mass=arm.mass * 1.25, rotor=arm.rotor * 1.25)
     chain = coupled.Chain(
-        5, 5, gains.sensor.cutoff_hz, np.array(gains.impedance.mass), check.damping_cases(gains, robot, q2)["supervisor"]
+        5,
+        5,
+        gains.sensor.cutoff_hz,
+        np.array(gains.impedance.mass),
+        check.damping_cases(gains, robot, q2)["supervisor"],
     )
     closed = coupled.hand_model(arm, servo, chain).closed()
     a, b, c, d = (np.asarray(x) for x in (closed.A, closed.B, closed.C, closed.D))
@@ -229,7 +237,10 @@ def _fit_modes(t: np.ndarray, ys: list[np.ndarray], guess: list[float]) -> list[
     def basis(p: np.ndarray) -> np.ndarray:
         cols = [np.ones_like(tt)]
         for k in range(2):
-            cols += [np.exp(p[2 * k] * tt) * np.cos(p[2 * k + 1] * tt), np.exp(p[2 * k] * tt) * np.sin(p[2 * k + 1] * tt)]
+            cols += [
+                np.exp(p[2 * k] * tt) * np.cos(p[2 * k + 1] * tt),
+                np.exp(p[2 * k] * tt) * np.sin(p[2 * k + 1] * tt),
+            ]
         return np.stack(cols, 1)
 
     def residual(p: np.ndarray) -> np.ndarray:
@@ -238,7 +249,9 @@ def _fit_modes(t: np.ndarray, ys: list[np.ndarray], guess: list[float]) -> list[
         return np.asarray((phi @ coef - data).ravel())
 
     r = scipy.optimize.least_squares(residual, np.array(guess), bounds=([-20, 2, -20, 2], [-0.1, 30, -0.1, 30]))
-    modes = [(-r.x[2 * k] / math.hypot(r.x[2 * k], r.x[2 * k + 1]), math.hypot(r.x[2 * k], r.x[2 * k + 1])) for k in range(2)]
+    modes = [
+        (-r.x[2 * k] / math.hypot(r.x[2 * k], r.x[2 * k + 1]), math.hypot(r.x[2 * k], r.x[2 * k + 1])) for k in range(2)
+    ]
     return sorted(modes, key=lambda m: m[1])
 
 
@@ -272,5 +285,6 @@ def test_hand_mode_matches_fmu_and_mutations_fail(q2_deg: float, hand: tuple[flo
     assert err_mut >= TRAJ_TOL, f"the model without the hand force passed: {err_mut:.4f}"
     fit_mut = _fit_modes(t, [p[:n] for p in nohand], guess)
     assert any(
-        abs(zm - zu) >= ZETA_TOL or abs(wm / wu - 1) >= FREQ_TOL for (zm, wm), (zu, wu) in zip(fit_meas, fit_mut, strict=True)
+        abs(zm - zu) >= ZETA_TOL or abs(wm / wu - 1) >= FREQ_TOL
+        for (zm, wm), (zu, wu) in zip(fit_meas, fit_mut, strict=True)
     ), (fit_meas, fit_mut)

@@ -130,9 +130,7 @@ def takeover_samples(deploy: Deploy) -> int:
     return max(n, arrival)
 
 
-def arm_at(
-    robot: RobotConfig, q2: float, hand: tuple[float, float, float] = (0.0, 0.0, 0.0)
-) -> coupled.ArmLinear:
+def arm_at(robot: RobotConfig, q2: float, hand: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> coupled.ArmLinear:
     """The linearised arm at ``(0, q2)`` [rad] with the operator's arm ``(K_h, B_h, m_h)`` on the handle."""
     arm = PlanarArm(robot)
     q = np.array([0.0, q2])
@@ -226,7 +224,9 @@ def hand_margins(model: coupled.HandModel, req: Requirements, neutral: bool) -> 
     w = np.geomspace(1e-2, math.pi / dt * (1 - 1e-6), req.frequency_points)
     lw = mimo_response(loop, w)
     sets = [sampled_margins(w, ev, dt) for ev in tracked_eigenvalues(lw).T]
-    sets += [sampled_margins(w, loop_at_a_time(lw, a), dt) for a in np.linspace(0, math.pi, req.directions, endpoint=False)]
+    sets += [
+        sampled_margins(w, loop_at_a_time(lw, a), dt) for a in np.linspace(0, math.pi, req.directions, endpoint=False)
+    ]
     pm = min(sets, key=lambda m: m.phase_margin_deg)
     poles = np.linalg.eigvals(np.asarray(model.closed().A))
     for _ in range(2 if neutral else 0):
@@ -312,9 +312,11 @@ def grade(cases: list[LoopCase], req: Requirements) -> list[Row]:
             ("phase_margin_deg", "phase margin", lr.phase_margin_deg, "deg"),
             ("disk_margin", "disk margin", lr.disk_margin, ""),
         ):
-            w = min(group, key=lambda x, k=key: float(getattr(x.margins, k)))
+            w = min(group, key=lambda x, k=key: float(getattr(x.margins, k)))  # type: ignore[misc]
             value = float(getattr(w.margins, key))
-            rows.append(Row(loop, metric, value, required, unit, value >= required and not unstable, _describe(w), w.case))
+            rows.append(
+                Row(loop, metric, value, required, unit, value >= required and not unstable, _describe(w), w.case)
+            )
         wd = min(group, key=lambda c: c.margins.delay_margin / delay_requirement(c, req))
         need = delay_requirement(wd, req)
         ok = wd.margins.delay_margin >= need and not unstable

@@ -13,8 +13,8 @@ from pathlib import Path
 
 from leadthrough.gains import load_gains
 from leadthrough.stability.check import Report, run_check, worst_cases
-from leadthrough.stability.requirements import DEFAULT_REQUIREMENTS, load_requirements
 from leadthrough.stability.report import as_json, table
+from leadthrough.stability.requirements import DEFAULT_REQUIREMENTS, load_requirements
 from services.common.config import ConfigError
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 from services.common.robot import load_robot
@@ -35,7 +35,12 @@ def check_files(
     g = load_gains(gains_path)
     r = load_robot(robot_path)
     req = load_requirements(req_path)
-    inputs = {"deploy": str(loaded.path), "gains": str(gains_path), "robot": str(robot_path), "requirements": str(req_path)}
+    inputs = {
+        "deploy": str(loaded.path),
+        "gains": str(gains_path),
+        "robot": str(robot_path),
+        "requirements": str(req_path),
+    }
     try:
         return run_check(r, g, loaded.deploy, req, inputs=inputs)
     except ConfigError:

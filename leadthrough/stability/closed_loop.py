@@ -1,4 +1,4 @@
-"""Closed-loop runs of the real cores against the ScaraPlant FMU, in process (no Zenoh): the data the models are validated on.
+"""Closed-loop runs of the real cores against the ScaraPlant FMU, in process (no Zenoh): the validation data.
 
 One :class:`ClosedLoop` is the system with the timing its nodes give it in lockstep:
 

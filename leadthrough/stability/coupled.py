@@ -389,7 +389,7 @@ def hand_model(arm: ArmLinear, servo: Servo, chain: Chain) -> HandModel:
     s1 = s["s1"] + a_f * (s["w"] - s["s1"])
     s2 = s["s2"] + a_f * (s1 - s["s2"])
     m_dt = np.diag(chain.mass / t_c)
-    vd = np.linalg.solve(m_dt + chain.damping, m_dt @ s["vd"] + s2)
+    vd = np.asarray(np.linalg.solve(m_dt + chain.damping, m_dt @ s["vd"] + s2), dtype=np.float64)
     xd = s["xd"] + t_c * vd
     setpoint = np.vstack([j_inv @ xd, j_inv @ vd])
     queue = np.vstack([setpoint, s["queue"][: 4 * q_back]])

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from leadthrough.stability.check import LoopCase
-from leadthrough.stability.margins import frequency_grid, response
+from leadthrough.stability.margins import frequency_grid, mimo_response, tracked_eigenvalues
 
 
 def _slug(name: str) -> str:
@@ -16,7 +16,10 @@ def _slug(name: str) -> str:
 
 
 def write_plots(cases: dict[str, LoopCase], out_dir: Path | str) -> list[Path]:
-    """Write ``<loop>-bode.png`` and ``<loop>-nyquist.png`` per loop family into ``out_dir``."""
+    """Write ``<loop>-bode.png`` and ``<loop>-nyquist.png`` per loop family into ``out_dir``.
+
+    A SISO loop is drawn as is; the 2 x 2 hand loop as its two characteristic loci.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -28,14 +31,17 @@ def write_plots(cases: dict[str, LoopCase], out_dir: Path | str) -> list[Path]:
     for name, case in cases.items():
         dt = float(case.model.dt)
         w = frequency_grid(dt, 2000, 1e-1)
-        lw = response(case.model, w)
+        g = mimo_response(case.model, w)
+        loci = [g[:, 0, 0]] if g.shape[1:] == (1, 1) else list(tracked_eigenvalues(g).T)
         m = case.margins
         title = f"{name}: worst case " + ", ".join(f"{k}={v:.4g}" for k, v in case.case.items())
         fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
-        ax1.semilogx(w, 20 * np.log10(np.abs(lw)))
+        for lw in loci:
+            ax1.semilogx(w, 20 * np.log10(np.abs(lw)))
         ax1.axhline(0.0, color="k", lw=0.5)
         ax1.set_ylabel("|L| [dB]")
-        ax2.semilogx(w, np.degrees(np.unwrap(np.angle(lw))))
+        for lw in loci:
+            ax2.semilogx(w, np.degrees(np.unwrap(np.angle(lw))))
         ax2.axhline(-180.0, color="k", lw=0.5)
         ax2.set_ylabel("arg L [deg]")
         ax2.set_xlabel("ω [rad/s]")
@@ -55,8 +61,10 @@ def write_plots(cases: dict[str, LoopCase], out_dir: Path | str) -> list[Path]:
         paths.append(p)
 
         fig, ax = plt.subplots(figsize=(6, 6))
-        ax.plot(lw.real, lw.imag, label="L(e^{jωT}), ω > 0")
-        ax.plot(lw.real, -lw.imag, ls=":", label="ω < 0")
+        for i, lw in enumerate(loci):
+            name_i = "L(e^{jωT})" if len(loci) == 1 else f"locus {i + 1}"
+            ax.plot(lw.real, lw.imag, label=f"{name_i}, ω > 0")
+            ax.plot(lw.real, -lw.imag, ls=":", label="ω < 0")
         ax.plot([-1.0], [0.0], "r+", ms=12)
         theta = np.linspace(0, 2 * np.pi, 200)
         ax.plot(-1 + np.cos(theta), np.sin(theta), color="0.7", lw=0.5)

@@ -263,9 +263,7 @@ class Impedance:
             self.q, qd, self.x, self.v, (b11, b12, b12, b22), force_stale, damping_stale, limited, stopping
         )
 
-    def damping_at(
-        self, q: tuple[float, float], b_c: float, b_j: tuple[float, float]
-    ) -> tuple[float, float, float]:
+    def damping_at(self, q: tuple[float, float], b_c: float, b_j: tuple[float, float]) -> tuple[float, float, float]:
         """The total Cartesian damping ``(B11, B12, B22)`` [N*s/m] this core applies at setpoint ``q`` [rad].
 
         ``b_c`` [N*s/m] and ``b_j`` [N*m*s/rad] are supervisor outputs (ignored when the
