@@ -110,6 +110,11 @@ def robot_parameters(robot: RobotConfig) -> dict[str, float | int]:
     """Every FMU parameter that the robot YAML defines, by FMU variable name, in SI units (rad)."""
     if robot.dof != 2:
         raise ValueError(f"ScaraPlant is a 2-joint arm, robot {robot.name!r} has {robot.dof} joints")
+    if any(j.motor.gear is not None for j in robot.joints):
+        raise ValueError(
+            f"robot {robot.name!r}: ScaraPlant has rigid joints; a gear compliance (joints[i].motor.gear) "
+            "is modelled by check-stability only"
+        )
     p: dict[str, float | int] = {}
     for i, link in enumerate(robot.links, 1):
         p[f"link{i}_length"] = link.length

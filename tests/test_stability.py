@@ -325,3 +325,42 @@ def test_component_models_match_core_difference_equations() -> None:
     h = response(fd, w)
     np.testing.assert_allclose(np.abs(h), 1.0, rtol=1e-12)
     np.testing.assert_allclose(-np.angle(h) / (w * DT), 1.9, rtol=1e-3)
+
+
+# ---------------------------------------------------------------------- coupled plant: compliance
+
+
+def test_compliant_joint_is_a_two_mass_system() -> None:
+    """Gear compliance: the free plant's modes are the analytic two-mass ones; a stiff gear is the rigid joint."""
+    import dataclasses
+
+    from leadthrough.stability import coupled
+
+    rigid = coupled.ArmLinear(np.diag([1.0, 0.2]), np.array([0.3, 0.1]), np.zeros(2), np.eye(2))
+    k, c = np.array([1e4, 2e3]), np.zeros(2)
+    a, _, _, _ = coupled.plant_continuous(dataclasses.replace(rigid, gear_stiffness=k, gear_damping=c))
+    freqs = sorted({round(abs(x.imag), 6) for x in np.linalg.eigvals(a) if abs(x.imag) > 1})
+    expect = sorted(round(math.sqrt(ki * (1 / jl + 1 / jr)), 6) for ki, jl, jr in zip(k, (1.0, 0.2), (0.3, 0.1)))
+    assert freqs == pytest.approx(expect, rel=1e-9)
+    servo = coupled.Servo(
+        *(np.array(v) for v in ((3600, 540), (1e4, 1500), (108, 16.2), (8e-4, 8e-4), (0, 0), (0, 0))), 1e-3, 1.6e-3
+    )
+    stiff = dataclasses.replace(rigid, gear_stiffness=np.array([1e10, 1e10]), gear_damping=np.array([1e3, 1e3]))
+    w = np.geomspace(1.0, 1000.0, 50)
+    for j in (0, 1):
+        np.testing.assert_allclose(
+            response(coupled.servo_loop(stiff, servo, j), w),
+            response(coupled.servo_loop(rigid, servo, j), w),
+            rtol=1e-3,
+        )
+
+
+def test_fmu_refuses_a_compliant_robot() -> None:
+    from plant_fmu.plant import robot_parameters
+    from services.common.robot import load_robot
+
+    robot = load_robot()
+    motor = robot.joints[0].motor.model_copy(update={"gear": {"stiffness": 1e5, "damping": 10.0}})
+    joints = [robot.joints[0].model_copy(update={"motor": motor}), robot.joints[1]]
+    with pytest.raises(ValueError, match="rigid joints"):
+        robot_parameters(robot.model_copy(update={"joints": joints}))
