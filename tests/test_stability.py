@@ -340,7 +340,9 @@ def test_compliant_joint_is_a_two_mass_system() -> None:
     k, c = np.array([1e4, 2e3]), np.zeros(2)
     a, _, _, _ = coupled.plant_continuous(dataclasses.replace(rigid, gear_stiffness=k, gear_damping=c))
     freqs = sorted({round(abs(x.imag), 6) for x in np.linalg.eigvals(a) if abs(x.imag) > 1})
-    expect = sorted(round(math.sqrt(ki * (1 / jl + 1 / jr)), 6) for ki, jl, jr in zip(k, (1.0, 0.2), (0.3, 0.1)))
+    expect = sorted(
+        round(math.sqrt(ki * (1 / jl + 1 / jr)), 6) for ki, jl, jr in zip(k, (1.0, 0.2), (0.3, 0.1), strict=True)
+    )
     assert freqs == pytest.approx(expect, rel=1e-9)
     servo = coupled.Servo(
         *(np.array(v) for v in ((3600, 540), (1e4, 1500), (108, 16.2), (8e-4, 8e-4), (0, 0), (0, 0))), 1e-3, 1.6e-3
