@@ -344,8 +344,16 @@ def test_compliant_joint_is_a_two_mass_system() -> None:
         round(math.sqrt(ki * (1 / jl + 1 / jr)), 6) for ki, jl, jr in zip(k, (1.0, 0.2), (0.3, 0.1), strict=True)
     )
     assert freqs == pytest.approx(expect, rel=1e-9)
+    z = np.zeros(2)
     servo = coupled.Servo(
-        *(np.array(v) for v in ((3600, 540), (1e4, 1500), (108, 16.2), (8e-4, 8e-4), (0, 0), (0, 0))), 1e-3, 1.6e-3
+        np.array([3600.0, 540.0]),
+        np.array([1e4, 1500.0]),
+        np.array([108.0, 16.2]),
+        np.full(2, 8e-4),
+        z,
+        z,
+        1e-3,
+        1.6e-3,
     )
     stiff = dataclasses.replace(rigid, gear_stiffness=np.array([1e10, 1e10]), gear_damping=np.array([1e3, 1e3]))
     w = np.geomspace(1.0, 1000.0, 50)
