@@ -22,8 +22,11 @@ priority: {plant: 60, position: 60, operator: 60}  # realtime mode: SCHED_FIFO f
                            # simulated hand the FMU plant waits for); needs root or CAP_SYS_NICE, else normal
 hosts:
   local:
-    router: {listen: ["tcp/127.0.0.1:7447"]}
+    router: {listen: ["tls/127.0.0.1:7447"]}
     services: [plant, sensor, supervisor, impedance, position, operator, recorder]
 board:
   address: "127.0.0.1:47210"   # the board's UDP HOST:PORT
   emulator: true               # the FMU-backed emulator: the gateway also sends it the simulated hand
+security:                  # mTLS on every Zenoh link, default-deny ACL from the message graph
+  certs: certs             # CA + one certificate per service and router (`leadthrough certs`)
+  create: true             # made here on first use (one machine)

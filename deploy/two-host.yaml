@@ -20,8 +20,13 @@ priority: {plant: 60, position: 60, operator: 60}  # realtime mode: SCHED_FIFO f
                            # simulated hand the FMU plant waits for); needs root or CAP_SYS_NICE, else normal
 hosts:
   rt:
-    router: {listen: ["tcp/127.0.0.1:7447"]}
+    router: {listen: ["tls/127.0.0.1:7447"]}
     services: [plant, position, sensor]
   supervisory:
-    router: {listen: ["tcp/127.0.0.1:7448"], connect: ["tcp/127.0.0.1:7447"]}
+    router: {listen: ["tls/127.0.0.1:7448"], connect: ["tls/127.0.0.1:7447"]}
     services: [supervisor, impedance, operator, recorder]
+security:                  # mTLS on every Zenoh link, default-deny ACL from the message graph
+  certs: certs/two-host    # CA + one certificate per service and router
+  create: true             # both hosts on one machine (the tests). On two machines: run
+                           # `leadthrough certs deploy/two-host.yaml --out deploy/certs/two-host` once,
+                           # copy the folder (without ca.key) to both, and set create: false

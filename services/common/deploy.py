@@ -69,10 +69,33 @@ class Timeouts(Strict):
 
 class BoardConfig(Strict):
     """Where the robot's board is (``plant: board``): its UDP ``HOST:PORT``; ``emulator``: it is
-    the FMU-backed board emulator, so the gateway also sends it the simulated hand."""
+    the FMU-backed board emulator, so the gateway also sends it the simulated hand; ``key_file``:
+    the board's pre-shared key (relative to the deploy file; docs/board-protocol.md). The
+    emulator and, for an emulator, the gateway create it on first use; for a real board it must
+    exist (the same key as in the board's firmware)."""
 
     address: Annotated[str, Field(pattern=r"^[^\s:]+:[0-9]{1,5}$")] = "127.0.0.1:47210"
     emulator: bool = True
+    key_file: str = "keys/board.key"
+
+
+class SecurityConfig(Strict):
+    """mTLS and access control of every Zenoh link (services/common/security.py).
+
+    ``certs``: the folder of ``ca.pem`` and one ``<name>.pem``/``<name>.key`` per service and
+    router (relative to the deploy file; ``leadthrough certs DEPLOY --out DIR`` makes them);
+    ``create``: make them there on first use if missing (single-host only: on several hosts,
+    make them once and copy each host its own); ``insecure_no_tls``: plain TCP, no
+    authentication, no access control: anyone who reaches a router moves the robot. Every
+    process of such a deployment says so on stderr. ``audit_denied``: each router logs every
+    message its access control refuses (Zenoh reports them only in its trace log, one line per
+    routed message, which the router filters: it costs the router CPU, so it is off by default).
+    """
+
+    certs: str = "certs"
+    create: bool = False
+    insecure_no_tls: bool = False
+    audit_denied: bool = False
 
 
 class Deploy(Strict):
@@ -91,6 +114,7 @@ class Deploy(Strict):
     priority: dict[ServiceName, Annotated[int, Field(ge=0, le=99)]] = {}
     hosts: dict[str, HostConfig] = Field(min_length=1)
     board: BoardConfig | None = None  # plant: board only (default: BoardConfig())
+    security: SecurityConfig = SecurityConfig()
 
     @model_validator(mode="after")
     def _check(self) -> Deploy:
@@ -105,6 +129,18 @@ class Deploy(Strict):
             raise ValueError("replay is started per run (leadthrough replay), not placed on a host")
         if missing:
             raise ValueError(f"no host runs {', '.join(missing)}")
+        want = "tcp/" if self.security.insecure_no_tls else "tls/"
+        for host, h in self.hosts.items():
+            for ep in (*h.router.listen, *h.router.connect):
+                if not ep.startswith(want):
+                    raise ValueError(
+                        f"hosts.{host}.router: endpoint {ep!r}: "
+                        + (
+                            "security.insecure_no_tls is set: use tcp/ endpoints"
+                            if self.security.insecure_no_tls
+                            else "links are mutual TLS: use tls/HOST:PORT (or set security.insecure_no_tls)"
+                        )
+                    )
         for name in ("sensor", "supervisor", "impedance", "position"):
             r = getattr(self.rates, name)
             ratio = self.rates.plant / r
@@ -138,6 +174,8 @@ class LoadedDeploy:
         self.deploy = deploy
         self.robot_path = (path.parent / deploy.robot).resolve()
         self.gains_path = (path.parent / deploy.gains).resolve()
+        self.certs_dir = (path.parent / deploy.security.certs).resolve()
+        self.board_key_path = (path.parent / (deploy.board or BoardConfig()).key_file).resolve()
         for field, p in (("robot", self.robot_path), ("gains", self.gains_path)):
             if not p.is_file():
                 raise ConfigError(f"{path}: {field}: no such file {p}")

@@ -30,6 +30,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from contracts import Event, Keys, Message, decode
+from services.common import security
 from services.common.config import ConfigError, load_section
 from services.common.deploy import LoadedDeploy
 from services.common.robot import RobotConfig, load_robot
@@ -51,13 +52,18 @@ def _endpoint_host(endpoint: str) -> str:
     return f"{proto}/{host}"
 
 
-def session_config(deploy: LoadedDeploy, host: str, mode: str = "peer") -> zenoh.Config:
-    """Zenoh config for a service (``peer``, connecting to its host's router) or a ``router``."""
+def session_config(deploy: LoadedDeploy, host: str, mode: str = "peer", identity: str | None = None) -> zenoh.Config:
+    """Zenoh config for a service (``peer``, connecting to its host's router) or a ``router``.
+
+    ``identity``: whose certificate the session presents (default: ``router-<host>`` for a
+    router, else the read-only ``observer``); see :func:`secure_session`.
+    """
     d = deploy.deploy
     if host not in d.hosts:
         raise KeyError(f"{deploy.path}: hosts: no host named {host!r}; hosts are {sorted(d.hosts)}")
     router = d.hosts[host].router
     c = zenoh.Config()
+    secure_session(c, deploy, mode, identity or (security.router_identity(host) if mode == "router" else None))
     c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", json.dumps(d.scouting_multicast))
     if mode == "router":
@@ -68,6 +74,36 @@ def session_config(deploy: LoadedDeploy, host: str, mode: str = "peer") -> zenoh
         if mode == "peer":
             c.insert_json5("listen/endpoints", json.dumps([f"{_endpoint_host(router.listen[0])}:0"]))
     return c
+
+
+def secure_session(c: zenoh.Config, deploy: LoadedDeploy, mode: str, identity: str | None) -> None:
+    """mTLS with ``identity``'s certificate (made on first use if the deploy file says
+    ``security.create``), and the deployment's default-deny ACL in routers and peers (a client's
+    traffic passes its router's ACL). With ``security.insecure_no_tls``: nothing, said loudly."""
+    d = deploy.deploy
+    if d.security.insecure_no_tls:
+        print(
+            f"WARNING [{identity or mode}] {deploy.path}: security.insecure_no_tls: plain TCP, no authentication, "
+            "no access control: anyone who reaches a router can move the robot",
+            file=sys.stderr,
+            flush=True,
+        )
+        return
+    ident = identity or security.OBSERVER
+    paths = security.cert_paths(deploy.certs_dir, ident)
+    if d.security.create:
+        routers = {h: hc.router.listen for h, hc in d.hosts.items()}
+        security.ensure_certs(deploy.certs_dir, routers, [ident])
+    for p in (paths.ca, paths.cert, paths.key):
+        if not p.is_file():
+            raise ConfigError(
+                f"{deploy.path}: security.certs: no {p} (make them with `leadthrough certs {deploy.path} "
+                f"--out {deploy.certs_dir}`)"
+            )
+    c.insert_json5("transport/link/tls", json.dumps(security.tls_config(paths)))
+    if mode != "client":
+        robot = load_robot(deploy.robot_path).name
+        c.insert_json5("access_control", json.dumps(security.acl(Keys(robot).root, list(d.hosts))))
 
 
 class Node:
@@ -105,7 +141,7 @@ class Node:
     # ---------------------------------------------------------------- lifecycle
     def __enter__(self) -> Node:
         shutdown.install(self)
-        self._session = zenoh.open(session_config(self.deploy, self.host))
+        self._session = zenoh.open(session_config(self.deploy, self.host, identity=self.name))
         return self
 
     def _declare_token(self) -> None:

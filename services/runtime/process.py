@@ -18,6 +18,7 @@ from contracts.graph import SERVICES
 from services.common.config import ConfigError
 from services.common.deploy import load_deploy
 from services.runtime import shutdown
+from services.runtime.acl_log import audit_stderr
 from services.runtime.node import Node, session_config
 from services.runtime.options import ServiceOptions, add_service_arguments, service_options
 from services.runtime.shutdown import Shutdown
@@ -26,9 +27,19 @@ Runner = Callable[[Node, ServiceOptions], None]
 
 
 def run_router(deploy_path: str, host: str) -> int:
-    """Run the host's Zenoh router (a Python session in router mode) until SIGTERM/SIGINT."""
+    """Run the host's Zenoh router (a Python session in router mode) until SIGTERM/SIGINT.
+
+    Zenoh's warnings (a TLS peer refused: no certificate, unknown CA) go to stderr; with
+    ``security.audit_denied`` so do the access-control refusals (see :mod:`services.runtime.acl_log`).
+    """
     deploy = load_deploy(deploy_path)
     shutdown.install()
+    sec = deploy.deploy.security
+    audit_stderr(f"[router] {host}")
+    if sec.audit_denied and not sec.insecure_no_tls:
+        zenoh.init_log_from_env_or("warn,zenoh::net::routing::interceptor::access_control=trace")
+    else:
+        zenoh.init_log_from_env_or("warn")
     try:
         with zenoh.open(session_config(deploy, host, mode="router")):
             print(

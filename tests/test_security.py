@@ -1,0 +1,210 @@
+"""Attacks on the bus (issue 13), against the real system: launcher, router, services, FMU.
+
+The attacker tries, while the arm stands still (nobody touches it): a MotorCommand with full
+torque, a JointSetpoint in ``replay`` mode 1 rad away, a ForceSample of 60 N nobody applies, a
+DampingCommand with ``b_c = 0`` and liveliness tokens of services it is not. First with no
+certificate (a TLS client without one, a Zenoh session with a certificate of another CA, plain
+TCP): refused at connection, and the router says so. Then holding the recorder's valid
+certificate, as a peer (so that it also gets direct links to the services): every put is
+refused by the ACL of the router and of the services, the router logs each refusal, and the arm
+moves less than 1 mm. The same attack on a deployment with ``security.insecure_no_tls`` moves
+the arm, so the test can fail.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import ssl
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+import zenoh
+
+from contracts import DampingCommand, ForceSample, JointSetpoint, Keys, MotorCommand
+from leadthrough.sandbox import UpRun, isolated_deploy, start_up
+from services.common import security
+from services.common.config import DEPLOY_DIR
+from services.common.deploy import LoadedDeploy, load_deploy
+from services.common.robot import load_robot
+from services.runtime.node import session_config
+from tests.svc_util import load_run
+
+pytestmark = pytest.mark.slow
+DURATION = 8.0  # s of plant time
+KEYS = Keys(load_robot().name)
+
+
+def _attacker_config(
+    deploy: LoadedDeploy, identity: str | None, certs: Path | None = None, mode: str = "peer"
+) -> zenoh.Config:
+    """A session of the attacker, with ``identity``'s certificate (from ``certs``) and no ACL
+    of its own (the attacker writes its own config)."""
+    c = session_config(deploy, "local", mode=mode, identity=identity)
+    c.insert_json5("access_control", json.dumps({"enabled": False}))
+    if certs is not None and identity is not None:  # its own certificate, but it trusts our CA (so knows the router)
+        own = security.cert_paths(certs, identity)
+        paths = security.CertPaths(deploy.certs_dir / "ca.pem", own.cert, own.key)
+        c.insert_json5("transport/link/tls", json.dumps(security.tls_config(paths)))
+    return c
+
+
+def _attack(s: zenoh.Session, first: int) -> None:
+    """Every forged message of the issue, for 400 cycles from ``first`` on, and foreign tokens."""
+    tokens = [s.liveliness().declare_token(KEYS.alive(name)) for name in ("replay", "plant")]
+    for seq in range(first, first + 400):
+        t = seq / 1000.0
+        s.put(KEYS.command, MotorCommand(seq=seq, time=t, torque=[60.0, 30.0], enable=True).model_dump_json())
+        s.put(
+            KEYS.setpoint,
+            JointSetpoint(seq=seq, time=t, q_des=[1.5, 2.2], qd_des=[0.0, 0.0], mode="replay").model_dump_json(),
+        )
+        s.put(KEYS.force, ForceSample(seq=seq, time=t, force=(60.0, 0.0), valid=True).model_dump_json())
+        s.put(
+            KEYS.damping,
+            DampingCommand(
+                seq=seq, time=t, kappa=1.0, b_c=0.0, b_j=[0.0, 0.0], singular_zone=False, joint_zones=[False, False]
+            ).model_dump_json(),
+        )
+        if seq % 50 == 0:
+            time.sleep(0.01)
+    time.sleep(0.5)
+    for tok in tokens:
+        tok.undeclare()
+
+
+def _newest_seq(deploy: LoadedDeploy, timeout: float = 60.0) -> int:
+    """The newest PlantState seq, seen as the observer once the loop cycles."""
+    seqs: list[int] = []
+    with zenoh.open(session_config(deploy, "local", mode="client")) as s:
+        sub = s.declare_subscriber(KEYS.plant_state, lambda smp: seqs.append(json.loads(smp.payload.to_bytes())["seq"]))
+        deadline = time.monotonic() + timeout
+        while len(seqs) < 100 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        sub.undeclare()
+    assert seqs, "the loop never cycled"
+    return max(seqs)
+
+
+def _run(tmp: Path, security_section: dict[str, Any], attack: bool, hostile: list[str]) -> tuple[UpRun, Path]:
+    src = DEPLOY_DIR / "single-host.yaml"
+    if security_section.get("insecure_no_tls"):  # a source file with tcp/ endpoints
+        data = yaml.safe_load(src.read_text())
+        data["hosts"]["local"]["router"]["listen"] = ["tcp/127.0.0.1:7447"]
+        data["security"] = security_section
+        for key in ("robot", "gains"):
+            data[key] = str((DEPLOY_DIR / data[key]).resolve())
+        src = tmp / "insecure.yaml"
+        src.write_text(yaml.safe_dump(data))
+    dep = isolated_deploy(src, tmp, overrides={"security": security_section})
+    deploy = load_deploy(dep)
+    rec = tmp / "run.mcap"
+    run = start_up(
+        dep, "--duration", str(DURATION), "--scenario", "hands_off", "--record", str(rec), "--state-dir", str(tmp)
+    )
+    try:
+        assert run.wait_for("started local/plant", 60), run.text
+        seq = _newest_seq(deploy)
+        if attack:
+            if not security_section.get("insecure_no_tls"):
+                hostile += _no_certificate_attempts(deploy, tmp)
+                with zenoh.open(_attacker_config(deploy, "recorder")) as s:
+                    time.sleep(1.0)  # let it learn the services' locators and link to them directly
+                    hostile.append(f"recorder peer links {len(list(s.info.peers_zid()))}")
+                    _attack(s, seq)
+            else:
+                c = zenoh.Config()
+                c.insert_json5("mode", '"client"')
+                c.insert_json5("connect/endpoints", json.dumps(deploy.deploy.hosts["local"].router.listen))
+                with zenoh.open(c) as s:
+                    _attack(s, seq)
+        assert run.wait(240) == 0, run.text
+    finally:
+        run.kill_all()
+    return run, rec
+
+
+def _no_certificate_attempts(deploy: LoadedDeploy, tmp: Path) -> list[str]:
+    """Connections without a valid certificate; each must fail. Returns what each saw."""
+    ep = deploy.deploy.hosts["local"].router.listen[0]
+    host, _, port = ep.partition("/")[2].rpartition(":")
+    seen = []
+    # 1. a TLS client that trusts our CA but has no certificate of its own
+    ctx = ssl.create_default_context(cafile=str(deploy.certs_dir / "ca.pem"))
+    with (
+        socket.create_connection((host, int(port)), timeout=5) as raw,
+        pytest.raises((ssl.SSLError, ConnectionError)) as exc,
+        ctx.wrap_socket(raw, server_hostname=host) as t,
+    ):
+        t.sendall(b"\x00" * 32)
+        t.recv(16)
+    seen.append(f"tls without certificate: {exc.value}")
+    # 2. a Zenoh session with a well-formed certificate named "plant", signed by another CA
+    foreign = tmp / "foreign-ca"
+    security.make_certs(foreign, {"local": [host]})
+    with pytest.raises(zenoh.ZError) as zexc:
+        zenoh.open(_attacker_config(deploy, "plant", certs=foreign, mode="client")).close()
+    seen.append(f"foreign CA: {zexc.value}")
+    # 3. plain TCP to the TLS port
+    c = zenoh.Config()
+    c.insert_json5("mode", '"client"')
+    c.insert_json5("connect/endpoints", json.dumps([f"tcp/{host}:{port}"]))
+    c.insert_json5("connect/timeout_ms", "2000")
+    with pytest.raises(zenoh.ZError) as texc:
+        zenoh.open(c).close()
+    seen.append(f"plain tcp: {texc.value}")
+    return seen
+
+
+def _motion(rec: Path) -> tuple[float, list[dict[str, Any]]]:
+    """Largest tool-point distance [m] from where it started, and the recorded states."""
+    run = load_run(rec)
+    states = [run["plant/state"][k] for k in sorted(run["plant/state"])]
+    x0, y0 = states[0]["truth"]["ee"]
+    worst = max(math.hypot(s["truth"]["ee"][0] - x0, s["truth"]["ee"][1] - y0) for s in states)
+    return worst, states
+
+
+@pytest.fixture(scope="module")
+def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[UpRun, Path, list[str]]]:
+    tmp = tmp_path_factory.mktemp("secured")
+    hostile: list[str] = []
+    run, rec = _run(tmp, {"certs": "certs", "create": True, "audit_denied": True}, True, hostile)
+    yield run, rec, hostile
+
+
+def test_no_certificate_is_refused_at_connection(secured: tuple[UpRun, Path, list[str]]) -> None:
+    run, _, hostile = secured
+    assert any(h.startswith("tls without certificate") for h in hostile), hostile
+    assert any(h.startswith("foreign CA") for h in hostile) and any(h.startswith("plain tcp") for h in hostile)
+    # the router says so
+    warnings = "\n".join(ln for ln in run.lines if "WARN" in ln)
+    assert "peer sent no certificates" in warnings, warnings
+    assert "invalid peer certificate" in warnings, warnings  # the foreign CA's
+
+
+def test_recorder_certificate_cannot_move_the_arm(secured: tuple[UpRun, Path, list[str]]) -> None:
+    run, rec, _ = secured
+    worst, states = _motion(rec)
+    assert worst < 1e-3, f"the arm moved {worst * 1000:.2f} mm"
+    assert len(states) == round(DURATION * 1000) + 1
+    # every kind of forged put was refused and logged by the router's ACL
+    refused = [ln for ln in run.lines if "ACL refused recorder" in ln]
+    for key in (KEYS.command, KEYS.setpoint, KEYS.force, KEYS.damping):
+        assert any(f"Put (ingress) on {key}" in ln for ln in refused), (key, refused[:20])
+    # the run went on: no restart, nobody replaced by a forged token
+    assert "restart" not in run.text
+
+
+def test_same_attack_without_security_moves_the_arm(tmp_path: Path) -> None:
+    """The control experiment: with security.insecure_no_tls the same forged messages move the
+    arm (so the test above can fail), and every process warns loudly."""
+    run, rec = _run(tmp_path, {"insecure_no_tls": True}, True, [])
+    worst, _ = _motion(rec)
+    assert worst > 0.01, f"the unsecured attack moved the arm only {worst * 1000:.2f} mm"
+    assert sum("WARNING" in ln and "insecure_no_tls" in ln for ln in run.lines) >= 7
