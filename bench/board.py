@@ -9,13 +9,15 @@ from __future__ import annotations
 
 import argparse
 import os
+import tempfile
+from pathlib import Path
 
 from bench._readme import percentiles_us, time_calls, update_readme
 from contracts import board as P  # noqa: N812
 from leadthrough.board_emulator.emulator import running_emulator
 from services.common.deploy import DEFAULT_DEPLOY
 from services.common.robot import START_POSE, load_robot
-from services.plant.board_link import BoardClient, StateReceiver
+from services.plant.board_link import BoardClient, StateReceiver, board_key
 from services.plant.calibration import Calibration
 from services.plant.fmu import FmuPlant
 from services.plant.interface import HandInput
@@ -33,16 +35,18 @@ def main() -> None:
     cal = Calibration.from_robot(robot)
     rows: list[tuple[str, list[float]]] = []
 
+    sid, key = 7, P.session_key(bytes(32), 7, bytes(16), bytes(16))
     state = P.StateFrame(123, 123000, 122, P.ST_ENABLED | P.ST_ENABLING, (14933, -160650), (3063, 1250))
-    raw_state = P.encode_state(state)
+    raw_state = P.encode_state(state, key, sid)
     cmd = P.CommandFrame(77, 123, P.CMD_ENABLE, (1500, -700))
-    raw_cmd = P.encode_command(cmd)
-    rows.append(("encode state frame", time_calls(lambda k: P.encode_state(state), args.n)))
-    rows.append(("decode state frame", time_calls(lambda k: P.decode_state(raw_state), args.n)))
-    rows.append(("encode command frame", time_calls(lambda k: P.encode_command(cmd), args.n)))
-    rows.append(("decode command frame", time_calls(lambda k: P.decode(raw_cmd), args.n)))
-    frames = [P.encode_state(P.StateFrame(k, k * 1000, k, 0, (k, -k), (3, 4))) for k in range(args.n)]
+    raw_cmd = P.encode_command(cmd, key, sid)
+    rows.append(("encode state frame", time_calls(lambda k: P.encode_state(state, key, sid), args.n)))
+    rows.append(("decode state frame", time_calls(lambda k: P.decode_state(raw_state, key), args.n)))
+    rows.append(("encode command frame", time_calls(lambda k: P.encode_command(cmd, key, sid), args.n)))
+    rows.append(("decode command frame", time_calls(lambda k: P.decode(raw_cmd, key), args.n)))
+    frames = [P.encode_state(P.StateFrame(k, k * 1000, k, 0, (k, -k), (3, 4)), key, sid) for k in range(args.n)]
     rx = StateReceiver(2)
+    rx.open(sid, key)
 
     def gateway_in(k: int) -> object:
         f = rx.feed(frames[k])
@@ -55,7 +59,8 @@ def main() -> None:
         (
             "gateway: torque -> DAC -> command frame",
             time_calls(
-                lambda k: P.encode_command(P.CommandFrame(k, k, P.CMD_ENABLE, cal.dac_from_torque(torque))), args.n
+                lambda k: P.encode_command(P.CommandFrame(k, k, P.CMD_ENABLE, cal.dac_from_torque(torque)), key, sid),
+                args.n,
             ),
         )
     )
@@ -68,9 +73,15 @@ def main() -> None:
         rows.append(("FMU plant: step (in process)", time_calls(lambda k: fmu.step(act, hand), args.cycles)))
     finally:
         fmu.close()
-    with running_emulator(DEFAULT_DEPLOY, lockstep=True) as emu:
-        c = BoardClient(emu.address, 2)
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        running_emulator(DEFAULT_DEPLOY, lockstep=True, key_file=Path(tmp) / "board.key") as emu,
+    ):
+        c = BoardClient(emu.address, 2, board_key(Path(tmp) / "board.key", create=True))
         try:
+            while c.session is None:
+                c.hello()
+                c.receive(0.2)
             c.send_command(P.NO_ACK, (0, 0), False, True)
             last = c.receive(5.0)
             assert last is not None
@@ -96,7 +107,8 @@ def main() -> None:
         lines.append(f"| {name} | {med:.2f} | {p99:.2f} |")
         print(f"{name:55s} median {med:8.2f} us   p99 {p99:8.2f} us")
     body = "\n".join(lines) + (
-        f"\n\nCodec rows: {args.n} calls each (struct + binascii CRC-16). Round trips: {args.cycles} plant "
+        f"\n\nCodec rows: {args.n} calls each (struct + HMAC-SHA256 tag, protocol v2). Round trips: {args.cycles} "
+        "plant "
         "cycles; the board row is what `BoardPlant.step` does per cycle in lockstep (torque -> DAC, HAND and "
         "COMMAND datagrams, wait for the emulator's state frame, counts -> SI), with the emulator in its "
         "own process stepping the same FMU; the FMU row is the FMU plant's step in the plant process. "

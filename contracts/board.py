@@ -1,40 +1,58 @@
-"""Wire protocol of the robot's board (docs/board-protocol.md): frames, CRC, encode and decode.
+"""Wire protocol of the robot's board (docs/board-protocol.md, version 2): frames, tags, encode and decode.
 
 Pure functions over ``bytes``. Every frame is one UDP datagram, little-endian::
 
-    magic u16 = 0x544C ("LT")  version u8 = 1  type u8  ...body...  crc u16
+    magic u16 = 0x544C ("LT")  version u8 = 2  type u8  session u32  ...body...  tag[16]
 
-with the CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final xor) of every
-byte before it. :func:`decode` never raises anything but :class:`FrameError` (whose
-``reason`` is one of :data:`REASONS`), whatever the bytes; a frame it accepts re-encodes to
-exactly the same bytes.
+``tag`` is HMAC-SHA256 (RFC 2104, the standard library's ``hmac``) of every byte before it,
+truncated to 16 bytes (128 bits; RFC 2104 section 5, NIST SP 800-107 allow truncation to no less
+than half the output). Frames of a session (STATE, COMMAND, HAND, TRUTH) are tagged with the
+session key :func:`session_key`; HELLO, WELCOME and ESTOP frames with the board's pre-shared
+key. :func:`decode` never raises anything but :class:`FrameError` (whose ``reason`` is one of
+:data:`REASONS`), whatever the bytes; a frame it accepts re-encodes to exactly the same bytes.
 
-Frame types: ``STATE`` (board -> PC, each board cycle), ``COMMAND`` (PC -> board),
-and, simulation only, ``HAND`` (the simulated operator's hand, PC -> emulator), ``ESTOP``
-(press or release the emulated e-stop button) and ``TRUTH`` (the FMU's ground truth for a
+Frame types: ``HELLO`` (PC -> board: open a session), ``WELCOME`` (board -> PC: the session),
+``STATE`` (board -> PC, each board cycle), ``COMMAND`` (PC -> board), ``ESTOP`` (press or
+release the e-stop button; a press is honoured even untagged), and, simulation only, ``HAND``
+(the simulated operator's hand, PC -> emulator) and ``TRUTH`` (the FMU's ground truth for a
 state, emulator -> PC, sent just before that state frame).
 """
 
 from __future__ import annotations
 
-import binascii
+import hashlib
+import hmac
 import math
+import os
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Final, Literal
 
 MAGIC: Final = 0x544C  # b"LT" on the wire
-VERSION: Final = 1
+VERSION: Final = 2
 STATE: Final = 0x01
 COMMAND: Final = 0x02
+HELLO: Final = 0x10
+WELCOME: Final = 0x11
 HAND: Final = 0x48  # "H", simulation only
-ESTOP: Final = 0x45  # "E", simulation only
+ESTOP: Final = 0x45  # "E"
 TRUTH: Final = 0x54  # "T", simulation only (emulator -> PC)
+#: Frames tagged with the pre-shared key; all others with their session's key.
+PSK_TYPES: Final = frozenset({HELLO, WELCOME, ESTOP})
+TYPES: Final = frozenset({STATE, COMMAND, HELLO, WELCOME, HAND, ESTOP, TRUTH})
 NO_ACK: Final = 0xFFFF_FFFF  # command.ack: acknowledges no state (a sync request); state.cmd_ack: no command yet
+NO_SESSION: Final = 0  # the session field of HELLO frames (and of ESTOP frames sent outside a session)
 SEQ_MOD: Final = 1 << 32
+#: A session carries at most this many frames per direction and kind: sequence numbers then never
+#: wrap within one key, so a recorded frame can never be new again (the gateway opens a new session first).
+SESSION_FRAMES: Final = 1 << 31
 MAX_JOINTS: Final = 16
 MAX_FORCE: Final = 6
+KEY_BYTES: Final = 32  # pre-shared and session keys [bytes]
+NONCE_BYTES: Final = 16
+TAG_BYTES: Final = 16
 
 # status bits of a state frame
 ST_ENABLED: Final = 1 << 0  # motor power on
@@ -51,17 +69,19 @@ CMD_ENABLE: Final = 1 << 0
 CMD_BRAKE: Final = 1 << 1
 CMD_MASK: Final = 0x03
 
-Reason = Literal["length", "magic", "crc", "version", "type", "value"]
-REASONS: Final[tuple[Reason, ...]] = ("length", "magic", "crc", "version", "type", "value")
+Reason = Literal["length", "magic", "version", "type", "session", "auth", "value"]
+REASONS: Final[tuple[Reason, ...]] = ("length", "magic", "version", "type", "session", "auth", "value")
 
-_PRE = struct.Struct("<HBB")  # magic, version, type
-_STATE_HEAD = struct.Struct("<HBBIQIHBB")  # + seq, time_us, cmd_ack, status, n_joints, n_force
-_CMD_HEAD = struct.Struct("<HBBIIHBB")  # + seq, ack, flags, n_joints, reserved
-_HAND = struct.Struct("<HBBIIH4d")  # + seq, for_state, flags (bit 0 engaged), anchor x y [m], velocity x y [m/s]
-_ESTOP = struct.Struct("<HBBIB")  # + seq, pressed
-_TRUTH = struct.Struct("<HBBI6d")  # + state seq, tool x y [m], contact force x y [N], qd 1 2 [rad/s]
-_CRC = struct.Struct("<H")
-MIN_LEN: Final = _PRE.size + _CRC.size
+_PRE = struct.Struct("<HBBI")  # magic, version, type, session
+_STATE_HEAD = struct.Struct("<HBBIIQIHBB")  # + seq, time_us, cmd_ack, status, n_joints, n_force
+_CMD_HEAD = struct.Struct("<HBBIIIHBB")  # + seq, ack, flags, n_joints, reserved
+_HELLO = struct.Struct(f"<HBBI{NONCE_BYTES}s")  # + gateway nonce
+_WELCOME = struct.Struct(f"<HBBI{NONCE_BYTES}s{NONCE_BYTES}s")  # + gateway nonce, board nonce
+_HAND = struct.Struct("<HBBIIIH4d")  # + seq, for_state, flags (bit 0 engaged), anchor x y [m], velocity x y [m/s]
+_ESTOP = struct.Struct("<HBBIIB")  # + seq, pressed
+_TRUTH = struct.Struct("<HBBII6d")  # + state seq, tool x y [m], contact force x y [N], qd 1 2 [rad/s]
+MIN_LEN: Final = _PRE.size + TAG_BYTES
+_KDF_LABEL: Final = b"leadthrough board v2 session key"
 
 
 class FrameError(ValueError):
@@ -72,9 +92,30 @@ class FrameError(ValueError):
         self.reason: Reason = reason
 
 
-def crc16(data: bytes | bytearray | memoryview) -> int:
-    """CRC-16/CCITT-FALSE of ``data`` (check value: ``crc16(b"123456789") == 0x29B1``)."""
-    return binascii.crc_hqx(data, 0xFFFF)
+def tag(key: bytes, data: bytes | bytearray | memoryview) -> bytes:
+    """The 16-byte tag of ``data``: HMAC-SHA256 under ``key``, truncated."""
+    return hmac.digest(key, data, hashlib.sha256)[:TAG_BYTES]
+
+
+def session_key(psk: bytes, session: int, gw_nonce: bytes, board_nonce: bytes) -> bytes:
+    """The key of one session: HMAC-SHA256(psk, label | session | gateway nonce | board nonce).
+
+    Both nonces are fresh random numbers, so no two sessions share a key and frames recorded in
+    one session fail the tag check in every other."""
+    return hmac.digest(psk, _KDF_LABEL + session.to_bytes(4, "little") + gw_nonce + board_nonce, hashlib.sha256)
+
+
+def new_nonce() -> bytes:
+    """A fresh random nonce (the operating system's CSPRNG)."""
+    return os.urandom(NONCE_BYTES)
+
+
+def new_session_id() -> int:
+    """A fresh random session number, never :data:`NO_SESSION`."""
+    while True:
+        sid = int.from_bytes(os.urandom(4), "little")
+        if sid != NO_SESSION:
+            return sid
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,14 +138,31 @@ class StateFrame:
 
 @dataclass(frozen=True, slots=True)
 class CommandFrame:
-    """PC -> board: seq: command sequence (u32, +1 per frame sent); ack: the state sequence this
-    command answers (NO_ACK: a sync request, which steps nothing); flags: CMD_* bits; dac: DAC
-    torque counts per joint (i16)."""
+    """PC -> board: seq: command sequence of the session (u32, 0 first, +1 per frame sent); ack:
+    the state sequence this command answers (NO_ACK: a sync request, which steps nothing);
+    flags: CMD_* bits; dac: DAC torque counts per joint (i16)."""
 
     seq: int
     ack: int
     flags: int
     dac: tuple[int, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class HelloFrame:
+    """PC -> board: open a session; ``nonce`` is the gateway's fresh random number."""
+
+    nonce: bytes
+
+
+@dataclass(frozen=True, slots=True)
+class WelcomeFrame:
+    """Board -> PC: the session ``session`` answering the HELLO with ``gw_nonce``; ``board_nonce``
+    is the board's fresh random number (both go into :func:`session_key`)."""
+
+    session: int
+    gw_nonce: bytes
+    board_nonce: bytes
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,7 +179,8 @@ class HandFrame:
 
 @dataclass(frozen=True, slots=True)
 class EstopFrame:
-    """Anyone -> emulator only (simulation): press (True) or release (False) the e-stop button."""
+    """Anyone -> board: press (True) or release (False) the e-stop button (the emulator's; a
+    real board's button is wired, this frame is a remote stop)."""
 
     seq: int
     pressed: bool
@@ -138,180 +197,245 @@ class TruthFrame:
     qd: tuple[float, float]
 
 
-Frame = StateFrame | CommandFrame | HandFrame | EstopFrame | TruthFrame
+Frame = StateFrame | CommandFrame | HelloFrame | WelcomeFrame | HandFrame | EstopFrame | TruthFrame
 
 
 @lru_cache(maxsize=64)
 def _state_struct(n_joints: int, n_force: int) -> struct.Struct:
-    return struct.Struct(f"<HBBIQIHBB{n_joints}i{n_force}i")
+    return struct.Struct(f"<HBBIIQIHBB{n_joints}i{n_force}i")
 
 
 @lru_cache(maxsize=64)
 def _cmd_struct(n_joints: int) -> struct.Struct:
-    return struct.Struct(f"<HBBIIHBB{n_joints}h")
+    return struct.Struct(f"<HBBIIIHBB{n_joints}h")
 
 
 def state_size(n_joints: int, n_force: int) -> int:
     """Length [bytes] of a state frame."""
-    return _state_struct(n_joints, n_force).size + _CRC.size
+    return _state_struct(n_joints, n_force).size + TAG_BYTES
 
 
 def command_size(n_joints: int) -> int:
     """Length [bytes] of a command frame."""
-    return _cmd_struct(n_joints).size + _CRC.size
+    return _cmd_struct(n_joints).size + TAG_BYTES
 
 
-def _seal(body: bytes) -> bytes:
-    return body + _CRC.pack(binascii.crc_hqx(body, 0xFFFF))
+def _seal(body: bytes, key: bytes) -> bytes:
+    return body + tag(key, body)
 
 
 # ---------------------------------------------------------------------- encode
-def encode_state(f: StateFrame) -> bytes:
+def encode_state(f: StateFrame, key: bytes, session: int) -> bytes:
     """Bytes of a state frame (raises struct.error or ValueError for out-of-range fields)."""
     nj, nf = len(f.encoders), len(f.forces)
     if not (1 <= nj <= MAX_JOINTS and 1 <= nf <= MAX_FORCE) or f.status & ~STATUS_MASK:
         raise ValueError("state frame: 1..16 joints, 1..6 force axes, known status bits only")
     body = _state_struct(nj, nf).pack(
-        MAGIC, VERSION, STATE, f.seq, f.time_us, f.cmd_ack, f.status, nj, nf, *f.encoders, *f.forces
+        MAGIC, VERSION, STATE, session, f.seq, f.time_us, f.cmd_ack, f.status, nj, nf, *f.encoders, *f.forces
     )
-    return _seal(body)
+    return _seal(body, key)
 
 
-def encode_command(f: CommandFrame) -> bytes:
+def encode_command(f: CommandFrame, key: bytes, session: int) -> bytes:
     """Bytes of a command frame (raises struct.error or ValueError for out-of-range fields)."""
     nj = len(f.dac)
     if not 1 <= nj <= MAX_JOINTS or f.flags & ~CMD_MASK:
         raise ValueError("command frame: 1..16 joints, known flag bits only")
-    return _seal(_cmd_struct(nj).pack(MAGIC, VERSION, COMMAND, f.seq, f.ack, f.flags, nj, 0, *f.dac))
+    return _seal(_cmd_struct(nj).pack(MAGIC, VERSION, COMMAND, session, f.seq, f.ack, f.flags, nj, 0, *f.dac), key)
 
 
-def encode_hand(f: HandFrame) -> bytes:
+def encode_hello(f: HelloFrame, psk: bytes) -> bytes:
+    """Bytes of a HELLO frame (tagged with the pre-shared key)."""
+    if len(f.nonce) != NONCE_BYTES:
+        raise ValueError(f"hello frame: the nonce has {NONCE_BYTES} bytes")
+    return _seal(_HELLO.pack(MAGIC, VERSION, HELLO, NO_SESSION, f.nonce), psk)
+
+
+def encode_welcome(f: WelcomeFrame, psk: bytes) -> bytes:
+    """Bytes of a WELCOME frame (tagged with the pre-shared key)."""
+    if len(f.gw_nonce) != NONCE_BYTES or len(f.board_nonce) != NONCE_BYTES or f.session == NO_SESSION:
+        raise ValueError(f"welcome frame: nonces of {NONCE_BYTES} bytes and a session other than 0")
+    return _seal(_WELCOME.pack(MAGIC, VERSION, WELCOME, f.session, f.gw_nonce, f.board_nonce), psk)
+
+
+def encode_hand(f: HandFrame, key: bytes, session: int) -> bytes:
     """Bytes of a (simulation-only) hand frame; the floats must be finite."""
     vals = (*f.anchor, *f.velocity)
     if not all(math.isfinite(v) for v in vals):
         raise ValueError("hand frame: anchor and velocity must be finite")
-    return _seal(_HAND.pack(MAGIC, VERSION, HAND, f.seq, f.for_state, int(f.engaged), *vals))
+    return _seal(_HAND.pack(MAGIC, VERSION, HAND, session, f.seq, f.for_state, int(f.engaged), *vals), key)
 
 
-def encode_estop(f: EstopFrame) -> bytes:
-    """Bytes of a (simulation-only) e-stop frame."""
-    return _seal(_ESTOP.pack(MAGIC, VERSION, ESTOP, f.seq, int(f.pressed)))
+def encode_estop(f: EstopFrame, psk: bytes, session: int = NO_SESSION) -> bytes:
+    """Bytes of an e-stop frame (tagged with the pre-shared key)."""
+    return _seal(_ESTOP.pack(MAGIC, VERSION, ESTOP, session, f.seq, int(f.pressed)), psk)
 
 
-def encode_truth(f: TruthFrame) -> bytes:
+def encode_truth(f: TruthFrame, key: bytes, session: int) -> bytes:
     """Bytes of a (simulation-only) truth frame; the floats must be finite."""
     vals = (*f.ee, *f.contact_force, *f.qd)
     if not all(math.isfinite(v) for v in vals):
         raise ValueError("truth frame: values must be finite")
-    return _seal(_TRUTH.pack(MAGIC, VERSION, TRUTH, f.seq, *vals))
+    return _seal(_TRUTH.pack(MAGIC, VERSION, TRUTH, session, f.seq, *vals), key)
 
 
-def encode(f: Frame) -> bytes:
-    """Bytes of any frame."""
+def encode(f: Frame, key: bytes, session: int = NO_SESSION) -> bytes:
+    """Bytes of any frame: ``key`` is the session key (STATE, COMMAND, HAND, TRUTH) or the
+    pre-shared key (HELLO, WELCOME, ESTOP); ``session`` the session number (WELCOME: its own)."""
     if isinstance(f, TruthFrame):
-        return encode_truth(f)
+        return encode_truth(f, key, session)
     if isinstance(f, StateFrame):
-        return encode_state(f)
+        return encode_state(f, key, session)
     if isinstance(f, CommandFrame):
-        return encode_command(f)
+        return encode_command(f, key, session)
     if isinstance(f, HandFrame):
-        return encode_hand(f)
-    return encode_estop(f)
+        return encode_hand(f, key, session)
+    if isinstance(f, HelloFrame):
+        return encode_hello(f, key)
+    if isinstance(f, WelcomeFrame):
+        return encode_welcome(f, key)
+    return encode_estop(f, key, session)
 
 
 # ---------------------------------------------------------------------- decode
-def _check(data: bytes | bytearray | memoryview) -> int:
-    """Checks common to all frames; returns the frame type."""
+def header(data: bytes | bytearray | memoryview) -> tuple[int, int]:
+    """(frame type, session) of a datagram after the checks that need no key: length, magic,
+    version, known type; raises :class:`FrameError`."""
     n = len(data)
     if n < MIN_LEN:
         raise FrameError("length", f"{n} bytes, a frame has at least {MIN_LEN}")
-    magic, version, ftype = _PRE.unpack_from(data)
+    magic, version, ftype, session = _PRE.unpack_from(data)
     if magic != MAGIC:
         raise FrameError("magic", f"magic 0x{magic:04x}, expected 0x{MAGIC:04x}")
-    (crc,) = _CRC.unpack_from(data, n - 2)
-    if binascii.crc_hqx(memoryview(data)[: n - 2], 0xFFFF) != crc:
-        raise FrameError("crc", "CRC mismatch")
     if version != VERSION:
         raise FrameError("version", f"protocol version {version}, this side speaks {VERSION}")
-    return int(ftype)
+    if ftype not in TYPES:
+        raise FrameError("type", f"unknown frame type 0x{ftype:02x}")
+    return int(ftype), int(session)
 
 
-def decode_state(data: bytes | bytearray | memoryview) -> StateFrame:
-    """A state frame, or :class:`FrameError`."""
-    ftype = _check(data)
+def _authentic(data: bytes | bytearray | memoryview, key: bytes | None, session: int) -> None:
+    if key is None:
+        raise FrameError("session", f"session 0x{session:08x} is not open here")
+    n = len(data)
+    if not hmac.compare_digest(tag(key, memoryview(data)[: n - TAG_BYTES]), bytes(data[n - TAG_BYTES :])):
+        raise FrameError("auth", "tag mismatch (wrong key, session or a corrupted frame)")
+
+
+def decode_state(data: bytes | bytearray | memoryview, key: bytes | None) -> StateFrame:
+    """A state frame tagged with ``key``, or :class:`FrameError`."""
+    ftype, session = header(data)
     if ftype != STATE:
         raise FrameError("type", f"frame type 0x{ftype:02x}, expected a state frame")
+    _authentic(data, key, session)
     return _state(data)
 
 
 def _state(data: bytes | bytearray | memoryview) -> StateFrame:
     n = len(data)
-    if n < _STATE_HEAD.size + _CRC.size:
+    if n < _STATE_HEAD.size + TAG_BYTES:
         raise FrameError("length", f"state frame of {n} bytes")
     nj, nf = data[_STATE_HEAD.size - 2], data[_STATE_HEAD.size - 1]
     if not (1 <= nj <= MAX_JOINTS and 1 <= nf <= MAX_FORCE) or n != state_size(nj, nf):
         raise FrameError("length", f"state frame of {n} bytes for {nj} joints and {nf} force axes")
     v = _state_struct(nj, nf).unpack_from(data)
-    status = v[6]
+    status = v[7]
     if status & ~STATUS_MASK:
         raise FrameError("value", f"unknown status bits 0x{status:04x}")
-    return StateFrame(v[3], v[4], v[5], status, tuple(v[9 : 9 + nj]), tuple(v[9 + nj :]))
+    return StateFrame(v[4], v[5], v[6], status, tuple(v[10 : 10 + nj]), tuple(v[10 + nj :]))
 
 
 def _command(data: bytes | bytearray | memoryview) -> CommandFrame:
     n = len(data)
-    if n < _CMD_HEAD.size + _CRC.size:
+    if n < _CMD_HEAD.size + TAG_BYTES:
         raise FrameError("length", f"command frame of {n} bytes")
     nj = data[_CMD_HEAD.size - 2]
     if not 1 <= nj <= MAX_JOINTS or n != command_size(nj):
         raise FrameError("length", f"command frame of {n} bytes for {nj} joints")
     v = _cmd_struct(nj).unpack_from(data)
-    if v[5] & ~CMD_MASK or v[7] != 0:
-        raise FrameError("value", f"unknown flag bits 0x{v[5]:04x} or reserved byte {v[7]}")
-    return CommandFrame(v[3], v[4], v[5], tuple(v[8:]))
+    if v[6] & ~CMD_MASK or v[8] != 0:
+        raise FrameError("value", f"unknown flag bits 0x{v[6]:04x} or reserved byte {v[8]}")
+    return CommandFrame(v[4], v[5], v[6], tuple(v[9:]))
+
+
+def _hello(data: bytes | bytearray | memoryview) -> HelloFrame:
+    if len(data) != _HELLO.size + TAG_BYTES:
+        raise FrameError("length", f"hello frame of {len(data)} bytes, expected {_HELLO.size + TAG_BYTES}")
+    _, _, _, session, nonce = _HELLO.unpack_from(data)
+    if session != NO_SESSION:
+        raise FrameError("value", "hello frame: session must be 0")
+    return HelloFrame(nonce)
+
+
+def _welcome(data: bytes | bytearray | memoryview) -> WelcomeFrame:
+    if len(data) != _WELCOME.size + TAG_BYTES:
+        raise FrameError("length", f"welcome frame of {len(data)} bytes, expected {_WELCOME.size + TAG_BYTES}")
+    _, _, _, session, gw_nonce, board_nonce = _WELCOME.unpack_from(data)
+    if session == NO_SESSION:
+        raise FrameError("value", "welcome frame: session 0")
+    return WelcomeFrame(session, gw_nonce, board_nonce)
 
 
 def _hand(data: bytes | bytearray | memoryview) -> HandFrame:
-    if len(data) != _HAND.size + _CRC.size:
-        raise FrameError("length", f"hand frame of {len(data)} bytes, expected {_HAND.size + _CRC.size}")
-    v = _HAND.unpack_from(data)
-    if v[5] & ~1 or not all(math.isfinite(x) for x in v[6:10]):
+    v = _HAND.unpack_from(data) if len(data) == _HAND.size + TAG_BYTES else None
+    if v is None:
+        raise FrameError("length", f"hand frame of {len(data)} bytes, expected {_HAND.size + TAG_BYTES}")
+    if v[6] & ~1 or not all(math.isfinite(x) for x in v[7:11]):
         raise FrameError("value", "hand frame: unknown flag bits or a non-finite value")
-    return HandFrame(v[3], v[4], bool(v[5]), (v[6], v[7]), (v[8], v[9]))
+    return HandFrame(v[4], v[5], bool(v[6]), (v[7], v[8]), (v[9], v[10]))
 
 
 def _estop(data: bytes | bytearray | memoryview) -> EstopFrame:
-    if len(data) != _ESTOP.size + _CRC.size:
-        raise FrameError("length", f"e-stop frame of {len(data)} bytes, expected {_ESTOP.size + _CRC.size}")
-    v = _ESTOP.unpack_from(data)
-    if v[4] > 1:
-        raise FrameError("value", f"e-stop frame: pressed = {v[4]}")
-    return EstopFrame(v[3], bool(v[4]))
+    v = _ESTOP.unpack_from(data) if len(data) == _ESTOP.size + TAG_BYTES else None
+    if v is None:
+        raise FrameError("length", f"e-stop frame of {len(data)} bytes, expected {_ESTOP.size + TAG_BYTES}")
+    if v[5] > 1:
+        raise FrameError("value", f"e-stop frame: pressed = {v[5]}")
+    return EstopFrame(v[4], bool(v[5]))
 
 
 def _truth(data: bytes | bytearray | memoryview) -> TruthFrame:
-    if len(data) != _TRUTH.size + _CRC.size:
-        raise FrameError("length", f"truth frame of {len(data)} bytes, expected {_TRUTH.size + _CRC.size}")
-    v = _TRUTH.unpack_from(data)
-    if not all(math.isfinite(x) for x in v[4:10]):
+    v = _TRUTH.unpack_from(data) if len(data) == _TRUTH.size + TAG_BYTES else None
+    if v is None:
+        raise FrameError("length", f"truth frame of {len(data)} bytes, expected {_TRUTH.size + TAG_BYTES}")
+    if not all(math.isfinite(x) for x in v[5:11]):
         raise FrameError("value", "truth frame: a non-finite value")
-    return TruthFrame(v[3], (v[4], v[5]), (v[6], v[7]), (v[8], v[9]))
+    return TruthFrame(v[4], (v[5], v[6]), (v[7], v[8]), (v[9], v[10]))
 
 
-def decode(data: bytes | bytearray | memoryview) -> Frame:
-    """Any frame, or :class:`FrameError` (never another exception, whatever ``data`` holds)."""
-    ftype = _check(data)
-    if ftype == STATE:
-        return _state(data)
-    if ftype == COMMAND:
-        return _command(data)
-    if ftype == HAND:
-        return _hand(data)
-    if ftype == ESTOP:
-        return _estop(data)
-    if ftype == TRUTH:
-        return _truth(data)
-    raise FrameError("type", f"unknown frame type 0x{ftype:02x}")
+_BODY: dict[int, Callable[[bytes | bytearray | memoryview], Frame]] = {
+    STATE: _state,
+    COMMAND: _command,
+    HELLO: _hello,
+    WELCOME: _welcome,
+    HAND: _hand,
+    ESTOP: _estop,
+    TRUTH: _truth,
+}
+
+
+def decode(data: bytes | bytearray | memoryview, key: bytes | None) -> Frame:
+    """Any frame whose tag checks under ``key`` (None: its session is not open here), or
+    :class:`FrameError` (never another exception, whatever ``data`` holds).
+
+    Order of the checks: length, magic, version, type (:func:`header`), key, tag, the exact
+    length for the type, values. Nothing of the body is read before the tag checked."""
+    ftype, session = header(data)
+    _authentic(data, key, session)
+    return _BODY[ftype](data)
+
+
+def estop_press(data: bytes | bytearray | memoryview) -> bool:
+    """True if ``data`` is a well-formed ESTOP frame that presses the button, whatever its tag.
+
+    Stopping is always allowed: a board honours an e-stop press from anyone (an attacker can
+    only stop the robot, which anyone at the cell can do with the button); a release needs the
+    pre-shared key's tag, and a reset an authenticated command."""
+    try:
+        ftype, _ = header(data)
+        return ftype == ESTOP and _estop(data).pressed
+    except FrameError:
+        return False
 
 
 # ---------------------------------------------------------------------- sequence numbers

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -85,6 +86,23 @@ def _router(args: argparse.Namespace) -> int:
     return run_router(args.deploy, args.host)
 
 
+def _certs(args: argparse.Namespace) -> int:
+    from services.common import security
+    from services.common.deploy import load_deploy
+
+    deploy = load_deploy(args.deploy)
+    out = Path(args.out) if args.out else deploy.certs_dir
+    routers = {h: hc.router.listen for h, hc in deploy.deploy.hosts.items()}
+    for p in security.make_certs(out, security.host_addresses(routers), days=args.days):
+        print(p)
+    print(
+        f"certs: CA and {len(security.identities(security.host_addresses(routers)))} certificates in {out}; "
+        "give each host ca.pem and its own services' and router's files, keep ca.key offline",
+        file=sys.stderr,
+    )
+    return 0
+
+
 def _board_emulator(args: argparse.Namespace) -> int:
     from leadthrough.board_emulator.__main__ import run_cli
 
@@ -125,6 +143,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("deploy", nargs="?", default=str(DEFAULT_DEPLOY))
     r.add_argument("--host", required=True)
     r.set_defaults(func=_router)
+
+    ce = sub.add_parser("certs", help="make a CA and the mTLS certificate of every service and router of a deploy")
+    ce.add_argument("deploy", help="deploy YAML")
+    ce.add_argument("--out", default=None, help="folder (default: the deploy file's security.certs)")
+    ce.add_argument("--days", type=int, default=825, help="validity of the certificates [days]")
+    ce.set_defaults(func=_certs)
 
     from leadthrough.board_emulator.__main__ import add_arguments as add_board_emulator_arguments
 

@@ -6,20 +6,40 @@ import os
 import socket
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
 from contracts import board as P  # noqa: N812
 from leadthrough.board_emulator.emulator import EmulatorProcess, running_emulator
-from services.plant.board_link import BoardClient, parse_address
+from services.plant.board_link import BoardClient, board_key, parse_address
 
 WATCHDOG = 0.010  # s of board time
 
 
 @pytest.fixture(scope="module")
-def lockstep_emu() -> Iterator[EmulatorProcess]:
-    with running_emulator(lockstep=True, lockstep_timeout=1.0) as emu:
+def key_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("board") / "board.key"
+    board_key(path, create=True)
+    return path
+
+
+@pytest.fixture(scope="module")
+def lockstep_emu(key_file: Path) -> Iterator[EmulatorProcess]:
+    with running_emulator(lockstep=True, lockstep_timeout=1.0, key_file=key_file) as emu:
         yield emu
+
+
+def _client(emu: EmulatorProcess, key_file: Path) -> BoardClient:
+    """A gateway link with an open session (HELLO until the WELCOME, as the gateway does)."""
+    c = BoardClient(emu.address, 2, board_key(key_file, create=False))
+    for _ in range(20):
+        c.hello()
+        c.receive(0.1)
+        if c.session is not None:
+            return c
+    c.close()
+    raise AssertionError("the emulator offers no session")
 
 
 def _sync(c: BoardClient) -> P.StateFrame:
@@ -43,8 +63,8 @@ def _guide(c: BoardClient, f: P.StateFrame, n: int, dac: tuple[int, int] = (500,
     return f
 
 
-def test_lockstep_one_cycle_per_command(lockstep_emu: EmulatorProcess) -> None:
-    c = BoardClient(lockstep_emu.address, 2)
+def test_lockstep_one_cycle_per_command(lockstep_emu: EmulatorProcess, key_file: Path) -> None:
+    c = _client(lockstep_emu, key_file)
     try:
         f0 = _sync(c)
         c.send_command(P.NO_ACK, (0, 0), False, True)  # a sync request does not step: the same state again
@@ -61,7 +81,7 @@ def test_lockstep_one_cycle_per_command(lockstep_emu: EmulatorProcess) -> None:
         c.send_command(f.seq + 5, (0, 0), True, False)
         assert c.receive(0.1) is None
         # a stale duplicate command sequence is refused by the board: nothing happens
-        raw = P.encode(P.CommandFrame(c.cmd_seq - 1, f.seq, P.CMD_ENABLE, (0, 0)))
+        raw = P.encode(P.CommandFrame(c.cmd_seq - 1, f.seq, P.CMD_ENABLE, (0, 0)), c.key, c.session or 0)
         c.sock.send(raw)
         assert c.receive(0.1) is None
         assert _guide(c, f, 1).seq == f.seq + 1
@@ -69,15 +89,15 @@ def test_lockstep_one_cycle_per_command(lockstep_emu: EmulatorProcess) -> None:
         c.close()
 
 
-def test_emulator_survives_garbage(lockstep_emu: EmulatorProcess) -> None:
+def test_emulator_survives_garbage(lockstep_emu: EmulatorProcess, key_file: Path) -> None:
     rng = os.urandom
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         for i in range(300):
             s.sendto(rng(i % 70), parse_address(lockstep_emu.address))
-        good = P.encode(P.CommandFrame(0, 0, 0, (0, 0)))
+        good = P.encode(P.CommandFrame(0, 0, 0, (0, 0)), board_key(key_file, create=False), 1)
         for i in range(len(good)):  # every single corrupted byte
             s.sendto(good[:i] + bytes([good[i] ^ 0x5A]) + good[i + 1 :], parse_address(lockstep_emu.address))
-    c = BoardClient(lockstep_emu.address, 2)
+    c = _client(lockstep_emu, key_file)
     try:
         f = _sync(c)
         _guide(c, f, 3)
@@ -102,8 +122,8 @@ def _watchdog_after_silence(c: BoardClient, last_ack_seq: int) -> tuple[P.StateF
     return applied, tripped
 
 
-def test_gateway_stops_lockstep_watchdog_within_10ms_board_time(lockstep_emu: EmulatorProcess) -> None:
-    c = BoardClient(lockstep_emu.address, 2)
+def test_gateway_stops_lockstep_watchdog_within_10ms_board_time(lockstep_emu: EmulatorProcess, key_file: Path) -> None:
+    c = _client(lockstep_emu, key_file)
     try:
         f = _guide(c, _sync(c), 20)
         applied, tripped = _watchdog_after_silence(c, f.cmd_ack)  # the gateway stopped after f
@@ -126,9 +146,9 @@ def test_gateway_stops_lockstep_watchdog_within_10ms_board_time(lockstep_emu: Em
         c.close()
 
 
-def test_gateway_stops_realtime_watchdog_and_estop() -> None:
-    with running_emulator(lockstep=False) as emu:
-        c = BoardClient(emu.address, 2)
+def test_gateway_stops_realtime_watchdog_and_estop(key_file: Path) -> None:
+    with running_emulator(lockstep=False, key_file=key_file) as emu:
+        c = _client(emu, key_file)
         try:
             f = _sync(c)
             ack = 0
@@ -166,7 +186,7 @@ def test_gateway_stops_realtime_watchdog_and_estop() -> None:
             s = newest(True)
             assert s.status & P.ST_ENABLED and not s.status & P.ST_ESTOP
             # the ESTOP frame does the same over UDP
-            c.sock.send(P.encode(P.EstopFrame(0, True)))
+            c.sock.send(P.encode(P.EstopFrame(0, True), c.psk))
             assert newest(True).status & P.ST_ESTOP
         finally:
             c.close()

@@ -47,54 +47,103 @@ hands = st.builds(
 estops = st.builds(P.EstopFrame, seq=u32, pressed=st.booleans())
 pairs = st.tuples(finite, finite)
 truths = st.builds(P.TruthFrame, seq=u32, ee=pairs, contact_force=pairs, qd=pairs)
-frames = st.one_of(states, commands, hands, estops, truths)
+nonces = st.binary(min_size=16, max_size=16)
+hellos = st.builds(P.HelloFrame, nonce=nonces)
+welcomes = st.builds(P.WelcomeFrame, session=st.integers(1, 2**32 - 1), gw_nonce=nonces, board_nonce=nonces)
+frames = st.one_of(states, commands, hands, estops, truths, hellos, welcomes)
+PSK = bytes(range(32))
+SID = 0x1234_5678
+KEY = P.session_key(PSK, SID, b"g" * 16, b"b" * 16)
 
 
-def _reseal(body: bytes) -> bytes:
-    """Replace the CRC of a frame's bytes (to reach the checks behind the CRC)."""
-    return body[:-2] + struct.pack("<H", P.crc16(body[:-2]))
+def _key_of(f: P.Frame) -> bytes:
+    return PSK if isinstance(f, P.HelloFrame | P.WelcomeFrame | P.EstopFrame) else KEY
 
 
-def test_crc16_ccitt_false_check_value() -> None:
-    assert P.crc16(b"123456789") == 0x29B1
+def _enc(f: P.Frame) -> bytes:
+    return P.encode(f, _key_of(f), 0 if isinstance(f, P.HelloFrame) else SID)
+
+
+def _rx() -> StateReceiver:
+    rx = StateReceiver(2)
+    rx.open(SID, KEY)
+    return rx
+
+
+def _reseal(data: bytes, key: bytes = KEY) -> bytes:
+    """Replace the tag of a frame's bytes (to reach the checks behind it)."""
+    return data[:-16] + P.tag(key, data[:-16])
+
+
+def test_hmac_sha256_tag_is_the_standard_one() -> None:
+    # RFC 4231 test case 2: HMAC-SHA256("Jefe", "what do ya want for nothing?"), first 16 bytes
+    assert P.tag(b"Jefe", b"what do ya want for nothing?").hex() == "5bdcc146bf60754e6a042426089575c7"
 
 
 def test_frame_sizes() -> None:
-    s = P.encode(P.StateFrame(1, 1000, 0, P.ST_ENABLED, (1, 2), (3, 4)))
-    assert len(s) == 42 == P.state_size(2, 2) and s[:4] == b"LT\x01\x01"
-    assert len(P.encode(P.CommandFrame(1, 0, P.CMD_ENABLE, (5, -5)))) == 22
-    assert len(P.encode(P.HandFrame(0, 0, True, (0.1, 0.2), (0.0, 0.0)))) == 48
-    assert len(P.encode(P.EstopFrame(0, True))) == 11
-    assert len(P.encode(P.TruthFrame(0, (0.5, 0.1), (1.0, 2.0), (0.0, 0.1)))) == 58
+    s = _enc(P.StateFrame(1, 1000, 0, P.ST_ENABLED, (1, 2), (3, 4)))
+    assert len(s) == 60 == P.state_size(2, 2) and s[:4] == b"LT\x02\x01"
+    assert len(_enc(P.CommandFrame(1, 0, P.CMD_ENABLE, (5, -5)))) == 40 == P.command_size(2)
+    assert len(_enc(P.HandFrame(0, 0, True, (0.1, 0.2), (0.0, 0.0)))) == 66
+    assert len(_enc(P.EstopFrame(0, True))) == 29
+    assert len(_enc(P.TruthFrame(0, (0.5, 0.1), (1.0, 2.0), (0.0, 0.1)))) == 76
+    assert len(_enc(P.HelloFrame(b"n" * 16))) == 40
+    assert len(_enc(P.WelcomeFrame(SID, b"g" * 16, b"b" * 16))) == 56
 
 
 @given(frames)
 def test_round_trip(f: P.Frame) -> None:
-    assert P.decode(P.encode(f)) == f
+    assert P.decode(_enc(f), _key_of(f)) == f
+
+
+@given(frames)
+def test_the_wrong_key_or_session_never_decodes(f: P.Frame) -> None:
+    data = _enc(f)
+    with pytest.raises(P.FrameError) as e:
+        P.decode(data, bytes(32))
+    assert e.value.reason == "auth"
+    with pytest.raises(P.FrameError) as e:
+        P.decode(data, None)
+    assert e.value.reason == "session"
+
+
+def test_session_keys_differ_per_nonce_and_session() -> None:
+    a = P.session_key(PSK, SID, b"g" * 16, b"b" * 16)
+    assert a != P.session_key(PSK, SID, b"g" * 16, b"c" * 16)
+    assert a != P.session_key(PSK, SID + 1, b"g" * 16, b"b" * 16)
+    assert a != P.session_key(bytes(32), SID, b"g" * 16, b"b" * 16)
+    assert len(a) == 32 and P.new_nonce() != P.new_nonce() and P.new_session_id() != P.NO_SESSION
+
+
+def test_an_estop_press_is_recognised_whatever_its_tag() -> None:
+    press = P.encode_estop(P.EstopFrame(3, True), bytes(32))
+    assert P.estop_press(press) and P.estop_press(press[:-16] + bytes(16))
+    assert not P.estop_press(P.encode_estop(P.EstopFrame(3, False), bytes(32)))
+    assert not P.estop_press(_enc(P.CommandFrame(1, 0, 0, (0, 0)))) and not P.estop_press(b"LT")
 
 
 @settings(max_examples=300)
 @given(st.binary(max_size=80))
 def test_random_bytes_never_crash_and_only_valid_frames_pass(data: bytes) -> None:
-    rx = StateReceiver(2)
+    rx = _rx()
     f = rx.feed(data)
     if f is None:
         assert sum(rx.rejected.values()) == 1
     else:
-        assert P.encode(f) == data  # accepted only if it is exactly a valid frame
+        assert _enc(f) == data  # accepted only if it is exactly a valid frame
     try:
-        g = P.decode(data)
+        g = P.decode(data, KEY)
     except P.FrameError as exc:
         assert exc.reason in P.REASONS
     else:
-        assert P.encode(g) == data
+        assert P.encode(g, KEY, SID) == data
 
 
 @settings(max_examples=400)
 @given(states, st.data())
 def test_mutated_frames_are_rejected(f: P.StateFrame, data: st.DataObject) -> None:
-    """Any burst of up to 16 flipped bits, any truncation or extension is rejected, never raised."""
-    good = P.encode(f)
+    """Any flipped bits, any truncation or extension is rejected, never raised."""
+    good = _enc(f)
     kind = data.draw(st.sampled_from(["burst", "truncate", "extend", "byte"]))
     if kind == "burst":
         start = data.draw(st.integers(0, len(good) * 8 - 1))
@@ -112,33 +161,38 @@ def test_mutated_frames_are_rejected(f: P.StateFrame, data: st.DataObject) -> No
         bad = good[:i] + bytes([b]) + good[i + 1 :]
     if bad == good:
         return
-    rx = StateReceiver(2)
+    rx = _rx()
     assert rx.feed(bad) is None
     assert sum(rx.rejected.values()) == 1
     assert rx.feed(good) == f  # the receiver is still fine
 
 
 def test_rejection_reasons() -> None:
-    good = P.encode(P.StateFrame(7, 7000, 6, 0, (1, 2), (3, 4)))
-    rx = StateReceiver(2)
+    good = _enc(P.StateFrame(7, 7000, 6, 0, (1, 2), (3, 4)))
+    rx = _rx()
     assert rx.feed(good[:5]) is None and rx.rejected["length"] == 1
     assert rx.feed(b"XY" + good[2:]) is None and rx.rejected["magic"] == 1
-    assert rx.feed(good[:-1] + bytes([good[-1] ^ 1])) is None and rx.rejected["crc"] == 1
-    assert rx.feed(_reseal(good[:2] + b"\x02" + good[3:])) is None and rx.rejected["version"] == 1
-    assert rx.feed(P.encode(P.CommandFrame(1, 2, 0, (0, 0)))) is None and rx.rejected["type"] == 1
-    assert rx.feed(_reseal(good[:20] + b"\x80\x00" + good[22:])) is None and rx.rejected["value"] == 1
-    three = P.encode(P.StateFrame(8, 8000, 6, 0, (1, 2, 3), (3, 4)))
+    assert rx.feed(good[:-1] + bytes([good[-1] ^ 1])) is None and rx.rejected["auth"] == 1
+    assert rx.feed(_reseal(good[:2] + b"\x01" + good[3:])) is None and rx.rejected["version"] == 1
+    assert rx.feed(_enc(P.CommandFrame(1, 2, 0, (0, 0)))) is None and rx.rejected["type"] == 1
+    assert rx.feed(P.encode(P.StateFrame(7, 7000, 6, 0, (1, 2), (3, 4)), KEY, SID + 1)) is None
+    assert rx.rejected["session"] == 1  # another session's frame
+    assert rx.feed(_reseal(good[:24] + b"\x80\x00" + good[26:])) is None and rx.rejected["value"] == 1
+    three = _enc(P.StateFrame(8, 8000, 6, 0, (1, 2, 3), (3, 4)))
     assert rx.feed(three) is None and rx.rejected["shape"] == 1
-    assert rx.feed(_reseal(good[:22] + b"\x03" + good[23:])) is None and rx.rejected["length"] == 2
+    assert rx.feed(_reseal(good[:26] + b"\x03" + good[27:])) is None and rx.rejected["length"] == 2
     assert rx.feed(good) is not None
     assert rx.feed(good) is None and rx.rejected["duplicate"] == 1
-    assert rx.feed(P.encode(P.StateFrame(6, 6000, 6, 0, (1, 2), (3, 4)))) is None and rx.rejected["out_of_order"] == 1
-    assert rx.feed(P.encode(P.StateFrame(10, 10000, 6, 0, (1, 2), (3, 4)))) is not None
+    assert rx.feed(_enc(P.StateFrame(6, 6000, 6, 0, (1, 2), (3, 4)))) is None and rx.rejected["out_of_order"] == 1
+    assert rx.feed(_enc(P.StateFrame(10, 10000, 6, 0, (1, 2), (3, 4)))) is not None
     assert rx.lost == 2 and rx.accepted == 2
-    hand = P.encode(P.HandFrame(0, 0, True, (0.0, 0.0), (0.0, 0.0)))
+    hand = _enc(P.HandFrame(0, 0, True, (0.0, 0.0), (0.0, 0.0)))
     with pytest.raises(P.FrameError) as e:
-        P.decode(_reseal(hand[:14] + struct.pack("<d", math.nan) + hand[22:]))
+        P.decode(_reseal(hand[:18] + struct.pack("<d", math.nan) + hand[26:]), KEY)
     assert e.value.reason == "value"
+    # a receiver with no session open takes nothing
+    closed = StateReceiver(2)
+    assert closed.feed(good) is None and closed.rejected["session"] == 1
 
 
 @given(st.lists(u32, max_size=60), u32)

@@ -58,7 +58,8 @@ def _first_fallback(run: dict[str, Any]) -> int:
 def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], dict[str, Any]]:
     tmp = tmp_path_factory.mktemp("board")
     fmu = _up(isolated_deploy(DEPLOY / "single-host.yaml", tmp), tmp, "fmu")
-    with running_emulator(DEPLOY / "single-host-board.yaml", lockstep=True) as emu:
+    key = tmp / "keys" / "board.key"  # the deploy copy's board.key_file
+    with running_emulator(DEPLOY / "single-host-board.yaml", lockstep=True, key_file=key) as emu:
         deploy = isolated_deploy(DEPLOY / "single-host-board.yaml", tmp, overrides={"board": {"address": emu.address}})
         board = _up(deploy, tmp, "board")
     return fmu, board
@@ -116,7 +117,8 @@ WATCHDOG_LINE = re.compile(
 def test_killing_the_gateway_disables_the_motors_within_10ms(tmp_path: Path) -> None:
     """Realtime: SIGKILL the plant service (the gateway) while guiding; the emulator's watchdog
     turns the motors off within 10 ms of board time; the restarted gateway takes over."""
-    with running_emulator(DEPLOY / "single-host-board.yaml", lockstep=False) as emu:
+    key = tmp_path / "keys" / "board.key"  # the deploy copy's board.key_file
+    with running_emulator(DEPLOY / "single-host-board.yaml", lockstep=False, key_file=key) as emu:
         deploy = isolated_deploy(
             DEPLOY / "single-host-board.yaml", tmp_path, mode="realtime", overrides={"board": {"address": emu.address}}
         )

@@ -7,6 +7,7 @@ import signal
 import sys
 import types
 from collections.abc import Sequence
+from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -16,6 +17,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     m = p.add_mutually_exclusive_group()
     m.add_argument("--lockstep", dest="lockstep", action="store_true", default=None, help="one cycle per command")
     m.add_argument("--realtime", dest="lockstep", action="store_false", help="1 kHz on the wall clock")
+    p.add_argument(
+        "--key-file",
+        default=None,
+        help="the board's pre-shared key (default: the deploy's board.key_file; made if missing)",
+    )
     p.add_argument("--seed", type=int, default=0, help="FMU force-sensor noise seed")
     p.add_argument("--q0", default=None, help="start pose Q1,Q2 [rad] (default: robot.START_POSE)")
     p.add_argument("--lockstep-timeout", type=float, default=None, help="s of wall time (default: lockstep_wait + 0.5)")
@@ -29,7 +35,7 @@ def run_cli(args: argparse.Namespace) -> int:
     from services.common.config import ConfigError
     from services.common.deploy import DEFAULT_DEPLOY, load_deploy
     from services.common.robot import START_POSE, load_robot
-    from services.plant.board_link import parse_address
+    from services.plant.board_link import BoardKeyError, board_key, parse_address
     from services.runtime import shutdown
     from services.runtime.shutdown import Shutdown
 
@@ -46,9 +52,15 @@ def run_cli(args: argparse.Namespace) -> int:
     lockstep = d.mode == "lockstep" if args.lockstep is None else bool(args.lockstep)
     timeout = args.lockstep_timeout if args.lockstep_timeout is not None else d.timeouts.lockstep_wait + 0.5
 
+    key_path = Path(args.key_file).resolve() if args.key_file else deploy.board_key_path
+    try:
+        psk = board_key(key_path, create=True)
+    except BoardKeyError as exc:
+        raise ConfigError(f"board-emulator: {exc}") from exc
     emu = BoardEmulator(
         load_robot(deploy.robot_path),
         listen,
+        psk=psk,
         lockstep=lockstep,
         seed=args.seed,
         q0=q0,

@@ -2,6 +2,10 @@
 
 ``leadthrough board-emulator --listen 127.0.0.1:PORT [--lockstep | --realtime]``
 
+* **Sessions** (protocol version 2): a HELLO tagged with the board's pre-shared key gets a
+  WELCOME with a fresh session; the board binds to it (and to the sender's address) at the first
+  frame tagged with that session's key. Until then the current session goes on, so a replayed
+  HELLO opens nothing an attacker can use. State frames go only to the bound gateway.
 * **realtime**: one board cycle every 1 ms of wall time: apply the newest valid command, step
   the FMU by 1 ms, send a state frame to the gateway (the source of the newest valid command).
 * **lockstep**: one board cycle per command that answers the current state (``ack == seq``);
@@ -13,13 +17,15 @@
 * **Watchdog** (board time): once armed by the first valid command, every cycle that starts
   10 ms or more after the newest valid command arrived runs with the motors disabled and the
   brake on, and the state frames carry ST_WATCHDOG; fresh commands clear it.
-* **E-stop**: an ESTOP frame (pressed/released) on the board's port, or SIGUSR1 (press) and
-  SIGUSR2 (release). While pressed, and after release until a command with the enable bit
-  clear arrives, the motors are off, the brake on and ST_ESTOP set.
+* **E-stop**: an ESTOP frame on the board's port (a press from anyone, even untagged; a release
+  only tagged with the pre-shared key), or SIGUSR1 (press) and SIGUSR2 (release). While pressed,
+  and after release until an authenticated command with the enable bit clear arrives, the
+  motors are off, the brake on and ST_ESTOP set.
 * **Hand** (simulation only): HAND frames carry the simulated operator's hand for the FMU; a
   hand older than 10 ms of board time lets go.
 
-Bad datagrams are counted by reason and never stop the board.
+Bad datagrams (wrong session, bad tag, replayed, malformed) are counted by reason, never act
+and never stop the board.
 """
 
 from __future__ import annotations
@@ -50,6 +56,16 @@ HAND_STALE_US = 10_000  # a hand frame older than this [us of board time] lets g
 READY = re.compile(r"listening on (\S+):(\d+)")
 
 
+PENDING_SESSIONS = 4  # sessions offered (WELCOME sent) but not yet bound, newest kept
+
+
+@dataclass(slots=True)
+class _Session:
+    sid: int
+    key: bytes
+    welcome: bytes  # the WELCOME frame that offered it (sent again to a repeated HELLO)
+
+
 @dataclass(slots=True)
 class _Command:
     seq: int
@@ -71,6 +87,7 @@ class BoardEmulator:
         robot: RobotConfig,
         listen: tuple[str, int],
         *,
+        psk: bytes,
         lockstep: bool,
         seed: int = 0,
         q0: tuple[float, float] = START_POSE,
@@ -82,6 +99,12 @@ class BoardEmulator:
         if robot.dof != 2:
             raise ValueError(f"the emulator runs the 2-joint ScaraPlant FMU; robot {robot.name!r} has {robot.dof}")
         self.cal = Calibration.from_robot(robot)
+        if len(psk) != P.KEY_BYTES:
+            raise ValueError(f"board key: {P.KEY_BYTES} bytes")
+        self.psk = psk
+        self.session: _Session | None = None  # the bound session
+        self.pending: dict[bytes, _Session] = {}  # gateway nonce -> offered session (insertion order)
+        self.sessions = 0
         self.lockstep = lockstep
         self.lockstep_timeout = lockstep_timeout
         self.quiet = quiet
@@ -131,6 +154,8 @@ class BoardEmulator:
             print(f"[board-emulator] {text}", file=sys.stderr, flush=True)
 
     def _state_frame(self) -> bytes:
+        if self.session is None:
+            return b""
         o = self.out
         status = self.status | (P.ST_END_STOP if (o.end_stop[0] or o.end_stop[1]) else 0)
         if self._engaged:
@@ -143,16 +168,19 @@ class BoardEmulator:
                 status=status,
                 encoders=self.cal.counts_from_q(o.q),
                 forces=self.cal.adc_from_force(o.force_sensor),
-            )
+            ),
+            self.session.key,
+            self.session.sid,
         )
 
     def _send_state(self) -> None:
-        if self.peer is not None:
+        sess = self.session
+        if self.peer is not None and sess is not None and self._frame:
             try:
                 if self.sim_addr == self.peer:  # simulation only: the FMU's truth for this state, just before it
                     o = self.out
                     truth = P.TruthFrame(self.seq, o.ee, o.contact_force, o.qd)
-                    self.sock.sendto(P.encode_truth(truth), self.peer)
+                    self.sock.sendto(P.encode_truth(truth, sess.key, sess.sid), self.peer)
                 self.sock.sendto(self._frame, self.peer)
             except OSError:
                 self.rejected["send_error"] += 1
@@ -206,24 +234,70 @@ class BoardEmulator:
     def handle(self, data: bytes | bytearray | memoryview, addr: tuple[str, int]) -> None:
         """Process one datagram from ``addr`` (lockstep: may run a board cycle)."""
         try:
-            f = P.decode(data)
+            ftype, sid = P.header(data)
+            if ftype in P.PSK_TYPES:
+                key: bytes | None = self.psk
+            elif self.session is not None and sid == self.session.sid:
+                key = self.session.key
+            else:
+                key = next((p.key for p in self.pending.values() if p.sid == sid), None)
+            f = P.decode(data, key)
         except P.FrameError as exc:
+            if P.estop_press(data):  # stopping is always allowed, whoever asks
+                self.rejected["estop_unauthenticated"] += 1
+                self.set_estop(True)
+                return
             self.rejected[exc.reason] += 1
             return
+        if isinstance(f, P.HelloFrame):
+            self._hello(f, addr)
+            return
+        if isinstance(f, P.EstopFrame):
+            self.set_estop(f.pressed)
+            return
+        if not isinstance(f, P.CommandFrame | P.HandFrame):
+            self.rejected["type"] += 1  # a state, welcome or truth frame sent to the board
+            return
+        if self.session is None or sid != self.session.sid:
+            self._bind(sid, addr)
         if isinstance(f, P.CommandFrame):
             self._command(f, addr)
-        elif isinstance(f, P.HandFrame):
-            if addr != self.sim_addr:
-                self.hand_filter.reset()
-                self.sim_addr = addr
-            if self.hand_filter.accept(f.seq) == "ok":
-                self.hand, self.hand_rx_us = f, self.t_us
-            else:
-                self.rejected["hand_sequence"] += 1
-        elif isinstance(f, P.EstopFrame):
-            self.set_estop(f.pressed)
+            return
+        if f.seq >= P.SESSION_FRAMES:
+            self.rejected["session_expired"] += 1
+            return
+        if self.hand_filter.accept(f.seq) == "ok":
+            self.sim_addr = addr
+            self.hand, self.hand_rx_us = f, self.t_us
         else:
-            self.rejected["type"] += 1  # a state frame sent to the board
+            self.rejected["hand_sequence"] += 1
+
+    def _hello(self, f: P.HelloFrame, addr: tuple[str, int]) -> None:
+        """Offer a session to a HELLO (the same one again to a repeated HELLO); bind nothing yet."""
+        offer = self.pending.get(f.nonce)
+        if offer is None:
+            sid = P.new_session_id()
+            board_nonce = P.new_nonce()
+            key = P.session_key(self.psk, sid, f.nonce, board_nonce)
+            offer = _Session(sid, key, P.encode_welcome(P.WelcomeFrame(sid, f.nonce, board_nonce), self.psk))
+            self.pending[f.nonce] = offer
+            while len(self.pending) > PENDING_SESSIONS:
+                self.pending.pop(next(iter(self.pending)))
+        try:
+            self.sock.sendto(offer.welcome, addr)
+        except OSError:
+            self.rejected["send_error"] += 1
+
+    def _bind(self, sid: int, addr: tuple[str, int]) -> None:
+        """A frame tagged with an offered session's key: that session is the gateway's now."""
+        nonce = next(n for n, p in self.pending.items() if p.sid == sid)
+        self.session = self.pending.pop(nonce)
+        self.sessions += 1
+        self.cmd_filter = P.SequenceFilter()
+        self.hand_filter = P.SequenceFilter()
+        self.hand = None
+        self.log(f"session {self.sessions} (0x{sid:08x}) bound to the gateway at {addr[0]}:{addr[1]}")
+        self._frame = self._state_frame()
 
     def set_estop(self, pressed: bool) -> None:
         """Press or release the e-stop button (takes effect at the next cycle)."""
@@ -241,8 +315,9 @@ class BoardEmulator:
         if len(f.dac) != 2:
             self.rejected["shape"] += 1
             return
-        if addr != self.peer or f.ack == P.NO_ACK:  # a new or restarted gateway: its sequence starts afresh
-            self.cmd_filter.reset()
+        if f.seq >= P.SESSION_FRAMES:  # the session is used up: the gateway must open a new one
+            self.rejected["session_expired"] += 1
+            return
         verdict = self.cmd_filter.accept(f.seq)
         if verdict != "ok":
             self.rejected[verdict] += 1
@@ -375,13 +450,15 @@ def running_emulator(
     seed: int = 0,
     q0: tuple[float, float] | None = None,
     lockstep_timeout: float | None = None,
+    key_file: Path | None = None,
     echo: bool = False,
     startup_timeout: float = 60.0,
 ) -> Iterator[EmulatorProcess]:
     """Start ``python -m leadthrough.board_emulator`` as a child; yield once its UDP port is bound.
 
     ``listen`` port 0 picks a free port (read it from ``.address``); ``lockstep`` None follows
-    the deploy file's mode; ``echo`` copies its stderr to ours. SIGTERM on exit (SIGKILL after 5 s).
+    the deploy file's mode; ``key_file``: the board key (default: the deploy's ``board.key_file``,
+    made if missing); ``echo`` copies its stderr to ours. SIGTERM on exit (SIGKILL after 5 s).
     """
     argv = [sys.executable, "-m", "leadthrough.board_emulator", "--listen", listen, "--seed", str(seed)]
     if deploy is not None:
@@ -392,6 +469,8 @@ def running_emulator(
         argv += ["--q0", f"{q0[0]!r},{q0[1]!r}"]
     if lockstep_timeout is not None:
         argv += ["--lockstep-timeout", repr(lockstep_timeout)]
+    if key_file is not None:
+        argv += ["--key-file", str(key_file)]
     proc = subprocess.Popen(
         argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
     )

@@ -10,11 +10,13 @@ the board's state frames into :class:`PlantReading` (SI units, through the robot
 * **realtime**: ``step`` sends the command and takes the newest state frame the board sent (the
   board runs on its own 1 kHz clock), waiting up to ``REALTIME_WAIT`` for one.
 
-Bad CRC, wrong version, length or shape, duplicate and out-of-order frames are rejected and
+The link is authenticated (protocol version 2): the gateway opens a session with the board's
+pre-shared key (``board.key_file``) and every frame carries an HMAC tag of the session key.
+Frames of another session, bad tags, wrong version, length or shape, duplicate and out-of-order frames are rejected and
 counted, sequence gaps are counted as lost frames, and each kind is reported as an Event
 (the first at once, then at most one per ``EVENT_INTERVAL`` with the totals). A board that sends
 no valid frame for ``LINK_TIMEOUT`` (realtime) or ``lockstep_wait`` (lockstep) makes the reading
-a fault (motors reported off) until it answers again. With ``board.emulator`` the simulated
+a fault (motors reported off) and opens a new session until it answers again. With ``board.emulator`` the simulated
 operator's hand goes to the board as well (simulation-only HAND frames).
 """
 
@@ -27,9 +29,10 @@ from dataclasses import replace
 from typing import Literal
 
 from contracts import board as P  # noqa: N812
+from services.common.config import ConfigError
 from services.common.deploy import BoardConfig, LoadedDeploy
 from services.common.robot import RobotConfig
-from services.plant.board_link import BoardClient
+from services.plant.board_link import BoardClient, BoardKeyError, board_key
 from services.plant.calibration import Calibration
 from services.plant.interface import HandInput, PlantReading
 from services.plant.watchdog import Actuation
@@ -68,7 +71,12 @@ class BoardPlant:
         self.cal = Calibration.from_robot(robot)
         if self.cal.dof != robot.dof:
             raise ValueError(f"board calibration has {self.cal.dof} joints, the robot {robot.dof}")
-        self.client = BoardClient(cfg.address, robot.dof, 2, on_reject=self._on_reject)
+        try:
+            psk = board_key(deploy.board_key_path, create=cfg.emulator)
+        except BoardKeyError as exc:
+            raise ConfigError(f"{deploy.path}: board.key_file: {exc}") from exc
+        self.client = BoardClient(cfg.address, robot.dof, psk, 2, on_reject=self._on_reject)
+        self._hello_at = 0.0  # wall time of the newest HELLO
         self.retransmits = 0
         self.late = 0
         self.link_losses = 0
@@ -148,14 +156,26 @@ class BoardPlant:
             self.link_losses += 1
             self.event("fault", t=self._reading.t, detail=f"board: {why}; its watchdog has the motors off")
         self.client.receiver.filter.reset()  # a rebooted board starts its sequence afresh
+        self._rehello()  # and has forgotten the session
         self._prev = None
         self._reading = replace(self._reading, enabled=False, brake=True, fault=True, qd=(0.0,) * len(self._reading.q))
         return self._reading
+
+    def _rehello(self) -> None:
+        """Ask for a new session, at most every SYNC_INTERVAL (the board may have rebooted)."""
+        now = time.monotonic()
+        if now - self._hello_at >= SYNC_INTERVAL:
+            self._hello_at = now
+            self.client.hello()
 
     def _sync(self, timeout: float) -> P.StateFrame:
         deadline = time.monotonic() + timeout
         zero = (0,) * self.cal.dof
         while time.monotonic() < deadline:
+            if self.client.session is None:  # open a session first: HELLO until the board's WELCOME
+                self._rehello()
+                self.client.receive(min(SYNC_INTERVAL, max(0.0, deadline - time.monotonic())))
+                continue
             if self.needs_hand:  # the emulator: a released hand, so it sends the FMU's truth too
                 self.client.send_hand(0, False, (0.0, 0.0), (0.0, 0.0))
             self.client.send_command(P.NO_ACK, zero, False, True)
@@ -164,8 +184,10 @@ class BoardPlant:
                 return f
         host, port = self.client.address
         raise RuntimeError(
-            f"{self.deploy_path}: board: no state frame from {host}:{port} within {timeout:g} s "
-            "(is the board on, or `leadthrough board-emulator` running?)"
+            f"{self.deploy_path}: board: no "
+            + ("state frame" if self.client.session is not None else "session (WELCOME)")
+            + f" from {host}:{port} within {timeout:g} s (is the board on, or `leadthrough board-emulator` "
+            "running, with the same board.key_file?)"
         )
 
     # ---------------------------------------------------------------- Plant interface
