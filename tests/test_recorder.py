@@ -75,7 +75,8 @@ def test_recorder_killed_mid_run_leaves_a_readable_file(tmp_path: Path) -> None:
         _wait_port(deploy)
         recorder = _spawn("recorder", "--deploy", str(deploy), "--host", "local", "--record", str(out))
         n = 12000  # ~1.3 MB of ForceSample JSON: several 256 kB chunks
-        with zenoh.open(session_config(load_deploy(deploy), "local", mode="client")) as s:
+        # as the sensor: the ACL lets only the sensor put ForceSamples
+        with zenoh.open(session_config(load_deploy(deploy), "local", mode="client", identity="sensor")) as s:
             _wait_alive(s, keys, "recorder")
             pub = s.declare_publisher(keys.force, congestion_control=zenoh.CongestionControl.BLOCK)
             for i in range(n):

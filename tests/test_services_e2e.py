@@ -158,7 +158,8 @@ def test_invalid_message_dropped_counted_reported(tmp_path: Path) -> None:
         assert up.wait_for("started local/plant", 60)
         deploy = load_deploy(dep)
         keys = Keys(load_robot().name)
-        with zenoh.open(session_config(deploy, "local", mode="client")) as s:
+        # as the sensor: the ACL lets only the sensor put ForceSamples
+        with zenoh.open(session_config(deploy, "local", mode="client", identity="sensor")) as s:
             states: list[int] = []
             sub = s.declare_subscriber(keys.plant_state, lambda _: states.append(1))
             deadline = time.monotonic() + 60
@@ -238,7 +239,11 @@ def test_inbox_is_bounded(tmp_path: Path) -> None:
     try:
         time.sleep(1.5)
         deploy = load_deploy(dep)
-        with Node("sensor", deploy, "local") as node, zenoh.open(session_config(deploy, "local", mode="client")) as s:
+        # the impedance subscribes ForceSamples, the sensor may put them (the ACL)
+        with (
+            Node("impedance", deploy, "local") as node,
+            zenoh.open(session_config(deploy, "local", mode="client", identity="sensor")) as s,
+        ):
             node.subscribe(node.keys.force, None)
             time.sleep(0.5)
             pub = s.declare_publisher(node.keys.force)
