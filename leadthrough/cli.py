@@ -103,6 +103,15 @@ def _certs(args: argparse.Namespace) -> int:
     return 0
 
 
+def _deploy_systemd(args: argparse.Namespace) -> int:
+    from leadthrough.systemd import write_units
+    from services.common.deploy import load_deploy
+
+    for p in write_units(load_deploy(args.deploy), args.host, Path(args.out), user=args.user):
+        print(p)
+    return 0
+
+
 def _board_emulator(args: argparse.Namespace) -> int:
     from leadthrough.board_emulator.__main__ import run_cli
 
@@ -149,6 +158,15 @@ def build_parser() -> argparse.ArgumentParser:
     ce.add_argument("--out", default=None, help="folder (default: the deploy file's security.certs)")
     ce.add_argument("--days", type=int, default=825, help="validity of the certificates [days]")
     ce.set_defaults(func=_certs)
+
+    dp = sub.add_parser("deploy", help="install a deploy file on real hosts")
+    dsub = dp.add_subparsers(dest="deploy_command", required=True, metavar="ACTION")
+    ds = dsub.add_parser("systemd", help="write systemd units (router, services, target) for one host")
+    ds.add_argument("deploy", help="deploy YAML")
+    ds.add_argument("--host", required=True, help="the host of the deploy file")
+    ds.add_argument("--out", default="out/systemd", help="folder for the units (copy them to /etc/systemd/system)")
+    ds.add_argument("--user", default=None, help="run the services as this user (default: root)")
+    ds.set_defaults(func=_deploy_systemd)
 
     from leadthrough.board_emulator.__main__ import add_arguments as add_board_emulator_arguments
 
