@@ -54,9 +54,18 @@ def _attacker_config(
     return c
 
 
-def _attack(s: zenoh.Session, first: int) -> None:
-    """Every forged message of the issue, for 400 cycles from ``first`` on, and foreign tokens."""
+def _live(deploy: LoadedDeploy) -> set[str]:
+    """The services whose liveliness token the observer sees."""
+    with zenoh.open(session_config(deploy, "local", mode="client")) as s:
+        return {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in s.liveliness().get(KEYS.all_alive, timeout=1.0) if r.ok}
+
+
+def _attack(s: zenoh.Session, first: int, deploy: LoadedDeploy, seen: list[str]) -> None:
+    """Every forged message of the issue, for 400 cycles from ``first`` on, and foreign tokens;
+    ``seen`` gets the live services the observer sees while the foreign tokens are declared."""
     tokens = [s.liveliness().declare_token(KEYS.alive(name)) for name in ("replay", "plant")]
+    time.sleep(0.3)
+    seen.extend(sorted(_live(deploy)))
     for seq in range(first, first + 400):
         t = seq / 1000.0
         s.put(KEYS.command, MotorCommand(seq=seq, time=t, torque=[60.0, 30.0], enable=True).model_dump_json())
@@ -116,13 +125,15 @@ def _run(tmp: Path, security_section: dict[str, Any], attack: bool, hostile: lis
                 with zenoh.open(_attacker_config(deploy, "recorder")) as s:
                     time.sleep(1.0)  # let it learn the services' locators and link to them directly
                     hostile.append(f"recorder peer links {len(list(s.info.peers_zid()))}")
-                    _attack(s, seq)
+                    seen: list[str] = []
+                    _attack(s, seq, deploy, seen)
+                    hostile.append(f"live during the attack: {' '.join(seen)}")
             else:
                 c = zenoh.Config()
                 c.insert_json5("mode", '"client"')
                 c.insert_json5("connect/endpoints", json.dumps(deploy.deploy.hosts["local"].router.listen))
                 with zenoh.open(c) as s:
-                    _attack(s, seq)
+                    _attack(s, seq, deploy, [])
         assert run.wait(240) == 0, run.text
     finally:
         run.kill_all()
@@ -189,7 +200,7 @@ def test_no_certificate_is_refused_at_connection(secured: tuple[UpRun, Path, lis
 
 
 def test_recorder_certificate_cannot_move_the_arm(secured: tuple[UpRun, Path, list[str]]) -> None:
-    run, rec, _ = secured
+    run, rec, hostile = secured
     worst, states = _motion(rec)
     assert worst < 1e-3, f"the arm moved {worst * 1000:.2f} mm"
     assert len(states) == round(DURATION * 1000) + 1
@@ -199,6 +210,9 @@ def test_recorder_certificate_cannot_move_the_arm(secured: tuple[UpRun, Path, li
         assert any(f"Put (ingress) on {key}" in ln for ln in refused), (key, refused[:20])
     # the run went on: no restart, nobody replaced by a forged token
     assert "restart" not in run.text
+    live = next(h for h in hostile if h.startswith("live during the attack:")).split(":", 1)[1].split()
+    assert "replay" not in live, f"a foreign liveliness token passed the ACL: {live}"
+    assert any("ACL refused recorder Declare/Undeclare Liveliness Token" in ln for ln in run.lines), refused[:20]
 
 
 def test_same_attack_without_security_moves_the_arm(tmp_path: Path) -> None:

@@ -208,7 +208,7 @@ def test_sigterm_stops_everything(tmp_path: Path) -> None:
     finally:
         up.kill_all()
     assert code == 0
-    assert elapsed < 2.0, f"shutdown took {elapsed:.2f} s"
+    assert elapsed < 2.0, f"shutdown took {elapsed:.2f} s:\n" + up.text[-2500:]
     assert not [p for pids in up.pids.values() for p in pids if alive(p)]
 
 
