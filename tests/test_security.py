@@ -212,7 +212,9 @@ def test_recorder_certificate_cannot_move_the_arm(secured: tuple[UpRun, Path, li
     assert "restart" not in run.text
     live = next(h for h in hostile if h.startswith("live during the attack:")).split(":", 1)[1].split()
     assert "replay" not in live, f"a foreign liveliness token passed the ACL: {live}"
-    assert any("ACL refused recorder Declare/Undeclare Liveliness Token" in ln for ln in run.lines), refused[:20]
+    assert any(f"ACL refused recorder Liveliness Token (ingress) on {KEYS.alive('replay')}" in ln for ln in refused), (
+        refused[:20]
+    )
 
 
 def test_same_attack_without_security_moves_the_arm(tmp_path: Path) -> None:

@@ -103,4 +103,10 @@ def test_audit_reports_refused_messages_not_the_key_evaluation() -> None:
     t[0] = 1.5
     assert f.feed(line) == f"[router] local: ACL refused recorder Put (ingress) on {key} (total 3)"
     assert f.feed(_CACHE + f"{_ID} is authorized to Put (egress) on {key}") is None
+    # a liveliness token, decided from the cache (the line names the Zenoh id only)
+    tok = _CACHE + f"Using cached result: d940 is unauthorized to Liveliness Token (ingress) on {ROOT}/alive/replay"
+    assert (
+        f.feed(tok)
+        == f"[router] local: ACL refused recorder Liveliness Token (ingress) on {ROOT}/alive/replay (total 1)"
+    )
     assert f.feed("2026-12-15T16:37:49Z  WARN acc-0 zenoh_link_tls::unicast: peer sent no certificates.") is not None

@@ -23,10 +23,13 @@ from typing import IO
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 _CACHING = re.compile(r"ThreadId\((\d+)\).*caching permissions for `([^`]*)`")
 _DECISION = re.compile(
-    r"ThreadId\((\d+)\).*?CertCommonName\(([^)]*)\).*? is (un)?authorized to (.+?) \((ingress|egress)\) on (\S+)"
+    r"ThreadId\((\d+)\).*?: (\w+) on \S*?CertCommonName\(([^)]*)\)\S* is (un)?authorized to (.+?) "
+    r"\((ingress|egress)\) on (\S+)"
 )
+#: a decision taken from the cache: names the remote by its Zenoh id only
+_CACHED = re.compile(r"Using cached result: (\w+) is (un)?authorized to (.+?) \((ingress|egress)\) on (\S+)")
 #: The kinds whose refusal is an attack on the robot (data in, tokens in).
-_REPORTED = ("Put", "Delete", "Declare/Undeclare Liveliness Token", "Declare Subscriber")
+_REPORTED = ("Put", "Delete", "Declare/Undeclare Liveliness Token", "Liveliness Token", "Declare Subscriber")
 
 
 REPORT_INTERVAL = 1.0  # s: of one kind of refusal, the first is logged at once, then a total at most this often
@@ -41,6 +44,7 @@ class AuditFilter:
         self._block: dict[str, tuple[str, set[tuple[str, str]]]] = {}  # thread -> (key, decisions seen)
         self.refused: Counter[tuple[str, str, str]] = Counter()  # (subject, kind, key) -> refusals
         self._reported: dict[tuple[str, str, str], float] = {}
+        self._subject: dict[str, str] = {}  # Zenoh id -> certificate common name
 
     def feed(self, raw: str) -> str | None:
         """The line to print for Zenoh log line ``raw``, or None."""
@@ -49,15 +53,21 @@ class AuditFilter:
         if m:
             self._block[m.group(1)] = (m.group(2), set())
             return None
-        d = _DECISION.search(line)
-        if d is None:
-            return line if (" WARN " in line or " ERROR " in line or "TRACE" not in line) else None
-        thread, subject, refused, kind, flow, key = d.groups()
-        block = self._block.get(thread)
-        if block is not None and block[0] == key and (kind, flow) not in block[1]:
-            block[1].add((kind, flow))  # the evaluation of a new key expression, not a message
-            return None
-        self._block.pop(thread, None)
+        c = _CACHED.search(line)
+        if c is not None:  # a message, decided from the cache
+            zid, refused, kind, flow, key = c.groups()
+            subject = self._subject.get(zid, zid)
+        else:
+            d = _DECISION.search(line)
+            if d is None:
+                return line if (" WARN " in line or " ERROR " in line or "TRACE" not in line) else None
+            thread, zid, subject, refused, kind, flow, key = d.groups()
+            self._subject[zid] = subject
+            block = self._block.get(thread)
+            if block is not None and block[0] == key and (kind, flow) not in block[1]:
+                block[1].add((kind, flow))  # the evaluation of a new key expression, not a message
+                return None
+            self._block.pop(thread, None)
         if not (refused and flow == "ingress" and kind in _REPORTED):
             return None
         what = (subject, kind, key)
