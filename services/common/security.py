@@ -15,6 +15,11 @@
   between hosts; ``observer`` (tests, ``leadthrough status``) may only subscribe and query
   liveliness. Subjects are matched by certificate common name.
 
+Liveliness: with zenoh 1.10.2 a foreign token (``alive/replay`` declared with the recorder's
+certificate) is refused by these rules and nobody sees it (checked, tests/test_security.py),
+although zenoh issue 1562 reports tokens passing a default-deny ACL in older versions; the
+services use tokens only for status and the plant's start-up wait, never to arbitrate.
+
 Zenoh enforces the ACL in the session that holds it, on its links. Services are peers and, told
 each other's locators by the router, open direct links between themselves (checked: without an
 ACL in the peers a recorder-certificate holder's put reached the plant over such a link). So the
