@@ -182,3 +182,17 @@ def message_events_per_ms(plant_hz: float, chain_hz: float, present: set[str]) -
         subs = sum(s in present for s in t.subscribers)
         out[t.key] = hz * pubs * (1 + subs) / 1000.0
     return out
+
+
+def publication_keys(service: str) -> list[str]:
+    """The keys (below ``leadthrough/<robot>/``) ``service`` publishes, its own streams expanded."""
+    return [t.key_of(service) for t in publications(service)]
+
+
+def subscription_keys(service: str) -> list[str]:
+    """The keys (below ``leadthrough/<robot>/``) ``service`` subscribes (per-service topics
+    expanded for every publisher): what the access-control lists allow it."""
+    out: list[str] = []
+    for t in subscriptions(service):
+        out += sorted({t.key_of(p) for p in t.publishers})
+    return out

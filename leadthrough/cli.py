@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import NoReturn
 
 Handler = Callable[[argparse.Namespace], int]
@@ -93,6 +94,32 @@ def _router(args: argparse.Namespace) -> int:
     return run_router(args.deploy, args.host)
 
 
+def _certs(args: argparse.Namespace) -> int:
+    from services.common import security
+    from services.common.deploy import load_deploy
+
+    deploy = load_deploy(args.deploy)
+    out = Path(args.out) if args.out else deploy.certs_dir
+    routers = {h: hc.router.listen for h, hc in deploy.deploy.hosts.items()}
+    for p in security.make_certs(out, security.host_addresses(routers), days=args.days):
+        print(p)
+    print(
+        f"certs: CA and {len(security.identities(security.host_addresses(routers)))} certificates in {out}; "
+        "give each host ca.pem and its own services' and router's files, keep ca.key offline",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _deploy_systemd(args: argparse.Namespace) -> int:
+    from leadthrough.systemd import write_units
+    from services.common.deploy import load_deploy
+
+    for p in write_units(load_deploy(args.deploy), args.host, Path(args.out), user=args.user):
+        print(p)
+    return 0
+
+
 def _board_emulator(args: argparse.Namespace) -> int:
     from leadthrough.board_emulator.__main__ import run_cli
 
@@ -136,6 +163,21 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("deploy", nargs="?", default=str(DEFAULT_DEPLOY))
     r.add_argument("--host", required=True)
     r.set_defaults(func=_router)
+
+    ce = sub.add_parser("certs", help="make a CA and the mTLS certificate of every service and router of a deploy")
+    ce.add_argument("deploy", help="deploy YAML")
+    ce.add_argument("--out", default=None, help="folder (default: the deploy file's security.certs)")
+    ce.add_argument("--days", type=int, default=825, help="validity of the certificates [days]")
+    ce.set_defaults(func=_certs)
+
+    dp = sub.add_parser("deploy", help="install a deploy file on real hosts")
+    dsub = dp.add_subparsers(dest="deploy_command", required=True, metavar="ACTION")
+    ds = dsub.add_parser("systemd", help="write systemd units (router, services, target) for one host")
+    ds.add_argument("deploy", help="deploy YAML")
+    ds.add_argument("--host", required=True, help="the host of the deploy file")
+    ds.add_argument("--out", default="out/systemd", help="folder for the units (copy them to /etc/systemd/system)")
+    ds.add_argument("--user", default=None, help="run the services as this user (default: root)")
+    ds.set_defaults(func=_deploy_systemd)
 
     from leadthrough.board_emulator.__main__ import add_arguments as add_board_emulator_arguments
 

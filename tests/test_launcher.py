@@ -66,7 +66,8 @@ def test_user_mistake_one_line_nonzero_exit(deploy: Path, args: tuple[str, ...],
     t0 = time.monotonic()
     r = _cli(*(a.format(deploy=deploy) for a in args))
     elapsed = time.monotonic() - t0
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    # (the embedded default makes its certificates on first use, and says so once)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("[security] made")]
     assert r.returncode != 0, r.stderr
     assert len(lines) == 1, r.stderr  # one clear line: no traceback, nothing started
     assert says in lines[0], lines[0]

@@ -195,7 +195,8 @@ def test_invalid_message_dropped_counted_reported(tmp_path: Path) -> None:
         assert up.wait_for("started local/plant", 60)
         deploy = load_deploy(dep)
         keys = Keys(load_robot().name)
-        with zenoh.open(session_config(deploy, "local", mode="client")) as s:
+        # as the sensor: the ACL lets only the sensor put ForceSamples
+        with zenoh.open(session_config(deploy, "local", mode="client", identity="sensor")) as s:
             states: list[int] = []
             sub = s.declare_subscriber(keys.plant_state, lambda _: states.append(1))
             deadline = time.monotonic() + 60
@@ -244,7 +245,7 @@ def test_sigterm_stops_everything(tmp_path: Path) -> None:
     finally:
         up.kill_all()
     assert code == 0
-    assert elapsed < 2.0, f"shutdown took {elapsed:.2f} s"
+    assert elapsed < 2.0, f"shutdown took {elapsed:.2f} s:\n" + up.text[-2500:]
     assert not [p for pids in up.pids.values() for p in pids if alive(p)]
 
 
@@ -275,9 +276,10 @@ def test_inbox_is_bounded(tmp_path: Path) -> None:
     try:
         time.sleep(1.5)
         deploy = load_deploy(dep)
+        # the impedance subscribes ForceSamples, the sensor may put them (the ACL)
         with (
             Node("impedance", deploy, "local") as node,
-            zenoh.open(session_config(deploy, "local", mode="client")) as s,
+            zenoh.open(session_config(deploy, "local", mode="client", identity="sensor")) as s,
         ):
             node.raw_input("sensor/force")
             time.sleep(0.5)
