@@ -41,15 +41,17 @@ from services.runtime.node import session_config
 from services.runtime.process import set_priority
 
 PONG = """
-import sys, json, zenoh, queue
-c = zenoh.Config()
-c.insert_json5("mode", '"peer"'); c.insert_json5("scouting/multicast/enabled", "false")
-c.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
-c.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-with zenoh.open(c) as s:
+import sys, zenoh, queue
+from contracts import Keys
+from services.common.deploy import load_deploy
+from services.common.robot import load_robot
+from services.runtime.node import session_config
+keys = Keys(load_robot().name)
+# the position controller's identity and keys (mTLS, ACL), with no service logic: a bare echo
+with zenoh.open(session_config(load_deploy(sys.argv[1]), "local", mode="peer", identity="position")) as s:
     q = queue.SimpleQueue()
-    sub = s.declare_subscriber("bench/ping", lambda m: q.put(m.payload.to_bytes()))
-    pub = s.declare_publisher("bench/pong", congestion_control=zenoh.CongestionControl.BLOCK,
+    sub = s.declare_subscriber(keys.plant_state, lambda m: q.put(m.payload.to_bytes()))
+    pub = s.declare_publisher(keys.command, congestion_control=zenoh.CongestionControl.BLOCK,
                               priority=zenoh.Priority.REAL_TIME, express=True)
     while True:
         m = q.get()
@@ -68,20 +70,20 @@ def _router(deploy_path: Path) -> subprocess.Popen[bytes]:
     return p
 
 
-def _peer(deploy_path: Path) -> zenoh.Session:
-    return zenoh.open(session_config(load_deploy(deploy_path), "local", mode="peer"))
+def _peer(deploy_path: Path, identity: str) -> zenoh.Session:
+    return zenoh.open(session_config(load_deploy(deploy_path), "local", mode="peer", identity=identity))
 
 
 def bare_ping_pong(deploy_path: Path, n: int) -> list[float]:
     """(a) round trips [s] of a 100 B message to a pong process."""
-    ep = load_deploy(deploy_path).deploy.hosts["local"].router.listen[0]
-    pong = subprocess.Popen([sys.executable, "-c", PONG, ep])
+    keys = Keys(load_robot().name)
+    pong = subprocess.Popen([sys.executable, "-c", PONG, str(deploy_path)])
     rtts: list[float] = []
-    with _peer(deploy_path) as s:
+    with _peer(deploy_path, "plant") as s:
         q: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-        sub = s.declare_subscriber("bench/pong", lambda m: q.put(m.payload.to_bytes()))
+        sub = s.declare_subscriber(keys.command, lambda m: q.put(m.payload.to_bytes()))
         pub = s.declare_publisher(
-            "bench/ping",
+            keys.plant_state_servo,
             congestion_control=zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.REAL_TIME,
             express=True,
@@ -136,11 +138,14 @@ def service_round_trips(deploy_path: Path, n: int) -> tuple[list[float], list[fl
     # this process plays the plant: give it the plant's real-time priority, as the deploy file does
     set_priority("bench", load_deploy(deploy_path).deploy.priority_of("plant"))
     try:
-        with _peer(deploy_path) as s:
+        # this process: the plant's identity, and the observer's to see the setpoints (the ACL)
+        with _peer(deploy_path, "plant") as s, _peer(deploy_path, "observer") as obs:
             q: queue.SimpleQueue[tuple[str, bytes, float]] = queue.SimpleQueue()
             subs = [
-                s.declare_subscriber(key, lambda m: q.put((str(m.key_expr), m.payload.to_bytes(), time.perf_counter())))
-                for key in (keys.command, keys.setpoint)
+                sess.declare_subscriber(
+                    key, lambda m: q.put((str(m.key_expr), m.payload.to_bytes(), time.perf_counter()))
+                )
+                for sess, key in ((s, keys.command), (obs, keys.setpoint))
             ]
             pubs = [
                 s.declare_publisher(
@@ -310,12 +315,16 @@ def _field(line: str, name: str) -> str:
 
 
 def _same_router(deploy_path: Path, like: Path) -> Path:
-    """A copy of ``deploy_path`` whose router endpoints are those of ``like`` (one router for all)."""
+    """A copy of ``deploy_path`` whose router endpoints and certificates are those of ``like``
+    (one router, one CA for all)."""
+    import yaml
+
     out = deploy_path.with_name(f"{deploy_path.stem}-bench.yaml")
-    text = deploy_path.read_text()
-    ep_new = load_deploy(like).deploy.hosts["local"].router.listen[0].split("/")[-1]
-    ep_old = load_deploy(deploy_path).deploy.hosts["local"].router.listen[0].split("/")[-1]
-    out.write_text(text.replace(ep_old, ep_new))
+    data = yaml.safe_load(deploy_path.read_text())
+    other = load_deploy(like)
+    data["hosts"]["local"]["router"] = {"listen": list(other.deploy.hosts["local"].router.listen), "connect": []}
+    data["security"] = {**data.get("security", {}), "certs": str(other.certs_dir)}
+    out.write_text(yaml.safe_dump(data, sort_keys=False))
     return out
 
 

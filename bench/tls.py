@@ -109,7 +109,7 @@ class Rig:
         self.q: queue.SimpleQueue[bytes] = queue.SimpleQueue()
         self.sub = self.session.declare_subscriber(keys.command, lambda m: self.q.put(m.payload.to_bytes()))
         self.pub = self.session.declare_publisher(
-            keys.plant_state,
+            keys.plant_state_servo,
             congestion_control=zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.REAL_TIME,
             express=True,

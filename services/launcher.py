@@ -94,10 +94,10 @@ def _udp_free(address: str) -> bool:
 
 
 def _tcp_taken(endpoint: str) -> bool:
-    """True if something listens on the ``tcp/HOST:PORT`` endpoint on this machine."""
+    """True if something listens on the ``tcp/`` or ``tls/HOST:PORT`` endpoint on this machine."""
     proto, _, rest = endpoint.partition("/")
     host, _, port = rest.rpartition(":")
-    if proto != "tcp" or not port.isdigit() or int(port) == 0:
+    if proto not in ("tcp", "tls") or not port.isdigit() or int(port) == 0:
         return False
     with socket.socket(socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET) as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # a TIME_WAIT socket is not "taken"

@@ -155,8 +155,10 @@ def test_two_hosts_over_mtls_agree_with_one_host(namespaces: dict[str, str], tmp
     finally:
         one.kill_all()
     single = load_run(one_rec)
-    for topic in ("plant/state", "setpoint", "position/command", "sensor/force", "supervisor/damping"):
-        assert sorted(two[topic]) == list(range(len(two[topic]))), topic
+    every = load_deploy(DEPLOY_DIR / "two-host.yaml").deploy.rates.chain_every
+    assert sorted(two["plant/state"]) == list(range(len(two["plant/state"])))
+    for topic in ("setpoint", "sensor/force", "supervisor/damping", "operator/hand"):  # every chain tick
+        assert sorted(two[topic]) == list(range(0, every * len(two[topic]), every)), topic
     assert max(two["plant/state"]) == N
     moved = math.dist(two["plant/state"][0]["truth"]["ee"], two["plant/state"][N]["truth"]["ee"])
     assert moved > 0.05, "the arm was not guided"

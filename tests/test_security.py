@@ -71,9 +71,12 @@ def _attack(s: zenoh.Session, first: int, deploy: LoadedDeploy, seen: list[str])
         s.put(KEYS.command, MotorCommand(seq=seq, time=t, torque=[60.0, 30.0], enable=True).model_dump_json())
         s.put(
             KEYS.setpoint,
-            JointSetpoint(seq=seq, time=t, q_des=[1.5, 2.2], qd_des=[0.0, 0.0], mode="replay").model_dump_json(),
+            JointSetpoint(
+                seq=seq, time=t, source_time=t, q_des=[1.5, 2.2], qd_des=[0.0, 0.0], mode="replay"
+            ).model_dump_json(),
         )
-        s.put(KEYS.force, ForceSample(seq=seq, time=t, force=(60.0, 0.0), valid=True).model_dump_json())
+        force = ForceSample(seq=seq, time=t, force=(60.0, 0.0), valid=True, q=[0.0, 1.2], enabling=True, engaged=True)
+        s.put(KEYS.force, force.model_dump_json())
         s.put(
             KEYS.damping,
             DampingCommand(

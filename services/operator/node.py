@@ -34,11 +34,16 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         st = node.next(state, 0.1, latest=node.realtime)
         if st is None:
             continue
-        if not tared:  # deterministic in lockstep: decide on the previous tick's sample
+        if not tared:  # deterministic in lockstep: decide on the previous tick's sample (or a later one)
             prev = st.seq - every
+
+            def sample(prev: int = prev) -> ForceSample | None:
+                newest = force.newest
+                return force.get(prev) or (newest if newest is not None and newest.seq >= prev else None)
+
             if not node.realtime and prev >= 0:
-                node.wait(lambda: force.get(prev) is not None, INPUT_WAIT)  # noqa: B023 - called within this iteration
-            f: ForceSample | None = force.get(prev) if not node.realtime else force.newest
+                node.wait(lambda: sample() is not None, INPUT_WAIT)
+            f = sample() if not node.realtime else force.newest
             tared = f is not None and not f.taring
         if st.truth is not None:
             tool, felt = st.truth.ee, st.truth.contact_force
