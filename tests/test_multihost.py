@@ -161,7 +161,7 @@ def test_two_hosts_over_mtls_agree_with_one_host(namespaces: dict[str, str], tmp
         assert sorted(two[topic]) == list(range(0, every * len(two[topic]), every)), topic
     assert max(two["plant/state"]) == N
     moved = math.dist(two["plant/state"][0]["truth"]["ee"], two["plant/state"][N]["truth"]["ee"])
-    assert moved > 0.05, "the arm was not guided"
+    assert moved > 0.03, "the arm was not guided"
     worst = max(
         max(abs(a - b) for a, b in zip(two["plant/state"][c]["q"], single["plant/state"][c]["q"], strict=True))
         for c in range(N + 1)

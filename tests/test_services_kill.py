@@ -20,6 +20,7 @@ import pytest
 import zenoh
 
 from contracts import Keys
+from leadthrough.gains import load_gains
 from leadthrough.sandbox import UpRun, alive, isolated_deploy, start_up
 from services.common.config import DEPLOY_DIR as DEPLOY
 from services.common.deploy import load_deploy
@@ -137,15 +138,17 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
         later = [c for c in range(back, back + 2500) if c in st]
         assert max(math.dist(st[back]["truth"]["ee"], st[c]["truth"]["ee"]) for c in later) > 0.01, name
         print(f"{name}: killed at {k}, outputs missing from {gap} to {back} ({back - gap} cycles)")
-    # no setpoint jump > 1 mm: between consecutive setpoints (a normal step is <= 0.5 mm at
-    # 0.5 m/s), and where setpoints resume after an outage, the first one is where the tool is
+    # no setpoint jump: consecutive setpoints (a chain period apart) move no faster than the
+    # guiding limit, and where setpoints resume after an outage, the first one is where the tool is
     seq_sp = sorted(sp)
     jumps = [
         math.dist(fk2(sp[a]["q_des"][0], sp[a]["q_des"][1], l1, l2), fk2(sp[b]["q_des"][0], sp[b]["q_des"][1], l1, l2))
         for a, b in itertools.pairwise(seq_sp)
         if b == a + every
     ]
-    assert max(jumps) < 1e-3, max(jumps)
+    # consecutive setpoints are a chain period apart: never faster than the guiding limit
+    v_max = load_gains().impedance.max_speed
+    assert max(jumps) <= 1.02 * v_max * load_deploy(dep).deploy.rates.chain_period, max(jumps)
     resumed = [b for a, b in itertools.pairwise(seq_sp) if b > a + every and b in st]
     assert resumed
     for b in resumed:
