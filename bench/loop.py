@@ -40,27 +40,6 @@ from services.recorder.mcap_file import read_messages
 from services.runtime.node import session_config
 from services.runtime.process import set_priority
 
-PONG = """
-import sys, zenoh, queue
-from contracts import Keys
-from services.common.deploy import load_deploy
-from services.common.robot import load_robot
-from services.runtime.node import session_config
-keys = Keys(load_robot().name)
-# the position controller's identity and keys (mTLS, ACL), with no service logic: a bare echo
-with zenoh.open(session_config(load_deploy(sys.argv[1]), "local", mode="peer", identity="position")) as s:
-    q = queue.SimpleQueue()
-    sub = s.declare_subscriber(keys.plant_state, lambda m: q.put(m.payload.to_bytes()))
-    pub = s.declare_publisher(keys.command, congestion_control=zenoh.CongestionControl.BLOCK,
-                              priority=zenoh.Priority.REAL_TIME, express=True)
-    while True:
-        m = q.get()
-        pub.put(m)
-        if m == b"stop":
-            break
-    sub.undeclare(); pub.undeclare()
-"""
-
 
 def _router(deploy_path: Path) -> subprocess.Popen[bytes]:
     p = subprocess.Popen(
@@ -77,7 +56,7 @@ def _peer(deploy_path: Path, identity: str) -> zenoh.Session:
 def bare_ping_pong(deploy_path: Path, n: int) -> list[float]:
     """(a) round trips [s] of a 100 B message to a pong process."""
     keys = Keys(load_robot().name)
-    pong = subprocess.Popen([sys.executable, "-c", PONG, str(deploy_path)])
+    pong = subprocess.Popen([sys.executable, "-m", "bench._echo", str(deploy_path), "peer"])
     rtts: list[float] = []
     with _peer(deploy_path, "plant") as s:
         q: queue.SimpleQueue[bytes] = queue.SimpleQueue()

@@ -46,27 +46,6 @@ with zenoh.open(c):
         time.sleep(1.0)
 """
 
-PONG = """
-import queue, sys, zenoh
-from services.common.deploy import load_deploy
-from services.runtime.node import session_config
-from contracts import Keys
-from services.common.robot import load_robot
-keys = Keys(load_robot().name)
-with zenoh.open(session_config(load_deploy(sys.argv[1]), "local", mode="client", identity="position")) as s:
-    q = queue.SimpleQueue()
-    sub = s.declare_subscriber(keys.plant_state, lambda m: q.put(m.payload.to_bytes()))
-    pub = s.declare_publisher(keys.command, congestion_control=zenoh.CongestionControl.BLOCK,
-                              priority=zenoh.Priority.REAL_TIME, express=True)
-    print("ready", flush=True)
-    while True:
-        m = q.get()
-        pub.put(m)
-        if m == b"stop":
-            break
-    sub.undeclare(); pub.undeclare()
-"""
-
 
 def _deploy(tmp: Path, setup: str) -> Path:
     """An isolated copy of single-host.yaml for ``setup``: plain TCP (``tcp``) or secured.
@@ -99,7 +78,10 @@ class Rig:
         self.router = subprocess.Popen(argv, stderr=subprocess.DEVNULL, env=env)
         time.sleep(1.5)
         self.pong = subprocess.Popen(
-            [sys.executable, "-c", PONG, str(deploy_path)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env
+            [sys.executable, "-m", "bench._echo", str(deploy_path), "client"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            env=env,
         )
         assert self.pong.stdout is not None
         assert self.pong.stdout.readline().strip() == b"ready", "pong did not start"

@@ -226,4 +226,5 @@ def test_same_attack_without_security_moves_the_arm(tmp_path: Path) -> None:
     run, rec = _run(tmp_path, {"insecure_no_tls": True}, True, [])
     worst, _ = _motion(rec)
     assert worst > 0.01, f"the unsecured attack moved the arm only {worst * 1000:.2f} mm"
-    assert sum("WARNING" in ln and "insecure_no_tls" in ln for ln in run.lines) >= 7
+    # (counted in the whole text: lines that processes write at once can interleave in the pipe)
+    assert run.text.count("security.insecure_no_tls: plain TCP") >= 7, run.text

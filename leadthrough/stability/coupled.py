@@ -42,8 +42,9 @@ from dataclasses import dataclass
 
 import control as ct
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
+
+from leadthrough.stability.models import zoh_integrals
 
 FloatArray = NDArray[np.float64]
 
@@ -187,16 +188,6 @@ def plant_continuous(arm: ArmLinear) -> tuple[FloatArray, FloatArray, FloatArray
     return a, b, c_enc, np.hstack([c_f, d_f])
 
 
-def zoh(a: FloatArray, b: FloatArray, h: float) -> tuple[FloatArray, FloatArray]:
-    """``(exp(A h), int_0^h exp(A s) ds B)`` for ``h >= 0`` [s] (one matrix exponential)."""
-    n, m = b.shape
-    big = np.zeros((n + m, n + m))
-    big[:n, :n] = a * h
-    big[:n, n:] = b * h
-    e = scipy.linalg.expm(big)
-    return e[:n, :n], e[:n, n:]
-
-
 @dataclass(frozen=True)
 class Servo:
     """The position core's settings for both joints and the servo timing.
@@ -233,8 +224,8 @@ class _Plant:
     def __init__(self, arm: ArmLinear, servo: Servo) -> None:
         a, b, self.c_enc, self.force = plant_continuous(arm)
         self.n_delay, f = servo.split
-        self.e_f, self.g_f = zoh(a, b, f)
-        self.e_r, self.g_r = zoh(a, b, servo.dt - f)
+        self.e_f, self.g_f = zoh_integrals(a, b, f)
+        self.e_r, self.g_r = zoh_integrals(a, b, servo.dt - f)
         self.order = a.shape[0]
 
     def step(self, x: FloatArray, u_old: FloatArray, u_new: FloatArray, p_a: FloatArray) -> FloatArray:
