@@ -194,15 +194,21 @@ def test_recorder_stores_only_valid_messages_and_survives_hostile_payloads(tmp_p
         _wait_port(deploy)
         recorder = _spawn("recorder", "--deploy", str(deploy), "--host", "local", "--record", str(out))
         n = 50
-        with zenoh.open(session_config(load_deploy(deploy), "local", mode="client")) as s:
+        loaded = load_deploy(deploy)
+        # each payload under the identity the ACL lets put it: forces and sensor events as the
+        # sensor, plant traces as the plant (the ACL, not the recorder, stops the others)
+        with (
+            zenoh.open(session_config(loaded, "local", mode="client", identity="sensor")) as s,
+            zenoh.open(session_config(loaded, "local", mode="client", identity="plant")) as plant,
+        ):
             _wait_alive(s, keys, "recorder")
             pub = s.declare_publisher(keys.force, congestion_control=zenoh.CongestionControl.BLOCK)
             for i in range(n):
                 pub.put(_force(i))
                 if i < len(hostile):
                     pub.put(hostile[i])
-            s.put(keys.of("plant/trace"), bad_trace)
-            s.put(keys.of("plant/trace"), trace)
+            plant.put(keys.of("plant/trace"), bad_trace)
+            plant.put(keys.of("plant/trace"), trace)
             s.put(keys.events("sensor"), Event(seq=1, time=0.0, kind="fault", service="sensor").model_dump_json())
             time.sleep(1.5)
             assert recorder.poll() is None  # still running

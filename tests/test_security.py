@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import queue
 import socket
 import ssl
 import time
@@ -61,18 +62,40 @@ def _live(deploy: LoadedDeploy) -> set[str]:
 
 
 def _attack(s: zenoh.Session, first: int, deploy: LoadedDeploy, seen: list[str]) -> None:
-    """Every forged message of the issue, for 400 cycles from ``first`` on, and foreign tokens;
-    ``seen`` gets the live services the observer sees while the foreign tokens are declared."""
+    """Every forged message of the issue, paced by the plant's own clock for 400 cycles (the
+    attacker watches the states, as anyone on the bus can, and answers each one first: a
+    command for it, and at each chain tick a replay setpoint due at the next tick, a fake force
+    and ``b_c = 0``), and foreign tokens; ``seen`` gets the live services the observer sees
+    while the foreign tokens are declared. ``first``: the newest seq when it starts."""
     tokens = [s.liveliness().declare_token(KEYS.alive(name)) for name in ("replay", "plant")]
     time.sleep(0.3)
     seen.extend(sorted(_live(deploy)))
-    for seq in range(first, first + 400):
-        t = seq / 1000.0
+    every = deploy.deploy.rates.chain_every
+    period = deploy.deploy.rates.chain_period
+    states: queue.SimpleQueue[tuple[int, float]] = queue.SimpleQueue()
+
+    def _on_state(smp: zenoh.Sample) -> None:
+        m = json.loads(smp.payload.to_bytes())
+        states.put((int(m["seq"]), float(m["time"])))
+
+    sub = s.declare_subscriber(KEYS.plant_state, _on_state)
+    deadline = time.monotonic() + 60.0
+    sent = 0
+    while sent < 400 and time.monotonic() < deadline:
+        try:
+            seq, t = states.get(timeout=1.0)
+        except queue.Empty:
+            continue  # secured: the attacker may not even see the states
+        if seq < first:
+            continue
+        sent += 1
         s.put(KEYS.command, MotorCommand(seq=seq, time=t, torque=[60.0, 30.0], enable=True).model_dump_json())
+        if seq % every:
+            continue
         s.put(
             KEYS.setpoint,
             JointSetpoint(
-                seq=seq, time=t, source_time=t, q_des=[1.5, 2.2], qd_des=[0.0, 0.0], mode="replay"
+                seq=seq, time=t + period, source_time=t, q_des=[1.5, 2.2], qd_des=[0.0, 0.0], mode="replay"
             ).model_dump_json(),
         )
         force = ForceSample(seq=seq, time=t, force=(60.0, 0.0), valid=True, q=[0.0, 1.2], enabling=True, engaged=True)
@@ -83,8 +106,11 @@ def _attack(s: zenoh.Session, first: int, deploy: LoadedDeploy, seen: list[str])
                 seq=seq, time=t, kappa=1.0, b_c=0.0, b_j=[0.0, 0.0], singular_zone=False, joint_zones=[False, False]
             ).model_dump_json(),
         )
-        if seq % 50 == 0:
-            time.sleep(0.01)
+    sub.undeclare()
+    if sent == 0:  # it saw no state (the ACL hides them from it): send the blind burst instead
+        for seq in range(first, first + 400):
+            t = seq / 1000.0
+            s.put(KEYS.command, MotorCommand(seq=seq, time=t, torque=[60.0, 30.0], enable=True).model_dump_json())
     time.sleep(0.5)
     for tok in tokens:
         tok.undeclare()
