@@ -34,22 +34,29 @@ _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 _RUST_LOCATION = re.compile(r"\s*\bat \S+\.rs:\d+\.?")
 
 
-def die_with_parent() -> None:
-    """Get SIGTERM when the launcher that started this process dies (even by SIGKILL).
+#: Services that must shut down cleanly when the launcher dies (the recorder finishes its file,
+#: the plant tells the board motors off); every other process holds nothing worth saving.
+CLEAN_EXIT = ("recorder", "plant")
 
-    Linux ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` through ctypes; SIGTERM, not SIGKILL, so the
-    process still shuts down cleanly (the recorder finishes its file, the plant brakes the
-    board). Only when started by the launcher (``LEADTHROUGH_PARENT`` set); if the launcher
-    is already gone, the signal is sent at once.
+
+def die_with_parent(clean: bool = True) -> None:
+    """Get a signal when the launcher that started this process dies (even by SIGKILL).
+
+    Linux ``prctl(PR_SET_PDEATHSIG, sig)`` through ctypes; SIGTERM with ``clean`` (the process
+    still shuts down in order), else SIGKILL (gone at once: the controllers, whose loss the
+    plant's command watchdog turns into a brake within 10 ms). Only when started by the
+    launcher (``LEADTHROUGH_PARENT`` set); if the launcher is already gone, the signal is sent
+    at once.
     """
     parent = int(os.environ.get(PARENT_ENV, "0") or 0)
     if not parent or not sys.platform.startswith("linux"):
         return
+    sig = signal.SIGTERM if clean else signal.SIGKILL
     libc = ctypes.CDLL(None, use_errno=True)
-    if libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+    if libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0:
         print(f"cannot ask to die with the launcher: errno {ctypes.get_errno()}", file=sys.stderr)
     if os.getppid() != parent:  # the launcher died before prctl: nobody will signal us
-        os.kill(os.getpid(), signal.SIGTERM)
+        os.kill(os.getpid(), sig)
 
 
 def error_line(exc: BaseException) -> str:
@@ -125,7 +132,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--host", required=True)
     add_service_arguments(p)
     a = p.parse_args(argv)
-    die_with_parent()
+    die_with_parent(clean=a.name in CLEAN_EXIT)
     try:
         if a.name == "router":
             return run_router(a.deploy, a.host)
