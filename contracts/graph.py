@@ -164,26 +164,6 @@ def publications(service: str) -> tuple[Topic, ...]:
     return tuple(t for t in TOPICS if service in t.publishers)
 
 
-def message_events_per_ms(plant_hz: float, chain_hz: float, present: set[str]) -> dict[str, float]:
-    """Declared message events per 1 ms of servo time, by topic: every publish and every
-    delivery, counting only the ``present`` services (sporadic events and stats left out)."""
-    rates = {"servo": plant_hz - chain_hz, "chain": chain_hz}
-    out: dict[str, float] = {}
-    for t in TOPICS:
-        if t.rate not in rates or not any(p in present for p in t.publishers):
-            continue
-        if t.key == "plant/state/servo":
-            hz = plant_hz - chain_hz
-        elif t.rate == "servo":
-            hz = plant_hz
-        else:
-            hz = rates[t.rate]
-        pubs = 1 if t.key != "setpoint" else sum(p in present for p in t.publishers)
-        subs = sum(s in present for s in t.subscribers)
-        out[t.key] = hz * pubs * (1 + subs) / 1000.0
-    return out
-
-
 def publication_keys(service: str) -> list[str]:
     """The keys (below ``leadthrough/<robot>/``) ``service`` publishes, its own streams expanded."""
     return [t.key_of(service) for t in publications(service)]

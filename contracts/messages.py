@@ -20,7 +20,6 @@ from contracts.fields import (
     Angle,
     Count,
     Damping,
-    Finite,
     Force,
     JointSpeed,
     Position,
@@ -33,9 +32,6 @@ from contracts.fields import (
 
 SCHEMA_VERSION: Literal[1] = 1
 
-#: Unbounded (finite only): for new fields prefer a bounded vector below.
-JointVec = Annotated[list[Finite], Field(min_length=1, max_length=16)]
-Vec2 = Annotated[tuple[Finite, Finite], Field(description="planar (x, y)")]
 AngleVec = Annotated[list[Angle], Field(min_length=1, max_length=16)]
 JointSpeedVec = Annotated[list[JointSpeed], Field(min_length=1, max_length=16)]
 TorqueVec = Annotated[list[Torque], Field(min_length=1, max_length=16)]
@@ -225,12 +221,14 @@ class Event(Message):
 
 class InputStats(BaseModel):
     """One input of a service over the last stats window: messages received, age on arrival
-    [ms] (the consumer's plant time minus the message's time: p50, p99, max), stale ones."""
+    [ms] (the consumer's plant time minus the message's time: p50, p99, max), stale ones (by
+    the service's own rule), and ones passed over for a newer one (realtime catching up)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     received: Count = 0
     age_ms: tuple[Value, Value, Value] = (0.0, 0.0, 0.0)
     stale: Count = 0
+    skipped: Count = 0
 
 
 class LoopStats(Message):

@@ -63,6 +63,8 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             ),
             dt,
         )
+        force.stale += out.force_stale
+        damping.stale += out.damping_stale
         idle = not f.enabling and abs(out.v_des[0]) + abs(out.v_des[1]) < REST_SPEED
         if idle:  # nothing to drive: the next guiding starts from the measured pose
             imp.reset()

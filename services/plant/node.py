@@ -115,14 +115,6 @@ def _hand_at(h: HandCommand | None, t: float, stale_after: float) -> HandInput |
     return HandInput((a[0] + v[0] * lead, a[1] + v[1] * lead), v, h.engaged)
 
 
-def _newest_due(inp: Input[HandCommand], t: float) -> HandCommand | None:
-    for s in reversed(inp.seqs()):
-        h = inp.get(s)
-        if h is not None and h.time <= t + 1e-9:
-            return h
-    return None
-
-
 def _loop(
     node: Node, plant: Plant, opts: ServiceOptions, commands: Input[MotorCommand], hands: Input[HandCommand] | None
 ) -> None:
@@ -207,7 +199,9 @@ def _loop(
             what = "stale: torque off, brake on" if stale else "back: torque on"
             node.event("watchdog", seq=seq, t=reading.t, detail=f"motor commands {what}")
             was_stale = stale
-        hand = _hand_at(_newest_due(hands, reading.t), reading.t, d.timeouts.hand_stale) if hands else None
+        hand = _hand_at(hands.newest_due(reading.t), reading.t, d.timeouts.hand_stale) if hands else None
+        if hands is not None and hand is None and hands.newest is not None:
+            hands.stale += 1  # hand commands came, but none fresh: the hand lets go
         applied = Applied.model_construct(
             seq=-1 if stale else wd.last_seq,
             torque=list(act.torque),

@@ -66,7 +66,11 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         if not skip and not node.wait(arrived, INPUT_WAIT) and node.running and current is not None:
             waiting = False
             node.event("watchdog", seq=st.seq, t=t, detail=f"setpoint {due} missing: holding position")
-        sp = _newest_due(setpoints, arbiter, st.time)
+
+        def drives(m: JointSetpoint, t: float = t) -> bool:
+            return arbiter.admits(m.mode, t)
+
+        sp = setpoints.newest_due(t, drives)
         if sp is not None and (current is None or sp.seq != current.seq or sp.mode != current.mode):
             waiting = True
             if sp.mode == "idle":
@@ -86,6 +90,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             dt,
         )
         stale = drive and out.holding
+        setpoints.stale += stale
         if stale != holding:
             holding = stale
             age = st.time - current.time if current is not None else 0.0
@@ -114,12 +119,3 @@ def _due(inp: Input[JointSetpoint], seq: int, arbiter: SetpointArbiter, t: float
     """The setpoint of tick ``seq`` if it has come from the source that drives at time ``t`` [s]."""
     sp = inp.get(seq)
     return sp if sp is not None and arbiter.admits(sp.mode, t) else None
-
-
-def _newest_due(inp: Input[JointSetpoint], arbiter: SetpointArbiter, t: float) -> JointSetpoint | None:
-    """The newest setpoint whose time has come (``<= t`` [s]) and whose source may drive."""
-    for s in reversed(inp.seqs()):
-        sp = inp.get(s)
-        if sp is not None and sp.time <= t + 1e-9 and arbiter.admits(sp.mode, t):
-            return sp
-    return None

@@ -39,7 +39,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from contracts import MESSAGES, Event, InputStats, Keys, LoopStats, Message, decode
-from contracts.graph import TOPICS, Topic
+from contracts.graph import TOPIC_BY_KEY, TOPICS, Topic
 from contracts.messages import MAX_PAYLOAD_BYTES
 from services.common import security
 from services.common.config import ConfigError, load_section
@@ -190,6 +190,15 @@ class Input(Generic[M]):
         """The message of cycle ``seq`` (the preferred one, if several came), or None."""
         return self._by_seq.get(seq)
 
+    def newest_due(self, t: float, admits: Callable[[M], bool] | None = None) -> M | None:
+        """The newest message (by seq) whose time has come (``<= t`` [s]) and that ``admits``
+        lets through: what applies now, when messages say the time they are for."""
+        for s in sorted(self._by_seq, reverse=True):
+            m = self._by_seq[s]
+            if m.time <= t + 1e-9 and (admits is None or admits(m)):
+                return m
+        return None
+
     def seqs(self) -> list[int]:
         """The seqs remembered, in ascending order."""
         return sorted(self._by_seq)
@@ -208,9 +217,14 @@ class Input(Generic[M]):
     def window_stats(self) -> InputStats:
         """Statistics since the last call (then reset)."""
         p = _percentiles(self._ages)
-        out = InputStats(received=len(self._ages), age_ms=(p[0] * 1e3, p[1] * 1e3, p[2] * 1e3), stale=self.stale)
+        out = InputStats(
+            received=len(self._ages),
+            age_ms=(p[0] * 1e3, p[1] * 1e3, p[2] * 1e3),
+            stale=self.stale,
+            skipped=self.skipped,
+        )
         self._ages = []
-        self.stale = 0
+        self.stale = self.skipped = 0
         return out
 
 
@@ -468,7 +482,7 @@ class Node:
 
     def publish(self, topic_key: str, msg: BaseModel) -> None:
         """Publish ``msg`` as JSON on declared topic ``topic_key`` (its own stream for per-service topics)."""
-        t = TOPIC_INDEX.get(topic_key)
+        t = TOPIC_BY_KEY.get(topic_key)
         if t is None or self.name not in t.publishers:
             raise ConfigError(f"{self.name}: not a declared publisher of {topic_key!r} (contracts/graph.py)")
         self.publisher(self.keys.of(topic_key, self.name)).put(msg.model_dump_json())
@@ -513,9 +527,6 @@ class Node:
     def log(self, text: str) -> None:
         """One line to stderr, prefixed with the service name."""
         print(f"[{self.name}] {text}", file=sys.stderr, flush=True)
-
-
-TOPIC_INDEX: dict[str, Topic] = {t.key: t for t in TOPICS}
 
 
 def wait_alive(node: Node, services: Sequence[str], timeout: float) -> list[str]:
