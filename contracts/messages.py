@@ -5,8 +5,10 @@ physically bounded (times in [0, TIME_MAX], |q| <= ANGLE_MAX, forces within FORC
 in [0, DAMPING_MAX], ...: :mod:`contracts.fields`), so a valid message cannot overflow a core.
 Joint vectors share one length; validated with ``context={"dof": n}`` they must have
 exactly ``n`` entries. Cartesian vectors are planar (x, y). Every message carries
-``schema_version``, a cycle sequence number ``seq`` and a time ``time`` [s] (plant time
-unless the field says otherwise). Units are SI: rad, rad/s, m, m/s, N, N*m, N*s/m.
+``schema_version``, the run's ``epoch`` (a new one each time the plant starts), a cycle
+sequence number ``seq`` and a time ``time`` [s] (plant time unless the field says otherwise);
+consumers trust ``epoch``, ``seq`` and ``time`` only as far as they are plausible
+(:mod:`services.runtime.plausible`). Units are SI: rad, rad/s, m, m/s, N, N*m, N*s/m.
 """
 
 from __future__ import annotations
@@ -49,8 +51,17 @@ class Message(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     joint_fields: ClassVar[tuple[str, ...]] = ()
+    #: ``time`` says when the message is *for*, up to two chain periods after the measurement
+    #: it came from (setpoints, hand commands), not when it was measured.
+    leads: ClassVar[bool] = False
+    #: ``seq`` counts the sender's own messages (Events, LoopStats), not plant cycles.
+    own_seq: ClassVar[bool] = False
 
     schema_version: Literal[1] = SCHEMA_VERSION
+    epoch: Annotated[
+        Count,
+        Field(description="the run this message belongs to: drawn by the plant when it starts (0: none yet)"),
+    ] = 0
     seq: Count
     time: Time
 
@@ -171,6 +182,7 @@ class JointSetpoint(Message):
     """
 
     joint_fields: ClassVar[tuple[str, ...]] = ("q_des", "qd_des")
+    leads: ClassVar[bool] = True
     q_des: AngleVec
     qd_des: JointSpeedVec
     mode: Literal["guiding", "replay", "hold", "idle"] = "guiding"
@@ -193,7 +205,10 @@ class MotorCommand(Message):
 
 
 class HandCommand(Message):
-    """Simulated operator's hand anchor: position [m], velocity [m/s], engaged (gripping)."""
+    """Simulated operator's hand anchor: position [m], velocity [m/s], engaged (gripping);
+    ``time``: when the hand is there (one chain period after the state it answers)."""
+
+    leads: ClassVar[bool] = True
 
     anchor: PositionVec2
     anchor_velocity: SpeedVec2
@@ -202,6 +217,8 @@ class HandCommand(Message):
 
 class Event(Message):
     """Something worth a line in the log: zone entry/exit, watchdog, fault, invalid input."""
+
+    own_seq: ClassVar[bool] = True
 
     kind: Literal[
         "zone_entered",
@@ -239,6 +256,7 @@ class LoopStats(Message):
     of one core, user + system; extra: service-specific figures (e.g. ``chain_lag_ms_p99``).
     """
 
+    own_seq: ClassVar[bool] = True
     service: Annotated[str, Field(min_length=1, max_length=64)]
     window_s: Time
     rate_hz: Annotated[float, Field(ge=0, le=1e6, allow_inf_nan=False)]

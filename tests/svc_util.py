@@ -18,6 +18,17 @@ from mcap.reader import make_reader
 from services.recorder.mcap_file import read_messages
 
 
+def back_and_forth(pairs: int) -> str:
+    """A scripted operator's scenario: ``pairs`` times 0.1 m out along -x and back, at 0.05 m/s."""
+    return """
+name: back_and_forth
+start_delay: 0.4
+hand_speed: 0.05
+hold: 0.2
+waypoints: [WAYPOINTS]
+""".replace("WAYPOINTS", ", ".join(["[-0.1, 0.0], [0.0, 0.0]"] * pairs))
+
+
 def read_standard(path: Path) -> Iterator[tuple[str, dict[str, Any]]]:
     """(topic, message) of a finished MCAP via ``make_reader``; asserts its summary's counts."""
     with open(path, "rb") as f:

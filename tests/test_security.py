@@ -72,38 +72,48 @@ def _attack(s: zenoh.Session, first: int, deploy: LoadedDeploy, seen: list[str])
     seen.extend(sorted(_live(deploy)))
     every = deploy.deploy.rates.chain_every
     period = deploy.deploy.rates.chain_period
-    states: queue.SimpleQueue[tuple[int, float]] = queue.SimpleQueue()
+    states: queue.SimpleQueue[tuple[int, int, float]] = queue.SimpleQueue()
 
-    def _on_state(smp: zenoh.Sample) -> None:
+    def _on_state(smp: zenoh.Sample) -> None:  # it learns the run's epoch from the states, too
         m = json.loads(smp.payload.to_bytes())
-        states.put((int(m["seq"]), float(m["time"])))
+        states.put((int(m["epoch"]), int(m["seq"]), float(m["time"])))
 
     sub = s.declare_subscriber(KEYS.plant_state, _on_state)
     deadline = time.monotonic() + 60.0
     sent = 0
     while sent < 400 and time.monotonic() < deadline:
         try:
-            seq, t = states.get(timeout=1.0)
+            epoch, seq, t = states.get(timeout=1.0)
         except queue.Empty:
             continue  # secured: the attacker may not even see the states
         if seq < first:
             continue
         sent += 1
-        s.put(KEYS.command, MotorCommand(seq=seq, time=t, torque=[60.0, 30.0], enable=True).model_dump_json())
+        cmd = MotorCommand(epoch=epoch, seq=seq, time=t, torque=[60.0, 30.0], enable=True)
+        s.put(KEYS.command, cmd.model_dump_json())
         if seq % every:
             continue
         s.put(
             KEYS.setpoint,
             JointSetpoint(
-                seq=seq, time=t + period, source_time=t, q_des=[1.5, 2.2], qd_des=[0.0, 0.0], mode="replay"
+                epoch=epoch, seq=seq, time=t + period, source_time=t, q_des=[1.5, 2.2], qd_des=[0.0, 0.0], mode="replay"
             ).model_dump_json(),
         )
-        force = ForceSample(seq=seq, time=t, force=(60.0, 0.0), valid=True, q=[0.0, 1.2], enabling=True, engaged=True)
+        force = ForceSample(
+            epoch=epoch, seq=seq, time=t, force=(60.0, 0.0), valid=True, q=[0.0, 1.2], enabling=True, engaged=True
+        )
         s.put(KEYS.force, force.model_dump_json())
         s.put(
             KEYS.damping,
             DampingCommand(
-                seq=seq, time=t, kappa=1.0, b_c=0.0, b_j=[0.0, 0.0], singular_zone=False, joint_zones=[False, False]
+                epoch=epoch,
+                seq=seq,
+                time=t,
+                kappa=1.0,
+                b_c=0.0,
+                b_j=[0.0, 0.0],
+                singular_zone=False,
+                joint_zones=[False, False],
             ).model_dump_json(),
         )
     sub.undeclare()

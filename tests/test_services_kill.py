@@ -26,7 +26,7 @@ from services.common.config import DEPLOY_DIR as DEPLOY
 from services.common.deploy import load_deploy
 from services.common.robot import fk2, jac2, load_robot
 from services.runtime.node import session_config
-from tests.svc_util import load_run
+from tests.svc_util import back_and_forth, load_run
 
 pytestmark = pytest.mark.slow
 
@@ -39,13 +39,7 @@ VICTIMS = {
     "operator": "operator/hand",
     "recorder": None,
 }
-SCENARIO = """
-name: back_and_forth
-start_delay: 0.4
-hand_speed: 0.05
-hold: 0.2
-waypoints: [WAYPOINTS]
-""".replace("WAYPOINTS", ", ".join(["[-0.1, 0.0], [0.0, 0.0]"] * 15))  # 60 s of back and forth
+SCENARIO = back_and_forth(15)  # 60 s of back and forth
 REST_SPEED = 5e-3  # m/s: "at rest"
 HELD_SPEED = 15e-3  # m/s: held against a scripted operator who keeps pulling (guiding speed: 50 mm/s)
 

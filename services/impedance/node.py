@@ -7,7 +7,8 @@ no PlantState. The setpoint is where the arm should be one chain period later (i
 deterministic; a command still missing is then handled by the core's staleness rule
 (``fallback_damping``) and the node stops waiting until commands return. In realtime it
 computes as soon as the force sample arrives, with the newest damping command (a backlog of
-force samples is passed over: only the newest counts).
+force samples is passed over: only the newest counts, and none older than ``force_timeout`` by
+the node's own clock — after a stall it starts again from the measured pose).
 
 With the enabling switch released and the setpoint at rest it publishes mode ``idle`` (the
 position controller holds the arm) and follows the measured pose, so guiding starts from
@@ -36,9 +37,19 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     force = node.input("sensor/force")
     damping = node.input("supervisor/damping")
     damping_absent = False  # a lockstep wait timed out: do not wait again until commands return
+    runs = node.new_runs
     while node.running:
         f: ForceSample | None = node.next(force, 0.1, latest=node.realtime)
         if f is None:
+            continue
+        if node.new_runs != runs:  # the plant restarted: start again from the measured pose
+            runs, damping_absent = node.new_runs, False
+            imp.reset()
+        # staleness on this node's own clock (realtime: the wall clock since the newest
+        # measurement), never on a message's claim; in lockstep the clock is the messages
+        now = max(node.clock(), f.time) if node.realtime else f.time
+        if now - f.time > cfg.force_timeout:  # a backlog after a stall: passed over, not replayed
+            force.skipped += 1
             continue
         seq = f.seq
         if not node.realtime and not damping_absent and not node.wait(lambda: damping.get(seq) is not None, INPUT_WAIT):  # noqa: B023 - called within this iteration
@@ -50,7 +61,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             damping_absent = False
         out = imp.step(
             ImpedanceInput(
-                t=f.time,
+                t=now,
                 q=(f.q[0], f.q[1]),
                 force=f.force,
                 force_valid=f.valid and not f.taring,

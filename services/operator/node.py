@@ -30,10 +30,14 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     force = node.input("sensor/force", keep=8)
     tared = False
     reported = 0
+    runs = node.new_runs
     while node.running:
         st = node.next(state, 0.1, latest=node.realtime)
         if st is None:
             continue
+        if node.new_runs != runs:  # the plant restarted: the scenario begins again, after a tare
+            runs, tared, reported = node.new_runs, False, 0
+            op = Operator(scenario, (l1, l2))
         if not tared:  # deterministic in lockstep: decide on the previous tick's sample (or a later one)
             prev = st.seq - every
 

@@ -24,7 +24,9 @@ from __future__ import annotations
 import collections
 import importlib
 import itertools
+import json
 import time
+from pathlib import Path
 from typing import Literal
 
 from contracts import Applied, HandCommand, MotorCommand, PlantState, PlantStatus, PlantTrace, PlantTruth
@@ -57,13 +59,20 @@ def make_plant(node: Node, opts: ServiceOptions) -> Plant:
 
 
 def _state(
-    seq: int, r: PlantReading, source: Literal["fmu", "board"], misses: int, timeouts: int, applied: Applied
+    epoch: int,
+    seq: int,
+    r: PlantReading,
+    source: Literal["fmu", "board"],
+    misses: int,
+    timeouts: int,
+    applied: Applied,
 ) -> PlantState:
     # model_construct: our own output, built every cycle; every receiver validates it on decode
     truth = None
     if r.ee is not None and r.contact_force is not None and r.qd_true is not None:
         truth = PlantTruth.model_construct(ee=r.ee, contact_force=r.contact_force, qd=list(r.qd_true))
     return PlantState.model_construct(
+        epoch=epoch,
         seq=seq,
         time=r.t,
         q=list(r.q),
@@ -86,9 +95,29 @@ def _state(
     )
 
 
+def draw_epoch(state_dir: Path, robot: str) -> int:
+    """A new run's epoch: microseconds since 1970, and above the last one this state folder
+    saw (a clock stepped back must not make a restarted plant's run look older)."""
+    path = state_dir / f"{robot}-epoch.json"
+    try:
+        last = int(json.loads(path.read_text())["epoch"])
+    except (OSError, ValueError, KeyError, TypeError):
+        last = 0
+    epoch = max(time.time_ns() // 1000, last + 1)
+    if not 0 < epoch < 2**53:
+        raise ConfigError(f"{path}: last epoch {last} is out of range; delete the file")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"epoch": epoch}))
+    except OSError:
+        pass  # the epoch is still new by the wall clock
+    return epoch
+
+
 def serve(node: Node, opts: ServiceOptions) -> None:
     """Run the clock until the duration is reached or shut down."""
     d = node.deploy.deploy
+    node.own_epoch(draw_epoch(Path(opts.state_dir), node.robot.name))
     plant = make_plant(node, opts)
     try:
         placed = {s for h in d.hosts.values() for s in h.services}
@@ -145,11 +174,12 @@ def _loop(
     stamps: collections.deque[float] = collections.deque(maxlen=100_000)
     while node.running and (n_end is None or seq <= n_end):
         stamps.append(time.monotonic())
-        state = _state(seq, reading, plant.source, misses, timeouts, applied)
+        node.run.tick(seq, reading.t, stamps[-1])
+        state = _state(node.run.epoch, seq, reading, plant.source, misses, timeouts, applied)
         trace.append(state)
         node.publish("plant/state/chain" if seq % every == 0 else "plant/state/servo", state)
         if seq % every == every - 1 or (n_end is not None and seq == n_end):
-            node.publish("plant/trace", PlantTrace(seq=seq, time=state.time, states=trace))
+            node.publish("plant/trace", PlantTrace(epoch=node.run.epoch, seq=seq, time=state.time, states=trace))
             trace = []
         if n_end is not None and seq == n_end:
             break
@@ -169,7 +199,9 @@ def _loop(
         node.wait(lambda: has_command() and has_hand(), max(0.0, deadline - time.monotonic()))
         for s in commands.seqs():
             c = commands.get(s)
-            if c is not None and s <= seq and wd.accept(c.seq, c.time, tuple(c.torque), c.enable, c.brake):
+            # a command answers one of this plant's states: its time is that state's, not its claim
+            t_s = reading.t - (seq - s) * dt
+            if c is not None and s <= seq and wd.accept(s, t_s, tuple(c.torque), c.enable, c.brake):
                 last = c
         node.cycles += 1
         node.maybe_publish_stats()

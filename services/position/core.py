@@ -133,6 +133,10 @@ class SetpointArbiter:
 
     def __init__(self, holdoff: float) -> None:
         self.holdoff = holdoff
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget any replay (a new run: plant time begins again)."""
         self.replay_until = -math.inf
 
     def note(self, mode: str, t: float) -> None:

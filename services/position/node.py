@@ -52,10 +52,16 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     waiting = True  # lockstep: wait for due setpoints (False after a wait timed out, until one comes)
     holding = False
     stale_cycles = guiding_cycles = 0
+    runs = node.new_runs
     while node.running:
         st: PlantState | None = node.next(state, 0.1, latest=node.realtime)
         if st is None:
             continue
+        if node.new_runs != runs:  # the plant restarted: nothing of the old run drives the arm
+            runs, current, waiting, holding = node.new_runs, None, True, False
+            ref.reset()
+            ctrl.reset()
+            arbiter.reset()
         due = (st.seq // every - 1) * every  # the tick whose setpoint is due now (time <= t_k)
         t = st.time
         skip = node.realtime or due < 0 or not waiting

@@ -23,10 +23,15 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     traj = Trajectory.load(opts.trajectory)
     period = node.deploy.deploy.rates.chain_period
     state = node.input("plant/state/chain")
-    first = True
+    first: bool | None = True  # None: stopped
     while node.running:
         st = node.next(state, 0.1, latest=node.realtime)
         if st is None:
+            continue
+        if node.new_runs:  # the plant restarted mid-replay: the arm is not where the trajectory is
+            if first is not None:
+                node.event("fault", seq=st.seq, t=st.time, detail="the plant restarted: replay stopped")
+                first = None
             continue
         if first:
             first = False

@@ -46,6 +46,7 @@ from services.common.config import ConfigError, load_section
 from services.common.deploy import LoadedDeploy
 from services.common.robot import RobotConfig, load_robot
 from services.runtime import shutdown
+from services.runtime.plausible import Limits, RunClock, Verdict
 
 M = TypeVar("M", bound=Message)
 C = TypeVar("C", bound=BaseModel)
@@ -56,6 +57,16 @@ RESTART_ENV = "LEADTHROUGH_RESTART"
 INBOX_LIMIT = 20_000
 #: Wall time [s] between two LoopStats of a node.
 STATS_INTERVAL = 1.0
+#: How many times faster than the wall clock a lockstep plant may plausibly run.
+LOCKSTEP_PACE = 20.0
+#: How far [s of plant time] a message may run ahead of what a node has seen (and its wall clock).
+PLAUSIBLE_SLACK = 0.25
+#: Why an implausible message was dropped, for its Event.
+WHY: dict[Verdict, str] = {
+    "other_epoch": "of another run (epoch)",
+    "seq_jump": "seq jumps ahead of the newest seen",
+    "time_ahead": "time ahead of this node's clock",
+}
 #: Payload bytes an inbox holds at most (20 000 messages of ~400 bytes are 8 MB); more are dropped and counted.
 INBOX_BYTES = 32 * 1024 * 1024
 
@@ -186,6 +197,12 @@ class Input(Generic[M]):
             self._fresh.popleft()
             self.skipped += 1
 
+    def clear(self) -> None:
+        """Forget every message (a new run began: the old run's messages mean nothing now)."""
+        self._by_seq.clear()
+        self._fresh.clear()
+        self.newest = None
+
     def get(self, seq: int) -> M | None:
         """The message of cycle ``seq`` (the preferred one, if several came), or None."""
         return self._by_seq.get(seq)
@@ -261,7 +278,7 @@ class Node:
         self.overflow: Counter[str] = Counter()  # messages dropped because the inbox was full
         self.published: Counter[str] = Counter()
         self.extra: dict[str, float] = {}  # service-specific figures for the next LoopStats
-        self._inbox: queue.SimpleQueue[tuple[int, str, bytes]] = queue.SimpleQueue()
+        self._inbox: queue.SimpleQueue[tuple[int, str, bytes, float]] = queue.SimpleQueue()
         self._inputs: list[Input[Any] | RawInput] = []
         self._inbox_bytes = [0]  # payload bytes queued (changed under _inbox_lock)
         self._inbox_lock = threading.Lock()
@@ -271,8 +288,22 @@ class Node:
         self._token: zenoh.LivelinessToken | None = None
         self._event_seq = 0
         self._stats_seq = 0
-        self._t_max = 0.0  # newest plant time seen on any input [s]
-        self._wall_at_max = time.monotonic()
+        rates = deploy.deploy.rates
+        #: the run's epoch and clock as this node has seen them (:mod:`services.runtime.plausible`)
+        self.run = RunClock(
+            Limits(
+                rate=rates.plant,
+                # a late burst (a starved callback thread, a backlog) is not an attack: a
+                # quarter second of slack still stops every forged seq and time that matters
+                window=round(PLAUSIBLE_SLACK * rates.plant),
+                pace=2.0 if self.realtime else LOCKSTEP_PACE,
+                lead=PLAUSIBLE_SLACK,
+                lead_ahead=2.0 * rates.chain_period,
+            ),
+            self.realtime,
+        )
+        self.rejected: Counter[str] = Counter()  # implausible messages dropped, by topic and reason
+        self.new_runs = 0  # new runs (a restarted plant) this node resynchronised to
         self.cycles = 0
         self._stats_wall = time.monotonic()
         self._stats_cpu = time.process_time()
@@ -352,7 +383,7 @@ class Node:
                     overflow[pattern] += 1
                     return
                 held[0] += len(data)
-            inbox.put((index, str(sample.key_expr), data))
+            inbox.put((index, str(sample.key_expr), data, time.monotonic()))
 
         self._subs.append(self.session.declare_subscriber(key, _cb))
 
@@ -384,12 +415,39 @@ class Node:
         return inp
 
     def clock(self) -> float:
-        """This node's estimate of the plant time now [s]: the newest time seen on any input,
-        advanced by the wall time since then in realtime. A message's own time counts only as
-        far as it is plausible (never ahead of this estimate by more than a second)."""
-        if self.realtime:
-            return self._t_max + (time.monotonic() - self._wall_at_max)
-        return self._t_max
+        """This node's estimate of the plant time now [s]: the newest time measured on any
+        input (or by the plant itself), advanced by the wall time since then in realtime.
+        A message's own time counts only as far as it is plausible (:meth:`RunClock.judge`)."""
+        return self.run.now(time.monotonic())
+
+    def own_epoch(self, epoch: int) -> None:
+        """This node is the clock (the plant): its runs have ``epoch``; it never adopts another."""
+        self.run = RunClock(self.run.limits, self.realtime, own_epoch=epoch)
+
+    def _reject(self, key: str, msg: Message, verdict: Verdict) -> None:
+        topic = self.keys.topic_of(key)
+        self.rejected[f"{topic}: {verdict}"] += 1
+        n = self.rejected[f"{topic}: {verdict}"]
+        if n <= 10 or n % 1000 == 0:  # a flood is reported, not amplified
+            detail = (
+                f"{topic}: {type(msg).__name__} epoch {msg.epoch} seq {msg.seq} time {msg.time:.6g} s "
+                f"{WHY[verdict]} (epoch {self.run.epoch}, seq {self.run.seq_max}, clock {self.clock():.6g} s): "
+                f"dropped ({n})"
+            )
+            self.log(f"dropped an implausible message: {detail}")
+            self.event("invalid_input", detail=detail[:1000])
+
+    def _new_run(self, key: str, msg: Message) -> None:
+        self.new_runs += 1
+        for inp in self._inputs:
+            if isinstance(inp, Input):
+                inp.clear()
+        detail = (
+            f"new run: epoch {msg.epoch} from {self.keys.topic_of(key)} at seq {msg.seq} (the plant restarted): "
+            "the old run's inputs dropped, resynchronising"
+        )
+        self.log(detail)
+        self.event("watchdog", seq=msg.seq, t=msg.time, detail=detail)
 
     def pump(self, timeout: float) -> bool:
         """Take one item from the inbox (waiting up to ``timeout`` [s]) and route it to its
@@ -400,7 +458,9 @@ class Node:
         while True:
             left = deadline - time.monotonic()
             try:
-                index, key, payload = self._inbox.get(timeout=min(left, 0.1)) if left > 0 else self._inbox.get_nowait()
+                index, key, payload, wall = (
+                    self._inbox.get(timeout=min(left, 0.1)) if left > 0 else self._inbox.get_nowait()
+                )
                 with self._inbox_lock:
                     self._inbox_bytes[0] -= len(payload)
                 break
@@ -415,11 +475,14 @@ class Node:
         msg = self.decode_as(inp.model, key, payload)
         if msg is None:
             return True
-        now = self.clock()
-        if msg.time > self._t_max and (self._t_max == 0.0 or msg.time < now + 1.0):
-            self._t_max, self._wall_at_max = msg.time, time.monotonic()
-            now = msg.time
-        inp._put(msg, max(0.0, now - msg.time))
+        # judged as of its arrival (wall): a backlog routed in a burst is not a stream from the future
+        verdict = "ok" if msg.own_seq else self.run.judge(msg.epoch, msg.seq, msg.time, msg.leads, wall)
+        if verdict == "new_run":
+            self._new_run(key, msg)
+        elif verdict != "ok":
+            self._reject(key, msg, verdict)
+            return True
+        inp._put(msg, max(0.0, self.run.now(time.monotonic()) - msg.time))
         return True
 
     def wait(self, ready: Callable[[], bool], timeout: float) -> bool:
@@ -435,6 +498,10 @@ class Node:
         """The next message of ``inp`` not yet taken (``latest``: the newest, skipping a backlog),
         or None after ``timeout`` [s]; counts a cycle and publishes LoopStats when due."""
         deadline = time.monotonic() + timeout
+        if latest:  # route whatever waits in the inbox first: a backlog is passed over, not replayed
+            for _ in range(INBOX_LIMIT):
+                if not self.pump(0.0):
+                    break
         while True:
             m = inp.take(latest)
             if m is not None:
@@ -485,6 +552,8 @@ class Node:
         t = TOPIC_BY_KEY.get(topic_key)
         if t is None or self.name not in t.publishers:
             raise ConfigError(f"{self.name}: not a declared publisher of {topic_key!r} (contracts/graph.py)")
+        if isinstance(msg, Message) and msg.epoch != self.run.epoch:  # every output is of this node's run
+            msg = msg.model_copy(update={"epoch": self.run.epoch})
         self.publisher(self.keys.of(topic_key, self.name)).put(msg.model_dump_json())
         self.published[topic_key] += 1
 
@@ -493,7 +562,14 @@ class Node:
         self._event_seq += 1
         tt = self.clock() if t is None else t
         ev = Event.model_validate(
-            {"seq": self._event_seq if seq is None else seq, "time": tt, "kind": kind, "service": self.name, **fields}
+            {
+                "epoch": self.run.epoch,
+                "seq": self._event_seq if seq is None else seq,
+                "time": tt,
+                "kind": kind,
+                "service": self.name,
+                **fields,
+            }
         )
         self.publish("events/{service}", ev)
 
@@ -508,6 +584,7 @@ class Node:
         inputs = {i.pattern: i.window_stats() for i in self._inputs}
         self._stats_seq += 1
         stats = LoopStats(
+            epoch=self.run.epoch,
             seq=self._stats_seq,
             time=max(self.clock(), 0.0),
             service=self.name,
@@ -517,7 +594,7 @@ class Node:
             inputs=inputs,
             published=dict(self.published),
             inbox_depth=self._inbox.qsize(),
-            dropped=sum(self.dropped.values()) + sum(self.overflow.values()),
+            dropped=sum(self.dropped.values()) + sum(self.overflow.values()) + sum(self.rejected.values()),
             cpu_percent=100.0 * (cpu - self._stats_cpu) / window,
             extra={k: v for k, v in self.extra.items() if math.isfinite(v)},
         )

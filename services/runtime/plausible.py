@@ -1,0 +1,132 @@
+"""What a node believes about the run it is in: the run's epoch and how far its clock has come.
+
+Pure (no Zenoh): :class:`RunClock` decides, for each decoded message, whether it is plausible
+and so may reach a core. A message's own ``seq`` and ``time`` are a sender's claim; they are
+trusted only as far as they fit what this node has seen and its own wall clock:
+
+* **epoch** — every message carries the epoch of the run it belongs to (the plant draws a new
+  one each time it starts). A message of another epoch is dropped, except a *newer* epoch at
+  the start of its run (``seq`` within :data:`NEW_RUN_SEQS` cycles): the plant restarted, so
+  the node adopts the new epoch, forgets the old run's inputs and resynchronises.
+* **seq** — a message may be at most ``window`` cycles ahead of the newest seq seen, plus what
+  the plant can have advanced since on this node's wall clock (``rate`` x elapsed x ``pace``).
+* **time** — a message may be at most ``lead`` [s] ahead of this node's clock (the newest time
+  seen, advanced by the wall clock in realtime); setpoints and hand commands say a time one
+  chain period ahead by design (``leads``), so they get ``lead_ahead`` more.
+
+The first plausible message of a run sets the clock; later ones move it forward only. In
+realtime the clock is the wall clock plus the largest offset (plant time minus arrival time)
+seen over the last :data:`OFFSET_MEMORY` seconds: the least delayed message tells best where
+the plant is, and a backlog delivered late after a stall cannot set the clock back.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Literal
+
+#: A newer epoch is adopted only from a message this close to the start of its run [cycles]
+#: (a restarted plant begins at seq 0; two seconds at 1 kHz leaves room for start-up).
+NEW_RUN_SEQS = 2000
+
+#: Wall time [s] over which a realtime node remembers how far ahead of its wall clock the plant
+#: has been: longer than the stalls it must see through (a process stopped for a second),
+#: short enough that a plant losing time to overruns is followed within a few milliseconds.
+OFFSET_MEMORY = 1.5
+
+Verdict = Literal["ok", "new_run", "other_epoch", "seq_jump", "time_ahead"]
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """How far a message may run ahead of what a node has seen.
+
+    ``rate``: plant cycles per second [Hz]; ``window``: seqs ahead always allowed [cycles];
+    ``pace``: how many times faster than the wall clock the plant may run (lockstep runs
+    faster than real time); ``lead``: seconds a message's time may be ahead of the clock [s];
+    ``lead_ahead``: more seconds for messages whose time is ahead by design [s].
+    """
+
+    rate: float
+    window: int
+    pace: float
+    lead: float
+    lead_ahead: float
+
+
+class RunClock:
+    """The epoch a node follows and the newest ``seq`` and ``time`` it has seen of it.
+
+    ``own_epoch``: the node *is* the clock (the plant): it never adopts another epoch.
+    """
+
+    def __init__(self, limits: Limits, realtime: bool, own_epoch: int = 0) -> None:
+        self.limits = limits
+        self.realtime = realtime
+        self.epoch = own_epoch
+        self.authoritative = own_epoch != 0
+        self.new_runs = 0  # epochs adopted after the first
+        self._forget()
+
+    def _forget(self) -> None:
+        self.seq_max = -1  # newest seq seen in this epoch (-1: none yet)
+        self.t_max = 0.0  # newest time seen in this epoch [s] (valid once timed)
+        self.timed = False
+        self._wall_seq = 0.0  # wall time [s] the newest seq was seen
+        self._wall_t = 0.0  # wall time [s] the newest time was seen
+        # realtime: (arrival wall time, plant time - wall time) [s], offsets decreasing
+        self._offsets: deque[tuple[float, float]] = deque()
+
+    def tick(self, seq: int, t: float, wall: float) -> None:
+        """The clock itself (the plant) says where it is: cycle ``seq`` at time ``t`` [s]."""
+        self.seq_max, self._wall_seq = seq, wall
+        self._measured(t, wall)
+
+    def now(self, wall: float) -> float:
+        """This node's estimate of the plant time [s] at wall time ``wall`` [s]: in realtime the
+        wall clock plus the largest recent offset, in lockstep the newest time seen."""
+        if not (self.realtime and self._offsets):
+            return self.t_max
+        while len(self._offsets) > 1 and self._offsets[0][0] < wall - OFFSET_MEMORY:
+            self._offsets.popleft()
+        return max(self.t_max, wall + self._offsets[0][1])
+
+    def _measured(self, t: float, wall: float) -> None:
+        """A measurement of plant time ``t`` [s] arrived at wall time ``wall`` [s]."""
+        if t > self.t_max or not self.timed:
+            self.t_max, self._wall_t, self.timed = t, wall, True
+        if self.realtime:
+            off = t - wall
+            while self._offsets and self._offsets[-1][1] <= off:
+                self._offsets.pop()
+            self._offsets.append((wall, off))
+
+    def judge(self, epoch: int, seq: int, t: float, leads: bool, wall: float) -> Verdict:
+        """Whether a message (``epoch``, cycle ``seq``, time ``t`` [s]) arriving at wall time
+        ``wall`` [s] may be used; ``"new_run"``: yes, and it begins a new run (resynchronise).
+        ``leads``: its time is ahead of its measurement by design (up to ``lead_ahead``)."""
+        lim = self.limits
+        verdict: Verdict = "ok"
+        if epoch != self.epoch:
+            if self.authoritative or (self.epoch != 0 and not (epoch > self.epoch and 0 <= seq <= NEW_RUN_SEQS)):
+                return "other_epoch"
+            if self.epoch != 0:
+                verdict = "new_run"
+                self.new_runs += 1
+            self.epoch = epoch
+            self._forget()
+        ahead = lim.lead_ahead if leads else 0.0
+        if self.seq_max >= 0 and seq > self.seq_max + lim.window + lim.rate * lim.pace * (wall - self._wall_seq):
+            return "seq_jump"
+        if self.timed:
+            clock = self.now(wall) if self.realtime else self.t_max + lim.pace * max(0.0, wall - self._wall_t)
+            if t - ahead > clock + lim.lead:
+                return "time_ahead"
+        if seq > self.seq_max:
+            self.seq_max, self._wall_seq = seq, wall
+        if not leads:  # only measurements move the clock
+            self._measured(t, wall)
+        elif not self.timed:  # the first time of the run: a leading one counts as its measurement's
+            self._measured(t - ahead, wall)
+        return verdict

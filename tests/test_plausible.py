@@ -1,0 +1,99 @@
+"""The run clock every node judges messages by: epochs, seq jumps, times ahead (pure, no Zenoh)."""
+
+from __future__ import annotations
+
+import pytest
+
+from services.runtime.plausible import NEW_RUN_SEQS, Limits, RunClock
+
+RATE = 1000.0
+LIM = Limits(rate=RATE, window=20, pace=2.0, lead=0.002, lead_ahead=0.010)
+E1, E2 = 1_700_000_000_000_000, 1_700_000_000_500_000
+
+
+def _running(realtime: bool = True, upto: int = 100) -> RunClock:
+    """A clock that has followed run E1 to cycle ``upto`` in step with the wall clock."""
+    c = RunClock(LIM, realtime)
+    for k in range(upto + 1):
+        assert c.judge(E1, k, k / RATE, False, wall=k / RATE) == "ok"
+    return c
+
+
+def test_first_message_sets_the_run_and_the_clock() -> None:
+    c = RunClock(LIM, realtime=True)
+    assert c.judge(E1, 5000, 5.0, False, wall=100.0) == "ok"  # a late joiner takes any seq
+    assert (c.epoch, c.seq_max, c.t_max) == (E1, 5000, 5.0)
+    assert c.now(100.5) == pytest.approx(5.5)  # realtime: advanced by the wall clock
+    assert RunClock(LIM, realtime=False).now(3.0) == 0.0
+
+
+def test_other_epoch_is_dropped() -> None:
+    c = _running()
+    assert c.judge(E1 - 1, 101, 0.101, False, wall=0.101) == "other_epoch"  # an older run
+    assert c.judge(E2, 5000, 5.0, False, wall=0.101) == "other_epoch"  # newer, but not at a run's start
+    assert c.epoch == E1 and c.seq_max == 100
+
+
+def test_a_newer_run_from_its_start_is_adopted_and_forgets_the_old_clock() -> None:
+    c = _running(upto=900)
+    assert c.judge(E2, 0, 0.0, False, wall=0.95) == "new_run"
+    assert (c.epoch, c.seq_max, c.t_max, c.new_runs) == (E2, 0, 0.0, 1)
+    assert c.judge(E1, 901, 0.901, False, wall=0.951) == "other_epoch"  # the old run is over
+    assert c.judge(E2, 1, 0.001, False, wall=0.951) == "ok"
+    assert c.judge(E2 + 1, NEW_RUN_SEQS + 1, 2.1, False, wall=1.0) == "other_epoch"
+
+
+def test_the_plant_never_adopts_another_epoch() -> None:
+    c = RunClock(LIM, realtime=True, own_epoch=E1)
+    c.tick(10, 0.010, wall=0.010)
+    assert c.judge(E2, 0, 0.0, False, wall=0.011) == "other_epoch"
+    assert c.judge(0, 10, 0.010, False, wall=0.011) == "other_epoch"
+    assert c.judge(E1, 10, 0.010, False, wall=0.011) == "ok"
+
+
+def test_seq_jumps_beyond_the_window_and_the_wall_clock_are_dropped() -> None:
+    c = _running()
+    assert c.judge(E1, 10**12, 0.1, False, wall=0.1005) == "seq_jump"
+    assert c.judge(E1, 100 + 21, 0.121, False, wall=0.1) == "seq_jump"  # no wall time passed: window only
+    assert c.judge(E1, 100 + 20, 0.1015, False, wall=0.1) == "ok"
+    assert c.seq_max == 120
+
+
+def test_a_stalled_consumer_accepts_what_the_plant_did_meanwhile() -> None:
+    """SIGSTOP for 1 s: the plant went on 1000 cycles; that is plausible on the wall clock."""
+    c = _running()
+    assert c.judge(E1, 1100, 1.1, False, wall=1.1) == "ok"
+
+
+def test_times_ahead_of_the_clock_are_dropped_but_leading_times_get_their_lead() -> None:
+    c = _running()
+    assert c.judge(E1, 100, 1e9, False, wall=0.1) == "time_ahead"
+    assert c.judge(E1, 100, 0.103, False, wall=0.1) == "time_ahead"  # 3 ms ahead, 2 allowed
+    assert c.judge(E1, 100, 0.1 + 0.005, True, wall=0.1) == "ok"  # a setpoint for one chain period on
+    assert c.judge(E1, 100, 0.1 + 0.013, True, wall=0.1) == "time_ahead"
+    assert c.t_max == pytest.approx(0.1)  # leading times do not move the clock
+
+
+def test_lockstep_allows_a_faster_pace() -> None:
+    c = RunClock(Limits(rate=RATE, window=20, pace=20.0, lead=0.002, lead_ahead=0.010), realtime=False)
+    assert c.judge(E1, 0, 0.0, False, wall=0.0) == "ok"
+    assert c.judge(E1, 1000, 1.0, False, wall=0.1) == "ok"  # 10 x real time
+    assert c.judge(E1, 10_000, 10.0, False, wall=0.2) == "seq_jump"
+
+
+def test_a_late_backlog_does_not_set_the_realtime_clock_back() -> None:
+    """A node stopped for 1 s gets the messages of that second in a burst when it resumes:
+    they are old by its clock, which keeps the least delayed offset it has seen."""
+    c = _running(upto=100)  # plant time = wall time
+    for k in range(101, 1101, 5):  # delivered at once, at wall 1.1 s
+        assert c.judge(E1, k, k / RATE, False, wall=1.1) == "ok"
+        assert c.now(1.1) == pytest.approx(1.1)  # not k / RATE
+
+
+def test_the_realtime_clock_follows_a_plant_slower_than_the_wall_clock() -> None:
+    """Overruns make the plant lose time against the wall clock: the offset memory forgets."""
+    c = RunClock(LIM, realtime=True)
+    for k in range(0, 20_000, 5):
+        wall = k / RATE * 1.01  # the plant runs at 99 %
+        assert c.judge(E1, k, k / RATE, False, wall=wall) == "ok"
+    assert c.now(20.0 * 1.01) == pytest.approx(20.0, abs=0.016)
