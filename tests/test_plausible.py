@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.runtime.plausible import NEW_RUN_SEQS, Limits, RunClock
+from services.runtime.plausible import NEW_RUN_SEQS, OFFSET_DECAY, Limits, RunClock
 
 RATE = 1000.0
 LIM = Limits(rate=RATE, window=20, pace=2.0, lead=0.002, lead_ahead=0.010)
@@ -23,7 +23,7 @@ def test_first_message_sets_the_run_and_the_clock() -> None:
     c = RunClock(LIM, realtime=True)
     assert c.judge(E1, 5000, 5.0, False, wall=100.0) == "ok"  # a late joiner takes any seq
     assert (c.epoch, c.seq_max, c.t_max) == (E1, 5000, 5.0)
-    assert c.now(100.5) == pytest.approx(5.5)  # realtime: advanced by the wall clock
+    assert c.now(100.5) == pytest.approx(5.5, abs=0.5 * OFFSET_DECAY)  # realtime: advanced by the wall clock
     assert RunClock(LIM, realtime=False).now(3.0) == 0.0
 
 
@@ -84,10 +84,12 @@ def test_lockstep_allows_a_faster_pace() -> None:
 def test_a_late_backlog_does_not_set_the_realtime_clock_back() -> None:
     """A node stopped for 1 s gets the messages of that second in a burst when it resumes:
     they are old by its clock, which keeps the least delayed offset it has seen."""
-    c = _running(upto=100)  # plant time = wall time
+    c = RunClock(Limits(rate=RATE, window=250, pace=2.0, lead=0.25, lead_ahead=0.010), realtime=True)
+    for k in range(101):  # plant time = wall time
+        assert c.judge(E1, k, k / RATE, False, wall=k / RATE) == "ok"
     for k in range(101, 1101, 5):  # delivered at once, at wall 1.1 s
         assert c.judge(E1, k, k / RATE, False, wall=1.1) == "ok"
-        assert c.now(1.1) == pytest.approx(1.1)  # not k / RATE
+        assert c.now(1.1) == pytest.approx(1.1, abs=1.01 * OFFSET_DECAY)  # not k / RATE
 
 
 def test_the_realtime_clock_follows_a_plant_slower_than_the_wall_clock() -> None:
@@ -96,4 +98,4 @@ def test_the_realtime_clock_follows_a_plant_slower_than_the_wall_clock() -> None
     for k in range(0, 20_000, 5):
         wall = k / RATE * 1.01  # the plant runs at 99 %
         assert c.judge(E1, k, k / RATE, False, wall=wall) == "ok"
-    assert c.now(20.0 * 1.01) == pytest.approx(20.0, abs=0.016)
+    assert c.now(20.0 * 1.01) == pytest.approx(20.0, abs=0.002)

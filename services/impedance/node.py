@@ -7,8 +7,9 @@ no PlantState. The setpoint is where the arm should be one chain period later (i
 deterministic; a command still missing is then handled by the core's staleness rule
 (``fallback_damping``) and the node stops waiting until commands return. In realtime it
 computes as soon as the force sample arrives, with the newest damping command (a backlog of
-force samples is passed over: only the newest counts, and none older than ``force_timeout`` by
-the node's own clock — after a stall it starts again from the measured pose).
+force samples is passed over: only the newest counts, and none older than ``BACKLOG_AGE`` by the
+node's own clock; one older than ``force_timeout`` counts as stale — after a stall the core
+starts again from the measured pose).
 
 With the enabling switch released and the setpoint at rest it publishes mode ``idle`` (the
 position controller holds the arm) and follows the measured pose, so guiding starts from
@@ -25,6 +26,7 @@ from services.runtime.options import ServiceOptions
 
 INPUT_WAIT = 0.5  # s of wall time a lockstep tick waits for its damping command (then: absent)
 REST_SPEED = 1e-4  # m/s: below this, a setpoint with the enabling switch released is at rest
+BACKLOG_AGE = 0.1  # s: a force sample this old by the node's clock is a stall's backlog: passed over
 
 
 def serve(node: Node, opts: ServiceOptions) -> None:
@@ -48,7 +50,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         # staleness on this node's own clock (realtime: the wall clock since the newest
         # measurement), never on a message's claim; in lockstep the clock is the messages
         now = max(node.clock(), f.time) if node.realtime else f.time
-        if now - f.time > cfg.force_timeout:  # a backlog after a stall: passed over, not replayed
+        if now - f.time > BACKLOG_AGE:  # a backlog after a stall: passed over, not replayed
             force.skipped += 1
             continue
         seq = f.seq

@@ -16,8 +16,9 @@ trusted only as far as they fit what this node has seen and its own wall clock:
 
 The first plausible message of a run sets the clock; later ones move it forward only. In
 realtime the clock is the wall clock plus the largest offset (plant time minus arrival time)
-seen over the last :data:`OFFSET_MEMORY` seconds: the least delayed message tells best where
-the plant is, and a backlog delivered late after a stall cannot set the clock back.
+seen over the last :data:`OFFSET_MEMORY` seconds, each offset losing :data:`OFFSET_DECAY` per
+second of age: the least delayed message tells best where the plant is, and a backlog
+delivered late after a stall cannot set the clock back.
 """
 
 from __future__ import annotations
@@ -31,9 +32,12 @@ from typing import Literal
 NEW_RUN_SEQS = 2000
 
 #: Wall time [s] over which a realtime node remembers how far ahead of its wall clock the plant
-#: has been: longer than the stalls it must see through (a process stopped for a second),
-#: short enough that a plant losing time to overruns is followed within a few milliseconds.
-OFFSET_MEMORY = 1.5
+#: has been: longer than the stalls it must see through (a process stopped for a second).
+OFFSET_MEMORY = 2.0
+#: How fast [s per s] a remembered offset loses credit: a realtime plant that loses time to
+#: overruns (it resynchronises its schedule instead of bursting) is followed within
+#: milliseconds, while a backlog after a stall of a second still looks old.
+OFFSET_DECAY = 0.02
 
 Verdict = Literal["ok", "new_run", "other_epoch", "seq_jump", "time_ahead"]
 
@@ -75,7 +79,7 @@ class RunClock:
         self.timed = False
         self._wall_seq = 0.0  # wall time [s] the newest seq was seen
         self._wall_t = 0.0  # wall time [s] the newest time was seen
-        # realtime: (arrival wall time, plant time - wall time) [s], offsets decreasing
+        # realtime: (arrival wall time, offset + OFFSET_DECAY * arrival) [s], keys decreasing
         self._offsets: deque[tuple[float, float]] = deque()
 
     def tick(self, seq: int, t: float, wall: float) -> None:
@@ -90,17 +94,17 @@ class RunClock:
             return self.t_max
         while len(self._offsets) > 1 and self._offsets[0][0] < wall - OFFSET_MEMORY:
             self._offsets.popleft()
-        return max(self.t_max, wall + self._offsets[0][1])
+        return max(self.t_max, wall + self._offsets[0][1] - OFFSET_DECAY * wall)
 
     def _measured(self, t: float, wall: float) -> None:
         """A measurement of plant time ``t`` [s] arrived at wall time ``wall`` [s]."""
         if t > self.t_max or not self.timed:
             self.t_max, self._wall_t, self.timed = t, wall, True
         if self.realtime:
-            off = t - wall
-            while self._offsets and self._offsets[-1][1] <= off:
+            key = t - wall + OFFSET_DECAY * wall  # the offset, decayed alike for all at any later time
+            while self._offsets and self._offsets[-1][1] <= key:
                 self._offsets.pop()
-            self._offsets.append((wall, off))
+            self._offsets.append((wall, key))
 
     def judge(self, epoch: int, seq: int, t: float, leads: bool, wall: float) -> Verdict:
         """Whether a message (``epoch``, cycle ``seq``, time ``t`` [s]) arriving at wall time
@@ -120,7 +124,8 @@ class RunClock:
         if self.seq_max >= 0 and seq > self.seq_max + lim.window + lim.rate * lim.pace * (wall - self._wall_seq):
             return "seq_jump"
         if self.timed:
-            clock = self.now(wall) if self.realtime else self.t_max + lim.pace * max(0.0, wall - self._wall_t)
+            since = max(0.0, wall - self._wall_t)
+            clock = self.now(wall) + OFFSET_DECAY * since if self.realtime else self.t_max + lim.pace * since
             if t - ahead > clock + lim.lead:
                 return "time_ahead"
         if seq > self.seq_max:
