@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 
 from leadthrough.gains import Gains
-from services.position.core import JointGains, PositionConfig, PositionController, PositionInput
+from services.position.core import Gate, GuidingLatch, JointGains, PositionConfig, PositionController, PositionInput
 
 DT = 0.001
 
@@ -131,3 +132,99 @@ def test_wrong_length_rejected(gains: Gains) -> None:
         ctrl.step(PositionInput(t=0.0, q=(0.0,), q_des=(0.0, 0.0), qd_des=(0.0, 0.0), setpoint_time=0.0), DT)
     with pytest.raises(ValueError, match="torque limits"):
         PositionController(gains.position, (60.0,))
+
+
+# --------------------------------------------------------------------------- guiding latch
+TIMEOUT, TOL = 0.020, 0.001
+Q = (0.3, 1.2)
+
+
+def _latch_running() -> GuidingLatch:
+    """A latch that has seen the switch released, then guiding: following guiding setpoints."""
+    latch = GuidingLatch(TIMEOUT, TOL)
+    assert latch.step(0.0, Q, None, -1.0, Q) == Gate(False, True)  # no setpoint yet: braked, silently
+    assert latch.step(0.010, Q, "idle", 0.005, Q) == Gate(False, False)  # switch released: brake off, silently
+    assert latch.step(0.015, Q, "guiding", 0.015, Q) == Gate(True, False)  # pressed: guiding, silently
+    return latch
+
+
+def test_latch_brakes_when_setpoints_stop_and_says_why() -> None:
+    latch = _latch_running()
+    t_last = 0.100  # the newest guiding setpoint's time; none comes after it
+    assert latch.step(t_last, Q, "guiding", t_last, Q).follow
+    gates = [(k, latch.step(t_last + k * DT, Q, "guiding", t_last, Q)) for k in range(1, 40)]
+    first = next(k for k, g in gates if g.brake)
+    assert TIMEOUT - 1e-9 <= first * DT <= TIMEOUT + DT + 1e-9  # the first cycle it is more than the timeout old
+    assert all(g.follow and not g.event for k, g in gates if k < first)
+    g = gates[first - 1][1]
+    assert not g.follow and "brake on" in g.event
+    assert re.search(r"newest setpoint 2[01] ms old \(limit 20 ms\)", g.event), g.event
+    assert all(g.brake and not g.follow and not g.event for k, g in gates if k > first)  # said once
+
+
+def test_latch_stays_braked_until_the_switch_is_released_and_pressed_again() -> None:
+    latch = _latch_running()
+    t = 0.2
+    assert latch.step(t, Q, "guiding", t - 0.03, Q).brake  # stale: braked
+    # the link returns while the operator still holds the switch: guiding setpoints from the
+    # measured pose are refused, the arm stays braked, nothing more is said
+    for k in range(50):
+        g = latch.step(t + k * 0.005, Q, "guiding", t + k * 0.005, Q)
+        assert g == Gate(False, True)
+    t += 0.25
+    g = latch.step(t, Q, "idle", t, Q)  # released
+    assert not g.brake and "released" in g.event
+    assert latch.step(t + 0.005, Q, "idle", t + 0.005, Q) == Gate(False, False)
+    t += 0.1
+    g = latch.step(t, Q, "guiding", t, (Q[0] + 0.0004, Q[1] - 0.0003))  # pressed again, from the arm
+    assert g.follow and not g.brake and "guiding again" in g.event and "0.40 mrad" in g.event
+    assert latch.step(t + 0.005, Q, "guiding", t + 0.005, Q) == Gate(True, False)
+
+
+def test_latch_refuses_guiding_that_does_not_start_at_the_arm() -> None:
+    latch = _latch_running()
+    latch.step(0.3, Q, "idle", 0.3, Q)
+    g = latch.step(0.31, Q, "guiding", 0.31, (Q[0] + 2 * TOL, Q[1]))  # a jump of 2 mrad
+    assert g.brake and not g.follow and "2.0 mrad" in g.event and "refused" in g.event
+    assert latch.step(0.315, Q, "guiding", 0.315, Q) == Gate(False, True)  # still needs the switch released
+    nan = latch.step(0.32, Q, "idle", 0.32, Q)
+    assert not nan.brake
+    assert latch.step(0.325, Q, "guiding", 0.325, (math.nan, Q[1])).brake  # NaN: refused
+
+
+def test_latch_restarted_controller_refuses_guiding_until_released() -> None:
+    """A (re)started controller finds the operator guiding: refused and braked, said once."""
+    latch = GuidingLatch(TIMEOUT, TOL)
+    g = latch.step(0.5, Q, "guiding", 0.5, Q)
+    assert g.brake and "without a fresh press" in g.event
+    assert latch.step(0.505, Q, "guiding", 0.505, Q) == Gate(False, True)
+    assert "released" in latch.step(0.6, Q, "idle", 0.6, Q).event
+    assert latch.step(0.7, Q, "guiding", 0.7, Q).follow
+
+
+def test_latch_brakes_when_the_chain_goes_silent_with_the_switch_released() -> None:
+    latch = _latch_running()
+    latch.step(0.4, Q, "idle", 0.4, Q)
+    assert latch.step(0.42, Q, "idle", 0.4, Q) == Gate(False, False)  # 20 ms: not yet
+    g = latch.step(0.421, Q, "idle", 0.4, Q)
+    assert g.brake and "link or hand chain lost" in g.event
+
+
+def test_latch_replay_drives_unbraked_and_guiding_then_needs_a_fresh_press() -> None:
+    latch = GuidingLatch(TIMEOUT, TOL)  # held since the start: a replay still drives, no brake
+    assert latch.step(0.1, Q, "hold", 0.1, Q) == Gate(True, False)
+    assert latch.step(0.2, Q, "replay", 0.2, Q) == Gate(True, False)
+    assert latch.step(0.3, Q, "hold", 0.2, Q) == Gate(True, False)  # its end, stale: the controller holds
+    g = latch.step(0.31, Q, "guiding", 0.31, Q)  # the operator held the switch through the replay
+    assert g.brake and "without a fresh press" in g.event
+    latch = _latch_running()
+    latch.step(0.1, Q, "replay", 0.1, Q)
+    assert latch.step(0.2, Q, "guiding", 0.2, Q).brake
+    latch.step(0.3, Q, "idle", 0.3, Q)
+    assert latch.step(0.31, Q, "guiding", 0.31, Q).follow
+
+
+def test_latch_rejects_nonsense_settings() -> None:
+    for timeout, tol in ((0.0, TOL), (math.nan, TOL), (TIMEOUT, 0.0), (TIMEOUT, math.inf)):
+        with pytest.raises(ValueError):
+            GuidingLatch(timeout, tol)

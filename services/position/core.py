@@ -14,12 +14,16 @@ filter (``velocity_filter_tau``), reported for logging.
 Fail safe: a setpoint older than ``setpoint_timeout`` [s] is replaced by "hold the measured
 position at the moment it went stale, zero velocity"; a non-finite or out-of-range input
 (``dt`` outside (0, 1] s, |q| beyond ANGLE_MAX) or a non-finite output gives zero torque with
-``enable`` off and ``fault`` set. Pure: no I/O, no clock.
+``enable`` off and ``fault`` set. :class:`GuidingLatch` decides when hand-guiding setpoints
+may drive at all: after the hand chain went silent (a cut link, a stalled or restarted
+service) the arm is braked until the enabling switch has been released and pressed again.
+Pure: no I/O, no clock.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -46,6 +50,7 @@ class PositionConfig(BaseModel):
     joints: list[JointGains] = Field(min_length=1)
     velocity_filter_tau: Pos = 0.002
     setpoint_timeout: Pos = 0.020
+    resume_tolerance: Pos = 0.001  # rad: guiding starts only this close to the measured pose
 
 
 @dataclass(slots=True)
@@ -148,6 +153,90 @@ class SetpointArbiter:
     def prefer(new: str, old: str) -> bool:
         """Does a setpoint of mode ``new`` replace one of mode ``old`` for the same cycle?"""
         return MODE_RANK[new] >= MODE_RANK[old]
+
+
+@dataclass(slots=True)
+class Gate:
+    """What :class:`GuidingLatch` allows for one cycle: may the setpoint drive (``follow``), is
+    the arm to be braked (torque off, brake on), and the Event line to publish ("" for none)."""
+
+    follow: bool
+    brake: bool
+    event: str = ""
+
+
+class GuidingLatch:
+    """Hand-guiding setpoints drive the arm only from a fresh press of the enabling switch.
+
+    Phases, by the newest due setpoint (its mode, its time ``sp_time`` [s]; *fresh*: at most
+    ``timeout`` [s] old at plant time ``t``):
+
+    * ``held``: guiding setpoints are refused and the arm is braked. The controller starts here
+      (the plant starts braked: a (re)started controller does not take over an arm that an
+      operator may be pulling), and comes here when the hand chain goes silent. A fresh
+      ``idle`` setpoint (the enabling switch released, the arm at rest) makes it ``ready``.
+    * ``ready``: brake off, the controller holds the arm (idle). The next fresh ``guiding``
+      setpoint drives if it starts within ``tolerance`` [rad] of the measured pose on every
+      joint (then ``guiding``); one that does not is refused and the arm is braked (``held``).
+    * ``guiding``: fresh guiding setpoints drive; a fresh idle one makes it ``ready``.
+
+    From ``ready`` or ``guiding``, a stale setpoint of the hand chain (guiding or idle: the link
+    is cut or a service stalled) brakes the arm (``held``) and says why. The 200 Hz setpoint
+    stream is the heartbeat: the arm brakes ``timeout`` after the newest setpoint was due,
+    long before the transport's own lease notices a dead link. A replay (modes ``replay`` and
+    ``hold``) drives whenever it comes, never braked, and afterwards guiding needs a fresh press
+    too: the replay moved the arm away from where the hand left it.
+    """
+
+    def __init__(self, timeout: float, tolerance: float) -> None:
+        if not (timeout > 0 and math.isfinite(timeout) and tolerance > 0 and math.isfinite(tolerance)):
+            raise ValueError(f"timeout and tolerance must be finite and > 0, got {timeout}, {tolerance}")
+        self.timeout = timeout
+        self.tolerance = tolerance
+        self.phase = "held"
+        self.cause = ""  # why the arm is braked ("": at start, said by nobody)
+        self._resumed = False  # the last brake had a cause: say so when guiding starts again
+
+    def step(self, t: float, q: Sequence[float], mode: str | None, sp_time: float, q_des: Sequence[float]) -> Gate:
+        """The gate for plant time ``t`` [s], measured joints ``q`` [rad] and the newest due
+        setpoint (``mode`` None: none yet; ``sp_time`` [s]; ``q_des`` [rad])."""
+        age = t - sp_time
+        fresh = mode is not None and 0.0 <= age <= self.timeout  # NaN: not fresh
+        if mode in ("replay", "hold"):
+            self.phase, self.cause = "held", ""
+            return Gate(True, False)
+        if fresh and mode == "idle":
+            if self.phase != "held":
+                self.phase = "ready"
+                return Gate(False, False)
+            self.phase = "ready"
+            said, self.cause = self.cause, ""
+            self._resumed = bool(said)
+            return Gate(False, False, "enabling switch released: brake off, holding the arm" if said else "")
+        if fresh and mode == "guiding":
+            if self.phase == "guiding":
+                return Gate(True, False)
+            if self.phase == "ready":
+                off = max((abs(a - b) for a, b in zip(q_des, q, strict=True)), default=0.0)
+                if off <= self.tolerance:  # also False for NaN
+                    self.phase = "guiding"
+                    resumed, self._resumed = self._resumed, False
+                    note = f"guiding again, from {off * 1e3:.2f} mrad of the measured pose" if resumed else ""
+                    return Gate(True, False, note)
+                return self._brake(f"guiding setpoint {off * 1e3:.1f} mrad from the measured pose: refused")
+            if not self.cause:  # held since the start or a replay, and someone guides
+                return self._brake("guiding without a fresh press of the enabling switch: refused")
+            return Gate(False, True)
+        # stale, or no setpoint yet
+        if self.phase == "held":
+            return Gate(False, True)
+        old = f"{age * 1e3:.0f} ms old" if math.isfinite(age) else "missing"
+        return self._brake(f"link or hand chain lost: newest setpoint {old} (limit {self.timeout * 1e3:.0f} ms)")
+
+    def _brake(self, why: str) -> Gate:
+        self.phase = "held"
+        self.cause = why
+        return Gate(False, True, f"{why}: brake on; release and press the enabling switch to guide again")
 
 
 @dataclass(slots=True)

@@ -11,13 +11,17 @@ deterministic; in realtime it uses what has arrived.
 
 A setpoint older than ``setpoint_timeout`` makes the controller hold the arm; the node says so
 with an Event when holding starts and ends, counts the cycles, and tells the plant in each
-command (``holding``, ``setpoint_age``) so the recording shows it.
+command (``holding``, ``setpoint_age``) so the recording shows it. When the hand chain goes
+silent (a cut link, a stalled service) it brakes the arm instead, says why, and guiding resumes
+only after the enabling switch is released and pressed again
+(:class:`~services.position.core.GuidingLatch`).
 """
 
 from __future__ import annotations
 
 from contracts import JointSetpoint, MotorCommand, PlantState
 from services.position.core import (
+    GuidingLatch,
     PositionConfig,
     PositionController,
     PositionInput,
@@ -41,6 +45,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     ctrl = PositionController(cfg, tuple(j.motor.torque_max for j in node.robot.joints))
     ref = Reference(node.dof, blend=period, horizon=cfg.setpoint_timeout)
     arbiter = SetpointArbiter(REPLAY_HOLDOFF)
+    latch = GuidingLatch(cfg.setpoint_timeout, cfg.resume_tolerance)  # brake on a silent chain, until re-pressed
     state = node.input("plant/state/*", keep=4)
     setpoints: Input[JointSetpoint] = node.input(
         "setpoint",
@@ -78,13 +83,19 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             else:
                 ref.take(st.time, tuple(sp.q_des), tuple(sp.qd_des), sp.time)
             current = sp
+        c = current
+        gate = latch.step(t, st.q, c.mode if c else None, c.time if c else -1.0, c.q_des if c else st.q)
+        if gate.event:
+            node.event("watchdog", seq=st.seq, t=t, detail=gate.event)
+        if not gate.follow:
+            ref.reset()
         drive = current is not None and current.mode != "idle" and ref.active
         if drive and current is not None:
             q_des, qd_des = ref.at(st.time)
             sp_time = current.time
         else:
             q_des, qd_des, sp_time = tuple(st.q), (0.0,) * node.dof, -1.0
-        enable = not (st.status.estop or st.status.fault)
+        enable = not (st.status.estop or st.status.fault or gate.brake)
         out = ctrl.step(
             PositionInput(t=st.time, q=tuple(st.q), q_des=q_des, qd_des=qd_des, setpoint_time=sp_time, enable=enable),
             dt,
@@ -107,8 +118,9 @@ def serve(node: Node, opts: ServiceOptions) -> None:
                 time=st.time,
                 torque=list(out.torque),
                 enable=out.enable,
+                brake=gate.brake,
                 setpoint_age=max(age_s, 0.0) if age_s is not None else None,
-                holding=stale,
+                holding=stale or gate.brake,
             ),
         )
         node.extra["stale_setpoint_fraction"] = stale_cycles / guiding_cycles if guiding_cycles else 0.0
