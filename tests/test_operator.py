@@ -189,3 +189,60 @@ def test_scenario_errors_name_the_field(tmp_path: Path) -> None:
     p.write_text("name: x\n")
     with pytest.raises(ConfigError, match="needs 'moves' or 'waypoints'"):
         load_scenario(p)
+
+
+def _run(op: Operator, t0: float, t1: float, tool: tuple[float, float], braked: bool) -> list:
+    """Step from ``t0`` to ``t1`` [s] with the tool on the anchor while gripped (or held where it is)."""
+    out = []
+    for k in range(round((t1 - t0) / DT)):
+        t = t0 + k * DT
+        o = op.step(t, tool, braked=braked)
+        out.append((t, o))
+        if o.engaged and not braked:
+            tool = o.anchor
+    return out
+
+
+def test_operator_lets_go_of_a_braked_arm_and_grips_again_where_the_tool_is() -> None:
+    sc = _scenario(waypoints=[(0.3, 0.0)])
+    rg = sc.regrip
+    op = Operator(sc, L)
+    start = (0.4, 0.0)
+    out = _run(op, 0.0, 1.0, start, braked=False)
+    tool = out[-1][1].anchor
+    assert out[-1][1].engaged and tool[0] > 0.45  # moving along the path
+    braked = _run(op, 1.0, 1.2, tool, braked=True)  # the arm locks under the hand
+    let_go = next(t for t, o in braked if not o.engaged)
+    assert let_go == pytest.approx(1.0 + rg.notice, abs=1.5 * DT)
+    assert op.releases == [pytest.approx(let_go)]
+    assert all(not o.engaged and o.anchor == tool for t, o in braked if t >= let_go)
+    # the brake comes off while released (the controller saw the switch released): it grips
+    # again after the release time, where the tool is, and goes on towards the same target
+    again = _run(op, 1.2, 4.5, tool, braked=False)
+    grip = next(t for t, o in again if o.engaged)
+    assert grip == pytest.approx(let_go + rg.release, abs=1.5 * DT)
+    first = next(o for _, o in again if o.engaged)
+    assert first.anchor == tool and first.velocity == (0.0, 0.0)  # no pull at the grip
+    assert max(o.anchor[0] for _, o in again) > tool[0] + 0.05  # guiding goes on
+    assert math.dist(again[-1][1].anchor, (0.7, 0.0)) < 1e-9  # and reaches the move's target
+
+
+def test_operator_tolerates_a_brake_just_after_gripping_and_retries_after_the_grace() -> None:
+    sc = _scenario(waypoints=[(0.3, 0.0)])
+    rg = sc.regrip
+    op = Operator(sc, L)
+    _run(op, 0.0, 1.0, (0.4, 0.0), braked=False)
+    tool = op.step(1.0, (0.45, 0.0)).anchor
+    out = _run(op, 1.0, 3.0, tool, braked=True)  # braked all along: release, regrip, ... again
+    n = len(op.releases)
+    cycle = rg.notice + rg.release + rg.grace  # let go, wait, grip, tolerate, notice again
+    assert n == pytest.approx(2.0 / cycle, abs=1.0)
+    assert all(b - a == pytest.approx(cycle, abs=3 * DT) for a, b in itertools.pairwise(op.releases))
+    assert any(o.engaged for t, o in out if t > op.releases[0] + rg.release)
+
+
+def test_operator_who_does_not_regrip_keeps_holding_a_braked_arm() -> None:
+    op = Operator(_scenario(waypoints=[(0.3, 0.0)], regrip={"enabled": False}), L)
+    _run(op, 0.0, 1.0, (0.4, 0.0), braked=False)
+    out = _run(op, 1.0, 2.0, (0.45, 0.0), braked=True)
+    assert all(o.engaged for _, o in out) and op.releases == []

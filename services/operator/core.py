@@ -22,6 +22,14 @@ Behaviours (``behaviour`` in the scenario):
 * ``stubborn``: ignores resistance and keeps pushing; after ``patience`` [s] without progress it
   goes on with the next move.
 
+Every operator also does what a person at a robot does when the arm locks under the hand (the
+brake engaged: a cut link, a restarted controller; the controller then wants the enabling
+switch pressed anew, services/position/core.py ``GuidingLatch``): after ``regrip.notice`` [s]
+braked it lets go of the handle (and the switch), waits ``regrip.release`` [s] and grips again
+where the tool is, going on with the move it was making (``regrip.enabled`` False: it keeps
+holding). A brake within ``regrip.grace`` [s] of gripping does not count yet: the controller
+needs a moment to see the switch pressed.
+
 The felt force is the contact force's component along the hand's path (how hard the hand pushes
 the way it wants to go). Every operator's hand pushes at most ``max_force`` [N]: when the felt
 force reaches it the anchor does not advance (a human cannot push harder), so a blocked arm is
@@ -61,6 +69,15 @@ class Reaction(Strict):
     back_off_speed: Pos = 0.3  # m/s, a quick easing-off
     back_off_accel: Pos = 3.0  # m/s^2
     pause: NonNeg = 0.3  # s at rest after backing off
+
+
+class Regrip(Strict):
+    """How the operator answers a braked arm: let go, wait, grip again (see the module docstring)."""
+
+    enabled: bool = True
+    notice: NonNeg = 0.05  # s braked before the operator reacts (a human feels the arm lock)
+    release: Pos = 0.2  # s the handle and its enabling switch stay released
+    grace: NonNeg = 0.3  # s after gripping before a brake counts again
 
 
 class Move(Strict):
@@ -107,6 +124,7 @@ class Scenario(Strict):
     waypoints: list[tuple[Finite, Finite]] = []
     moves: list[Move] = []
     reaction: Reaction = Reaction()
+    regrip: Regrip = Regrip()
     q0_deg: tuple[Finite, Finite] | None = None
     duration: Pos | None = None
 
@@ -180,6 +198,7 @@ class Phase(Enum):
     BACK_OFF = "back_off"
     PAUSE = "pause"
     HOLD = "hold"
+    RELEASED = "released"  # let go of a braked arm, about to grip again
     DONE = "done"
 
 
@@ -251,6 +270,11 @@ class Operator:
         self._pause_end = 0.0
         self._hold_end = 0.0
         self._last = HandOutput((0.0, 0.0), (0.0, 0.0), False, False)  # before any valid step: not gripping
+        self.releases: list[float] = []  # times [s] it let go of a braked arm
+        self._t_grip = 0.0  # when it last gripped [s]
+        self._t_braked = -1.0  # since when the arm is braked under the hand (-1: it is not)
+        self._regrip_at = 0.0
+        self._resume = Phase.MOVE  # what it was doing when it let go
 
     # ------------------------------------------------------------------ planning
     def _target(self, m: Move, start: Vec) -> list[Vec]:
@@ -291,11 +315,11 @@ class Operator:
         self._s = self._v = 0.0
 
     # ------------------------------------------------------------------ stepping
-    def step(self, t: float, tool: Vec, felt: Vec = (0.0, 0.0), ready: bool = True) -> HandOutput:
+    def step(self, t: float, tool: Vec, felt: Vec = (0.0, 0.0), ready: bool = True, braked: bool = False) -> HandOutput:
         """Anchor at time ``t`` [s] for the measured tool point ``tool`` [m] and felt force ``felt`` [N].
 
         ``ready``: the force sensor has tared; the operator grips only then (and not before
-        ``start_delay``).
+        ``start_delay``). ``braked``: the arm's brake is on (the operator lets go and grips again).
 
         Nonsense inputs (a time outside [0, TIME_MAX], a tool point beyond POSITION_MAX, a force
         beyond twice FORCE_MAX, NaN anywhere) change nothing: the hand stays where it was, at rest.
@@ -306,13 +330,13 @@ class Operator:
             and all(abs(f) <= 2 * FORCE_MAX for f in felt)
         ):
             return HandOutput(self._last.anchor, (0.0, 0.0), self._last.engaged, self._last.done)
-        out = self._step(t, tool, felt, ready)
+        out = self._step(t, tool, felt, ready, braked)
         lim = POSITION_MAX  # the hand stays where a HandCommand can say it is (clamped: an absurd start pose)
         out.anchor = (min(max(out.anchor[0], -lim), lim), min(max(out.anchor[1], -lim), lim))
         self._last = out
         return out
 
-    def _step(self, t: float, tool: Vec, felt: Vec, ready: bool) -> HandOutput:
+    def _step(self, t: float, tool: Vec, felt: Vec, ready: bool, braked: bool) -> HandOutput:
         dt = 0.0 if self._t_prev is None else max(t - self._t_prev, 0.0)
         self._t_prev = t
         if self._tool_prev is not None and dt > 0.0:
@@ -327,9 +351,19 @@ class Operator:
             if not self.sc.engage or t < self.sc.start_delay or not ready:
                 return HandOutput(tool, (0.0, 0.0), False, not self.sc.engage)
             self._anchor = tool
+            self._t_grip = t
             self._start_move(0, t)
         if self.phase is Phase.DONE:
             return HandOutput(tool, (0.0, 0.0), False, True)
+        if self.phase is Phase.RELEASED:
+            if t < self._regrip_at:
+                return HandOutput(tool, (0.0, 0.0), False, False)
+            self._grip_again(t, tool)
+            return self._hold_output()
+        if self._feels_brake(t, braked):
+            self.releases.append(t)
+            self._resume, self.phase, self._regrip_at = self.phase, Phase.RELEASED, t + self.sc.regrip.release
+            return HandOutput(tool, (0.0, 0.0), False, False)
         if self.phase is Phase.HOLD:
             if t >= self._hold_end:
                 self.phase = Phase.DONE
@@ -341,6 +375,27 @@ class Operator:
                 return self._advance(t, 0.0, tool, felt) if self._moving() else self._hold_output()
             return HandOutput(self._anchor, (0.0, 0.0), True, False)
         return self._advance(t, dt, tool, felt)
+
+    def _feels_brake(self, t: float, braked: bool) -> bool:
+        """True once the arm has been braked under the gripping hand for ``regrip.notice``."""
+        rg = self.sc.regrip
+        if not (rg.enabled and braked and t - self._t_grip >= rg.grace):
+            self._t_braked = -1.0
+            return False
+        if self._t_braked < 0:
+            self._t_braked = t
+        return t - self._t_braked >= rg.notice
+
+    def _grip_again(self, t: float, tool: Vec) -> None:
+        """Grip where the tool is and go on: the interrupted move again from here (after a back-off:
+        the next move), or the rest of the pause or hold."""
+        self._anchor, self._t_grip, self._t_braked = tool, t, -1.0
+        if self._resume is Phase.MOVE:
+            self._start_move(self.move_index, t)
+        elif self._resume is Phase.BACK_OFF:
+            self._start_move(self.move_index + 1, t)
+        else:
+            self.phase = self._resume
 
     def _moving(self) -> bool:
         return self.phase is Phase.MOVE

@@ -4,7 +4,8 @@ The operator feels the plant's ground-truth contact force and sees the tool poin
 ``PlantState.truth``); each reaction of a reactive operator is logged on stderr. It grips the
 handle only once the force sensor has tared (it watches the sensor's samples). A hand command
 says where the hand is one chain period later (its ``time``); the plant moves the anchor along
-the hand's velocity in between.
+the hand's velocity in between. When the arm is braked under the hand (the state's brake bit)
+it lets go and grips again, as a person would (``regrip`` in the scenario).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     state = node.input("plant/state/chain")
     force = node.input("sensor/force", keep=8)
     tared = False
-    reported = 0
+    reported = released = 0
     while node.running:
         st = node.next(state, 0.1, latest=node.realtime)
         if st is None:
@@ -49,7 +50,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             tool, felt = st.truth.ee, st.truth.contact_force
         else:
             tool, felt = fk2(st.q[0], st.q[1], l1, l2), (0.0, 0.0)
-        out = op.step(st.time + period, tool, felt, ready=tared)
+        out = op.step(st.time + period, tool, felt, ready=tared, braked=st.status.brake)
         node.publish(
             "operator/hand",
             HandCommand(
@@ -63,3 +64,8 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         for r in op.reactions[reported:]:
             node.log(f"t={r.t:.3f} s move {r.move}: {r.reason}: backing off at ({r.tool[0]:.3f}, {r.tool[1]:.3f}) m")
         reported = len(op.reactions)
+        if len(op.releases) > released:
+            released = len(op.releases)
+            node.log(
+                f"t={op.releases[-1]:.3f} s: the arm is braked: letting go of the enabling switch to press it again"
+            )
