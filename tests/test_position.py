@@ -157,7 +157,7 @@ def test_latch_brakes_when_setpoints_stop_and_says_why() -> None:
     assert TIMEOUT - 1e-9 <= first * DT <= TIMEOUT + DT + 1e-9  # the first cycle it is more than the timeout old
     assert all(g.follow and not g.event for k, g in gates if k < first)
     g = gates[first - 1][1]
-    assert not g.follow and "brake on" in g.event
+    assert not g.follow and "brake on" in g.event and g.value == pytest.approx(first * DT)
     assert re.search(r"newest setpoint 2[01] ms old \(limit 20 ms\)", g.event), g.event
     assert all(g.brake and not g.follow and not g.event for k, g in gates if k > first)  # said once
 
@@ -178,6 +178,7 @@ def test_latch_stays_braked_until_the_switch_is_released_and_pressed_again() -> 
     t += 0.1
     g = latch.step(t, Q, "guiding", t, (Q[0] + 0.0004, Q[1] - 0.0003))  # pressed again, from the arm
     assert g.follow and not g.brake and "guiding again" in g.event and "0.40 mrad" in g.event
+    assert g.value == pytest.approx(0.0004)
     assert latch.step(t + 0.005, Q, "guiding", t + 0.005, Q) == Gate(True, False)
 
 
@@ -189,7 +190,10 @@ def test_latch_refuses_guiding_that_does_not_start_at_the_arm() -> None:
     assert latch.step(0.315, Q, "guiding", 0.315, Q) == Gate(False, True)  # still needs the switch released
     nan = latch.step(0.32, Q, "idle", 0.32, Q)
     assert not nan.brake
-    assert latch.step(0.325, Q, "guiding", 0.325, (math.nan, Q[1])).brake  # NaN: refused
+    for bad in ((math.nan, Q[1]), (Q[0], math.nan), (Q[0], math.inf)):  # refused, no figure to tell
+        latch.step(0.32, Q, "idle", 0.32, Q)
+        g = latch.step(0.325, Q, "guiding", 0.325, bad)
+        assert g.brake and not g.follow and g.value is None
 
 
 def test_latch_restarted_controller_refuses_guiding_until_released() -> None:
@@ -222,6 +226,14 @@ def test_latch_replay_drives_unbraked_and_guiding_then_needs_a_fresh_press() -> 
     assert latch.step(0.2, Q, "guiding", 0.2, Q).brake
     latch.step(0.3, Q, "idle", 0.3, Q)
     assert latch.step(0.31, Q, "guiding", 0.31, Q).follow
+
+
+def test_latch_takes_a_setpoint_due_within_rounding_as_fresh() -> None:
+    latch = _latch_running()
+    t = 1.005
+    assert latch.step(t, Q, "guiding", t + 1e-12, Q) == Gate(True, False)  # plant time k * dt vs a sum of periods
+    g = latch.step(t, Q, "guiding", math.nan, Q)  # a NaN time is never fresh
+    assert g.brake and g.value is None
 
 
 def test_latch_rejects_nonsense_settings() -> None:

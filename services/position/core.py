@@ -158,11 +158,14 @@ class SetpointArbiter:
 @dataclass(slots=True)
 class Gate:
     """What :class:`GuidingLatch` allows for one cycle: may the setpoint drive (``follow``), is
-    the arm to be braked (torque off, brake on), and the Event line to publish ("" for none)."""
+    the arm to be braked (torque off, brake on), and the Event line to publish ("" for none)
+    with its figure ``value``: the newest setpoint's age [s] when the chain is lost, how far a
+    guiding setpoint starts from the measured pose [rad] when it is refused or resumes."""
 
     follow: bool
     brake: bool
     event: str = ""
+    value: float | None = None
 
 
 class GuidingLatch:
@@ -201,7 +204,7 @@ class GuidingLatch:
         """The gate for plant time ``t`` [s], measured joints ``q`` [rad] and the newest due
         setpoint (``mode`` None: none yet; ``sp_time`` [s]; ``q_des`` [rad])."""
         age = t - sp_time
-        fresh = mode is not None and 0.0 <= age <= self.timeout  # NaN: not fresh
+        fresh = mode is not None and age <= self.timeout  # NaN: not fresh; < 0: due within rounding
         if mode in ("replay", "hold"):
             self.phase, self.cause = "held", ""
             return Gate(True, False)
@@ -217,13 +220,14 @@ class GuidingLatch:
             if self.phase == "guiding":
                 return Gate(True, False)
             if self.phase == "ready":
-                off = max((abs(a - b) for a, b in zip(q_des, q, strict=True)), default=0.0)
-                if off <= self.tolerance:  # also False for NaN
+                gaps = [abs(a - b) for a, b in zip(q_des, q, strict=True)]
+                off = max(gaps) if all(math.isfinite(d) for d in gaps) else math.nan
+                if off <= self.tolerance:  # False for NaN
                     self.phase = "guiding"
                     resumed, self._resumed = self._resumed, False
                     note = f"guiding again, from {off * 1e3:.2f} mrad of the measured pose" if resumed else ""
-                    return Gate(True, False, note)
-                return self._brake(f"guiding setpoint {off * 1e3:.1f} mrad from the measured pose: refused")
+                    return Gate(True, False, note, off if note else None)
+                return self._brake(f"guiding setpoint {off * 1e3:.1f} mrad from the measured pose: refused", off)
             if not self.cause:  # held since the start or a replay, and someone guides
                 return self._brake("guiding without a fresh press of the enabling switch: refused")
             return Gate(False, True)
@@ -231,12 +235,13 @@ class GuidingLatch:
         if self.phase == "held":
             return Gate(False, True)
         old = f"{age * 1e3:.0f} ms old" if math.isfinite(age) else "missing"
-        return self._brake(f"link or hand chain lost: newest setpoint {old} (limit {self.timeout * 1e3:.0f} ms)")
+        return self._brake(f"link or hand chain lost: newest setpoint {old} (limit {self.timeout * 1e3:.0f} ms)", age)
 
-    def _brake(self, why: str) -> Gate:
+    def _brake(self, why: str, value: float | None = None) -> Gate:
         self.phase = "held"
         self.cause = why
-        return Gate(False, True, f"{why}: brake on; release and press the enabling switch to guide again")
+        v = value if value is not None and math.isfinite(value) else None
+        return Gate(False, True, f"{why}: brake on; release and press the enabling switch to guide again", v)
 
 
 @dataclass(slots=True)

@@ -86,7 +86,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         c = current
         gate = latch.step(t, st.q, c.mode if c else None, c.time if c else -1.0, c.q_des if c else st.q)
         if gate.event:
-            node.event("watchdog", seq=st.seq, t=t, detail=gate.event)
+            node.event("watchdog", seq=st.seq, t=t, detail=gate.event, value=gate.value)
         if not gate.follow:
             ref.reset()
         drive = current is not None and current.mode != "idle" and ref.active
