@@ -8,6 +8,12 @@ supervisory`` in the other, and removes everything when done. It guides (the def
 scenario, lockstep) and checks the run against the same run on one host: lockstep is
 deterministic, so every joint angle of every cycle must agree.
 
+The link-cut test runs the same two hosts in realtime, cuts the veth (``ip link set down``)
+while the operator guides, and checks the rt host's fail-safe from the recording: the arm is
+braked within 20 ms of the last setpoint and the position controller says why; with the link
+back, guiding resumes only after the enabling switch is released and pressed again, with no
+jump.
+
 Needs root and a kernel that allows network namespaces (CI runs as root); skipped with the
 reason otherwise.
 """
@@ -21,6 +27,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -28,10 +35,12 @@ from typing import Any
 import pytest
 import yaml
 
+from leadthrough.gains import load_gains
 from leadthrough.sandbox import ROOT, UpRun, isolated_deploy, start_up
 from services.common.config import DEPLOY_DIR
 from services.common.deploy import load_deploy
-from tests.svc_util import load_run
+from services.common.robot import fk2, load_robot
+from tests.svc_util import events, load_run
 
 pytestmark = pytest.mark.slow
 DURATION = 4.0
@@ -97,9 +106,13 @@ def namespaces() -> Iterator[dict[str, str]]:
             _ip("netns", "del", ns)  # takes the veth pair with it
 
 
-def _deploy(tmp: Path) -> Path:
-    """two-host.yaml with its routers on the namespaces' addresses and certificates to be made."""
+def _deploy(tmp: Path, **overrides: Any) -> Path:
+    """two-host.yaml with its routers on the namespaces' addresses and certificates to be made;
+    ``overrides``: top-level keys replaced (``mode``), and ``services`` per host."""
     data: dict[str, Any] = yaml.safe_load((DEPLOY_DIR / "two-host.yaml").read_text())
+    for host, services in overrides.pop("services", {}).items():
+        data["hosts"][host]["services"] = services
+    data.update(overrides)
     for key in ("robot", "gains"):
         data[key] = str((DEPLOY_DIR / data[key]).resolve())
     data["hosts"]["rt"]["router"] = {"listen": [f"tls/{ADDR['rt']}:7447"]}
@@ -170,3 +183,193 @@ def test_two_hosts_over_mtls_agree_with_one_host(namespaces: dict[str, str], tmp
     assert worst == 0.0, f"two-host run differs from the single-host run by {worst} rad"
     # the links were TLS between the namespaces: the supervisory router reached the rt router's address
     assert not any("insecure" in ln for ln in rt.lines + sv.lines)
+
+
+# ---------------------------------------------------------------------------------- link cut
+CUT_AT = 3.0  # s of plant time: the link is cut once the operator has been guiding a while
+CUT = 0.5  # s of wall time the veth stays down (TCP retransmits resume within ~0.6 s)
+CUT_RUN = 14.0  # s of plant time of the whole run
+# The operator and the recorder stand at the robot (the rt host), as on a shop floor: the hand
+# and its enabling switch stay on the handle through a cut (a hand on the other host would let
+# go with its commands), and the recording sees what the rt host did meanwhile.
+CUT_PLACEMENT = {
+    "rt": ["plant", "position", "sensor", "operator", "recorder"],
+    "supervisory": ["supervisor", "impedance"],
+}
+# The hand chain at real-time priority too (below the servo loop), as on real hosts: at normal
+# priority a loaded test machine (the tests run niced) delays setpoints past the 20 ms heartbeat
+# and the arm brakes before the cut -- the heartbeat working, but not the cut this test makes.
+CUT_PRIORITY = {"plant": 60, "position": 60, "operator": 60, "sensor": 55, "supervisor": 55, "impedance": 55}
+ROUTER_PRIORITY = 55  # every message between the hosts passes both routers: they are on the chain's path
+
+
+def _realtime_router(run: UpRun) -> None:
+    """SCHED_FIFO for every thread of the host's router (the deploy file has no priority for
+    routers; the test sets it as an administrator would with ``chrt``)."""
+    assert run.wait_for("listening", 60), run.text
+    pid = run.pids["router"][-1]
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(ROUTER_PRIORITY))
+
+
+# Run inside the rt namespace: prints "plant time, enabling, engaged" of each force sample, so the
+# test knows when the operator guides (the test's own namespace cannot reach the routers).
+WATCH = """
+import sys, zenoh
+from contracts import ForceSample, Keys
+from services.common.deploy import load_deploy
+from services.common.robot import load_robot
+from services.runtime.node import session_config
+keys = Keys(load_robot().name)
+def show(smp):
+    f = ForceSample.model_validate_json(smp.payload.to_bytes())
+    print(f"{f.time:.4f} {int(f.enabling)} {int(f.engaged)}", flush=True)
+with zenoh.open(session_config(load_deploy(sys.argv[1]), "rt", mode="client")) as s:
+    sub = s.declare_subscriber(keys.force, show)
+    sys.stdin.read()
+"""
+
+
+def _watch(ns: str, deploy: Path) -> tuple[subprocess.Popen[str], list[tuple[float, bool, bool]]]:
+    proc = subprocess.Popen(
+        ["ip", "netns", "exec", ns, sys.executable, "-c", WATCH, str(deploy)],
+        cwd=ROOT,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    seen: list[tuple[float, bool, bool]] = []
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            t, enabling, engaged = line.split()
+            seen.append((float(t), enabling == "1", engaged == "1"))
+
+    threading.Thread(target=read, daemon=True).start()
+    return proc, seen
+
+
+def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_press(
+    namespaces: dict[str, str], tmp_path: Path
+) -> None:
+    deploy = _deploy(tmp_path, mode="realtime", services=CUT_PLACEMENT, priority=CUT_PRIORITY)
+    exe = Path(sys.executable).with_name("leadthrough")
+    made = subprocess.run([str(exe), "certs", str(deploy), "--out", str(tmp_path / "certs")], capture_output=True)
+    assert made.returncode == 0, made.stderr
+    rec = tmp_path / "cut.mcap"
+    state = ("--state-dir", str(tmp_path / "state"))
+    veth = f"{TAG}a"  # the rt end of the veth pair
+    rt = _up_in(
+        namespaces["rt"],
+        deploy,
+        "rt",
+        "--duration",
+        str(CUT_RUN),
+        *state,
+        "--record",
+        str(rec),
+        "--scenario",
+        "link_cut",
+    )
+    sv = _up_in(namespaces["supervisory"], deploy, "supervisory", "--duration", str(CUT_RUN), *state)
+    _realtime_router(rt)
+    _realtime_router(sv)
+    watch, seen = _watch(namespaces["rt"], deploy)
+    try:
+        deadline = time.monotonic() + 240
+        while not (seen and seen[-1][0] >= CUT_AT and seen[-1][1] and seen[-1][2]) and time.monotonic() < deadline:
+            assert rt.proc.poll() is None and sv.proc.poll() is None, rt.text + "\n---\n" + sv.text
+            time.sleep(0.005)
+        if not seen and watch.poll() is not None:
+            assert watch.stderr is not None
+            raise AssertionError(f"the watcher failed: {watch.stderr.read()}")
+        assert seen and seen[-1][0] >= CUT_AT, f"not guiding ({len(seen)} samples: {seen[-3:]})\n{rt.text}\n{sv.text}"
+        down = _ip("-n", namespaces["rt"], "link", "set", veth, "down")
+        t_cut = seen[-1][0]  # plant time, about (the newest force sample seen)
+        assert down.returncode == 0, down.stderr
+        time.sleep(CUT)
+        up = _ip("-n", namespaces["rt"], "link", "set", veth, "up")
+        t_up = seen[-1][0]
+        assert up.returncode == 0, up.stderr
+        assert rt.wait(240) == 0, rt.text + "\n---\n" + sv.text
+        sv.proc.send_signal(signal.SIGTERM)
+        assert sv.wait(30) == 0, sv.text
+    finally:
+        _ip("-n", namespaces["rt"], "link", "set", veth, "up")  # for the next test in this module
+        if watch.stdin is not None:
+            watch.stdin.close()
+        try:
+            watch.wait(10)
+        except subprocess.TimeoutExpired:
+            watch.kill()
+        rt.kill_all()
+        sv.kill_all()
+    run = load_run(rec)
+    st, sp, hand = run["plant/state"], run["setpoint"], run["operator/hand"]
+    robot = load_robot()
+    l1, l2 = robot.links[0].length, robot.links[1].length
+    timeout = load_gains().position.link_timeout
+    by_time = [st[c] for c in sorted(st)]
+    assert by_time[-1]["time"] > t_up + 3.0, "the run ended too soon after the cut"
+    guiding = [s for s in by_time if t_cut - 0.05 <= s["time"] <= t_cut]
+    assert guiding and guiding[-1]["status"]["enabling"] and not guiding[-1]["status"]["brake"], "not guiding"
+    # braked within 20 ms of the newest setpoint that came through (a setpoint cannot arrive before
+    # the measurement it answers, so from that measurement), and the position controller said
+    # why, with that setpoint's age
+    said = [e for e in events(run) if e["service"] == "position" and e["kind"] == "watchdog"]
+    lost = next(e for e in said if "link or hand chain lost" in e["detail"] and e["time"] >= guiding[-1]["time"])
+    assert "brake on" in lost["detail"] and "enabling switch" in lost["detail"], lost
+    t_sp = lost["time"] - lost["value"]  # the measurement the newest setpoint the rt host had answers
+    assert any(abs(p["source_time"] - t_sp) < 1e-6 for p in sp.values()), "the Event names no recorded setpoint"
+    braked = next(s for s in by_time if s["time"] > guiding[-1]["time"] and s["status"]["brake"])
+    delay = braked["time"] - t_sp
+    print(
+        f"link cut at t~{t_cut:.3f} s: newest setpoint from {t_sp:.3f} s, brake on at {braked['time']:.3f} s, "
+        f"{delay * 1e3:.1f} ms after it ({(braked['time'] - t_cut) * 1e3:.0f} ms after the cut); link up at "
+        f"t~{t_up:.3f} s"
+    )
+    assert lost["value"] <= timeout + 0.0011  # the first cycle the setpoint is too old
+    assert delay <= 0.020, delay  # the cycle the command is sent in, the state that shows it, one late
+    assert braked["time"] - t_cut <= 0.020 + 0.005  # t_cut: the newest sample the watcher had seen
+    assert not braked["status"]["enabled"]
+    # braked all the while the link is down
+    assert all(s["status"]["brake"] for s in by_time if braked["time"] <= s["time"] <= t_up)
+    # with the link back and the switch still held, the arm stays braked; guiding resumes only
+    # after the operator released the switch and pressed it again
+    resume = next(s for s in by_time if s["time"] > t_up and s["status"]["enabling"] and not s["status"]["brake"])
+    between = [s for s in by_time if t_up <= s["time"] < resume["time"]]
+    held = [s for s in between if s["status"]["enabling"]]
+    released = [s for s in between if not s["status"]["enabling"]]
+    assert held and all(s["status"]["brake"] for s in held)
+    assert released, "guiding resumed without the enabling switch released"
+    assert min(s["time"] for s in released) > max(s["time"] for s in held if s["time"] < released[0]["time"])
+    let_go = [h for h in hand.values() if t_up <= h["time"] <= resume["time"] and not h["engaged"]]
+    assert let_go, "the operator did not let go"
+    idle = [p for p in sp.values() if p["mode"] == "idle" and t_up <= p["source_time"] <= resume["time"]]
+    assert idle, "no idle setpoint reached the rt host before guiding resumed"
+    t_held = max(s["time"] for s in held) - t_up
+    print(
+        f"link back: braked under the pressed switch for {t_held:.2f} s more, switch released for "
+        f"{len(released)} ms, guiding again at {resume['time']:.3f} s"
+    )
+    assert t_held > 0.5, t_held  # the operator held on (scenario: 1.5 s) well past the link's return
+    assert any("released" in e["detail"] for e in said if t_up <= e["time"] <= resume["time"])
+    again = [e for e in said if "guiding again" in e["detail"] and e["time"] >= resume["time"] - 0.01]
+    assert again and again[0]["value"] <= 1e-3, again
+    # no jump: the first guiding setpoint followed starts at the tool, and the tool moves smoothly
+    first = min(
+        (p for p in sp.values() if p["mode"] == "guiding" and p["time"] >= resume["time"] - 0.006),
+        key=lambda p: p["time"],
+    )
+    k = resume["seq"]
+    start = fk2(first["q_des"][0], first["q_des"][1], l1, l2)
+    gap = math.dist(start, st[k]["truth"]["ee"])
+    step = max(math.dist(st[c]["truth"]["ee"], st[c + 1]["truth"]["ee"]) for c in range(k - 50, k + 500))
+    v_max = load_gains().impedance.max_speed
+    print(f"resume: first setpoint {gap * 1e3:.3f} mm from the tool, largest tool step {step * 1e3:.3f} mm/ms")
+    assert gap <= 1e-3, gap
+    assert step <= 2 * v_max * 0.001, step  # never faster than twice the guiding speed limit
+    later = [st[c]["truth"]["ee"] for c in range(k, min(k + 3000, max(st)))]
+    assert max(math.dist(st[k]["truth"]["ee"], p) for p in later) > 0.01, "guiding did not resume"

@@ -135,7 +135,7 @@ def test_wrong_length_rejected(gains: Gains) -> None:
 
 
 # --------------------------------------------------------------------------- guiding latch
-TIMEOUT, TOL = 0.020, 0.001
+TIMEOUT, TOL = 0.016, 0.001
 Q = (0.3, 1.2)
 
 
@@ -158,7 +158,7 @@ def test_latch_brakes_when_setpoints_stop_and_says_why() -> None:
     assert all(g.follow and not g.event for k, g in gates if k < first)
     g = gates[first - 1][1]
     assert not g.follow and "brake on" in g.event and g.value == pytest.approx(first * DT)
-    assert re.search(r"newest setpoint 2[01] ms old \(limit 20 ms\)", g.event), g.event
+    assert re.search(r"newest setpoint 1[67] ms old \(limit 16 ms\)", g.event), g.event
     assert all(g.brake and not g.follow and not g.event for k, g in gates if k > first)  # said once
 
 
@@ -209,8 +209,8 @@ def test_latch_restarted_controller_refuses_guiding_until_released() -> None:
 def test_latch_brakes_when_the_chain_goes_silent_with_the_switch_released() -> None:
     latch = _latch_running()
     latch.step(0.4, Q, "idle", 0.4, Q)
-    assert latch.step(0.42, Q, "idle", 0.4, Q) == Gate(False, False)  # 20 ms: not yet
-    g = latch.step(0.421, Q, "idle", 0.4, Q)
+    assert latch.step(0.416, Q, "idle", 0.4, Q) == Gate(False, False)  # 16 ms: not yet
+    g = latch.step(0.417, Q, "idle", 0.4, Q)
     assert g.brake and "link or hand chain lost" in g.event
 
 

@@ -50,6 +50,7 @@ class PositionConfig(BaseModel):
     joints: list[JointGains] = Field(min_length=1)
     velocity_filter_tau: Pos = 0.002
     setpoint_timeout: Pos = 0.020
+    link_timeout: Pos = 0.016  # s since the newest hand-chain setpoint's measurement: lost, brake
     resume_tolerance: Pos = 0.001  # rad: guiding starts only this close to the measured pose
 
 
@@ -171,8 +172,8 @@ class Gate:
 class GuidingLatch:
     """Hand-guiding setpoints drive the arm only from a fresh press of the enabling switch.
 
-    Phases, by the newest due setpoint (its mode, its time ``sp_time`` [s]; *fresh*: at most
-    ``timeout`` [s] old at plant time ``t``):
+    Phases, by the newest due setpoint (its mode and ``sp_time`` [s], the time of the
+    measurement it was computed from; *fresh*: at most ``timeout`` [s] old at plant time ``t``):
 
     * ``held``: guiding setpoints are refused and the arm is braked. The controller starts here
       (the plant starts braked: a (re)started controller does not take over an arm that an
@@ -185,8 +186,11 @@ class GuidingLatch:
 
     From ``ready`` or ``guiding``, a stale setpoint of the hand chain (guiding or idle: the link
     is cut or a service stalled) brakes the arm (``held``) and says why. The 200 Hz setpoint
-    stream is the heartbeat: the arm brakes ``timeout`` after the newest setpoint was due,
-    long before the transport's own lease notices a dead link. A replay (modes ``replay`` and
+    stream is the heartbeat: a setpoint cannot arrive before the measurement it answers, so the
+    arm brakes at most ``timeout`` (plus the cycle that applies it) after the newest setpoint
+    that came through, long before the transport's own lease (10 s) notices a dead link. The
+    next setpoint answers a measurement one chain period later, so the chain may take up to
+    ``timeout`` minus one period from measurement to setpoint at this host. A replay (modes ``replay`` and
     ``hold``) drives whenever it comes, never braked, and afterwards guiding needs a fresh press
     too: the replay moved the arm away from where the hand left it.
     """
@@ -202,7 +206,8 @@ class GuidingLatch:
 
     def step(self, t: float, q: Sequence[float], mode: str | None, sp_time: float, q_des: Sequence[float]) -> Gate:
         """The gate for plant time ``t`` [s], measured joints ``q`` [rad] and the newest due
-        setpoint (``mode`` None: none yet; ``sp_time`` [s]; ``q_des`` [rad])."""
+        setpoint: ``mode`` (None: none yet), ``sp_time`` [s] the time of the measurement it
+        answers, ``q_des`` [rad]."""
         age = t - sp_time
         fresh = mode is not None and age <= self.timeout  # NaN: not fresh; < 0: due within rounding
         if mode in ("replay", "hold"):

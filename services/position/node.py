@@ -45,7 +45,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     ctrl = PositionController(cfg, tuple(j.motor.torque_max for j in node.robot.joints))
     ref = Reference(node.dof, blend=period, horizon=cfg.setpoint_timeout)
     arbiter = SetpointArbiter(REPLAY_HOLDOFF)
-    latch = GuidingLatch(cfg.setpoint_timeout, cfg.resume_tolerance)  # brake on a silent chain, until re-pressed
+    latch = GuidingLatch(cfg.link_timeout, cfg.resume_tolerance)  # brake on a silent chain, until re-pressed
     state = node.input("plant/state/*", keep=4)
     setpoints: Input[JointSetpoint] = node.input(
         "setpoint",
@@ -84,7 +84,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
                 ref.take(st.time, tuple(sp.q_des), tuple(sp.qd_des), sp.time)
             current = sp
         c = current
-        gate = latch.step(t, st.q, c.mode if c else None, c.time if c else -1.0, c.q_des if c else st.q)
+        gate = latch.step(t, st.q, c.mode if c else None, c.source_time if c else -1.0, c.q_des if c else st.q)
         if gate.event:
             node.event("watchdog", seq=st.seq, t=t, detail=gate.event, value=gate.value)
         if not gate.follow:
