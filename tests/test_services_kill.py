@@ -2,7 +2,9 @@
 
 After each kill the arm must come to rest (or the brake engage) within 50 ms of plant time
 for as long as the service is down, the launcher must restart it, and guiding must resume
-with no setpoint jump larger than 1 mm.
+with no setpoint jump larger than 1 mm. Where the hand chain went silent (sensor, impedance)
+or the position controller restarted, the arm stays braked until the enabling switch is pressed
+anew: the simulated operator, seeing the brake, lets go and grips again, as a person would.
 """
 
 from __future__ import annotations
@@ -157,7 +159,8 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
 
 def test_realtime_plant_brakes_when_commands_stop(tmp_path: Path) -> None:
     """Realtime: SIGKILL the position service; within 10 ms of plant time without commands the
-    plant turns the torque off and engages the brake, and releases it once commands return."""
+    plant turns the torque off and engages the brake; the restarted position service commands
+    again and releases the brake once the enabling switch has been pressed anew."""
     dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp_path, mode="realtime")
     rec = tmp_path / "rt.mcap"
     up = start_up(dep, "--duration", "10", "--record", str(rec), "--state-dir", str(tmp_path / "state"))
@@ -177,10 +180,15 @@ def test_realtime_plant_brakes_when_commands_stop(tmp_path: Path) -> None:
         up.kill_all()
     run = load_run(rec)
     st = run["plant/state"]
-    braked = next(c for c in range(2400, max(st)) if st[c]["status"]["brake"])
+    # the plant's own watchdog (no command applied: seq -1; the position controller may have
+    # braked before, when a loaded machine delayed the hand chain's setpoints past its heartbeat)
+    braked = next(c for c in range(2400, max(st)) if st[c]["status"]["brake"] and st[c]["applied"]["seq"] < 0)
     last = max(st[c]["applied"]["seq"] for c in range(2400, braked))  # the newest command applied
     t_last = st[last]["time"]  # a command has its state's time
     assert st[braked]["time"] - t_last <= 0.010 + 0.0025  # 10 ms, the cycle it is noticed in, the next state
     assert not st[braked]["status"]["enabled"]
-    back = next(c for c in range(braked, max(st)) if not st[c]["status"]["brake"])
-    assert back > braked  # released once the restarted position service answers
+    back = next(c for c in range(braked, max(st)) if st[c]["applied"]["seq"] >= 0)
+    assert back > braked  # commands again once the restarted position service answers
+    # it keeps the arm braked until the operator has released the enabling switch and pressed it
+    # again (the simulated operator does, seeing the brake), then releases the brake
+    assert any(not st[c]["status"]["brake"] for c in range(back, max(st) + 1))
