@@ -190,9 +190,11 @@ class GuidingLatch:
     arm brakes at most ``timeout`` (plus the cycle that applies it) after the newest setpoint
     that came through, long before the transport's own lease (10 s) notices a dead link. The
     next setpoint answers a measurement one chain period later, so the chain may take up to
-    ``timeout`` minus one period from measurement to setpoint at this host. A replay (modes ``replay`` and
-    ``hold``) drives whenever it comes, never braked, and afterwards guiding needs a fresh press
-    too: the replay moved the arm away from where the hand left it.
+    ``timeout`` minus one period from measurement to setpoint at this host.
+
+    A replay (modes ``replay`` and ``hold``) drives whenever it comes, never braked, and
+    afterwards guiding needs a fresh press too: the replay moved the arm away from where the
+    hand left it.
     """
 
     def __init__(self, timeout: float, tolerance: float) -> None:
