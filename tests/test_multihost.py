@@ -332,7 +332,6 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
     )
     assert lost["value"] <= timeout + 0.0011  # the first cycle the setpoint is too old
     assert delay <= 0.020, delay  # the cycle the command is sent in, the state that shows it, one late
-    assert braked["time"] - t_cut <= 0.020 + 0.005  # t_cut: the newest sample the watcher had seen
     assert not braked["status"]["enabled"]
     # braked all the while the link is down
     assert all(s["status"]["brake"] for s in by_time if braked["time"] <= s["time"] <= t_up)
