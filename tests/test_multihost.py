@@ -197,7 +197,7 @@ CUT_PLACEMENT = {
     "supervisory": ["supervisor", "impedance"],
 }
 # The hand chain at real-time priority too (below the servo loop), as on real hosts: at normal
-# priority a loaded test machine (the tests run niced) delays setpoints past the 20 ms heartbeat
+# priority a loaded test machine (the tests run niced) delays setpoints past the 16 ms heartbeat
 # and the arm brakes before the cut -- the heartbeat working, but not the cut this test makes.
 CUT_PRIORITY = {"plant": 60, "position": 60, "operator": 60, "sensor": 55, "supervisor": 55, "impedance": 55}
 ROUTER_PRIORITY = 55  # every message between the hosts passes both routers: they are on the chain's path
