@@ -294,8 +294,8 @@ def test_impedance_stopped_for_a_second_resumes_without_a_jump(tmp_path: Path) -
     gap, resumed = max((b - a, b) for a, b in itertools.pairwise(seqs))
     assert gap >= 800, f"no 1 s gap in the setpoints (longest {gap} cycles)"
     _check_setpoints(run, every, period, resumed)
-    # the position controller held, and said so, while the setpoints were missing
-    held = [e for e in _events(run) if e["service"] == "position" and "setpoints stale" in e["detail"]]
-    assert held
+    # the position controller braked (or held), and said so, while the setpoints were missing
+    said = [e["detail"] for e in _events(run) if e["service"] == "position" and e["kind"] == "watchdog"]
+    assert any("hand chain lost" in d or "setpoints stale" in d for d in said), said
     fastest = max(_tool_speed(s) for s in run["plant/state"].values())
     assert fastest <= 1.1 * V_MAX, f"the arm moved at {fastest:.3f} m/s"
