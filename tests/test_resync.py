@@ -143,15 +143,16 @@ def _up(tmp: Path, mode: str, *extra: str, insecure: bool = False, duration: flo
 
 def _attack(deploy_path: Path, n: int) -> int:
     """Watch the states and answer ``n`` of them with forged messages of the right epoch but
-    implausible seq or time, and with states of a future seq or another run. Returns how many
-    states it answered."""
+    implausible seq or time, with states of a future seq or another run, and with valid JSON of
+    extreme numbers (q 1e308, b_j 1e300, time 1e400 and -1) and 100 000 nested ``[``. Returns how
+    many states it answered."""
     deploy = load_deploy(deploy_path)
     every = deploy.deploy.rates.chain_every
     c = zenoh.Config()
     c.insert_json5("mode", '"client"')
     c.insert_json5("connect/endpoints", json.dumps(deploy.deploy.hosts["local"].router.listen))
     states: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
-    sent = 0
+    sent = epoch = seq = 0
     with zenoh.open(c) as s:
         sub = s.declare_subscriber(KEYS.plant_state, lambda smp: states.put(json.loads(smp.payload.to_bytes())))
         deadline = time.monotonic() + 120.0
@@ -160,7 +161,13 @@ def _attack(deploy_path: Path, n: int) -> int:
                 m = states.get(timeout=1.0)
             except queue.Empty:
                 continue
-            epoch, seq, t = int(m["epoch"]), int(m["seq"]), float(m["time"])
+            try:  # the attacker sees its own forged states too: it answers the plant's only
+                real = PlantState.model_validate(m)
+            except ValueError:
+                continue
+            if real.q == [1.5, 2.2] or (sent and (real.epoch != epoch or not seq < real.seq <= seq + 50)):
+                continue
+            epoch, seq, t = real.epoch, real.seq, real.time
             if seq < 1000:  # once guiding has begun
                 continue
             sent += 1
@@ -174,7 +181,21 @@ def _attack(deploy_path: Path, n: int) -> int:
             for key in (KEYS.plant_state_servo, KEYS.plant_state_chain):
                 s.put(key, future)
                 s.put(key, other)
+            # valid JSON with extreme numbers (these crashed services before the bounds), and junk
+            raw = (
+                m_q := json.dumps({**m, "q": [1e308, 1e308]}),
+                json.dumps({**m, "time": -1.0}),
+                json.dumps({**m, "epoch": epoch}).replace(f'"time": {m["time"]}', '"time": 1e400'),
+            )
+            for key in (KEYS.plant_state_chain, KEYS.plant_state_servo):
+                for payload in raw:
+                    s.put(key, payload)
+            s.put(KEYS.of("plant/trace"), '{"states": [' + m_q + "]}")
+            s.put(KEYS.force, "[" * 100_000)
             if seq % every == 0:
+                damping = {"schema_version": 1, "epoch": epoch, "seq": seq, "time": t, "kappa": 1.0, "b_c": 0.0}
+                damping |= {"b_j": [1e300, 0.0], "singular_zone": False, "joint_zones": [False, False]}
+                s.put(KEYS.damping, json.dumps(damping))
                 sp = JointSetpoint(
                     epoch=epoch,
                     seq=seq,
@@ -225,6 +246,13 @@ def test_implausible_messages_are_dropped_and_counted(tmp_path: Path) -> None:
         ("position", "setpoint", "time ahead"),
         ("sensor", "plant/state/chain", "seq jumps ahead"),
         ("supervisor", "plant/state/chain", "of another run"),
+        ("sensor", "plant/state/chain", "PlantState: q.0"),  # 1e308
+        ("supervisor", "plant/state/chain", "PlantState: time"),  # -1, 1e400
+        ("operator", "plant/state/chain", "PlantState: q.0"),
+        ("position", "plant/state/servo", "PlantState: time"),
+        ("impedance", "supervisor/damping", "DampingCommand: b_j.0"),  # 1e300
+        ("impedance", "sensor/force", "ForceSample: : payload longer"),  # 100 000 nested [
+        ("recorder", "plant/trace", "PlantTrace"),
     ):
         box = [e for e in _events(run1) if e["service"] == service and e["kind"] == "invalid_input"]
         assert any(e["detail"].startswith(topic) and why in e["detail"] for e in box), (
