@@ -15,8 +15,10 @@ latency:                   # [s]; links that cross hosts carry a LAN hop (~1 ms 
 timeouts: {command_stale: 0.010, lockstep_wait: 2.0}
 restart: {max_restarts: 5, backoff_s: 0.2, backoff_max_s: 5.0}
 scouting_multicast: false
-priority: {plant: 60, position: 60, operator: 60}  # realtime mode: SCHED_FIFO for the servo path (and the
-                           # simulated hand the FMU plant waits for); needs root or CAP_SYS_NICE, else normal
+priority: {plant: 60, position: 60, operator: 60, router: 55}  # realtime mode: SCHED_FIFO for the servo
+                           # path (and the simulated hand the FMU plant waits for) and the routers,
+                           # which carry every message between the hosts; needs root or
+                           # CAP_SYS_NICE, else normal priority with a warning
 hosts:
   rt:
     router: {listen: ["tls/127.0.0.1:7447"]}

@@ -88,22 +88,22 @@ def units(
             lines.append(f"User={user}")
         return lines + extra
 
+    def realtime(name: str) -> list[str]:
+        """What a process needs to take SCHED_FIFO itself (services.runtime.process.set_priority)."""
+        prio = d.priority_of(name)
+        if prio <= 0:
+            return []
+        caps = ["AmbientCapabilities=CAP_SYS_NICE", "CapabilityBoundingSet=CAP_SYS_NICE"]
+        return [f"LimitRTPRIO={prio}", "LimitMEMLOCK=infinity", *caps]
+
     out: dict[str, str] = {}
     r = [*common(f"leadthrough {robot}: Zenoh router of host {host}")]
-    r += service_section([f"ExecStart={exec_start('router', [])}"])
+    r += service_section([f"ExecStart={exec_start('router', [])}", *realtime("router")])
     r += ["", "[Install]", f"WantedBy={target}", ""]
     out[router_unit] = "\n".join(r)
     wanted = [router_unit]
     for name in sorted(d.hosts[host].services, key=SERVICES.index):
-        prio = d.priority.get(name, 0) if d.mode == "realtime" else 0
-        extra = [f"ExecStart={exec_start(name, ['--state-dir', state])}"]
-        if prio > 0:  # the service takes SCHED_FIFO itself (services.runtime.process.set_priority)
-            extra += [
-                f"LimitRTPRIO={prio}",
-                "LimitMEMLOCK=infinity",
-                "AmbientCapabilities=CAP_SYS_NICE",
-                "CapabilityBoundingSet=CAP_SYS_NICE",
-            ]
+        extra = [f"ExecStart={exec_start(name, ['--state-dir', state])}", *realtime(name)]
         u = common(f"leadthrough {robot}: {name} service on host {host}")
         u += [f"BindsTo={router_unit}", f"After={router_unit}"]
         u += service_section(extra)

@@ -199,17 +199,15 @@ CUT_PLACEMENT = {
 # The hand chain at real-time priority too (below the servo loop), as on real hosts: at normal
 # priority a loaded test machine (the tests run niced) delays setpoints past the 16 ms heartbeat
 # and the arm brakes before the cut -- the heartbeat working, but not the cut this test makes.
-CUT_PRIORITY = {"plant": 60, "position": 60, "operator": 60, "sensor": 55, "supervisor": 55, "impedance": 55}
-ROUTER_PRIORITY = 55  # every message between the hosts passes both routers: they are on the chain's path
-
-
-def _realtime_router(run: UpRun) -> None:
-    """SCHED_FIFO for every thread of the host's router (the deploy file has no priority for
-    routers; the test sets it as an administrator would with ``chrt``)."""
-    assert run.wait_for("listening", 60), run.text
-    pid = run.pids["router"][-1]
-    for tid in os.listdir(f"/proc/{pid}/task"):
-        os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(ROUTER_PRIORITY))
+CUT_PRIORITY = {
+    "plant": 60,
+    "position": 60,
+    "operator": 60,
+    "sensor": 55,
+    "supervisor": 55,
+    "impedance": 55,
+    "router": 55,  # every message between the hosts passes both routers: they are on the chain's path
+}
 
 
 # Run inside the rt namespace: prints "plant time, enabling, engaged" of each force sample, so the
@@ -274,8 +272,9 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
         "link_cut",
     )
     sv = _up_in(namespaces["supervisory"], deploy, "supervisory", "--duration", str(CUT_RUN), *state)
-    _realtime_router(rt)
-    _realtime_router(sv)
+    for run in (rt, sv):  # the routers run at the deploy file's priority: check that they do
+        assert run.wait_for("listening", 60), run.text
+        assert os.sched_getscheduler(run.pids["router"][-1]) == os.SCHED_FIFO, run.text
     watch, seen = _watch(namespaces["rt"], deploy)
     try:
         deadline = time.monotonic() + 240

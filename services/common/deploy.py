@@ -121,7 +121,9 @@ class Deploy(Strict):
     timeouts: Timeouts = Timeouts()
     restart: RestartPolicy = RestartPolicy()
     scouting_multicast: bool = False
-    priority: dict[ServiceName, Annotated[int, Field(ge=0, le=99)]] = {}
+    # realtime: SCHED_FIFO priority per service, and for the hosts' routers ("router"): between
+    # hosts every message passes both routers, so they are on the servo and chain paths
+    priority: dict[ServiceName | Literal["router"], Annotated[int, Field(ge=0, le=99)]] = {}
     hosts: dict[str, HostConfig] = Field(min_length=1)
     board: BoardConfig | None = None  # plant: board only (default: BoardConfig())
     security: SecurityConfig = SecurityConfig()

@@ -73,6 +73,7 @@ def run_router(deploy_path: str, host: str) -> int:
     """
     deploy = load_deploy(deploy_path)
     shutdown.install()
+    set_priority("router", deploy.deploy.priority_of("router"))  # before the session: its threads inherit it
     sec = deploy.deploy.security
     audit_stderr(f"[router] {host}")
     if sec.audit_denied and not sec.insecure_no_tls:
