@@ -2,9 +2,11 @@
 
 (a) bare Zenoh ping-pong between two processes (400 B, peers via a local router);
 (b) servo round trip plant -> position -> plant: this process plays the plant (at the
-    deploy file's realtime plant priority), the real position service answers;
-(c) chain: this process publishes a chain tick, the real sensor, supervisor and impedance
-    services answer with its setpoint (plant -> sensor -> impedance -> here);
+    deploy file's realtime plant priority), the real position service answers, cycle after
+    cycle on a 1 kHz schedule as the plant runs (every fifth state a chain tick, which the
+    chain services get too);
+(c) chain: at each chain tick the real sensor, supervisor and impedance services answer with
+    its setpoint (plant -> sensor -> impedance -> here), while the servo loop goes on;
 (d) lockstep real-time factor over 10 s of guiding, every service a separate process;
 (e) realtime guiding (the singularity scenario) with SCHED_FIFO and (e') without: deadline
     misses, cycle-period jitter, whole-system CPU from /proc (every service and the router),
@@ -82,7 +84,7 @@ def bare_ping_pong(deploy_path: Path, n: int) -> list[float]:
 
 def _state(seq: int, q: tuple[float, float]) -> bytes:
     return (
-        PlantState(seq=seq, time=seq * 1e-3, q=list(q), qd=[0.0, 0.0], force_raw=(0.5, -0.3), source="fmu")
+        PlantState(epoch=1, seq=seq, time=seq * 1e-3, q=list(q), qd=[0.0, 0.0], force_raw=(0.5, -0.3), source="fmu")
         .model_dump_json()
         .encode()
     )
@@ -146,31 +148,41 @@ def service_round_trips(deploy_path: Path, n: int) -> tuple[list[float], list[fl
                     break
                 time.sleep(0.2)
             time.sleep(1.0)  # let the subscriptions propagate
-            for seq in range(0, EVERY * (n + 300), EVERY):  # every state a chain tick: both answer
+            # as the plant runs: consecutive cycles, every EVERY-th a chain tick; each state is
+            # answered by the position service (the round trip), a chain tick also by the chain,
+            # whose setpoint arrives while the servo loop goes on
+            sent_at: dict[int, float] = {}
+            warm = 300 * EVERY
+            start = time.perf_counter()
+            for seq in range(warm + EVERY * n):
                 payload = _state(seq, (0.0, 1.2))
+                wait = start + seq * 1e-3 - time.perf_counter()  # on the plant's 1 kHz schedule
+                if wait > 0:
+                    time.sleep(wait)
                 t0 = time.perf_counter()
-                pubs[1].put(payload)
-                got_cmd = got_sp = None
+                pubs[seq % EVERY == 0].put(payload)
+                if seq % EVERY == 0:
+                    sent_at[seq] = t0
+                got_cmd = None
                 deadline = t0 + 2.0
-                while got_cmd is None or got_sp is None:
+                while got_cmd is None:
                     try:
                         key, data, t = q.get(timeout=max(0.0, deadline - time.perf_counter()))
                     except queue.Empty:
-                        if seq < 300 * EVERY:  # warm-up: a first message may be lost while routes settle
+                        if seq < warm:  # warm-up: a first message may be lost while routes settle
                             break
                         raise
                     msg_seq = json.loads(data)["seq"]
-                    if msg_seq != seq:
-                        continue
                     if key == keys.command:
-                        MotorCommand.model_validate_json(data)
-                        got_cmd = t
-                    else:
+                        if msg_seq == seq:
+                            MotorCommand.model_validate_json(data)
+                            got_cmd = t
+                    elif msg_seq in sent_at:
                         JointSetpoint.model_validate_json(data)
-                        got_sp = t
-                if seq >= 300 * EVERY and got_cmd is not None and got_sp is not None:
+                        if msg_seq >= warm:
+                            chain.append(t - sent_at.pop(msg_seq))
+                if seq >= warm and got_cmd is not None:
                     servo.append(got_cmd - t0)
-                    chain.append(got_sp - t0)
             for sub in subs:
                 sub.undeclare()
             for pub in pubs:
