@@ -12,7 +12,8 @@
     misses, cycle-period jitter, whole-system CPU from /proc (every service and the router),
     message events per 1 ms of servo time by topic (every publish and every delivery, recorder
     included, counted by the services themselves), chain lag and stale setpoints;
-(f) peak RSS per service (VmHWM) during (d).
+(f) peak RSS per service (VmHWM) during (d);
+(g) the servo hop through the router over plain TCP, mTLS, and mTLS + ACL (``bench/tls.py``).
 
 Run: ``python -m bench.loop`` (writes the figures into README.md; ``--no-readme`` to print only).
 """
@@ -31,6 +32,7 @@ from pathlib import Path
 
 import zenoh
 
+from bench import tls as bench_tls
 from bench._readme import percentiles_us, update_readme
 from contracts import JointSetpoint, Keys, MotorCommand, PlantState
 from leadthrough.experiments import analysis
@@ -349,6 +351,7 @@ def main() -> None:
     ap.add_argument("-n", type=int, default=3000, help="round trips per latency figure")
     ap.add_argument("--guide-seconds", type=float, default=10.0)
     ap.add_argument("--realtime-seconds", type=float, default=15.0)
+    ap.add_argument("--tls-n", type=int, default=2000, help="round trips per block in (g)")
     ap.add_argument("--no-readme", action="store_true")
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
@@ -382,6 +385,10 @@ def main() -> None:
     e2 = _realtime(rt_normal, args.realtime_seconds, tmp / "rt-normal", "e'")
     for name, kb in sorted(rss.items()):
         print(f"(f) peak RSS {name:11s} {kb / 1024:6.1f} MB")
+    tls = {k: percentiles_us(v) for k, v in bench_tls.measure(args.tls_n, 3).items()}
+    g_ratio = tls["mtls+acl"][0] / tls["tcp"][0]
+    g_line = f"tcp p50 {tls['tcp'][0]:.0f} us, mTLS + ACL {tls['mtls+acl'][0]:.0f} us: {g_ratio:.2f} x"
+    print(f"(g) servo hop via router: {g_line}")
     ev: dict[str, float] = e["events"]  # type: ignore[assignment]
     cpu: dict[str, float] = e["cpu"]  # type: ignore[assignment]
     cpu2: dict[str, float] = e2["cpu"]  # type: ignore[assignment]
@@ -415,6 +422,10 @@ def main() -> None:
         + f"; normal priority: {sum(cpu2.values()) / 2:.0f} % of two.\n\n"
         + f"Message events per 1 ms of servo time (target ≤ 10, aim 8): **{sum(ev.values()):.2f}**: "
         + ", ".join(f"`{k}` {v:.2f}" for k, v in sorted(ev.items(), key=lambda x: -x[1]))
+        + ".\n\n(g) what mTLS and the ACL cost the servo hop (through the router, `bench/tls.py`, 3 alternating "
+        + f"blocks of {args.tls_n}): plain TCP p50 {tls['tcp'][0]:.0f} µs, p99 {tls['tcp'][1]:.0f} µs; mTLS "
+        + f"{tls['mtls'][0]:.0f} µs; mTLS + ACL {tls['mtls+acl'][0]:.0f} µs, p99 {tls['mtls+acl'][1]:.0f} µs: "
+        + f"**{g_ratio:.2f} ×** (target ≤ 1.2 ×)"
         + ".\n\n(f) peak RSS per service: "
         + ", ".join(f"{n} {kb / 1024:.0f} MB" for n, kb in sorted(rss.items()))
         + f".\n\nLoad average before the run {load0:.1f}, after {os.getloadavg()[0]:.1f} (2 cores)."

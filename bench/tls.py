@@ -128,6 +128,21 @@ class Rig:
         self.router.wait(timeout=10)
 
 
+def measure(n: int, rounds: int) -> dict[str, list[float]]:
+    """Round trips [s] per setup (``SETUPS``), in ``rounds`` alternating blocks of ``n``."""
+    samples: dict[str, list[float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        rigs = {name: Rig(_deploy(Path(tmp), name), acl) for name, acl in SETUPS.items()}
+        try:
+            for _ in range(rounds):
+                for name, rig in rigs.items():
+                    samples.setdefault(name, []).extend(rig.round_trips(n))
+        finally:
+            for rig in rigs.values():
+                rig.close()
+    return samples
+
+
 def main() -> None:
     """Measure both setups in alternating blocks; print median, p99 and the ratio."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -135,16 +150,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3, help="blocks per setup, alternating")
     ap.add_argument("--readme", action="store_true", help="also write the figures into README.md")
     args = ap.parse_args()
-    samples: dict[str, list[float]] = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        rigs = {name: Rig(_deploy(Path(tmp), name), acl) for name, acl in SETUPS.items()}
-        try:
-            for _ in range(args.rounds):
-                for name, rig in rigs.items():
-                    samples.setdefault(name, []).extend(rig.round_trips(args.n))
-        finally:
-            for rig in rigs.values():
-                rig.close()
+    samples = measure(args.n, args.rounds)
     med = {k: percentiles_us(v) for k, v in samples.items()}
     lines = ["| link | median [µs] | p99 [µs] |", "| --- | ---: | ---: |"]
     for name, (m, p) in med.items():
