@@ -17,8 +17,10 @@ latency:                   # declared one-way link latencies [s], used by check-
 timeouts: {command_stale: 0.010, lockstep_wait: 2.0}
 restart: {max_restarts: 5, backoff_s: 0.2, backoff_max_s: 5.0}
 scouting_multicast: false
-priority: {plant: 60, position: 60, operator: 60}  # realtime mode: SCHED_FIFO for the servo path (and the
-                           # simulated hand the FMU plant waits for); needs root or CAP_SYS_NICE, else normal
+priority: {plant: 60, position: 60, operator: 60, sensor: 55, supervisor: 55, impedance: 55}
+  # realtime mode: SCHED_FIFO for the servo path (and the simulated hand the FMU plant waits
+  # for) and, below it, the hand chain, whose setpoints are the servo side's heartbeat (a chain
+  # starved by other programs would brake the arm); needs root or CAP_SYS_NICE, else normal priority
 hosts:
   local:
     router: {listen: ["tls/127.0.0.1:7447"]}
