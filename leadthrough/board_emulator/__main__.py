@@ -50,6 +50,10 @@ def run_cli(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise ConfigError(f"board-emulator: {exc}") from exc
     lockstep = d.mode == "lockstep" if args.lockstep is None else bool(args.lockstep)
+    if not lockstep:  # it stands in for the board's microcontroller, which no program on the PC delays
+        from services.runtime.process import set_priority
+
+        set_priority("board-emulator", d.priority_of("plant"))
     timeout = args.lockstep_timeout if args.lockstep_timeout is not None else d.timeouts.lockstep_wait + 0.5
 
     key_path = Path(args.key_file).resolve() if args.key_file else deploy.board_key_path
