@@ -27,7 +27,8 @@ def test_units_of_the_rt_host(tmp_path: Path) -> None:
     assert "BindsTo=leadthrough-fum_scara-rt-router.service" in plant
     assert "Restart=on-failure" in plant and "RestartSec=0.2" in plant and "StartLimitBurst=6" in plant
     assert "LimitRTPRIO=60" in plant and "CAP_SYS_NICE" in plant  # realtime: the servo path's priority
-    assert "LimitRTPRIO" not in files["leadthrough-fum_scara-sensor.service"]
+    assert "LimitRTPRIO=55" in files["leadthrough-fum_scara-sensor.service"]  # the hand chain, below the servo
+    assert "LimitRTPRIO=55" in router  # between hosts every message passes the routers
     assert f"--deploy {dep.path}" in plant
     if shutil.which("systemd-analyze") is None:
         pytest.skip("no systemd-analyze to verify the units")
