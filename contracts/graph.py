@@ -22,13 +22,17 @@ from dataclasses import dataclass
 from typing import Literal, get_args
 
 #: Every service, in launch order. ``replay`` is started per run by ``leadthrough replay`` and
-#: the position-tracking experiment, never placed on a host by a deploy file.
-ServiceName = Literal["recorder", "sensor", "supervisor", "impedance", "position", "operator", "replay", "plant"]
+#: the position-tracking experiment (and by the pendant), ``pendant`` by ``leadthrough pendant``
+#: (the web teach pendant, a bus client beside a running system): neither is placed on a host by
+#: a deploy file.
+ServiceName = Literal[
+    "recorder", "sensor", "supervisor", "impedance", "position", "operator", "replay", "plant", "pendant"
+]
 SERVICES: tuple[ServiceName, ...] = get_args(ServiceName)
 #: Services a deploy file must place on some host.
 REQUIRED: tuple[ServiceName, ...] = ("sensor", "supervisor", "impedance", "position", "plant")
 #: Services a deploy file may place on a host.
-PLACEABLE: tuple[ServiceName, ...] = tuple(s for s in SERVICES if s != "replay")
+PLACEABLE: tuple[ServiceName, ...] = tuple(s for s in SERVICES if s not in ("replay", "pendant"))
 
 Rate = Literal["servo", "chain", "event", "stats"]
 
@@ -70,7 +74,7 @@ TOPICS: tuple[Topic, ...] = (
         "plant/state/chain",
         "PlantState",
         ("plant",),
-        ("position", "sensor", "supervisor", "operator", "replay"),
+        ("position", "sensor", "supervisor", "operator", "replay", "pendant"),
         "chain",
         "State k at the chain's ticks: the hand chain's clock.",
         recorded=False,
@@ -97,7 +101,7 @@ TOPICS: tuple[Topic, ...] = (
         "sensor/force",
         "ForceSample",
         ("sensor",),
-        ("impedance", "operator", "recorder"),
+        ("impedance", "operator", "recorder", "pendant"),
         "chain",
         "Tared, filtered base-frame force with the pose and switch it was measured at.",
     ),
@@ -105,7 +109,7 @@ TOPICS: tuple[Topic, ...] = (
         "supervisor/damping",
         "DampingCommand",
         ("supervisor",),
-        ("impedance", "recorder"),
+        ("impedance", "recorder", "pendant"),
         "chain",
         "Fuzzy damping B_c, B_j and the dexterity.",
     ),
@@ -121,7 +125,7 @@ TOPICS: tuple[Topic, ...] = (
         "operator/hand",
         "HandCommand",
         ("operator",),
-        ("plant", "recorder"),
+        ("plant", "recorder", "pendant"),
         "chain",
         "The simulated operator's hand anchor (FMU plant and board emulator only).",
     ),
@@ -129,7 +133,7 @@ TOPICS: tuple[Topic, ...] = (
         "events/{service}",
         "Event",
         SERVICES,
-        ("recorder",),
+        ("recorder", "pendant"),
         "event",
         "Zone entries and exits, watchdogs, faults, rejected inputs.",
     ),
@@ -137,9 +141,45 @@ TOPICS: tuple[Topic, ...] = (
         "stats/{service}",
         "LoopStats",
         SERVICES,
-        ("recorder",),
+        ("recorder", "pendant"),
         "stats",
         "Each service's loop statistics, about once a second (leadthrough status).",
+    ),
+    # ------------------------------------------------ the teach pendant's controls (least privilege:
+    # it reads the chain's state, force, damping, events and stats, and may only ask for these)
+    Topic(
+        "pendant/stop",
+        "StopRequest",
+        ("pendant",),
+        ("plant", "recorder"),
+        "event",
+        "The pendant's stop button: the plant brakes (latched). Only ever makes the robot safer.",
+    ),
+    Topic(
+        "pendant/hand",
+        "HandTarget",
+        ("pendant",),
+        ("operator", "recorder"),
+        "event",
+        "A person's mouse on the pendant: the simulated hand's target and grip (the enabling "
+        "switch), at most 50 Hz; only the simulated operator takes it, so only in simulation.",
+    ),
+    Topic(
+        "pendant/teach",
+        "TeachCommand",
+        ("pendant",),
+        ("recorder",),
+        "event",
+        "Start or stop recording a taught path (an MCAP beside the run's recording).",
+    ),
+    Topic(
+        "pendant/supervisor",
+        "SupervisorMode",
+        ("pendant",),
+        ("impedance", "recorder"),
+        "event",
+        "Supervision on or the baseline; the impedance takes it only with a simulated plant, "
+        "and only while nobody guides.",
     ),
 )
 

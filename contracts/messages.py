@@ -292,3 +292,44 @@ def decode(model: type[T], payload: bytes | bytearray | memoryview | str, dof: i
             ],
         )
     return model.model_validate_json(data, context=context)
+
+
+# ---------------------------------------------------------------- the teach pendant (issue 15)
+#: A taught path's name: what the pendant may ask the recorder to call a file (no path, no dots).
+PathName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")]
+
+
+class StopRequest(Message):
+    """The pendant's stop button: torque off and brake on at once, latched until the plant
+    restarts (``time``: the newest plant time the pendant had seen [s]). It can only make the
+    robot safer, so it needs no enabling switch."""
+
+    reason: Annotated[str, Field(max_length=200)] = ""
+
+
+class HandTarget(Message):
+    """A person's hand on the pendant (simulation only): where the hand wants the tool [m] in
+    the base frame, and ``engaged``: the mouse button is held (the enabling switch). The
+    simulated operator's hand grips at the tool point and follows the target at a bounded speed
+    and force (:class:`services.operator.core.PendantHand`)."""
+
+    target: PositionVec2
+    engaged: bool
+
+
+class TeachCommand(Message):
+    """Start or stop recording a taught path ``name`` (the recorder writes ``taught/<name>.mcap``
+    beside its run recording; the name is checked, never a path)."""
+
+    action: Literal["start", "stop"]
+    name: PathName
+
+
+class SupervisorMode(Message):
+    """Fuzzy supervision on (``supervised``) or the conventional baseline (off), for the
+    impedance service: simulation plants only, switched only while nobody guides."""
+
+    supervised: bool
+
+
+MESSAGES.update({m.__name__: m for m in (StopRequest, HandTarget, TeachCommand, SupervisorMode)})
