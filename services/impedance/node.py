@@ -12,6 +12,12 @@ force samples is passed over: only the newest counts).
 With the enabling switch released and the setpoint at rest it publishes mode ``idle`` (the
 position controller holds the arm) and follows the measured pose, so guiding starts from
 wherever the arm is when the switch is pressed again — also after a replay moved it.
+
+The pendant may switch between the supervised law and the baseline (``pendant/supervisor``):
+only with the simulated FMU plant (a real robot keeps the law it was started with: the
+baseline makes it less safe), and only while idle (nobody guides, the arm at rest), so the law
+never changes under a hand. Each switch is an Event; ``extra.supervised`` (1/0) in the loop
+statistics says which law runs.
 """
 
 from __future__ import annotations
@@ -29,10 +35,16 @@ REST_SPEED = 1e-4  # m/s: below this, a setpoint with the enabling switch releas
 def serve(node: Node, opts: ServiceOptions) -> None:
     """Serve until shut down."""
     dt = node.deploy.deploy.rates.chain_period
-    cfg = node.gains("impedance", ImpedanceConfig)
+    cfg = law = node.gains("impedance", ImpedanceConfig)
     if not opts.supervisor:  # the baseline: conventional impedance control
         cfg = cfg.baseline()
-    imp = Impedance.for_arm(cfg, PlanarArm(node.robot))
+    arm = PlanarArm(node.robot)
+    imp = Impedance.for_arm(cfg, arm)
+    supervised = opts.supervisor
+    simulated = node.deploy.deploy.plant == "fmu"
+    refused = False
+    node.extra["supervised"] = float(supervised)
+    modes = node.input("pendant/supervisor", keep=2)
     force = node.input("sensor/force")
     damping = node.input("supervisor/damping")
     damping_absent = False  # a lockstep wait timed out: do not wait again until commands return
@@ -68,6 +80,16 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         idle = not f.enabling and abs(out.v_des[0]) + abs(out.v_des[1]) < REST_SPEED
         if idle:  # nothing to drive: the next guiding starts from the measured pose
             imp.reset()
+            want = modes.newest
+            if want is not None and want.supervised != supervised and not simulated and not refused:
+                refused = True
+                node.event("invalid_input", seq=f.seq, t=f.time, detail="baseline refused: only with the FMU plant")
+            elif want is not None and want.supervised != supervised and simulated:
+                supervised = want.supervised
+                imp = Impedance.for_arm(law if supervised else law.baseline(), arm)
+                node.extra["supervised"] = float(supervised)
+                what = "supervised" if supervised else "baseline: conventional impedance control, safety layer off"
+                node.event("started", seq=f.seq, t=f.time, detail=f"impedance law: {what} (pendant)")
         node.publish(
             "setpoint",
             JointSetpoint(

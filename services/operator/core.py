@@ -409,3 +409,66 @@ class Operator:
             return False
         self._start_back_off(t, tool, direction, reason)
         return True
+
+
+class PendantHand:
+    """A person's hand on the web pendant, as the simulated hand's anchor (pure).
+
+    The person holds the mouse button (the enabling switch) and drags a target; the hand grips
+    the handle where the tool is and follows the target at most ``max_speed`` [m/s], never more
+    than ``max_reach`` [m] ahead of the tool point, so the spring force on the arm stays bounded
+    (K_h * max_reach: 1000 N/m * 0.04 m = 40 N, a firm push) and the arm visibly lags the cursor
+    where the supervisor makes it heavy. A released button, a target older than ``stale_after``
+    [s] of plant time, or a nonsense input lets go: the hand releases at the tool point (the
+    impedance then stops the arm).
+    """
+
+    def __init__(self, max_speed: float = 0.5, max_reach: float = 0.04, stale_after: float = 0.3) -> None:
+        if not (max_speed > 0 and max_reach > 0 and stale_after > 0):
+            raise ValueError("max_speed, max_reach and stale_after must be > 0")
+        self.max_speed = max_speed
+        self.max_reach = max_reach
+        self.stale_after = stale_after
+        self._anchor: Vec | None = None  # None: not gripping
+        self._t: float | None = None
+
+    @property
+    def gripping(self) -> bool:
+        """The hand holds the handle."""
+        return self._anchor is not None
+
+    def step(self, t: float, tool: Vec, target: Vec | None, engaged: bool, target_time: float) -> HandOutput:
+        """The anchor at plant time ``t`` [s] for the measured tool point ``tool`` [m] and the
+        person's newest ``target`` [m] (``engaged``: button held; ``target_time`` [s]: its time)."""
+        dt = 0.0 if self._t is None else min(max(t - self._t, 0.0), 0.1)
+        ok = (
+            0.0 <= t <= TIME_MAX
+            and all(math.isfinite(x) and abs(x) <= POSITION_MAX for x in tool)
+            and target is not None
+            and all(math.isfinite(x) and abs(x) <= POSITION_MAX for x in target)
+            and math.isfinite(target_time)
+        )
+        self._t = t if 0.0 <= t <= TIME_MAX else self._t
+        if not ok or target is None or not engaged or t - target_time > self.stale_after:
+            self._anchor = None
+            safe = tool if all(math.isfinite(x) and abs(x) <= POSITION_MAX for x in tool) else (0.0, 0.0)
+            return HandOutput(safe, (0.0, 0.0), False, False)
+        if self._anchor is None:  # the grip: the hand takes the handle where it is
+            self._anchor = tool
+            return HandOutput(tool, (0.0, 0.0), True, False)
+        # the wanted anchor: the target, at most max_reach ahead of the tool point
+        dx, dy = target[0] - tool[0], target[1] - tool[1]
+        d = math.hypot(dx, dy)
+        if d > self.max_reach:
+            dx, dy = dx * self.max_reach / d, dy * self.max_reach / d
+        want = (tool[0] + dx, tool[1] + dy)
+        # moved towards it at most max_speed * dt
+        mx, my = want[0] - self._anchor[0], want[1] - self._anchor[1]
+        m = math.hypot(mx, my)
+        step = self.max_speed * dt
+        if m > step:
+            mx, my = mx * step / m, my * step / m
+        old = self._anchor
+        self._anchor = (old[0] + mx, old[1] + my)
+        v = (mx / dt, my / dt) if dt > 0 else (0.0, 0.0)
+        return HandOutput(self._anchor, v, True, False)

@@ -5,13 +5,18 @@ The operator feels the plant's ground-truth contact force and sees the tool poin
 handle only once the force sensor has tared (it watches the sensor's samples). A hand command
 says where the hand is one chain period later (its ``time``); the plant moves the anchor along
 the hand's velocity in between.
+
+A person on the web pendant (``pendant/hand``, simulation only: only this simulated operator
+takes it) takes the hand over from the scenario with their first HandTarget and keeps it for
+the rest of the run (:class:`~services.operator.core.PendantHand`): the mouse button is the
+enabling switch, the drag moves the anchor; when the pendant goes silent the hand lets go.
 """
 
 from __future__ import annotations
 
 from contracts import ForceSample, HandCommand
 from services.common.robot import fk2
-from services.operator.core import DEFAULT_SCENARIO, Operator, load_scenario, resolve_scenario
+from services.operator.core import DEFAULT_SCENARIO, Operator, PendantHand, load_scenario, resolve_scenario
 from services.runtime.node import Node
 from services.runtime.options import ServiceOptions
 
@@ -28,6 +33,8 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     node.log(f"scenario {scenario.name} ({scenario.behaviour}, {len(op.moves)} moves)")
     state = node.input("plant/state/chain")
     force = node.input("sensor/force", keep=8)
+    targets = node.input("pendant/hand", keep=4)
+    person = PendantHand()
     tared = False
     reported = 0
     while node.running:
@@ -49,7 +56,13 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             tool, felt = st.truth.ee, st.truth.contact_force
         else:
             tool, felt = fk2(st.q[0], st.q[1], l1, l2), (0.0, 0.0)
-        out = op.step(st.time + period, tool, felt, ready=tared)
+        target = targets.newest
+        if target is None:
+            out = op.step(st.time + period, tool, felt, ready=tared)
+        else:  # the pendant has the hand: the scenario is over
+            if not person.gripping and target.engaged and tared:
+                node.log(f"t={st.time:.3f} s the pendant grips the handle at ({tool[0]:.3f}, {tool[1]:.3f}) m")
+            out = person.step(st.time + period, tool, target.target, target.engaged and tared, target.time + period)
         node.publish(
             "operator/hand",
             HandCommand(

@@ -16,7 +16,9 @@ the anchor along the hand's velocity. The state echoes what the plant applied (`
 
 In both modes the watchdog turns the motors off and engages the brake once the newest
 command is older than ``timeouts.command_stale`` of plant time, and the hand lets go once the
-newest hand command is older than ``timeouts.hand_stale``.
+newest hand command is older than ``timeouts.hand_stale``. A StopRequest (the pendant's stop
+button) latches torque off and brake on at the next cycle, until the plant restarts
+(``status.estop`` says so in every state from then on).
 """
 
 from __future__ import annotations
@@ -57,7 +59,13 @@ def make_plant(node: Node, opts: ServiceOptions) -> Plant:
 
 
 def _state(
-    seq: int, r: PlantReading, source: Literal["fmu", "board"], misses: int, timeouts: int, applied: Applied
+    seq: int,
+    r: PlantReading,
+    source: Literal["fmu", "board"],
+    misses: int,
+    timeouts: int,
+    applied: Applied,
+    stopped: bool = False,
 ) -> PlantState:
     # model_construct: our own output, built every cycle; every receiver validates it on decode
     truth = None
@@ -72,7 +80,7 @@ def _state(
         status=PlantStatus.model_construct(
             enabled=r.enabled,
             brake=r.brake,
-            estop=r.estop,
+            estop=r.estop or stopped,
             watchdog=r.watchdog,
             fault=r.fault,
             end_stop=r.end_stop,
@@ -119,6 +127,7 @@ def _loop(
     node: Node, plant: Plant, opts: ServiceOptions, commands: Input[MotorCommand], hands: Input[HandCommand] | None
 ) -> None:
     d = node.deploy.deploy
+    stops = node.input("pendant/stop", keep=2)  # any valid stop request brakes: it only makes things safer
     dt = 1.0 / d.rates.plant
     every = d.rates.chain_every
     lockstep = not node.realtime
@@ -145,7 +154,7 @@ def _loop(
     stamps: collections.deque[float] = collections.deque(maxlen=100_000)
     while node.running and (n_end is None or seq <= n_end):
         stamps.append(time.monotonic())
-        state = _state(seq, reading, plant.source, misses, timeouts, applied)
+        state = _state(seq, reading, plant.source, misses, timeouts, applied, wd.stopped)
         trace.append(state)
         node.publish("plant/state/chain" if seq % every == 0 else "plant/state/servo", state)
         if seq % every == every - 1 or (n_end is not None and seq == n_end):
@@ -194,6 +203,8 @@ def _loop(
                 misses += 1
         elif lockstep:
             degraded = False
+        if stops.newest is not None and wd.stop():
+            node.event("watchdog", seq=seq, t=reading.t, detail="stop requested (pendant): torque off, brake on")
         act, stale = wd.decide(reading.t)
         if stale != was_stale:
             what = "stale: torque off, brake on" if stale else "back: torque on"

@@ -2,6 +2,8 @@
 
 The plant applies the newest valid MotorCommand as long as it answers a state no older than
 ``stale_after`` [s] of plant time; otherwise it disables the motors and engages the brake.
+A stop (the pendant's stop button, :meth:`CommandWatchdog.stop`) does the same for good: it is
+latched until the plant restarts, whatever commands come.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ class CommandWatchdog:
         self._brake = True
         self._time = -math.inf
         self._seq = -1
+        self.stopped = False
 
     def accept(self, seq: int, t: float, torque: tuple[float, ...], enable: bool, brake: bool) -> bool:
         """Take a command answering state ``seq`` at plant time ``t`` [s]; older ones are ignored."""
@@ -48,8 +51,16 @@ class CommandWatchdog:
         """Sequence number of the newest accepted command (-1: none)."""
         return self._seq
 
+    def stop(self) -> bool:
+        """Latch torque off and brake on (until the plant restarts); True if it was not stopped yet."""
+        was, self.stopped = self.stopped, True
+        return not was
+
     def decide(self, t: float) -> tuple[Actuation, bool]:
-        """The actuation for plant time ``t`` [s] and whether the command was stale."""
+        """The actuation for plant time ``t`` [s] and whether the command was stale (a stopped
+        plant: torque off, brake on, and not stale)."""
+        if self.stopped:
+            return Actuation((0.0,) * self.dof, False, True), False
         if t - self._time > self.stale_after + 1e-9:
             return Actuation((0.0,) * self.dof, False, True), True
         return Actuation(self._torque, self._enable, self._brake), False

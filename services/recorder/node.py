@@ -9,6 +9,12 @@ should show.
 Only messages that validate against their topic's contracts model are stored (each one
 bounded in bytes and in its numbers by the contracts); the rest are dropped, counted and
 reported as ``invalid_input`` Events like in every other service.
+
+Taught paths: a TeachCommand ``start`` from the pendant opens a second recording,
+``taught/<name>.mcap`` beside the run's (the name is checked by the contracts: no path), which
+gets every message from then on until ``stop`` (or the end of the run) finishes it; each start
+and finish is an Event (``started``/``stopped``, detail ``taught path <file>``). A start while
+one is open finishes that one first; an existing file is never overwritten (``-2``, ``-3``...).
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from pathlib import Path
 
 from contracts import MESSAGES, PlantTrace
 from contracts.graph import subscriptions
+from contracts.messages import TeachCommand
 from services.recorder.mcap_file import RecordingWriter
 from services.runtime.node import RESTART_ENV, Node, RawInput
 from services.runtime.options import ServiceOptions
@@ -37,6 +44,27 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     writer = RecordingWriter(path)
     node.log(f"recording to {path}")
     bad = 0
+    taught: list[RecordingWriter] = []  # the open taught path (at most one)
+
+    def finish_taught(t: float) -> None:
+        for w in taught:
+            w.finish()
+            node.log(f"taught path: wrote {w.count} messages to {w.path}")
+            node.event("stopped", t=t, detail=f"taught path {w.path}")
+        taught.clear()
+
+    def teach(cmd: TeachCommand) -> None:
+        finish_taught(cmd.time)
+        if cmd.action == "start":
+            target = taught_file(base.parent / "taught", cmd.name)
+            taught.append(RecordingWriter(target))
+            node.log(f"taught path: recording to {target}")
+            node.event("started", t=cmd.time, detail=f"taught path {target}")
+
+    def write(topic: str, type_name: str, payload: bytes, t_ns: int, seq: int) -> None:
+        writer.write(topic, type_name, payload, t_ns, seq)
+        for w in taught:
+            w.write(topic, type_name, payload, t_ns, seq)
 
     def drain() -> None:
         nonlocal bad
@@ -51,10 +79,12 @@ def serve(node: Node, opts: ServiceOptions) -> None:
                 if isinstance(msg, PlantTrace):  # one message per servo cycle, as plant/state
                     topic = f"{node.keys.root}/plant/state"
                     for st in msg.states:
-                        writer.write(topic, "PlantState", st.model_dump_json().encode(), round(st.time * 1e9), st.seq)
+                        write(topic, "PlantState", st.model_dump_json().encode(), round(st.time * 1e9), st.seq)
                     continue
                 # contracts bound time to [0, TIME_MAX]: the log time fits MCAP's unsigned 64-bit ns
-                writer.write(key, type_name, payload, round(msg.time * 1e9), msg.seq)
+                write(key, type_name, payload, round(msg.time * 1e9), msg.seq)
+                if isinstance(msg, TeachCommand):
+                    teach(msg)
 
     try:
         while node.running:
@@ -67,5 +97,16 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             pass
         drain()
     finally:
+        finish_taught(node.clock())
         writer.finish()
         node.log(f"wrote {writer.count} messages to {path} ({bad} invalid skipped)")
+
+
+def taught_file(directory: Path, name: str) -> Path:
+    """``directory/<name>.mcap``, or ``<name>-2.mcap``, ``-3``... if taken (never overwritten)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    p, n = directory / f"{name}.mcap", 1
+    while p.exists():
+        n += 1
+        p = directory / f"{name}-{n}.mcap"
+    return p
