@@ -117,7 +117,7 @@ TOPICS: tuple[Topic, ...] = (
         "setpoint",
         "JointSetpoint",
         ("impedance", "replay"),
-        ("position", "recorder"),
+        ("position", "recorder", "pendant"),
         "chain",
         "Where the arm should be at the setpoint's time; the mode says who drives.",
     ),

@@ -62,6 +62,22 @@ def _replay(args: argparse.Namespace) -> int:
     return replay_cli(args)
 
 
+def _pendant(args: argparse.Namespace) -> int:
+    from leadthrough.pendant.server import serve
+
+    return serve(args.deploy, args.host, args.bind, args.port, Path(args.work))
+
+
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 0 < v < 65536:
+        raise argparse.ArgumentTypeError(f"must be in 1..65535, got {text}")
+    return v
+
+
 def _fmu_build(args: argparse.Namespace) -> int:
     from plant_fmu.build import build_fmu
 
@@ -232,6 +248,14 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--summary", default=None, help="merge the replay section into this summary.json")
     _run_flags(rl)
     rl.set_defaults(func=_replay)
+
+    pe = sub.add_parser("pendant", help="the web teach pendant of a running system (http://127.0.0.1:8080/)")
+    pe.add_argument("deploy", help="deploy YAML of the running system")
+    pe.add_argument("--port", type=_port, default=8080, help="HTTP port (default 8080)")
+    pe.add_argument("--bind", default="127.0.0.1", help="address to listen on (default: this machine only)")
+    pe.add_argument("--host", default=None, help="deploy host whose router to join (default: the recorder's)")
+    pe.add_argument("--work", default="out/pendant", help="folder for replay trajectories and the replay log")
+    pe.set_defaults(func=_pendant)
 
     f = sub.add_parser("fmu", help="the ScaraPlant FMU")
     fsub = f.add_subparsers(dest="fmu_command", required=True, metavar="ACTION")

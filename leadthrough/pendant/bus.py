@@ -1,0 +1,367 @@
+"""The pendant's side of the bus: one more client, identity ``pendant`` (its own certificate and
+ACL, generated from :mod:`contracts.graph` like every service's).
+
+It reads what the graph gives it (the chain's plant state, force, damping, setpoints, the
+simulated hand, every service's Events and LoopStats) and publishes only its own controls
+(``pendant/stop``, ``pendant/hand``, ``pendant/teach``, ``pendant/supervisor``) and its own
+events and stats. :class:`PendantBus` runs in the main thread (the node's shutdown handling
+needs it); the web server, in another thread, reads :attr:`PendantBus.snapshot` (a new dict
+each time: no lock needed to read it) and hands requests over through :meth:`PendantBus.submit`
+(a queue the bus loop drains every few milliseconds).
+
+The hand target goes out at most every :data:`HAND_PERIOD` of wall time (the newest one
+wins); a page that stops sending while the button is held is let go by the operator service
+itself (its target goes stale), and a closed connection sends a release at once.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import queue
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from contracts import DampingCommand, Event, ForceSample, HandCommand, JointSetpoint, LoopStats, PlantState
+from contracts.messages import HandTarget, StopRequest, SupervisorMode, TeachCommand
+from leadthrough.gains import load_gains
+from leadthrough.pendant.controls import HandReq, ReleaseReq, ReplayReq, Request, StopReq, SupervisorReq, TeachReq
+from leadthrough.pendant.replay import ReplayRun, replay_trajectory
+from services.common.deploy import LoadedDeploy
+from services.common.robot import fk2, jac2, kappa2
+from services.runtime.node import Node
+
+SNAPSHOT_PERIOD = 0.02  # s of wall time between snapshots (50 Hz: the page draws at >= 30 fps)
+HAND_PERIOD = 0.02  # s of wall time between two hand targets published (<= 50 Hz)
+STATS_LIVE = 3.0  # s of wall time: a service whose LoopStats are older is shown as not live
+EVENTS_KEPT = 50
+
+
+def _r(x: float, n: int = 5) -> float:
+    return round(x, n) if math.isfinite(x) else 0.0
+
+
+def workspace_config(deploy: LoadedDeploy, robot: Any) -> dict[str, Any]:
+    """What the page draws the workspace from: link lengths [m], joint ranges and critical zones
+    [rad], the kappa bands, the reduced-speed limit [m/s], the supervisors' maxima."""
+    gains = load_gains(deploy.gains_path)
+    low, high = gains.supervisor.kappa_bands()
+    l1, l2 = robot.links[0].length, robot.links[1].length
+    return {
+        "robot": robot.name,
+        "links": [l1, l2],
+        "ranges": [[math.radians(a) for a in j.range_deg] for j in robot.joints],
+        "critical": [[math.radians(a) for a in j.critical_deg] for j in robot.joints],
+        "kappa_bands": [low, high],
+        "kappa_min": gains.impedance.safety.kappa_min,
+        "max_speed": gains.impedance.max_speed,
+        "b_c_max": gains.supervisor.singularity.compile().max_output,
+        "b_j_max": [rb.compile().max_output for rb in gains.supervisor.joints],
+        "plant": deploy.deploy.plant,
+        "mode": deploy.deploy.mode,
+        # the elbow angle [rad] at each band: the singular zone is a ring around the stretched arm
+        "elbow_at_band": [_elbow_at(k, l1, l2) for k in (low, high)],
+    }
+
+
+def _elbow_at(kappa: float, l1: float, l2: float) -> float:
+    """Smallest elbow angle q2 >= 0 [rad] with kappa2(q2) >= ``kappa`` (bisection: kappa rises with q2 to 90 deg)."""
+    lo, hi = 0.0, math.pi / 2
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if kappa2(mid, l1, l2) < kappa:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+def _replay_first(new: JointSetpoint, old: JointSetpoint) -> bool:
+    """For one cycle, a replay's setpoint is the one shown (the position controller prefers it too)."""
+    return new.mode in ("replay", "hold") or old.mode not in ("replay", "hold")
+
+
+@dataclass
+class Teaching:
+    """The taught-path recording the pendant asked for, and the paths the recorder reported."""
+
+    active: str = ""  # name of the open recording ('' : none)
+    paths: dict[str, str] = field(default_factory=dict)  # name -> file, from the recorder's Events
+
+
+class PendantBus:
+    """The pendant's Zenoh client; run :meth:`run` in the main thread."""
+
+    def __init__(self, deploy: LoadedDeploy, host: str, work: Path) -> None:
+        self.deploy = deploy
+        self.host = host
+        self.work = work
+        self.requests: queue.SimpleQueue[Request] = queue.SimpleQueue()
+        self.snapshot: dict[str, Any] = {"t": None, "connected": False}
+        self.config: dict[str, Any] = {}
+        self.running = True
+        self.refused = 0  # requests refused by the rules of the controls (not by validation)
+        self.teaching = Teaching()
+        self.replay: ReplayRun | None = None
+        self.replay_note = ""
+        self.clients = 0  # websocket connections (the server counts them)
+        self._seq = 0
+
+    def submit(self, req: Request) -> None:
+        """Hand a validated request to the bus loop (thread-safe)."""
+        self.requests.put(req)
+
+    # ------------------------------------------------------------------ the loop
+    def run(self) -> None:
+        """Join the bus and serve until :attr:`running` is cleared or the node is shut down."""
+        with Node("pendant", self.deploy, self.host) as node:
+            self.node = node
+            self.config = workspace_config(self.deploy, node.robot)
+            self._serve(node)
+
+    def _serve(self, node: Node) -> None:
+        l1, l2 = node.robot.links[0].length, node.robot.links[1].length
+        state = node.input("plant/state/chain", keep=2)
+        damping = node.input("supervisor/damping", keep=2)
+        force = node.input("sensor/force", keep=2)
+        setpoint = node.input("setpoint", keep=4, prefer=_replay_first)
+        hand = node.input("operator/hand", keep=2)
+        events = node.input("events/*", keep=8)
+        stats = node.input("stats/*", keep=16)
+        ev_log: collections.deque[dict[str, Any]] = collections.deque(maxlen=EVENTS_KEPT)
+        health: dict[str, tuple[float, LoopStats]] = {}
+        ev_id = 0
+        pending_hand: HandReq | None = None
+        hand_wall = 0.0
+        snap_wall = 0.0
+        node.event("started", detail="teach pendant")
+        while node.running and self.running:
+            node.pump(0.004)
+            now = time.monotonic()
+            if state.take(latest=True) is not None:
+                node.cycles += 1
+            for inp in (damping, force, setpoint, hand):
+                inp.take(latest=True)
+            sp: JointSetpoint | None = setpoint.newest
+            while (e := events.take(latest=False)) is not None:
+                ev_id += 1
+                ev_log.append(self._event_row(ev_id, e))
+                self._note_event(e)
+            while (s := stats.take(latest=False)) is not None:
+                health[s.service] = (now, s)
+            while True:
+                try:
+                    req = self.requests.get_nowait()
+                except queue.Empty:
+                    break
+                if isinstance(req, HandReq):
+                    pending_hand = req  # the newest target wins; sent at most every HAND_PERIOD
+                else:
+                    self._act(node, req, state.newest)
+            if pending_hand is not None and now - hand_wall >= HAND_PERIOD:
+                self._publish(
+                    node,
+                    "pendant/hand",
+                    HandTarget(
+                        seq=self._next_seq(),
+                        time=node.clock(),
+                        target=(pending_hand.x, pending_hand.y),
+                        engaged=pending_hand.engaged,
+                    ),
+                )
+                pending_hand, hand_wall = None, now
+            self._poll_replay(node, state.newest, sp, now)
+            node.maybe_publish_stats()
+            if now - snap_wall >= SNAPSHOT_PERIOD:
+                snap_wall = now
+                self.snapshot = self._snapshot(
+                    state.newest, damping.newest, force.newest, sp, hand.newest, ev_log, health, now, (l1, l2)
+                )
+        if self.replay is not None:
+            self.replay.stop()
+        node.event("stopped", detail="teach pendant")
+
+    def _next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    def _publish(self, node: Node, key: str, msg: Any) -> None:
+        node.publish(key, msg)
+
+    # ------------------------------------------------------------------ requests
+    def _act(self, node: Node, req: Request, st: PlantState | None) -> None:
+        t = node.clock()
+        if isinstance(req, StopReq):
+            for _ in range(3):  # one is enough on a reliable link; three cost nothing
+                self._publish(node, "pendant/stop", StopRequest(seq=self._next_seq(), time=t, reason="pendant"))
+            if self.replay is not None:
+                self._end_replay("stop button")
+            node.log(f"stop button at plant time {t:.3f} s")
+        elif isinstance(req, TeachReq):
+            cmd = TeachCommand(seq=self._next_seq(), time=t, action=req.action, name=req.name)
+            self._publish(node, "pendant/teach", cmd)  # the recorder's Events say when it started and finished
+        elif isinstance(req, SupervisorReq):
+            self._publish(node, "pendant/supervisor", SupervisorMode(seq=self._next_seq(), time=t, supervised=req.on))
+        elif isinstance(req, ReleaseReq):
+            if self.replay is not None:
+                self._end_replay("replay button released")
+        elif isinstance(req, ReplayReq):
+            self._replay_request(node, req, st)
+
+    def _replay_request(self, node: Node, req: ReplayReq, st: PlantState | None) -> None:
+        now = time.monotonic()
+        if self.replay is not None:
+            if self.replay.name == req.name:
+                self.replay.held_wall = now  # hold-to-run: the button is still held
+            return
+        path = self.teaching.paths.get(req.name)
+        if path is None:
+            self._refuse(f"no taught path {req.name!r}")
+            return
+        if st is None or st.status.estop or st.status.enabling:
+            self._refuse("replay needs a live plant, not stopped, with nobody guiding")
+            return
+        try:
+            traj = replay_trajectory(Path(path), (st.q[0], st.q[1]), st.time, req.speed)
+        except (ValueError, OSError) as exc:
+            self._refuse(f"cannot replay {req.name}: {exc}")
+            return
+        self.work.mkdir(parents=True, exist_ok=True)
+        self.replay = ReplayRun.start(
+            self.deploy.path, self.host, req.name, traj, req.speed, self.work, self.work / "replay.log"
+        )
+        self.replay_note = f"replaying {req.name} at {req.speed:g}x"
+        node.log(f"{self.replay_note} (pid {self.replay.proc.pid}, moves at plant time {traj.t0:.2f} s)")
+
+    def _poll_replay(self, node: Node, st: PlantState | None, sp: JointSetpoint | None, now: float) -> None:
+        run = self.replay
+        if run is None or st is None:
+            return
+        if sp is not None and sp.mode in ("replay", "hold") and sp.time >= run.trajectory.t0 - 3.0:
+            run.joined = True
+        why = run.due_to_end(st.time, now)
+        if why:
+            self._end_replay(why)
+
+    def _end_replay(self, why: str) -> None:
+        run = self.replay
+        if run is None:
+            return
+        run.stop()
+        self.replay = None
+        self.replay_note = f"replay of {run.name} ended: {why}"
+        print(f"[pendant] {self.replay_note}", flush=True)
+
+    def _refuse(self, why: str) -> None:
+        self.refused += 1
+        self.replay_note = why
+        print(f"[pendant] refused: {why}", flush=True)
+
+    # ------------------------------------------------------------------ what came in
+    def _note_event(self, e: Event) -> None:
+        """Taught paths as the recorder reports them (``taught path FILE``)."""
+        if e.service == "recorder" and e.detail.startswith("taught path "):
+            p = Path(e.detail[len("taught path ") :])
+            if p.suffix != ".mcap":
+                return
+            if e.kind == "started":
+                self.teaching.active = p.stem
+            elif e.kind == "stopped":
+                self.teaching.paths[p.stem] = str(p)
+                self.teaching.active = ""
+
+    @staticmethod
+    def _event_row(i: int, e: Event) -> dict[str, Any]:
+        return {
+            "id": i,
+            "t": _r(e.time, 3),
+            "service": e.service,
+            "kind": e.kind,
+            "zone": e.zone,
+            "value": None if e.value is None else _r(e.value, 4),
+            "detail": e.detail[:200],
+        }
+
+    def _snapshot(
+        self,
+        st: PlantState | None,
+        dc: DampingCommand | None,
+        fs: ForceSample | None,
+        sp: JointSetpoint | None,
+        hc: HandCommand | None,
+        ev_log: collections.deque[dict[str, Any]],
+        health: dict[str, tuple[float, LoopStats]],
+        now: float,
+        links: tuple[float, float],
+    ) -> dict[str, Any]:
+        l1, l2 = links
+        out: dict[str, Any] = {"connected": st is not None, "wall": round(time.time(), 3)}
+        if st is not None:
+            q1, q2 = st.q[0], st.q[1]
+            j11, j12, j21, j22 = jac2(q1, q2, l1, l2)
+            v = (j11 * st.qd[0] + j12 * st.qd[1], j21 * st.qd[0] + j22 * st.qd[1])
+            elbow = (l1 * math.cos(q1), l1 * math.sin(q1))
+            ee = fk2(q1, q2, l1, l2)
+            out.update(
+                t=_r(st.time, 4),
+                seq=st.seq,
+                source=st.source,
+                q=[_r(q1), _r(q2)],
+                qd=[_r(st.qd[0]), _r(st.qd[1])],
+                elbow=[_r(elbow[0]), _r(elbow[1])],
+                ee=[_r(ee[0]), _r(ee[1])],
+                tool_speed=_r(math.hypot(*v)),
+                status=st.status.model_dump(),
+                applied={"enable": st.applied.enable, "brake": st.applied.brake, "holding": st.applied.holding},
+                contact_force=None if st.truth is None else [_r(x, 3) for x in st.truth.contact_force],
+            )
+        if dc is not None:
+            out["damping"] = {
+                "kappa": _r(dc.kappa),
+                "b_c": _r(dc.b_c, 3),
+                "b_j": [_r(b, 4) for b in dc.b_j],
+                "singular_zone": dc.singular_zone,
+                "joint_zones": list(dc.joint_zones),
+            }
+        if fs is not None:
+            out["force"] = {"f": [_r(x, 3) for x in fs.force], "valid": fs.valid, "taring": fs.taring}
+        if sp is not None:
+            out["setpoint"] = {"mode": sp.mode, "q_des": [_r(x) for x in sp.q_des]}
+        if hc is not None:
+            out["hand"] = {"anchor": [_r(x) for x in hc.anchor], "engaged": hc.engaged}
+        rows = []
+        for name in sorted(health):
+            wall, s = health[name]
+            # the loop's own inputs (events and stats are sporadic and say nothing of a loop's lag)
+            ages = [i.age_ms[1] for k, i in s.inputs.items() if not k.startswith(("events/", "stats/"))]
+            rows.append(
+                {
+                    "service": name,
+                    "live": now - wall < STATS_LIVE,
+                    "seen_s": round(now - wall, 1),
+                    "rate_hz": round(s.rate_hz, 1),
+                    "cpu": round(s.cpu_percent, 1),
+                    "input_age_p99_ms": round(max(ages), 2) if ages else None,
+                    "stale": sum(i.stale for i in s.inputs.values()),
+                    "dropped": s.dropped,
+                    "extra": {k: round(v, 3) for k, v in s.extra.items()},
+                }
+            )
+        out["health"] = rows
+        imp = health.get("impedance")
+        out["supervised"] = None if imp is None else bool(imp[1].extra.get("supervised", 1.0))
+        out["events"] = list(ev_log)[-20:]
+        run = self.replay
+        out["replay"] = {
+            "active": run is not None,
+            "name": run.name if run else "",
+            "progress": run.progress(st.time) if run and st else 0.0,
+            "joined": bool(run and run.joined),
+            "note": self.replay_note,
+        }
+        out["teaching"] = {"active": self.teaching.active, "paths": sorted(self.teaching.paths)}
+        out["clients"] = self.clients
+        out["refused"] = self.refused
+        return out
