@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed-stamp
 FMU     := build/ScaraPlant.fmu
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: all demo test lint typecheck unit fmu venv bench stability clean prereqs
+.PHONY: all demo test lint typecheck unit fmu venv bench stability clean prereqs chromium
 
 all: test
 
@@ -34,7 +34,18 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy contracts services plant_fmu leadthrough bench
 
-unit: $(STAMP) fmu
+# The pendant's browser test drives Debian's chromium: installed here where we may (root, apt),
+# else that one test is skipped with a one-line reason.
+chromium:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing Debian's chromium for the pendant's browser test"; \
+	    apt-get install -y -q chromium chromium-driver >/dev/null 2>&1 || \
+	    { apt-get update -q >/dev/null 2>&1 && apt-get install -y -q chromium chromium-driver >/dev/null 2>&1; } || \
+	    echo "warning: could not install chromium: the pendant's browser test will be skipped"; \
+	  else echo "note: no chromium (apt-get install chromium as root): the pendant's browser test will be skipped"; fi; }
+
+unit: $(STAMP) fmu chromium
 	$(BIN)/python -m pytest -q
 
 test: lint typecheck unit

@@ -42,7 +42,7 @@ REACH = 2.0
 
 
 class _Req(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)  # no "0.1" for 0.1, no "yes" for true
 
 
 class StopReq(_Req):

@@ -258,6 +258,7 @@ window.addEventListener("blur", release);
 
 // ------------------------------------------------------------------ controls
 $("stop").addEventListener("click", () => send({ type: "stop" }));
+window.addEventListener("keydown", (ev) => { if (ev.key === "Escape") send({ type: "stop" }); }); // Esc: stop, too
 $("teach-start").addEventListener("click", () => {
   const name = $("teach-name").value.trim();
   if (!/^[A-Za-z0-9_-]{1,64}$/.test(name)) { $("teach-state").textContent = "name: letters, digits, _ and - only"; return; }
