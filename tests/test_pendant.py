@@ -217,7 +217,7 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
                 executable_path=str(CHROMIUM),
                 args=FLAGS,
                 headless=True,
-                viewport={"width": 1400, "height": 760},
+                viewport={"width": 1440, "height": 780},
                 has_touch=True,
             )
             page = ctx.new_page()
@@ -244,6 +244,7 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
             assert (u1 - u0) / 2.0 >= 20, f"{(u1 - u0) / 2.0} state updates/s"
             assert s1["t"] > s0["t"]
             assert {r["service"] for r in s1["health"] if r["live"]} >= {"plant", "position", "sensor", "supervisor"}
+            print(f"page: {(f1 - f0) / 2.0:.0f} frames/s, {(u1 - u0) / 2.0:.0f} states/s")
             # ----- teach: start recording, guide with the mouse, stop
             page.click("#teach-start")
             page.wait_for_function("() => window.pendant.state.teaching.active !== ''", timeout=10_000)
@@ -265,6 +266,7 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
                 seen.append(_state(page))
             time.sleep(0.5)
             s2 = _state(page)
+            page.screenshot(path=str(tmp_path / "pendant.png"))  # guiding, while teaching
             page.mouse.up()
             assert any(s["status"]["enabling"] for s in seen), "the mouse button is the enabling switch"
             assert math.hypot(s2["ee"][0] - x0, s2["ee"][1] - y0) > 0.05, (s1["ee"], s2["ee"])
@@ -305,9 +307,9 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
             sb = page.locator("#stop").bounding_box()
             page.touchscreen.tap(sb["x"] + sb["width"] / 2, sb["y"] + sb["height"] / 2)
             page.wait_for_function("() => window.pendant.state.status.estop", timeout=5_000)
+            print("pendant's own loop:", next(r for r in _state(page)["health"] if r["service"] == "pendant"))
             page.mouse.up()
             time.sleep(0.5)
-            page.screenshot(path=str(tmp_path / "pendant.png"))
             shot = os.environ.get("LEADTHROUGH_PENDANT_SCREENSHOT")
             if shot:
                 shutil.copy(tmp_path / "pendant.png", shot)
@@ -316,6 +318,7 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
     finally:
         if pendant is not None:
             pendant.stop()
+            print("\n".join(pendant.lines))  # shown when the test fails
         if run.proc.poll() is None:
             run.proc.send_signal(signal.SIGTERM)  # a clean stop: the recorder finishes the file
             run.wait(30)

@@ -19,6 +19,8 @@ from __future__ import annotations
 import collections
 import math
 import queue
+import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,15 +30,17 @@ from contracts import DampingCommand, Event, ForceSample, HandCommand, JointSetp
 from contracts.messages import HandTarget, StopRequest, SupervisorMode, TeachCommand
 from leadthrough.gains import load_gains
 from leadthrough.pendant.controls import HandReq, ReleaseReq, ReplayReq, Request, StopReq, SupervisorReq, TeachReq
-from leadthrough.pendant.replay import ReplayRun, replay_trajectory
+from leadthrough.pendant.replay import REARM, ReplayRun, load_taught, replay_trajectory
 from services.common.deploy import LoadedDeploy
 from services.common.robot import fk2, jac2, kappa2
+from services.replay.core import Trajectory
 from services.runtime.node import Node
 
 SNAPSHOT_PERIOD = 0.02  # s of wall time between snapshots (50 Hz: the page draws at >= 30 fps)
 HAND_PERIOD = 0.02  # s of wall time between two hand targets published (<= 50 Hz)
 STATS_LIVE = 3.0  # s of wall time: a service whose LoopStats are older is shown as not live
 EVENTS_KEPT = 50
+INBOX_BATCH = 2000  # inbox items routed at most per loop iteration
 
 
 def _r(x: float, n: int = 5) -> float:
@@ -107,6 +111,8 @@ class PendantBus:
         self.replay: ReplayRun | None = None
         self.replay_note = ""
         self.clients = 0  # websocket connections (the server counts them)
+        self._taught: dict[str, Trajectory] = {}  # name -> taught path, read ahead
+        self._rearm_wall: float | None = None  # a replay ended while its button was held: wall time of the last request
         self._seq = 0
 
     def submit(self, req: Request) -> None:
@@ -128,8 +134,8 @@ class PendantBus:
         force = node.input("sensor/force", keep=2)
         setpoint = node.input("setpoint", keep=4, prefer=_replay_first)
         hand = node.input("operator/hand", keep=2)
-        events = node.input("events/*", keep=8)
-        stats = node.input("stats/*", keep=16)
+        events = node.input("events/*", keep=64)
+        stats = node.input("stats/*", keep=32)
         ev_log: collections.deque[dict[str, Any]] = collections.deque(maxlen=EVENTS_KEPT)
         health: dict[str, tuple[float, LoopStats]] = {}
         ev_id = 0
@@ -138,7 +144,12 @@ class PendantBus:
         snap_wall = 0.0
         node.event("started", detail="teach pendant")
         while node.running and self.running:
-            node.pump(0.004)
+            # route everything that came (up to a bound), then act once: the page needs the
+            # newest of each input, and a loop per message would fall behind ~1000 messages/s
+            if node.pump(0.004):
+                for _ in range(INBOX_BATCH):
+                    if not node.pump(0.0):
+                        break
             now = time.monotonic()
             if state.take(latest=True) is not None:
                 node.cycles += 1
@@ -205,8 +216,10 @@ class PendantBus:
         elif isinstance(req, SupervisorReq):
             self._publish(node, "pendant/supervisor", SupervisorMode(seq=self._next_seq(), time=t, supervised=req.on))
         elif isinstance(req, ReleaseReq):
+            self._rearm_wall = None
             if self.replay is not None:
                 self._end_replay("replay button released")
+                self._rearm_wall = None
         elif isinstance(req, ReplayReq):
             self._replay_request(node, req, st)
 
@@ -214,8 +227,12 @@ class PendantBus:
         now = time.monotonic()
         if self.replay is not None:
             if self.replay.name == req.name:
-                self.replay.held_wall = now  # hold-to-run: the button is still held
+                self.replay.held_t = st.time if st is not None else self.replay.held_t  # hold-to-run: still held
             return
+        if self._rearm_wall is not None and now - self._rearm_wall < REARM:
+            self._rearm_wall = now  # still the same press: one replay per press
+            return
+        self._rearm_wall = None
         path = self.teaching.paths.get(req.name)
         if path is None:
             self._refuse(f"no taught path {req.name!r}")
@@ -224,13 +241,14 @@ class PendantBus:
             self._refuse("replay needs a live plant, not stopped, with nobody guiding")
             return
         try:
-            traj = replay_trajectory(Path(path), (st.q[0], st.q[1]), st.time, req.speed)
+            taught = self._taught.get(req.name) or load_taught(Path(path))
+            traj = replay_trajectory(taught, (st.q[0], st.q[1]), st.time, req.speed)
         except (ValueError, OSError) as exc:
             self._refuse(f"cannot replay {req.name}: {exc}")
             return
         self.work.mkdir(parents=True, exist_ok=True)
         self.replay = ReplayRun.start(
-            self.deploy.path, self.host, req.name, traj, req.speed, self.work, self.work / "replay.log"
+            self.deploy.path, self.host, req.name, traj, req.speed, self.work, self.work / "replay.log", st.time
         )
         self.replay_note = f"replaying {req.name} at {req.speed:g}x"
         node.log(f"{self.replay_note} (pid {self.replay.proc.pid}, moves at plant time {traj.t0:.2f} s)")
@@ -252,12 +270,13 @@ class PendantBus:
         run.stop()
         self.replay = None
         self.replay_note = f"replay of {run.name} ended: {why}"
-        print(f"[pendant] {self.replay_note}", flush=True)
+        self._rearm_wall = time.monotonic()  # the button must be let go before the next replay
+        print(f"[pendant] {self.replay_note}", file=sys.stderr, flush=True)
 
     def _refuse(self, why: str) -> None:
         self.refused += 1
         self.replay_note = why
-        print(f"[pendant] refused: {why}", flush=True)
+        print(f"[pendant] refused: {why}", file=sys.stderr, flush=True)
 
     # ------------------------------------------------------------------ what came in
     def _note_event(self, e: Event) -> None:
@@ -271,6 +290,14 @@ class PendantBus:
             elif e.kind == "stopped":
                 self.teaching.paths[p.stem] = str(p)
                 self.teaching.active = ""
+                # read the taught path ahead, off the bus loop (a recording takes a second to read)
+                threading.Thread(target=self._preload, args=(p.stem, p), daemon=True).start()
+
+    def _preload(self, name: str, path: Path) -> None:
+        try:
+            self._taught[name] = load_taught(path)
+        except (ValueError, OSError) as exc:
+            print(f"[pendant] taught path {path}: {exc}", file=sys.stderr, flush=True)
 
     @staticmethod
     def _event_row(i: int, e: Event) -> dict[str, Any]:

@@ -34,15 +34,22 @@ TRANSIT_MIN = 0.4  # s: shortest transit
 START_LEAD = 2.5  # s of plant time the arm holds while the replay process starts
 JOIN_TIMEOUT = 2.0  # s of wall time the process has to publish its first setpoint
 END_HOLD = 0.5  # s of plant time the end pose is held before the process is stopped
-HOLD_TIMEOUT = 0.3  # s of wall time without the page's hold-to-run request: stop
+HOLD_TIMEOUT = 0.5  # s of plant time the arm may move without the page's hold-to-run request (sent every 50 ms)
+REARM = 0.3  # s of wall time without a request after which a held button counts as let go
 
 
-def replay_trajectory(taught: Path, q_now: tuple[float, float], t_now: float, speed: float) -> Trajectory:
-    """The trajectory to replay ``taught`` (an MCAP) from the arm at ``q_now`` [rad] at plant
-    time ``t_now`` [s], played ``speed`` times as fast; raises ValueError if nobody held the handle."""
+def load_taught(taught: Path) -> Trajectory:
+    """The taught joint path of a taught run's MCAP (grip to release, every 1 ms); raises
+    ValueError if nobody held the handle. Reading a recording takes a second: done ahead."""
+    path, _, _ = taught_path(analysis.load_recording(taught))
+    return path
+
+
+def replay_trajectory(path: Trajectory, q_now: tuple[float, float], t_now: float, speed: float) -> Trajectory:
+    """The trajectory to replay the taught ``path`` from the arm at ``q_now`` [rad] at plant
+    time ``t_now`` [s], played ``speed`` times as fast."""
     if not (0.1 <= speed <= 4.0 and math.isfinite(t_now) and t_now >= 0):
         raise ValueError("speed must be in [0.1, 4] and the plant time known")
-    path, _, _ = taught_path(analysis.load_recording(taught))
     dt = path.dt
     a = np.asarray(q_now, dtype=np.float64)
     b = path.q[0]
@@ -61,19 +68,21 @@ class ReplayRun:
     trajectory: Trajectory
     proc: subprocess.Popen[bytes]
     started_wall: float
-    held_wall: float
+    held_t: float  # plant time [s] of the newest hold-to-run request
     joined: bool = False
     end_reason: str = ""
 
     @staticmethod
-    def start(deploy: Path, host: str, name: str, traj: Trajectory, speed: float, work: Path, log: Path) -> ReplayRun:
+    def start(
+        deploy: Path, host: str, name: str, traj: Trajectory, speed: float, work: Path, log: Path, t_now: float
+    ) -> ReplayRun:
         """Write ``traj`` into ``work`` and start the replay service on it (stderr to ``log``)."""
         tpath = traj.save(work / f"replay-{name}.json")
         argv = replay_argv(deploy, host, tpath, speed)
         with open(log, "ab") as f:
             proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=f, stderr=f, start_new_session=True)
         now = time.monotonic()
-        return ReplayRun(name, speed, traj, proc, now, now)
+        return ReplayRun(name, speed, traj, proc, now, t_now)
 
     @property
     def t_end(self) -> float:
@@ -89,8 +98,8 @@ class ReplayRun:
         """Why the run should end now at plant time ``t`` [s] and wall time ``now`` [s] ('' : not)."""
         if self.proc.poll() is not None:
             return f"replay process exited with {self.proc.returncode}"
-        if now - self.held_wall > HOLD_TIMEOUT:
-            return "replay button released"
+        if t - self.held_t > HOLD_TIMEOUT:
+            return f"replay button no longer held (no request for {t - self.held_t:.2f} s of plant time)"
         if not self.joined and now - self.started_wall > JOIN_TIMEOUT + START_LEAD:
             return "the replay service did not take over in time (cancelled before moving)"
         if not self.joined and t > self.trajectory.t0 - 0.2:

@@ -423,7 +423,7 @@ class PendantHand:
     impedance then stops the arm).
     """
 
-    def __init__(self, max_speed: float = 0.5, max_reach: float = 0.04, stale_after: float = 0.3) -> None:
+    def __init__(self, max_speed: float = 0.5, max_reach: float = 0.04, stale_after: float = 0.5) -> None:
         if not (max_speed > 0 and max_reach > 0 and stale_after > 0):
             raise ValueError("max_speed, max_reach and stale_after must be > 0")
         self.max_speed = max_speed

@@ -208,7 +208,11 @@ function events(list) {
   }
 }
 
+let healthKey = "";
 function health(rows) {
+  const key = JSON.stringify(rows.map((r) => [r.service, r.live, r.rate_hz, r.input_age_p99_ms, r.stale, r.dropped, r.cpu]));
+  if (key === healthKey) return; // the table changes about once a second: rebuild it only then
+  healthKey = key;
   const tb = $("health").querySelector("tbody"); tb.innerHTML = "";
   for (const r of rows) {
     const tr = document.createElement("tr");
