@@ -68,6 +68,12 @@ def _pendant(args: argparse.Namespace) -> int:
     return serve(args.deploy, args.host, args.bind, args.port, Path(args.work))
 
 
+def _foxglove(args: argparse.Namespace) -> int:
+    from leadthrough.pendant.foxglove_bridge import serve
+
+    return serve(args.deploy, args.host, args.bind, args.port)
+
+
 def _port(text: str) -> int:
     try:
         v = int(text)
@@ -256,6 +262,13 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--host", default=None, help="deploy host whose router to join (default: the recorder's)")
     pe.add_argument("--work", default="out/pendant", help="folder for replay trajectories and the replay log")
     pe.set_defaults(func=_pendant)
+
+    fx = sub.add_parser("foxglove", help="a Foxglove live bridge of a running system (ws://127.0.0.1:8765)")
+    fx.add_argument("deploy", help="deploy YAML of the running system")
+    fx.add_argument("--port", type=_port, default=8765, help="WebSocket port (default 8765)")
+    fx.add_argument("--bind", default="127.0.0.1", help="address to listen on (default: this machine only)")
+    fx.add_argument("--host", default=None, help="deploy host whose router to join (default: the first)")
+    fx.set_defaults(func=_foxglove)
 
     f = sub.add_parser("fmu", help="the ScaraPlant FMU")
     fsub = f.add_subparsers(dest="fmu_command", required=True, metavar="ACTION")
