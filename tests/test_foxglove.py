@@ -99,3 +99,12 @@ def test_foxglove_client_receives_state_and_damping_with_schemas(tmp_path: Path)
     assert states[-1].seq - states[0].seq == len(states) - 1, "every servo cycle, as in a recording"
     assert all(0.0 <= d.kappa <= 1.0 for d in damping)
     assert any("forwarded" in ln for ln in lines), lines
+
+
+def test_the_layout_in_docs_is_the_generated_one() -> None:
+    from leadthrough.pendant.foxglove_layout import LAYOUT_FILE, layout
+
+    assert (ROOT / LAYOUT_FILE).read_text() == layout(), "regenerate: python -m leadthrough.pendant.foxglove_layout"
+    text = layout()
+    for key in ("plant/state", "supervisor/damping", "sensor/force", "events/supervisor"):
+        assert f'\\"{ROOT_KEY}/{key}\\"' in text and f"{ROOT_KEY}/{key}" in recorded_channels(ROOT_KEY)
