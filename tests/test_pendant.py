@@ -331,6 +331,7 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
     assert max(math.hypot(*s["truth"]["qd"]) for s in moving) > 0.05, "the arm was moving when stopped"
     braked = next(s for s in states if s["time"] >= stop["time"] and s["applied"]["brake"])
     assert braked["time"] - stop["time"] <= 0.020, braked["time"] - stop["time"]
+    print(f"braked {1e3 * (braked['time'] - stop['time']):.1f} ms of plant time after the stop request")
     assert all(s["status"]["estop"] for s in states if s["time"] > braked["time"])
     later = [s for s in states if s["time"] >= braked["time"] + 0.1]
     assert later and max(math.hypot(*s["truth"]["qd"]) for s in later) < 1e-3, "the arm is braked to rest"
