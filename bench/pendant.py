@@ -61,12 +61,12 @@ def _page(url: str, stop: threading.Event, out: dict[str, float]) -> None:
         page = ctx.new_page()
         page.goto(url)
         page.wait_for_function("() => window.pendant.state && window.pendant.state.t", timeout=60_000)
-        f0, t0 = page.evaluate("() => window.pendant.frames"), time.monotonic()
+        f0, t0 = page.evaluate("() => window.pendant.draws"), time.monotonic()
         u0 = page.evaluate("() => window.pendant.updates")
         while not stop.is_set():
             time.sleep(0.2)
         dt = time.monotonic() - t0
-        out["fps"] = (page.evaluate("() => window.pendant.frames") - f0) / dt
+        out["fps"] = (page.evaluate("() => window.pendant.draws") - f0) / dt
         out["states_per_s"] = (page.evaluate("() => window.pendant.updates") - u0) / dt
         ctx.close()
 
@@ -114,7 +114,10 @@ def one_run(seconds: float, tmp: Path, with_page: bool) -> dict[str, Any]:
             page_thread.join(timeout=30)
         if pendant is not None and pendant.poll() is None:
             pendant.send_signal(signal.SIGTERM)
-            pendant.wait(timeout=10)
+            try:
+                pendant.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                pendant.kill()
         up.kill_all()
     done = next((ln for ln in up.lines if "plant] done" in ln), "")
     misses = int(done.split("deadline misses ")[1].split(",")[0]) if "deadline misses " in done else -1

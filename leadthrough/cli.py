@@ -218,6 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
         a.add_argument("--deploy", default=None, help="deploy YAML (default: single-host)")
         a.add_argument("--isolate", action="store_true", help="use free router ports (beside other runs)")
         a.add_argument("--verbose", action="store_true", help="services log to the terminal, not to a file")
+        a.add_argument("--no-report", action="store_true", help="do not draw the report figures (RUN/index.md)")
 
     ex = sub.add_parser("experiment", help="run one of the paper's experiments; write DIR/summary.json and the MCAP")
     ex.add_argument("name", choices=["position_tracking", "singularity", "joint_limit", "stubborn_operator"])

@@ -230,21 +230,21 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
             )
             # ----- live: >= 30 fps drawn, the state keeps coming
             f0, u0, s0 = (
-                page.evaluate("() => window.pendant.frames"),
+                page.evaluate("() => window.pendant.draws"),
                 page.evaluate("() => window.pendant.updates"),
                 _state(page),
             )
             time.sleep(2.0)
             f1, u1, s1 = (
-                page.evaluate("() => window.pendant.frames"),
+                page.evaluate("() => window.pendant.draws"),
                 page.evaluate("() => window.pendant.updates"),
                 _state(page),
             )
-            assert (f1 - f0) / 2.0 >= 30, f"{(f1 - f0) / 2.0} frames/s"
+            assert (f1 - f0) / 2.0 >= 30, f"{(f1 - f0) / 2.0} redraws/s"  # live at >= 30 fps
             assert (u1 - u0) / 2.0 >= 20, f"{(u1 - u0) / 2.0} state updates/s"
             assert s1["t"] > s0["t"]
             assert {r["service"] for r in s1["health"] if r["live"]} >= {"plant", "position", "sensor", "supervisor"}
-            print(f"page: {(f1 - f0) / 2.0:.0f} frames/s, {(u1 - u0) / 2.0:.0f} states/s")
+            print(f"page: {(f1 - f0) / 2.0:.0f} redraws/s, {(u1 - u0) / 2.0:.0f} states/s")
             # ----- teach: start recording, guide with the mouse, stop
             page.click("#teach-start")
             page.wait_for_function("() => window.pendant.state.teaching.active !== ''", timeout=10_000)

@@ -45,7 +45,7 @@ def taught(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_report_of_a_guiding_run(taught: Path, tmp_path: Path) -> None:
     r = _run("report", str(taught), "--out", str(tmp_path), "--title", "Short guide", timeout=90)
     assert r.returncode == 0, r.stderr
-    names = {"force", "position", "joints", "kappa", "damping", "workspace"}
+    names = {"force", "position", "joints", "kappa", "damping", "workspace", "supervisor"}
     for n in names:
         png = tmp_path / f"{n}.png"
         assert png.is_file(), n
@@ -76,3 +76,20 @@ def test_report_of_a_replay_with_its_reference(taught: Path, tmp_path: Path) -> 
 def test_report_of_a_missing_file(tmp_path: Path) -> None:
     r = _run("report", str(tmp_path / "nope.mcap"), "--out", str(tmp_path))
     assert r.returncode == 2 and "no such file" in r.stderr
+
+
+def test_teach_writes_its_figures_by_default(taught: Path) -> None:
+    index = taught.with_suffix("") / "index.md"
+    assert index.is_file() and "](supervisor.png)" in index.read_text()
+
+
+def test_baseline_damping_is_drawn_as_not_applied_and_the_overlay(taught: Path, tmp_path: Path) -> None:
+    from leadthrough.report.build import make_report, overlay_report, recorded_supervised
+
+    assert recorded_supervised(taught) is True  # the impedance said so in its loop statistics
+    sup = make_report(taught, tmp_path / "sup", only=("damping",))
+    base = make_report(taught, tmp_path / "base", only=("damping",), supervised=False)
+    a, b = sup.figures["damping"].read_bytes(), base.figures["damping"].read_bytes()
+    assert a != b  # the baseline's damping is drawn differently (dashed, grey, labelled "not applied")
+    png = overlay_report(taught, taught, tmp_path)
+    assert png.name == "overlay.png" and png.stat().st_size > 5_000

@@ -115,7 +115,7 @@ def _report(name: str, res: RunResult, planned_deploy: Path, supervisor: bool, t
     run = analysis.load_recording(res.mcap)
     metrics = analyse(name, res.mcap, planned_deploy, supervisor, run)
     metrics["wall_s"] = round(res.wall, 1)
-    make_report(res.mcap, res.mcap.parent, planned_deploy, title, metrics, run=run)
+    make_report(res.mcap, res.mcap.parent, planned_deploy, title, metrics, run=run, supervised=supervisor)
     return metrics
 
 
@@ -254,12 +254,16 @@ def write_index(out: Path, summary: dict[str, Any], runs: list[tuple[str, str, s
         "| ![](singularity/workspace.png) | ![](singularity-baseline/workspace.png) |",
         "| ![](singularity/kappa.png) | ![](singularity-baseline/kappa.png) |",
         "",
+        "![Both on one axis](singularity/overlay.png)",
+        "",
         "## Joint limits: supervised against baseline",
         "",
         "| supervised | baseline |",
         "| --- | --- |",
         "| ![](joint_limit/workspace.png) | ![](joint_limit-baseline/workspace.png) |",
         "| ![](joint_limit/joints.png) | ![](joint_limit-baseline/joints.png) |",
+        "",
+        "![Both on one axis](joint_limit/overlay.png)",
         "",
         "## summary.json",
         "",
@@ -360,6 +364,8 @@ def run_demo(
                 summary.setdefault("realtime", {})[name] = metrics
                 continue
             summary.update(merge_sections(summary, summary_section(name, metrics, variant != "baseline")))
+        for name in ("singularity", "joint_limit"):
+            _overlay(out, name, deploy)
         bar.finish_step(10.0)
     except RunError as exc:
         bar.line(f"demo: {exc}")
@@ -375,6 +381,18 @@ def run_demo(
         bar.line(f"  {'pass' if passed else 'FAIL'}  {what}: {nums}")
     bar.line(f"demo: {summary['wall_s']:.0f} s; summary {out / 'summary.json'}, report {index}")
     return code
+
+
+def _overlay(out: Path, name: str, deploy: Path | str) -> Path | None:
+    """The supervised-and-baseline overlay of experiment ``name`` into ``out/name/overlay.png``
+    (None if either recording is missing)."""
+    from leadthrough.report.build import overlay_report
+
+    sup = sorted((out / name).glob("*.mcap"))
+    base = sorted((out / f"{name}-baseline").glob("*.mcap"))
+    if not sup or not base:
+        return None
+    return overlay_report(sup[0], base[0], out / name, deploy)
 
 
 def _report_teach(res: RunResult, deploy: Path | str) -> dict[str, Any]:

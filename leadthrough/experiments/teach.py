@@ -30,6 +30,7 @@ from leadthrough.experiments.harness import (
     merge_summary,
     replay_argv,
     run_system,
+    write_figures,
 )
 from leadthrough.sandbox import Mode, isolated_deploy
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
@@ -155,6 +156,8 @@ def teach_cli(args: Any) -> int:
     traj, _, ee = taught_path(analysis.load_recording(res.mcap))
     length = float(np.hypot(*np.diff(ee, axis=0).T).sum())
     print(f"taught path: {traj.duration:.2f} s, {length:.3f} m, recorded in {res.mcap} (log {res.log})")
+    if not getattr(args, "no_report", False):
+        write_figures(res.mcap, args.deploy or DEFAULT_DEPLOY, "Teaching a path")
     return 0
 
 
@@ -180,4 +183,8 @@ def replay_cli(args: Any) -> int:
         merge_summary(Path(args.summary), {"replay": section})
     print(json.dumps({"replay": section}, indent=2))
     print(f"replay recorded in {res.mcap} (log {res.log})", file=sys.stderr)
+    if not getattr(args, "no_report", False):
+        write_figures(
+            res.mcap, args.deploy or DEFAULT_DEPLOY, "Replaying the taught path", section, reference=Path(args.path)
+        )
     return 0

@@ -37,6 +37,9 @@ CAPTIONS = {
     "zones; numbers mark the zone entries (paper Fig. 18 / 24).",
     "tracking": "Desired and actual joint angles through the position controller alone, and the error (paper Fig. 12).",
     "path": "Taught and replayed tool path, and the path error.",
+    "supervisor": "The fuzzy supervisors: membership functions of each rule base over its input, and the damping "
+    "they output, B_c(kappa) and B_j(theta) (paper Fig. 5-9).",
+    "overlay": "Supervised and baseline runs of the same scenario on one axis.",
 }
 
 
@@ -87,11 +90,13 @@ def make_report(
     reference: Path | str | None = None,
     run: analysis.Recording | None = None,
     only: tuple[str, ...] | None = None,
+    supervised: bool | None = None,
 ) -> Report:
     """Write the figures and ``index.md`` of the run in ``mcap`` into ``out``.
 
     ``run`` skips reading the file again; ``reference`` is the taught run of a replay;
-    ``only`` limits the figures drawn (by name).
+    ``only`` limits the figures drawn (by name); ``supervised``: whether the supervisors'
+    damping was applied (None: as the impedance service's loop statistics in the recording say).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -125,11 +130,42 @@ def make_report(
         if want("kappa"):
             rep.figures["kappa"] = figures.kappa_figure(data, gains, out / "kappa.png")
         if want("damping"):
-            rep.figures["damping"] = figures.damping_figure(data, out / "damping.png")
+            applied = supervised if supervised is not None else recorded_supervised(Path(mcap))
+            rep.figures["damping"] = figures.damping_figure(data, out / "damping.png", applied=applied)
+        if want("supervisor"):
+            rep.figures["supervisor"] = figures.supervisor_figure(gains, out / "supervisor.png")
     if want("workspace") and rep.kind == "guiding":
         rep.figures["workspace"] = figures.workspace_figure(data, robot, gains, out / "workspace.png")
     rep.index = write_index(rep, data, Path(mcap), title, metrics)
     return rep
+
+
+def recorded_supervised(mcap: Path) -> bool:
+    """Whether the impedance service applied the supervisors' damping in a recorded run (its
+    LoopStats say ``extra.supervised``; a recording without it counts as supervised)."""
+    from mcap.reader import make_reader
+
+    from services.recorder.mcap_file import finished
+
+    if not finished(mcap):
+        return True
+    with open(mcap, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = [c.topic for c in summary.channels.values() if c.topic.endswith("/stats/impedance")] if summary else []
+        for _, _, message in reader.iter_messages(topics=topics):
+            extra = json.loads(message.data).get("extra", {})
+            if "supervised" in extra:
+                return bool(extra["supervised"])
+    return True
+
+
+def overlay_report(supervised: Path, baseline: Path, out: Path, deploy: Path | str = DEFAULT_DEPLOY) -> Path:
+    """The supervised-and-baseline overlay of one experiment's two recordings, into ``out``."""
+    robot, gains = _config(deploy)
+    return figures.overlay_figure(
+        analysis.load_recording(supervised), analysis.load_recording(baseline), gains, robot, out / "overlay.png"
+    )
 
 
 def write_index(

@@ -29,8 +29,17 @@ def _save(fig: Figure, path: Path) -> Path:
     if fig.get_layout_engine() is None:
         fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
+    fig.savefig(path, dpi=DPI, bbox_inches="tight")  # the legends sit outside the axes: keep them in
     return path
+
+
+def _legend(ax: Axes, below: bool = False, ncol: int = 1) -> None:
+    """The axes' legend outside the plotting area (right of it, or ``below``), so it never
+    hides data."""
+    if below:
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=ncol, frameon=False)
+    else:
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, frameon=False)
 
 
 def _rel(run: Recording, t: FloatArray) -> FloatArray:
@@ -63,7 +72,7 @@ def force_figure(run: Recording, path: Path) -> Path:
     ax.set_ylabel("force [N]")
     ax.set_title("External force exerted by the operator")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, ncol=3, loc="upper right")
+    _legend(ax)
     return _save(fig, path)
 
 
@@ -83,7 +92,7 @@ def position_figure(run: Recording, path: Path) -> Path:
     ax.set_ylabel("position [m]")
     ax.set_title("End-effector position")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, ncol=4, loc="best")
+    _legend(ax)
     return _save(fig, path)
 
 
@@ -106,7 +115,7 @@ def joints_figure(run: Recording, robot: RobotConfig, path: Path) -> Path:
         ax.grid(alpha=0.3)
         _mark_events(ax, run, (f"joint{i + 1}",))
         if i == 0:
-            ax.legend(fontsize=8, ncol=3, loc="lower right")
+            _legend(ax)
     ax.set_xlabel("time [s]")
     return _save(fig, path)
 
@@ -125,29 +134,123 @@ def kappa_figure(run: Recording, gains: Gains, path: Path) -> Path:
     ax.set_title("Dexterity")
     ax.grid(alpha=0.3)
     _mark_events(ax, run, ("singularity",))
-    ax.legend(fontsize=8, loc="upper right")
+    _legend(ax)
     return _save(fig, path)
 
 
-def damping_figure(run: Recording, path: Path) -> Path:
-    """Cartesian damping B_c and joint damping B_j over time (paper Fig. 17 / 23)."""
+def damping_figure(run: Recording, path: Path, applied: bool = True) -> Path:
+    """Cartesian damping B_c and joint damping B_j over time (paper Fig. 17 / 23).
+
+    ``applied`` False (the baseline): the supervisors still compute the damping but the
+    impedance law does not use it, so it is drawn dashed and grey and labelled as such."""
     fig = Figure(figsize=(7.0, 4.2))
     t = _rel(run, run.td)
+    note = "" if applied else " — computed, NOT applied (baseline)"
+    style: dict[str, Any] = {"lw": 1.2} if applied else {"lw": 1.0, "ls": "--", "alpha": 0.8}
     ax = fig.add_subplot(2, 1, 1)
-    ax.plot(t, run.b_c, "C3", lw=1.2)
+    ax.plot(t, run.b_c, "C3" if applied else "0.45", label="$B_c$" + ("" if applied else " (not applied)"), **style)
     ax.set_ylabel("$B_c$ [N s/m]")
-    ax.set_title("Cartesian damping (singularity supervisor)")
+    ax.set_title("Cartesian damping (singularity supervisor)" + note)
     ax.grid(alpha=0.3)
     _mark_events(ax, run, ("singularity",))
+    if not applied:
+        _legend(ax)
     ax = fig.add_subplot(2, 1, 2)
-    ax.plot(t, run.b_j[:, 0], "C0", lw=1.2, label="$B_{j,1}$")
-    ax.plot(t, run.b_j[:, 1], "C2", lw=1.2, label="$B_{j,2}$")
+    tail = "" if applied else " (not applied)"
+    ax.plot(t, run.b_j[:, 0], "C0" if applied else "0.35", label="$B_{j,1}$" + tail, **style)
+    ax.plot(t, run.b_j[:, 1], "C2" if applied else "0.6", label="$B_{j,2}$" + tail, **style)
     ax.set_ylabel("$B_j$ [N m s/rad]")
     ax.set_xlabel("time [s]")
-    ax.set_title("Joint damping (joint-limit supervisor)")
+    ax.set_title("Joint damping (joint-limit supervisor)" + note)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _legend(ax)
     _mark_events(ax, run, ("joint1", "joint2"))
+    return _save(fig, path)
+
+
+def supervisor_figure(gains: Gains, path: Path) -> Path:
+    """The supervisors themselves: each rule base's membership functions over its input, and
+    what it outputs, B_c(κ) and B_j(θ_i) (paper Fig. 5-9), with the joint ranges' ends."""
+    sup = gains.supervisor
+    bases = [("singularity", "dexterity $\\kappa$ [-]", sup.singularity, "$B_c$ [N s/m]")]
+    bases += [
+        (f"joint {i + 1}", f"$\\theta_{i + 1}$ [deg]", rb, f"$B_{{j,{i + 1}}}$ [N m s/rad]")
+        for i, rb in enumerate(sup.joints)
+    ]
+    fig = Figure(figsize=(4.0 * len(bases), 5.2), layout="constrained")
+    axes = fig.subplots(2, len(bases), sharex="col")
+    for k, (name, xlabel, rb, ylabel) in enumerate(bases):
+        pts = [p for mf in rb.sets.values() for p in mf.points]
+        lo, hi = min(pts), max(pts)
+        pad = 0.25 * (hi - lo) if name != "singularity" else 0.0
+        xs = np.linspace(
+            0.0 if name == "singularity" else lo - pad, max(hi * 2.5, 0.3) if name == "singularity" else hi + pad, 600
+        )
+        top, bottom = axes[0][k], axes[1][k]
+        for label, mf in rb.sets.items():
+            top.plot(xs, [mf(float(x)) for x in xs], lw=1.4, label=label)
+        top.set_ylim(-0.05, 1.1)
+        top.set_ylabel("membership [-]")
+        top.set_title(f"{name} supervisor: sets")
+        top.grid(alpha=0.3)
+        _legend(top, below=False)
+        f = rb.compile()
+        ys = np.array([f(float(x)) for x in xs])
+        bottom.plot(xs, ys, "k", lw=1.6, label="output")
+        ramp = (ys > 1e-9) & (ys < rb.gain * (1 - 1e-9))  # where the damping rises: the critical zone
+        bottom.fill_between(
+            xs,
+            0,
+            1,
+            where=ramp,
+            transform=bottom.get_xaxis_transform(),
+            color=ZONE_COLOR,
+            alpha=0.5,
+            lw=0,
+            label="critical zone",
+        )
+        if name != "singularity":
+            for k_end, edge in enumerate((lo, hi)):
+                bottom.axvline(edge, color=RANGE_COLOR, lw=0.8, ls="--", label="joint range" if k_end == 0 else None)
+        bottom.set_xlabel(xlabel)
+        bottom.set_ylabel(ylabel)
+        bottom.set_title(f"{name} supervisor: output (gain {rb.gain:g})")
+        bottom.grid(alpha=0.3)
+        _legend(bottom, below=False)
+    return _save(fig, path)
+
+
+def overlay_figure(supervised: Recording, baseline: Recording, gains: Gains, robot: RobotConfig, path: Path) -> Path:
+    """Supervised and baseline runs of one experiment on the same axes: κ with the critical
+    zone and the safety floor, and both joint angles against their ranges."""
+    low, high = gains.supervisor.kappa_bands()
+    fig = Figure(figsize=(8.0, 6.4), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    ax = axes[0]
+    ax.axhspan(low, high, color=ZONE_COLOR, alpha=0.5, lw=0, label="critical zone")
+    ax.axhline(gains.impedance.safety.kappa_min, color=RANGE_COLOR, lw=0.8, ls="--", label="safety $\\kappa_{min}$")
+    ax.plot(_rel(supervised, supervised.td), supervised.kappa, "k", lw=1.2, label="supervised")
+    ax.plot(_rel(baseline, baseline.td), baseline.kappa, "C3", lw=1.0, ls="--", label="baseline")
+    ax.set_ylabel("$\\kappa$ [-]")
+    ax.set_ylim(0.0, 0.45)
+    ax.grid(alpha=0.3)
+    _legend(ax)
+    for i in range(2):
+        ax = axes[i + 1]
+        lo, hi = robot.joints[i].range_deg
+        zlo, zhi = robot.joints[i].critical_deg
+        ax.axhspan(zhi, hi, color=ZONE_COLOR, alpha=0.5, lw=0)
+        ax.axhspan(lo, zlo, color=ZONE_COLOR, alpha=0.5, lw=0, label="critical zone")
+        ax.axhline(hi, color=RANGE_COLOR, lw=0.8, ls="--", label="joint range")
+        ax.axhline(lo, color=RANGE_COLOR, lw=0.8, ls="--")
+        ax.plot(_rel(supervised, supervised.t), np.degrees(supervised.q[:, i]), "k", lw=1.2, label="supervised")
+        ax.plot(_rel(baseline, baseline.t), np.degrees(baseline.q[:, i]), "C3", lw=1.0, ls="--", label="baseline")
+        ax.set_ylabel(f"joint {i + 1} [deg]")
+        ax.set_ylim(lo - 12, hi + 12)
+        ax.grid(alpha=0.3)
+        _legend(ax)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle("Supervised and baseline runs of the same scenario")
     return _save(fig, path)
 
 
@@ -222,7 +325,7 @@ def workspace_figure(run: Recording, robot: RobotConfig, gains: Gains, path: Pat
     ax.set_xlim(-reach * 1.08, reach * 1.08)
     ax.set_ylim(-reach * 1.08, reach * 1.08)
     ax.set_title("Taught path in the workspace")
-    ax.legend(fontsize=7, loc="lower left", framealpha=0.85)
+    _legend(ax, below=True, ncol=3)
     if zoom:
         az = fig.add_subplot(1, 2, 2)
         draw(az)
@@ -248,7 +351,7 @@ def tracking_figure(run: Recording, path: Path) -> Path:
         ax.set_ylabel(f"joint {i + 1} [deg]")
         ax.grid(alpha=0.3)
         if i == 0:
-            ax.legend(fontsize=8, loc="upper right")
+            _legend(ax)
             ax.set_title("Desired and actual joint angles (position controller alone)")
     ax = fig.add_subplot(3, 1, 3)
     if len(te):
@@ -257,7 +360,7 @@ def tracking_figure(run: Recording, path: Path) -> Path:
     ax.set_ylabel("error [deg]")
     ax.set_xlabel("time [s]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper right")
+    _legend(ax)
     return _save(fig, path)
 
 
@@ -272,7 +375,7 @@ def path_compare_figure(
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.legend(fontsize=8)
+    _legend(ax)
     ax.grid(alpha=0.3)
     ax.set_title("Tool path")
     ax = fig.add_subplot(1, 2, 2)

@@ -2,9 +2,9 @@
 // Plain JS, no build step. Every number shown comes from the bus (see leadthrough/pendant/bus.py).
 "use strict";
 
-const P = { config: null, state: null, frames: 0, fps: 0, updates: 0, ws: null, bg: null,
+const P = { config: null, state: null, frames: 0, fps: 0, draws: 0, updates: 0, ws: null, bg: null,
             drag: null, replayTimer: null, lastEvent: 0 };
-window.pendant = P; // for scripts and tests: frames drawn, fps, newest state
+window.pendant = P; // for scripts and tests: animation frames, redraws (new data only), fps of redraws, newest state
 
 const $ = (id) => document.getElementById(id);
 const ws = $("ws"), ctx = ws.getContext("2d");
@@ -223,12 +223,18 @@ function health(rows) {
 }
 
 // ------------------------------------------------------------------ the frame loop
-let fpsT0 = performance.now(), fpsN = 0, lastPanel = 0;
+// Redraw on the display's frames, but only when something new came (a state, a drag, the config):
+// the state comes at 50 Hz, so that is the drawing rate, and an idle page costs no CPU.
+let fpsT0 = performance.now(), fpsN = 0, lastPanel = 0, drawn = -1, drawnDrag = null, drawnBg = null;
 function frame(now) {
-  drawWorkspace(P.state);
-  drawKappa(P.state && P.state.damping);
+  P.frames++;
+  if (P.updates !== drawn || P.drag !== drawnDrag || P.bg !== drawnBg || !P.bg) {
+    drawWorkspace(P.state);
+    drawKappa(P.state && P.state.damping);
+    drawn = P.updates; drawnDrag = P.drag; drawnBg = P.bg;
+    P.draws++; fpsN++;
+  }
   if (now - lastPanel > 33) { panel(P.state); lastPanel = now; }
-  P.frames++; fpsN++;
   if (now - fpsT0 >= 1000) { P.fps = fpsN * 1000 / (now - fpsT0); fpsN = 0; fpsT0 = now; $("fps").textContent = P.fps.toFixed(0); }
   requestAnimationFrame(frame);
 }
