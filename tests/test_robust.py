@@ -179,6 +179,13 @@ STRATEGIES: dict[str, st.SearchStrategy[dict[str, Any]]] = {
 STRATEGIES["PlantTrace"] = st.fixed_dictionaries(
     {**_header, "states": st.lists(STRATEGIES["PlantState"], min_size=1, max_size=3)}
 )
+# the teach pendant's controls (issue 15)
+STRATEGIES["StopRequest"] = st.fixed_dictionaries({**_header, "reason": st.text(max_size=200)})
+STRATEGIES["HandTarget"] = st.fixed_dictionaries({**_header, "target": _vec(POSITION_MAX), "engaged": st.booleans()})
+STRATEGIES["TeachCommand"] = st.fixed_dictionaries(
+    {**_header, "action": st.sampled_from(["start", "stop"]), "name": st.from_regex(r"\A[A-Za-z0-9_\-]{1,64}\Z")}
+)
+STRATEGIES["SupervisorMode"] = st.fixed_dictionaries({**_header, "supervised": st.booleans()})
 
 
 def test_every_message_type_is_fuzzed() -> None:
@@ -205,6 +212,8 @@ def test_extreme_valid_messages_decode(name: str, data: st.DataObject) -> None:
         ("DampingCommand", "b_c", -1.0, "greater than or equal to 0"),
         ("MotorCommand", "seq", 10**18, "less than or equal to 9007199254740992"),
         ("HandCommand", "anchor", [1e6, 0.0], "less than or equal to 100"),
+        ("HandTarget", "target", [1e6, 0.0], "less than or equal to 100"),
+        ("TeachCommand", "name", "../../etc/passwd", "should match pattern"),
     ],
 )
 def test_out_of_bounds_rejected_with_the_bound(name: str, field: str, value: object, text: str) -> None:
@@ -234,6 +243,8 @@ def _minimal(name: str) -> dict[str, Any]:
         "MotorCommand": {**h, "torque": [0.0, 0.0], "enable": True},
         "HandCommand": {**h, "anchor": [0.3, 0.2], "anchor_velocity": [0.0, 0.0], "engaged": True},
         "Event": {**h, "kind": "fault", "service": "plant"},
+        "HandTarget": {**h, "target": [0.3, 0.2], "engaged": True},
+        "TeachCommand": {**h, "action": "start", "name": "path1"},
     }[name]
 
 
