@@ -38,10 +38,24 @@ def _demo(args: argparse.Namespace) -> int:
     return cli(args)
 
 
+def _figures(args: argparse.Namespace, code: int) -> int:
+    """After ``experiment``, ``teach`` or ``replay``: the run's report figures, unless --no-report
+    (the command leaves ``args.figures`` = (mcap, title, metrics, supervised, reference))."""
+    what = getattr(args, "figures", None)
+    if what is None:
+        return code
+    from leadthrough.report.build import write_figures
+    from services.common.deploy import DEFAULT_DEPLOY
+
+    mcap, title, metrics, supervised, reference = what
+    write_figures(mcap, args.deploy or DEFAULT_DEPLOY, title, metrics, supervised, reference)
+    return code
+
+
 def _experiment(args: argparse.Namespace) -> int:
     from leadthrough.experiments.harness import cli
 
-    return cli(args)
+    return _figures(args, cli(args))
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -53,13 +67,13 @@ def _report(args: argparse.Namespace) -> int:
 def _teach(args: argparse.Namespace) -> int:
     from leadthrough.experiments.teach import teach_cli
 
-    return teach_cli(args)
+    return _figures(args, teach_cli(args))
 
 
 def _replay(args: argparse.Namespace) -> int:
     from leadthrough.experiments.teach import replay_cli
 
-    return replay_cli(args)
+    return _figures(args, replay_cli(args))
 
 
 def _pendant(args: argparse.Namespace) -> int:

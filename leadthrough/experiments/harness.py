@@ -323,31 +323,6 @@ def merge_summary(path: Path, section: dict[str, Any]) -> dict[str, Any]:
     return data
 
 
-def write_figures(
-    mcap: Path,
-    deploy: Path | str,
-    title: str,
-    metrics: dict[str, Any] | None = None,
-    supervised: bool | None = None,
-    reference: Path | None = None,
-) -> Path:
-    """The report of a run (figures and ``index.md``) into ``<mcap without .mcap>/``, and the
-    supervised-and-baseline overlay there too once both runs of an experiment are beside it;
-    returns the index (printed on stderr)."""
-    from leadthrough.report.build import make_report, overlay_report
-
-    out = mcap.with_suffix("")
-    rep = make_report(mcap, out, deploy, title, metrics, reference=reference, supervised=supervised)
-    stem = mcap.stem.removesuffix("-baseline")
-    sup, base = mcap.with_name(f"{stem}.mcap"), mcap.with_name(f"{stem}-baseline.mcap")
-    if sup.is_file() and base.is_file() and sup != base:
-        overlay = overlay_report(sup, base, mcap.with_name(stem), deploy)
-        print(f"overlay of supervised and baseline: {overlay}", file=sys.stderr)
-    print(f"figures: {rep.index}", file=sys.stderr)
-    assert rep.index is not None
-    return rep.index
-
-
 def cli(args: Any) -> int:
     """``leadthrough experiment``."""
     try:
@@ -366,10 +341,8 @@ def cli(args: Any) -> int:
         return 1
     print(json.dumps(summary_section(args.name, section, args.supervisor == "on"), indent=2))
     print(f"recording {res.mcap}, log {res.log}, {res.duration:.1f} s plant time in {res.wall:.1f} s", file=sys.stderr)
-    if not getattr(args, "no_report", False):
-        write_figures(
-            res.mcap, args.deploy or DEFAULT_DEPLOY, args.name.replace("_", " "), section, args.supervisor == "on"
-        )
+    if not getattr(args, "no_report", False):  # drawn by the CLI: leadthrough.report.build.write_figures
+        args.figures = (res.mcap, args.name.replace("_", " "), section, args.supervisor == "on", None)
     why = stale_failure(section)
     if why is not None:
         print(f"experiment {args.name}: FAIL: {why}", file=sys.stderr)

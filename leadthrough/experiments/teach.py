@@ -30,7 +30,6 @@ from leadthrough.experiments.harness import (
     merge_summary,
     replay_argv,
     run_system,
-    write_figures,
 )
 from leadthrough.sandbox import Mode, isolated_deploy
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
@@ -157,7 +156,7 @@ def teach_cli(args: Any) -> int:
     length = float(np.hypot(*np.diff(ee, axis=0).T).sum())
     print(f"taught path: {traj.duration:.2f} s, {length:.3f} m, recorded in {res.mcap} (log {res.log})")
     if not getattr(args, "no_report", False):
-        write_figures(res.mcap, args.deploy or DEFAULT_DEPLOY, "Teaching a path")
+        args.figures = (res.mcap, "Teaching a path", None, None, None)  # drawn by the CLI (write_figures)
     return 0
 
 
@@ -184,7 +183,5 @@ def replay_cli(args: Any) -> int:
     print(json.dumps({"replay": section}, indent=2))
     print(f"replay recorded in {res.mcap} (log {res.log})", file=sys.stderr)
     if not getattr(args, "no_report", False):
-        write_figures(
-            res.mcap, args.deploy or DEFAULT_DEPLOY, "Replaying the taught path", section, reference=Path(args.path)
-        )
+        args.figures = (res.mcap, "Replaying the taught path", section, None, Path(args.path))  # drawn by the CLI
     return 0

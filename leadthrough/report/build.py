@@ -168,6 +168,29 @@ def overlay_report(supervised: Path, baseline: Path, out: Path, deploy: Path | s
     )
 
 
+def write_figures(
+    mcap: Path,
+    deploy: Path | str,
+    title: str,
+    metrics: dict[str, Any] | None = None,
+    supervised: bool | None = None,
+    reference: Path | None = None,
+) -> Path:
+    """The report of a run (figures and ``index.md``) into ``<mcap without .mcap>/``, and the
+    supervised-and-baseline overlay there too once both runs of an experiment are beside it;
+    returns the index (printed on stderr)."""
+    out = mcap.with_suffix("")
+    rep = make_report(mcap, out, deploy, title, metrics, reference=reference, supervised=supervised)
+    stem = mcap.stem.removesuffix("-baseline")
+    sup, base = mcap.with_name(f"{stem}.mcap"), mcap.with_name(f"{stem}-baseline.mcap")
+    if sup.is_file() and base.is_file() and sup != base:
+        overlay = overlay_report(sup, base, mcap.with_name(stem), deploy)
+        print(f"overlay of supervised and baseline: {overlay}", file=sys.stderr)
+    print(f"figures: {rep.index}", file=sys.stderr)
+    assert rep.index is not None
+    return rep.index
+
+
 def write_index(
     rep: Report, run: analysis.Recording, mcap: Path, title: str | None, metrics: dict[str, Any] | None
 ) -> Path:
