@@ -157,6 +157,10 @@ def _run(tmp: Path, security_section: dict[str, Any], attack: bool, hostile: lis
                     seen: list[str] = []
                     _attack(s, seq, deploy, seen)
                     hostile.append(f"live during the attack: {' '.join(seen)}")
+                # the teach pendant's valid certificate: it may stop the robot, never move it
+                with zenoh.open(_attacker_config(deploy, "pendant")) as s:
+                    time.sleep(1.0)
+                    _attack(s, _newest_seq(deploy), deploy, [])
             else:
                 c = zenoh.Config()
                 c.insert_json5("mode", '"client"')
@@ -244,6 +248,15 @@ def test_recorder_certificate_cannot_move_the_arm(secured: tuple[UpRun, Path, li
     assert any(f"ACL refused recorder Liveliness Token (ingress) on {KEYS.alive('replay')}" in ln for ln in refused), (
         refused[:20]
     )
+
+
+def test_pendant_certificate_cannot_move_the_arm(secured: tuple[UpRun, Path, list[str]]) -> None:
+    run, rec, _ = secured
+    worst, _ = _motion(rec)
+    assert worst < 1e-3, f"the arm moved {worst * 1000:.2f} mm"
+    refused = [ln for ln in run.lines if "ACL refused pendant" in ln]
+    for key in (KEYS.command, KEYS.setpoint, KEYS.force, KEYS.damping):
+        assert any(f"Put (ingress) on {key}" in ln for ln in refused), (key, refused[:20])
 
 
 def test_same_attack_without_security_moves_the_arm(tmp_path: Path) -> None:
