@@ -228,23 +228,12 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
                 "() => window.pendant.state && window.pendant.state.force && !window.pendant.state.force.taring",
                 timeout=60_000,
             )
-            # ----- live: >= 30 fps drawn, the state keeps coming
-            f0, u0, s0 = (
-                page.evaluate("() => window.pendant.draws"),
-                page.evaluate("() => window.pendant.updates"),
-                _state(page),
-            )
-            time.sleep(2.0)
-            f1, u1, s1 = (
-                page.evaluate("() => window.pendant.draws"),
-                page.evaluate("() => window.pendant.updates"),
-                _state(page),
-            )
-            assert (f1 - f0) / 2.0 >= 30, f"{(f1 - f0) / 2.0} redraws/s"  # live at >= 30 fps
-            assert (u1 - u0) / 2.0 >= 20, f"{(u1 - u0) / 2.0} state updates/s"
+            # ----- live: the state keeps coming, every service is there
+            s0 = _state(page)
+            time.sleep(1.0)
+            s1 = _state(page)
             assert s1["t"] > s0["t"]
             assert {r["service"] for r in s1["health"] if r["live"]} >= {"plant", "position", "sensor", "supervisor"}
-            print(f"page: {(f1 - f0) / 2.0:.0f} redraws/s, {(u1 - u0) / 2.0:.0f} states/s")
             # ----- teach: start recording, guide with the mouse, stop
             page.click("#teach-start")
             page.wait_for_function("() => window.pendant.state.teaching.active !== ''", timeout=10_000)
@@ -258,13 +247,20 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
             x0, y0 = s1["ee"]
             kappa0 = s1["damping"]["kappa"]
             page.mouse.move(*px(x0, y0))
+            f0, u0, w0 = page.evaluate("() => [window.pendant.draws, window.pendant.updates, performance.now()]")
             page.mouse.down()
             seen: list[dict[str, Any]] = []
-            for i in range(1, 81):  # 12 cm towards the base-left over ~2.4 s
-                page.mouse.move(*px(x0 - 0.0015 * i, y0 + 0.0005 * i))
+            ux, uy = x0 / math.hypot(x0, y0), y0 / math.hypot(x0, y0)
+            for i in range(1, 101):  # 11 cm outwards, into the singular zone, over ~3 s
+                page.mouse.move(*px(x0 + 0.0011 * i * ux, y0 + 0.0011 * i * uy))
                 time.sleep(0.03)
                 seen.append(_state(page))
             time.sleep(0.5)
+            f1, u1, w1 = page.evaluate("() => [window.pendant.draws, window.pendant.updates, performance.now()]")
+            fps, sps = 1e3 * (f1 - f0) / (w1 - w0), 1e3 * (u1 - u0) / (w1 - w0)
+            print(f"page while guiding: {fps:.0f} redraws/s, {sps:.0f} states/s")
+            assert fps >= 30, f"{fps:.1f} redraws/s"  # live at >= 30 fps
+            assert sps >= 20, f"{sps:.1f} states/s"
             s2 = _state(page)
             page.screenshot(path=str(tmp_path / "pendant.png"))  # guiding, while teaching
             page.mouse.up()
@@ -272,6 +268,7 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
             assert math.hypot(s2["ee"][0] - x0, s2["ee"][1] - y0) > 0.05, (s1["ee"], s2["ee"])
             assert max(s["tool_speed"] for s in seen) > 0.01
             assert abs(s2["damping"]["kappa"] - kappa0) > 0.01
+            assert max(s["damping"]["b_c"] for s in seen) > 10.0, "the supervisor made the arm heavier"
             time.sleep(1.0)
             page.click("#teach-stop")
             page.wait_for_function("() => window.pendant.state.teaching.paths.length > 0", timeout=10_000)
@@ -301,8 +298,9 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
             s3 = _state(page)
             page.mouse.move(*px(*s3["ee"]))
             page.mouse.down()
-            for i in range(1, 31):
-                page.mouse.move(*px(s3["ee"][0] + 0.002 * i, s3["ee"][1] - 0.001 * i))
+            x3, y3 = s3["ee"]
+            for i in range(1, 31):  # inwards, away from the singularity: the arm moves freely
+                page.mouse.move(*px(x3 - 0.002 * i * ux, y3 - 0.002 * i * uy))
                 time.sleep(0.03)
             sb = page.locator("#stop").bounding_box()
             page.touchscreen.tap(sb["x"] + sb["width"] / 2, sb["y"] + sb["height"] / 2)

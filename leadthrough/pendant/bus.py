@@ -82,6 +82,12 @@ def _elbow_at(kappa: float, l1: float, l2: float) -> float:
     return hi
 
 
+def _plant_time(st: PlantState | None, node: Node) -> float:
+    """The plant time [s] a control message is stamped with: the newest plant state's (not the
+    node's clock, which setpoints and hand commands, dated one chain period ahead, advance)."""
+    return st.time if st is not None else max(node.clock(), 0.0)
+
+
 def _replay_first(new: JointSetpoint, old: JointSetpoint) -> bool:
     """For one cycle, a replay's setpoint is the one shown (the position controller prefers it too)."""
     return new.mode in ("replay", "hold") or old.mode not in ("replay", "hold")
@@ -177,7 +183,7 @@ class PendantBus:
                     "pendant/hand",
                     HandTarget(
                         seq=self._next_seq(),
-                        time=node.clock(),
+                        time=_plant_time(state.newest, node),
                         target=(pending_hand.x, pending_hand.y),
                         engaged=pending_hand.engaged,
                     ),
@@ -203,7 +209,7 @@ class PendantBus:
 
     # ------------------------------------------------------------------ requests
     def _act(self, node: Node, req: Request, st: PlantState | None) -> None:
-        t = node.clock()
+        t = _plant_time(st, node)
         if isinstance(req, StopReq):
             for _ in range(3):  # one is enough on a reliable link; three cost nothing
                 self._publish(node, "pendant/stop", StopRequest(seq=self._next_seq(), time=t, reason="pendant"))

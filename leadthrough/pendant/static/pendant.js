@@ -4,7 +4,7 @@
 
 const P = { config: null, state: null, frames: 0, fps: 0, draws: 0, updates: 0, ws: null, bg: null,
             drag: null, replayTimer: null, lastEvent: 0 };
-window.pendant = P; // for scripts and tests: animation frames, redraws (new data only), fps of redraws, newest state
+window.pendant = P; // for scripts and tests: animation frames, redraws (while live), their fps, states received, newest state
 
 const $ = (id) => document.getElementById(id);
 const ws = $("ws"), ctx = ws.getContext("2d");
@@ -41,11 +41,12 @@ function fk(q1, q2) {
   return [l1 * Math.cos(q1) + l2 * Math.cos(q1 + q2), l1 * Math.sin(q1) + l2 * Math.sin(q1 + q2)];
 }
 
-// The reachable workspace, drawn once: every (q1, q2) in the joint ranges, coloured by zone.
+// The reachable workspace, drawn once into the canvas under the arm's: every (q1, q2) in the
+// joint ranges, coloured by zone (so a frame redraws only the arm, not 25 000 dots).
 function background() {
-  const c = P.config, off = document.createElement("canvas");
-  off.width = ws.width; off.height = ws.height;
+  const c = P.config, off = $("ws-bg");
   const g = off.getContext("2d");
+  g.clearRect(0, 0, off.width, off.height);
   const [r1, r2] = c.ranges, [c1, c2] = c.critical, sing = c.elbow_at_band[1];
   const n = 160;
   for (let i = 0; i <= n; i++) {
@@ -89,7 +90,6 @@ function drawWorkspace(st) {
   ctx.clearRect(0, 0, ws.width, ws.height);
   if (!P.config) return;
   if (!P.bg) P.bg = background();
-  ctx.drawImage(P.bg, 0, 0);
   if (!st || !st.q) return;
   const d = st.damping || {}, zones = d.joint_zones || [false, false];
   const [bx, by] = toPx(0, 0), [ex, ey] = toPx(st.elbow[0], st.elbow[1]), [tx, ty] = toPx(st.ee[0], st.ee[1]);
@@ -116,16 +116,21 @@ function drawWorkspace(st) {
     ctx.moveTo(mx, my - 13); ctx.lineTo(mx, my + 13); ctx.stroke();
   }
   const f = st.force && st.force.f;
-  if (f) { // the handle force, 4 mm per newton
-    const k = 0.004, [fx, fy] = toPx(st.ee[0] + k * f[0], st.ee[1] + k * f[1]);
-    if (Math.hypot(f[0], f[1]) > 0.5) arrow(ctx, tx, ty, fx, fy, "#76ff03");
+  if (f) { // the handle force, 8 mm per newton, at most 25 cm long
+    const n = Math.hypot(f[0], f[1]), k = Math.min(0.008, 0.25 / Math.max(n, 1e-9));
+    const [fx, fy] = toPx(st.ee[0] + k * f[0], st.ee[1] + k * f[1]);
+    if (n > 0.5) arrow(ctx, tx, ty, fx, fy, "#76ff03");
   }
   ctx.fillStyle = "#cfd8dc"; ctx.font = "12px ui-monospace, monospace";
   const deg = (r) => (r * 180 / Math.PI).toFixed(1);
   ctx.fillText(`q = (${deg(st.q[0])}°, ${deg(st.q[1])}°)  tool (${st.ee[0].toFixed(3)}, ${st.ee[1].toFixed(3)}) m`, 8, ws.height - 10);
 }
 
+let drawnKappa = null;
 function drawKappa(d) {
+  const k = d ? d.kappa : null;
+  if (k === drawnKappa && P.config) return; // unchanged: the gauge stays as drawn
+  drawnKappa = k;
   const g = kctx, W = kc.width, H = kc.height, cx = W / 2, cy = H - 18, r = 88;
   g.clearRect(0, 0, W, H);
   if (!P.config) return;
@@ -223,15 +228,16 @@ function health(rows) {
 }
 
 // ------------------------------------------------------------------ the frame loop
-// Redraw on the display's frames, but only when something new came (a state, a drag, the config):
-// the state comes at 50 Hz, so that is the drawing rate, and an idle page costs no CPU.
-let fpsT0 = performance.now(), fpsN = 0, lastPanel = 0, drawn = -1, drawnDrag = null, drawnBg = null;
+// Redraw on every display frame while the state is live (a state came in the last 0.25 s) or the
+// mouse drags; an idle page (system stopped, nothing coming) draws nothing and costs no CPU.
+let fpsT0 = performance.now(), fpsN = 0, lastPanel = 0, seenUpdates = -1, lastNew = 0, drawnBg = null;
 function frame(now) {
   P.frames++;
-  if (P.updates !== drawn || P.drag !== drawnDrag || P.bg !== drawnBg || !P.bg) {
+  if (P.updates !== seenUpdates) { seenUpdates = P.updates; lastNew = now; }
+  if (now - lastNew < 250 || P.drag || P.bg !== drawnBg || !P.bg) {
     drawWorkspace(P.state);
     drawKappa(P.state && P.state.damping);
-    drawn = P.updates; drawnDrag = P.drag; drawnBg = P.bg;
+    drawnBg = P.bg;
     P.draws++; fpsN++;
   }
   if (now - lastPanel > 33) { panel(P.state); lastPanel = now; }
