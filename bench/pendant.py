@@ -1,12 +1,13 @@
 """What a connected teach pendant costs the control loop: realtime guiding with and without it, one run.
 
-Two realtime runs of the singularity scenario (the servo path under SCHED_FIFO, as in
-``bench.loop`` (e)), alternated ``--rounds`` times: without a pendant, and with ``leadthrough
-pendant`` on the bus and its page open in headless Chromium (Debian's, through Playwright),
-drawing at the display rate and taking the state at 50 Hz. Per run: deadline misses, the
+Realtime runs of the singularity scenario (the servo path under SCHED_FIFO, as in
+``bench.loop`` (e)), every variant in turn, ``--rounds`` times: without a pendant; with
+``leadthrough pendant`` on the bus but no page; with its page open in headless Chromium
+(Debian's, through Playwright) on the same machine; and the same with the browser at nice +19
+(as a browser on the teaching PC would not compete at all). Per run: deadline misses, the
 chain's lag (age of the measurement behind the reference, p50/p99) and stale setpoints over
 the guiding cycles (from the recording), the pendant's own CPU (its LoopStats), the machine's
-busy CPU (/proc/stat, both cores, everything on the machine), the page's frame rate.
+busy CPU (/proc/stat, both cores, everything on the machine), the page's redraw rate.
 
 Run: ``python -m bench.pendant`` (writes its figures into README.md; ``--no-readme`` to print only).
 """
@@ -50,10 +51,13 @@ def _busy() -> tuple[int, int]:
     return sum(f) - idle, sum(f)
 
 
-def _page(url: str, stop: threading.Event, out: dict[str, float]) -> None:
-    """Keep the pendant's page open in headless Chromium until ``stop``; record its frame rate."""
+def _page(url: str, stop: threading.Event, out: dict[str, float], nice: int) -> None:
+    """Keep the pendant's page open in headless Chromium until ``stop``; record its frame rate.
+    ``nice``: added to this thread's niceness first, so the browser it starts inherits it."""
     from playwright.sync_api import sync_playwright
 
+    if nice:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), os.getpriority(os.PRIO_PROCESS, 0) + nice)
     with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
         ctx = p.chromium.launch_persistent_context(
             profile, executable_path=CHROMIUM, args=FLAGS, headless=True, viewport={"width": 1440, "height": 780}
@@ -71,8 +75,18 @@ def _page(url: str, stop: threading.Event, out: dict[str, float]) -> None:
         ctx.close()
 
 
-def one_run(seconds: float, tmp: Path, with_page: bool) -> dict[str, Any]:
-    """One realtime run of the singularity scenario, with or without a connected pendant page."""
+#: The variants: (label, pendant on the bus, its page open in Chromium, niceness added to the browser).
+VARIANTS: dict[str, tuple[bool, bool, int]] = {
+    "without": (False, False, 0),
+    "pendant, no page": (True, False, 0),
+    "pendant + page": (True, True, 0),
+    "pendant + page, browser at nice +19": (True, True, 19),
+}
+
+
+def one_run(seconds: float, tmp: Path, variant: str) -> dict[str, Any]:
+    """One realtime run of the singularity scenario in ``variant`` (see :data:`VARIANTS`)."""
+    with_pendant, with_page, nice = VARIANTS[variant]
     tmp.mkdir(parents=True, exist_ok=True)
     dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp, mode="realtime")
     rec = tmp / "run.mcap"
@@ -87,7 +101,7 @@ def one_run(seconds: float, tmp: Path, with_page: bool) -> dict[str, Any]:
     try:
         if not up.wait_for("started local/plant", 30):
             raise RuntimeError(up.text)
-        if with_page:
+        if with_pendant:
             port = free_port()
             exe = Path(sys.executable).with_name("leadthrough")
             pendant = subprocess.Popen(
@@ -103,8 +117,10 @@ def one_run(seconds: float, tmp: Path, with_page: bool) -> dict[str, Any]:
             threading.Thread(target=lambda: lines.extend(proc.stderr or []), daemon=True).start()
             if not wait_for_line(lines, pendant, "[pendant] http://", 30):
                 raise RuntimeError("\n".join(lines))
-            page_thread = threading.Thread(target=_page, args=(f"http://127.0.0.1:{port}/", stop, page_out))
-            page_thread.start()
+            if with_page:
+                url = f"http://127.0.0.1:{port}/"
+                page_thread = threading.Thread(target=_page, args=(url, stop, page_out, nice))
+                page_thread.start()
         b0 = _busy()
         code = up.wait(timeout=seconds * 4 + 60)
         b1 = _busy()
@@ -125,7 +141,7 @@ def one_run(seconds: float, tmp: Path, with_page: bool) -> dict[str, Any]:
     chain = analysis.chain_figures(run)
     pendant_cpu = [m["cpu_percent"] for t, m in read_messages(rec) if t.endswith("/stats/pendant")][1:]
     return {
-        "page": with_page,
+        "variant": variant,
         "exit": code,
         "misses": misses,
         "cycles": round(seconds * 1000),
@@ -142,7 +158,7 @@ def _row(r: dict[str, Any]) -> str:
     fps = f"{r['fps']:.0f} fps, {r['states_per_s']:.0f} states/s" if "fps" in r else ""
     m, n = r["misses"], r["cycles"]
     return (
-        f"| {'with page' if r['page'] else 'without'} | {m} ({100 * m / n:.2f} %) | {r['chain_lag_ms']} | "
+        f"| {r['variant']} | {m} ({100 * m / n:.2f} %) | {r['chain_lag_ms']} | "
         f"{100 * r['stale']:.2f} % | {r['machine_busy']:.0f} % | {pc} | {fps} |\n"
     )
 
@@ -151,7 +167,7 @@ def main() -> None:
     """Measure and report."""
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=15.0, help="plant time of each run [s]")
-    ap.add_argument("--rounds", type=int, default=2, help="pairs of runs (without, with), alternated")
+    ap.add_argument("--rounds", type=int, default=1, help="rounds of every variant, alternated")
     ap.add_argument("--no-readme", action="store_true")
     args = ap.parse_args()
     if not Path(CHROMIUM).is_file():
@@ -160,8 +176,8 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="leadthrough-bench-pendant-"))
     rows = []
     for i in range(args.rounds):
-        for with_page in (False, True):
-            r = one_run(args.seconds, tmp / f"{i}-{'page' if with_page else 'none'}", with_page)
+        for k, variant in enumerate(VARIANTS):
+            r = one_run(args.seconds, tmp / f"{i}-{k}", variant)
             print(r, flush=True)
             rows.append(r)
     body = (
