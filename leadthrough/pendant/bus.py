@@ -24,18 +24,19 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Generic, TypeVar
 
-from contracts import DampingCommand, Event, ForceSample, HandCommand, JointSetpoint, LoopStats, PlantState
+from contracts import DampingCommand, Event, ForceSample, HandCommand, JointSetpoint, LoopStats, Message, PlantState
 from contracts.messages import HandTarget, StopRequest, SupervisorMode, TeachCommand
 from leadthrough.gains import load_gains
 from leadthrough.pendant.controls import HandReq, ReleaseReq, ReplayReq, Request, StopReq, SupervisorReq, TeachReq
-from leadthrough.pendant.replay import REARM, ReplayRun, load_taught, replay_trajectory
+from leadthrough.pendant.replay import REARM, START_LEAD, ReplayRun, load_taught, replay_trajectory
 from services.common.deploy import LoadedDeploy
 from services.common.robot import fk2, jac2, kappa2
 from services.replay.core import Trajectory
 from services.runtime.node import Node
 
+M = TypeVar("M", bound=Message)
 SNAPSHOT_PERIOD = 0.02  # s of wall time between snapshots (50 Hz: the page draws at >= 30 fps)
 HAND_PERIOD = 0.02  # s of wall time between two hand targets published (<= 50 Hz)
 STATS_LIVE = 3.0  # s of wall time: a service whose LoopStats are older is shown as not live
@@ -88,9 +89,42 @@ def _plant_time(st: PlantState | None, node: Node) -> float:
     return st.time if st is not None else max(node.clock(), 0.0)
 
 
-def _replay_first(new: JointSetpoint, old: JointSetpoint) -> bool:
-    """For one cycle, a replay's setpoint is the one shown (the position controller prefers it too)."""
-    return new.mode in ("replay", "hold") or old.mode not in ("replay", "hold")
+class Newest(Generic[M]):
+    """The newest message of a chain-rate input, validated only when it is wanted.
+
+    The page needs about 50 states a second, the chain sends 200 of each input: the payloads
+    are kept raw (:meth:`Node.raw_input`, bounded by the node's inbox) and only the newest is
+    decoded — and so validated, an invalid one dropped, counted and reported like anywhere —
+    when :meth:`get` asks for it, at most once per arrival.
+    """
+
+    def __init__(self, node: Node, pattern: str, model: type[M]) -> None:
+        self.node = node
+        self.raw = node.raw_input(pattern)
+        self.model = model
+        self.value: M | None = None
+        self._pending: tuple[str, bytes] | None = None
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        """Take what arrived since the last call (the newest is kept for :meth:`get`)."""
+        items = list(self.raw.items)
+        self.raw.items.clear()
+        if items:
+            self._pending = items[-1]
+        return items
+
+    def get(self) -> M | None:
+        """The newest valid message (decoding the newest arrival if not done yet)."""
+        if self._pending is not None:
+            key, payload = self._pending
+            self._pending = None
+            msg = self.node.decode_as(self.model, key, payload)
+            if msg is not None and (self.value is None or msg.seq >= self.value.seq):
+                self.value = msg
+        return self.value
+
+
+_REPLAY_MODES = (b'"mode":"replay"', b'"mode":"hold"')
 
 
 @dataclass
@@ -135,11 +169,13 @@ class PendantBus:
 
     def _serve(self, node: Node) -> None:
         l1, l2 = node.robot.links[0].length, node.robot.links[1].length
-        state = node.input("plant/state/chain", keep=2)
-        damping = node.input("supervisor/damping", keep=2)
-        force = node.input("sensor/force", keep=2)
-        setpoint = node.input("setpoint", keep=4, prefer=_replay_first)
-        hand = node.input("operator/hand", keep=2)
+        every = node.deploy.deploy.rates.chain_every
+        state = Newest(node, "plant/state/chain", PlantState)
+        damping = Newest(node, "supervisor/damping", DampingCommand)
+        force = Newest(node, "sensor/force", ForceSample)
+        setpoint = Newest(node, "setpoint", JointSetpoint)
+        hand = Newest(node, "operator/hand", HandCommand)
+        replay_sp: JointSetpoint | None = None  # the newest setpoint of a replay (its payloads are looked at)
         events = node.input("events/*", keep=64)
         stats = node.input("stats/*", keep=32)
         ev_log: collections.deque[dict[str, Any]] = collections.deque(maxlen=EVENTS_KEPT)
@@ -157,11 +193,13 @@ class PendantBus:
                     if not node.pump(0.0):
                         break
             now = time.monotonic()
-            if state.take(latest=True) is not None:
-                node.cycles += 1
-            for inp in (damping, force, setpoint, hand):
-                inp.take(latest=True)
-            sp: JointSetpoint | None = setpoint.newest
+            node.cycles += len(state.drain())
+            for inp in (damping, force, hand):
+                inp.drain()
+            for key, payload in setpoint.drain():  # a replay's setpoints are decoded, the others only when shown
+                if any(m in payload for m in _REPLAY_MODES):
+                    got = node.decode_as(JointSetpoint, key, payload)
+                    replay_sp = got if got is not None and got.mode in ("replay", "hold") else replay_sp
             while (e := events.take(latest=False)) is not None:
                 ev_id += 1
                 ev_log.append(self._event_row(ev_id, e))
@@ -176,25 +214,28 @@ class PendantBus:
                 if isinstance(req, HandReq):
                     pending_hand = req  # the newest target wins; sent at most every HAND_PERIOD
                 else:
-                    self._act(node, req, state.newest)
+                    self._act(node, req, state.get())
             if pending_hand is not None and now - hand_wall >= HAND_PERIOD:
                 self._publish(
                     node,
                     "pendant/hand",
                     HandTarget(
                         seq=self._next_seq(),
-                        time=_plant_time(state.newest, node),
+                        time=_plant_time(state.value, node),
                         target=(pending_hand.x, pending_hand.y),
                         engaged=pending_hand.engaged,
                     ),
                 )
                 pending_hand, hand_wall = None, now
-            self._poll_replay(node, state.newest, sp, now)
+            self._poll_replay(node, state.value, replay_sp, now)
             node.maybe_publish_stats()
             if now - snap_wall >= SNAPSHOT_PERIOD:
                 snap_wall = now
+                st, sp = state.get(), setpoint.get()
+                if replay_sp is not None and sp is not None and replay_sp.seq >= sp.seq - 2 * every:
+                    sp = replay_sp  # a replay drives: show its setpoint (the position controller takes it)
                 self.snapshot = self._snapshot(
-                    state.newest, damping.newest, force.newest, sp, hand.newest, ev_log, health, now, (l1, l2)
+                    st, damping.get(), force.get(), sp, hand.get(), ev_log, health, now, (l1, l2)
                 )
         if self.replay is not None:
             self.replay.stop()
@@ -263,7 +304,7 @@ class PendantBus:
         run = self.replay
         if run is None or st is None:
             return
-        if sp is not None and sp.mode in ("replay", "hold") and sp.time >= run.trajectory.t0 - 3.0:
+        if sp is not None and sp.mode in ("replay", "hold") and sp.source_time >= run.trajectory.t0 - START_LEAD:
             run.joined = True
         why = run.due_to_end(st.time, now)
         if why:

@@ -92,8 +92,10 @@ def build_app(bus: PendantBus, allowed_hosts: list[str]) -> Starlette:
                 if isinstance(req, ReplayReq):
                     replaying = True
                 bus.submit(req)
-        except (WebSocketDisconnect, RuntimeError):
-            pass
+        except WebSocketDisconnect as exc:
+            print(f"[pendant] a page disconnected (code {exc.code})", file=sys.stderr, flush=True)
+        except RuntimeError as exc:
+            print(f"[pendant] a page's websocket failed: {exc}", file=sys.stderr, flush=True)
         finally:
             sender.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):

@@ -291,8 +291,9 @@ function replayHold(ev) {
   send(req); clearInterval(P.replayTimer);
   P.replayTimer = setInterval(() => send(req), 50); // hold-to-run: repeated while the button is held
 }
-function replayRelease() {
+function replayRelease(ev) {
   if (P.replayTimer === null) return;
+  P.releasedBy = ev && ev.type; // for tests and scripts: what let go of the button
   clearInterval(P.replayTimer); P.replayTimer = null; send({ type: "release" });
 }
 $("replay").addEventListener("pointerdown", replayHold);
