@@ -294,6 +294,13 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
             assert far > 0.05, "the replay moved the arm back along the taught path"
             end = path[-1]
             assert math.hypot(end[0] - s2["ee"][0], end[1] - s2["ee"][1]) < 0.01, "and ended where teaching ended"
+            # ----- the baseline, switched while nobody guides, clearly marked; and back
+            assert _state(page)["supervised"] is True
+            page.click("#sup-off")
+            page.wait_for_function("() => window.pendant.state.supervised === false", timeout=15_000)
+            assert "BASELINE" in page.inner_text("#mode-banner")
+            page.click("#sup-on")
+            page.wait_for_function("() => window.pendant.state.supervised === true", timeout=15_000)
             # ----- stop while guiding: a touch on the stop button while the mouse holds the handle
             s3 = _state(page)
             page.mouse.move(*px(*s3["ee"]))
@@ -333,3 +340,5 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
     assert all(s["status"]["estop"] for s in states if s["time"] > braked["time"])
     later = [s for s in states if s["time"] >= braked["time"] + 0.1]
     assert later and max(math.hypot(*s["truth"]["qd"]) for s in later) < 1e-3, "the arm is braked to rest"
+    laws = [m["detail"] for t, m in msgs if t.endswith("/events/impedance") and "impedance law" in m["detail"]]
+    assert len(laws) == 2 and "baseline" in laws[0] and "supervised" in laws[1], laws
