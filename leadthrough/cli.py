@@ -38,10 +38,24 @@ def _demo(args: argparse.Namespace) -> int:
     return cli(args)
 
 
+def _figures(args: argparse.Namespace, code: int) -> int:
+    """After ``experiment``, ``teach`` or ``replay``: the run's report figures, unless --no-report
+    (the command leaves ``args.figures`` = (mcap, title, metrics, supervised, reference))."""
+    what = getattr(args, "figures", None)
+    if what is None:
+        return code
+    from leadthrough.report.build import write_figures
+    from services.common.deploy import DEFAULT_DEPLOY
+
+    mcap, title, metrics, supervised, reference = what
+    write_figures(mcap, args.deploy or DEFAULT_DEPLOY, title, metrics, supervised, reference)
+    return code
+
+
 def _experiment(args: argparse.Namespace) -> int:
     from leadthrough.experiments.harness import cli
 
-    return cli(args)
+    return _figures(args, cli(args))
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -53,13 +67,35 @@ def _report(args: argparse.Namespace) -> int:
 def _teach(args: argparse.Namespace) -> int:
     from leadthrough.experiments.teach import teach_cli
 
-    return teach_cli(args)
+    return _figures(args, teach_cli(args))
 
 
 def _replay(args: argparse.Namespace) -> int:
     from leadthrough.experiments.teach import replay_cli
 
-    return replay_cli(args)
+    return _figures(args, replay_cli(args))
+
+
+def _pendant(args: argparse.Namespace) -> int:
+    from leadthrough.pendant.server import serve
+
+    return serve(args.deploy, args.host, args.bind, args.port, Path(args.work))
+
+
+def _foxglove(args: argparse.Namespace) -> int:
+    from leadthrough.pendant.foxglove_bridge import serve
+
+    return serve(args.deploy, args.host, args.bind, args.port)
+
+
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 0 < v < 65536:
+        raise argparse.ArgumentTypeError(f"must be in 1..65535, got {text}")
+    return v
 
 
 def _fmu_build(args: argparse.Namespace) -> int:
@@ -196,6 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
         a.add_argument("--deploy", default=None, help="deploy YAML (default: single-host)")
         a.add_argument("--isolate", action="store_true", help="use free router ports (beside other runs)")
         a.add_argument("--verbose", action="store_true", help="services log to the terminal, not to a file")
+        a.add_argument("--no-report", action="store_true", help="do not draw the report figures (RUN/index.md)")
 
     ex = sub.add_parser("experiment", help="run one of the paper's experiments; write DIR/summary.json and the MCAP")
     ex.add_argument("name", choices=["position_tracking", "singularity", "joint_limit", "stubborn_operator"])
@@ -232,6 +269,21 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--summary", default=None, help="merge the replay section into this summary.json")
     _run_flags(rl)
     rl.set_defaults(func=_replay)
+
+    pe = sub.add_parser("pendant", help="the web teach pendant of a running system (http://127.0.0.1:8080/)")
+    pe.add_argument("deploy", help="deploy YAML of the running system")
+    pe.add_argument("--port", type=_port, default=8080, help="HTTP port (default 8080)")
+    pe.add_argument("--bind", default="127.0.0.1", help="address to listen on (default: this machine only)")
+    pe.add_argument("--host", default=None, help="deploy host whose router to join (default: the recorder's)")
+    pe.add_argument("--work", default="out/pendant", help="folder for replay trajectories and the replay log")
+    pe.set_defaults(func=_pendant)
+
+    fx = sub.add_parser("foxglove", help="a Foxglove live bridge of a running system (ws://127.0.0.1:8765)")
+    fx.add_argument("deploy", help="deploy YAML of the running system")
+    fx.add_argument("--port", type=_port, default=8765, help="WebSocket port (default 8765)")
+    fx.add_argument("--bind", default="127.0.0.1", help="address to listen on (default: this machine only)")
+    fx.add_argument("--host", default=None, help="deploy host whose router to join (default: the first)")
+    fx.set_defaults(func=_foxglove)
 
     f = sub.add_parser("fmu", help="the ScaraPlant FMU")
     fsub = f.add_subparsers(dest="fmu_command", required=True, metavar="ACTION")

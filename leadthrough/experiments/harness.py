@@ -341,6 +341,8 @@ def cli(args: Any) -> int:
         return 1
     print(json.dumps(summary_section(args.name, section, args.supervisor == "on"), indent=2))
     print(f"recording {res.mcap}, log {res.log}, {res.duration:.1f} s plant time in {res.wall:.1f} s", file=sys.stderr)
+    if not getattr(args, "no_report", False):  # drawn by the CLI: leadthrough.report.build.write_figures
+        args.figures = (res.mcap, args.name.replace("_", " "), section, args.supervisor == "on", None)
     why = stale_failure(section)
     if why is not None:
         print(f"experiment {args.name}: FAIL: {why}", file=sys.stderr)

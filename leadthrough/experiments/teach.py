@@ -155,6 +155,8 @@ def teach_cli(args: Any) -> int:
     traj, _, ee = taught_path(analysis.load_recording(res.mcap))
     length = float(np.hypot(*np.diff(ee, axis=0).T).sum())
     print(f"taught path: {traj.duration:.2f} s, {length:.3f} m, recorded in {res.mcap} (log {res.log})")
+    if not getattr(args, "no_report", False):
+        args.figures = (res.mcap, "Teaching a path", None, None, None)  # drawn by the CLI (write_figures)
     return 0
 
 
@@ -180,4 +182,6 @@ def replay_cli(args: Any) -> int:
         merge_summary(Path(args.summary), {"replay": section})
     print(json.dumps({"replay": section}, indent=2))
     print(f"replay recorded in {res.mcap} (log {res.log})", file=sys.stderr)
+    if not getattr(args, "no_report", False):
+        args.figures = (res.mcap, "Replaying the taught path", section, None, Path(args.path))  # drawn by the CLI
     return 0

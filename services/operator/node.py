@@ -6,13 +6,18 @@ handle only once the force sensor has tared (it watches the sensor's samples). A
 says where the hand is one chain period later (its ``time``); the plant moves the anchor along
 the hand's velocity in between. When the arm is braked under the hand (the state's brake bit)
 it lets go and grips again, as a person would (``regrip`` in the scenario).
+
+A person on the web pendant (``pendant/hand``, simulation only: only this simulated operator
+takes it) takes the hand over from the scenario with their first HandTarget and keeps it for
+the rest of the run (:class:`~services.operator.core.PendantHand`): the mouse button is the
+enabling switch, the drag moves the anchor; when the pendant goes silent the hand lets go.
 """
 
 from __future__ import annotations
 
 from contracts import ForceSample, HandCommand
 from services.common.robot import fk2
-from services.operator.core import DEFAULT_SCENARIO, Operator, load_scenario, resolve_scenario
+from services.operator.core import DEFAULT_SCENARIO, Operator, PendantHand, load_scenario, resolve_scenario
 from services.runtime.node import Node
 from services.runtime.options import ServiceOptions
 
@@ -29,6 +34,8 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     node.log(f"scenario {scenario.name} ({scenario.behaviour}, {len(op.moves)} moves)")
     state = node.input("plant/state/chain")
     force = node.input("sensor/force", keep=8)
+    targets = node.input("pendant/hand", keep=4)
+    person = PendantHand()
     tared = False
     reported = released = 0
     runs = node.new_runs
@@ -38,7 +45,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             continue
         if node.new_runs != runs:  # the plant restarted: the scenario begins again, after a tare
             runs, tared, reported, released = node.new_runs, False, 0, 0
-            op = Operator(scenario, (l1, l2))
+            op, person = Operator(scenario, (l1, l2)), PendantHand()
         if not tared:  # deterministic in lockstep: decide on the previous tick's sample (or a later one)
             prev = st.seq - every
 
@@ -54,7 +61,13 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             tool, felt = st.truth.ee, st.truth.contact_force
         else:
             tool, felt = fk2(st.q[0], st.q[1], l1, l2), (0.0, 0.0)
-        out = op.step(st.time + period, tool, felt, ready=tared, braked=st.status.brake)
+        target = targets.newest
+        if target is None:
+            out = op.step(st.time + period, tool, felt, ready=tared, braked=st.status.brake)
+        else:  # the pendant has the hand: the scenario is over
+            if not person.gripping and target.engaged and tared:
+                node.log(f"t={st.time:.3f} s the pendant grips the handle at ({tool[0]:.3f}, {tool[1]:.3f}) m")
+            out = person.step(st.time + period, tool, target.target, target.engaged and tared, target.time + period)
         node.publish(
             "operator/hand",
             HandCommand(
