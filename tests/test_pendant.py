@@ -298,7 +298,8 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
             assert _state(page)["supervised"] is True
             page.click("#sup-off")
             page.wait_for_function("() => window.pendant.state.supervised === false", timeout=15_000)
-            assert "BASELINE" in page.inner_text("#mode-banner")
+            banner = "() => document.querySelector('#mode-banner').innerText.includes('BASELINE')"
+            page.wait_for_function(banner, timeout=5_000)  # drawn on the next frame
             page.click("#sup-on")
             page.wait_for_function("() => window.pendant.state.supervised === true", timeout=15_000)
             # ----- stop while guiding: a touch on the stop button while the mouse holds the handle
