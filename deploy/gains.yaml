@@ -8,12 +8,13 @@ impedance:
   supervisor_enabled: true         # false = conventional impedance control (the baseline)
   dls_epsilon: 0.02                # [assumption] m/rad: J^-1 is damped below this sigma_min
   joint_damping_cartesian_max: 2000.0  # [assumption] N*s/m bound on J^-T B_j J^-1
-  max_speed: 0.5                   # [assumption] m/s, reduced hand-guiding speed (ISO 10218-1 style)
+  max_speed: 0.25                  # m/s at the tool: the reduced hand-guiding speed of ISO 10218-1 (250 mm/s)
   force_deadband: 0.5              # [assumption] N, ~10x the filtered noise: no drift at rest
   force_timeout: 0.020             # s: an older force sample counts as zero force
   damping_timeout: 0.020           # s: an older damping command -> fallback_damping
-  fallback_damping: {b_c: 250.0, b_j: [25.0, 25.0]}  # the supervisors' maxima (checked): a silent
-                                   # supervisor makes the arm as heavy as it could ever ask for
+  fallback_damping: {b_c: 2000.0, b_j: [250.0, 250.0]}  # the supervisors' maxima, the predictive rules
+                                   # counted (checked): a silent supervisor makes the arm as heavy as it
+                                   # could ever ask for
   safety:
     enabled: true                  # hard layer beyond the paper; off in the baseline
     kappa_min: 0.025               # [assumption] |q2| >= 7 deg; below the FLC's lower band
@@ -56,6 +57,43 @@ supervisor:
         - {if: NL, then: 1.0}
         - {if: M,  then: 0.0}
         - {if: PH, then: 1.0}
+  # Predictive supervisor (beyond the paper; leadthrough study, issue 16): rule bases on the time
+  # to the boundary at the current approach rate, tau [s] (services/supervisor/core.py): the
+  # singularity's lower band kappa 0.04 for B_c, each joint's zone end for B_j. Each damping is
+  # the larger of the paper's rule and this one. Why these numbers [assumption]: the paper's
+  # 250 N*s/m slow a 0.25 m/s approach to 0.08 m/s only, which crosses the 22 mm zone before a
+  # 0.35 s reaction; 2000 N*s/m hold an 80 N push to 38 mm/s. Full damping below tau 0.15 s,
+  # none above 0.5 s: the arm's approach speed is held near (distance left) / (0.15..0.5 s),
+  # so it slows as it nears the boundary and the operator feels the arm lag at once. Moving
+  # along a boundary or away from it (tau = tau_max) it adds nothing: no free-space cost.
+  predictive:
+    enabled: false                 # true: the distributed system runs it too (check-stability passes)
+    rate_filter: 0.02              # s, first-order filter on dkappa/dt and d|theta|/dt
+    tau_max: 10.0                  # s, the time to the boundary when not approaching it
+    max_gap: 0.05                  # s, longest step over which a rate is estimated
+    singularity:
+      gain: 2000.0                 # N*s/m
+      sets:
+        soon:  {shape: ramp_down, points: [0.15, 0.5]}
+        later: {shape: ramp_up,   points: [0.15, 0.5]}
+      rules:
+        - {if: soon,  then: 1.0}
+        - {if: later, then: 0.0}
+    joints:
+      - gain: 250.0                # N*m*s/rad: ~1300 N*s/m at the tool for joint 1 (r ~ 0.44 m)
+        sets:
+          soon:  {shape: ramp_down, points: [0.15, 0.5]}
+          later: {shape: ramp_up,   points: [0.15, 0.5]}
+        rules:
+          - {if: soon,  then: 1.0}
+          - {if: later, then: 0.0}
+      - gain: 250.0                # N*m*s/rad: capped at joint_damping_cartesian_max at the tool
+        sets:
+          soon:  {shape: ramp_down, points: [0.15, 0.5]}
+          later: {shape: ramp_up,   points: [0.15, 0.5]}
+        rules:
+          - {if: soon,  then: 1.0}
+          - {if: later, then: 0.0}
 
 position:
   # [assumption] PID per joint, verified by check-stability against deploy/requirements.yaml.

@@ -44,6 +44,32 @@ def _experiment(args: argparse.Namespace) -> int:
     return cli(args)
 
 
+def _study(args: argparse.Namespace) -> int:
+    from leadthrough.study.runner import cli
+
+    return cli(args)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 1 <= v <= 10_000_000:
+        raise argparse.ArgumentTypeError(f"must be in [1, 1e7], got {text}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= v < 2**32:
+        raise argparse.ArgumentTypeError(f"must be in [0, 2**32), got {text}")
+    return v
+
+
 def _report(args: argparse.Namespace) -> int:
     from leadthrough.report.build import cli
 
@@ -209,6 +235,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _run_flags(ex)
     ex.set_defaults(func=_experiment)
+
+    sy = sub.add_parser(
+        "study", help="Monte Carlo over simulated operators: crossing rates of the strategies (in process, no Zenoh)"
+    )
+    sy.add_argument("--n", type=_positive_int, required=True, help="number of operators (each runs every strategy)")
+    sy.add_argument("--out", required=True, help="output folder: results.json, runs.jsonl, figures")
+    sy.add_argument(
+        "--strategies",
+        nargs="+",
+        choices=["baseline", "paper", "predictive", "repulsive"],
+        default=None,
+        help="strategies to compare (default: all four)",
+    )
+    sy.add_argument("--workers", type=_positive_int, default=1, help="processes of a local pool (default 1)")
+    sy.add_argument("--seed", type=_seed, default=0, help="study seed: the same seed draws the same operators")
+    sy.add_argument("--cluster", metavar="ADDRESS", default=None, help="a Dask distributed scheduler (tcp://HOST:PORT)")
+    sy.set_defaults(func=_study)
 
     rp = sub.add_parser("report", help="figures like the paper's and index.md for a recorded run")
     rp.add_argument("mcap", help="the run's MCAP file")

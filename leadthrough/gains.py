@@ -53,8 +53,11 @@ class Gains(BaseModel):
         if self.impedance.safety.kappa_min >= hi:
             raise ValueError(f"impedance.safety.kappa_min must be below the upper band {hi}")
         fb = self.impedance.fallback_damping
-        b_c_max = self.supervisor.singularity.compile().max_output
-        b_j_max = [rb.compile().max_output for rb in self.supervisor.joints]
+        sup = Supervisor(
+            self.supervisor.with_predictive(True) if self.supervisor.predictive else self.supervisor, (1.0, 1.0)
+        )
+        b_c_max = sup.b_c_max  # with the predictive rules counted even when off: switching them on stays safe
+        b_j_max = list(sup.b_j_max)
         if fb.b_c < b_c_max or any(a < b for a, b in zip(fb.b_j, b_j_max, strict=False)):
             raise ValueError(
                 f"impedance.fallback_damping ({fb.b_c}, {list(fb.b_j)}) must be at least the supervisors' "
@@ -65,6 +68,10 @@ class Gains(BaseModel):
     def baseline(self) -> Gains:
         """Conventional impedance control (the paper's comparison): supervisors and safety layer off."""
         return self.model_copy(update={"impedance": self.impedance.baseline()})
+
+    def with_predictive(self, enabled: bool) -> Gains:
+        """These gains with the predictive supervisor rules on or off (``supervisor.predictive.enabled``)."""
+        return self.model_copy(update={"supervisor": self.supervisor.with_predictive(enabled)})
 
 
 def load_gains(path: Path | str = DEFAULT_GAINS) -> Gains:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -59,7 +60,10 @@ class ClosedLoop:
 
     ``rate`` [Hz]: plant rate; ``every``: plant periods per chain tick; ``takeover``: plant
     samples from a tick to the setpoint take-over (>= every); ``servo_delay`` [s] >= 0;
-    ``overrides``: FMU parameters by name (e.g. ``joint1_coulomb``, ``hand_stiffness``).
+    ``overrides``: FMU parameters by name (e.g. ``joint1_coulomb``, ``hand_stiffness``);
+    ``record`` False keeps no :class:`Log` (long Monte Carlo runs); ``extra_force`` (optional)
+    maps the measured joint angles [rad] and the sensor core's base-frame force [N] to the
+    force the impedance core gets [N] (a repulsive-force strategy, leadthrough/study).
     """
 
     def __init__(
@@ -74,6 +78,8 @@ class ClosedLoop:
         servo_delay: float = 0.0,
         overrides: dict[str, float] | None = None,
         seed: int = 0,
+        record: bool = True,
+        extra_force: Callable[[tuple[float, float], tuple[float, float]], tuple[float, float]] | None = None,
     ) -> None:
         if takeover < every or every < 1 or servo_delay < 0:
             raise ValueError("need every >= 1, takeover >= every, servo_delay >= 0")
@@ -99,6 +105,8 @@ class ClosedLoop:
         self.hand: fmu_plant.PlantInputs | None = None
         self.guiding = False
         self.log = Log()
+        self.record = record
+        self.extra_force = extra_force
 
     def close(self) -> None:
         """Release the FMU."""
@@ -145,10 +153,11 @@ class ClosedLoop:
         else:
             r, qd_r, sp_time = q_ref, (0.0, 0.0), t
         res = self.position.step(PositionInput(t, out.q, r, qd_r, sp_time), self.dt)
-        self.log.t.append(t)
-        self.log.q.append(out.q)
-        self.log.r.append((r[0], r[1]))
-        self.log.torque.append((res.torque[0], res.torque[1]))
+        if self.record:
+            self.log.t.append(t)
+            self.log.q.append(out.q)
+            self.log.r.append((r[0], r[1]))
+            self.log.torque.append((res.torque[0], res.torque[1]))
         self._torques.appendleft((res.torque[0], res.torque[1]))  # [u_k, u_{k-1}, ..., u_{k-n}]
         hand = self.hand or fmu_plant.PlantInputs()
         n, f = self._delay_n, self._delay_f
@@ -164,15 +173,17 @@ class ClosedLoop:
     def _chain_tick(self, t: float, out: fmu_plant.PlantOutputs) -> None:
         held = self.hand is not None and self.hand.hand_engaged
         f = self.sensor.step(out.force_sensor, out.q, self.t_c, held=held)
-        self.log.tick_t.append(t)
-        self.log.tick_ee.append(out.ee)
-        self.log.tick_force.append(out.contact_force)
+        if self.record:
+            self.log.tick_t.append(t)
+            self.log.tick_ee.append(out.ee)
+            self.log.tick_force.append(out.contact_force)
         if not self.guiding:
             return
-        sup = self.supervisor.step(out.q)
+        sup = self.supervisor.step(out.q, t)
         q = (out.q[0], out.q[1])
+        force = f.force if self.extra_force is None or not f.valid else self.extra_force(q, f.force)
         res = self.impedance.step(
-            ImpedanceInput(t, q, f.force, f.valid, t, sup.b_c, (sup.b_j[0], sup.b_j[1]), t), self.t_c
+            ImpedanceInput(t, q, force, f.valid, t, sup.b_c, (sup.b_j[0], sup.b_j[1]), t, enabling=held), self.t_c
         )
         self._pending.append((self.k + self.takeover, res.q_des, res.qd_des, t + self.t_c))
 

@@ -76,7 +76,7 @@ class ImpedanceConfig(BaseModel):
     supervisor_enabled: bool = True
     dls_epsilon: Pos = 0.02
     joint_damping_cartesian_max: Pos = 2000.0
-    max_speed: Pos = 0.5
+    max_speed: Pos = 0.25  # m/s at the tool: ISO 10218-1 reduced speed for hand guiding
     force_deadband: NonNeg = 0.5
     force_timeout: Pos = 0.020
     damping_timeout: Pos = 0.020

@@ -18,7 +18,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         st = node.next(state, 0.1, latest=node.realtime)
         if st is None:
             continue
-        out = sup.step(tuple(st.q))
+        out = sup.step(tuple(st.q), st.time)  # the time feeds the predictive rules' rate estimate
         node.publish(
             "supervisor/damping",
             DampingCommand(
