@@ -11,7 +11,7 @@ behaviour), or, if stubborn, keeps pushing until it gives up. What is drawn:
   reacts (the force and the lag dwell of the operator core);
 * grip stiffness 500-2500 N/m and damping 10-30 N*s/m (the hand spring-damper in the FMU;
   human arms 200-2000 N/m, the stability check covers 0-3000 N/m and 10-30 N*s/m);
-* start pose and push direction: the start lies 30-100 mm (along the push) before the
+* start pose and push direction: the start lies 20-60 mm (along the push) before the
   critical zone, plus what the hand covers while it sets the arm in motion (when an operator
   does not react yet); for the singularity at a polar angle -30..50 deg (tool radius at least
   0.40 m), pushing 0.4 m along the radial direction turned by -30..30 deg; for joint i on
@@ -104,8 +104,8 @@ def draw(seed: int, index: int) -> OperatorSample:
     side = 1.0 if rng.random() < 0.5 else -1.0
     accel = max(0.25, speed * speed / (2 * RAMP_DISTANCE))
     # distance to the critical zone's start along the push: what the hand covers while setting
-    # the arm in motion (no reaction yet), plus 30-100 mm at cruise speed
-    lead = speed * grace(speed, accel) + _u(rng, (0.03, 0.10))
+    # the arm in motion (no reaction yet), plus 20-60 mm at cruise speed
+    lead = speed * grace(speed, accel) + _u(rng, (0.02, 0.06))
     l1, l2 = LINKS
     if experiment == "singularity":
         phi = math.radians(_u(rng, (-30.0, 50.0)))

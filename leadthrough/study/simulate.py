@@ -136,24 +136,33 @@ def run_one(
     try:
         sc = loop.operator.sc
         n_max = round((sc.duration or 10.0) / loop.dt)
-        min_kappa = math.inf
-        max_q = [0.0, 0.0]
-        peak = 0.0
+        lo2, hi2 = math.inf, 0.0  # smallest and largest |q2| [rad]: kappa is least at one of them
+        max_q1 = 0.0
+        peak2 = 0.0  # squared peak hand force [N^2]
         end_stop = False
         op = loop.operator
         for _ in range(n_max):
             loop.step()
             out = loop.out
             q1, q2 = abs(out.q[0]), abs(out.q[1])
-            max_q[0] = max(max_q[0], q1)
-            max_q[1] = max(max_q[1], q2)
-            k = kappa2(out.q[1], LINKS[0], LINKS[1])
-            min_kappa = min(min_kappa, k)
-            f = math.hypot(out.contact_force[0], out.contact_force[1])
-            peak = max(peak, f)
-            end_stop = end_stop or out.end_stop[0] or out.end_stop[1]
+            if q1 > max_q1:
+                max_q1 = q1
+            if q2 < lo2:
+                lo2 = q2
+            if q2 > hi2:
+                hi2 = q2
+            fx, fy = out.contact_force
+            if fx * fx + fy * fy > peak2:
+                peak2 = fx * fx + fy * fy
+            if out.end_stop[0] or out.end_stop[1]:
+                end_stop = True
             if op.move_index >= 1 or (op.move_index == 0 and op.phase is Phase.PAUSE):
                 break  # the push is over: backed off (or given up, or at its end), the hand at rest
+        # kappa(|q2|) rises on [0, 90 deg] and falls on [90, 180 deg]: its least value over the run
+        # is at the smallest or the largest |q2| reached
+        min_kappa = min(kappa2(lo2, LINKS[0], LINKS[1]), kappa2(hi2, LINKS[0], LINKS[1]))
+        max_q = (max_q1, hi2)
+        peak = math.sqrt(peak2)
         crossed_k = min_kappa < kappa_low
         crossed_j = max_q[0] > ends[0] or max_q[1] > ends[1]
         return RunOutcome(

@@ -1,0 +1,118 @@
+"""A study run repeated on the distributed system: the same operator, seed and strategy, every
+service its own process, Zenoh between them, recorded and measured from the MCAP.
+
+The operator's scenario is written as a YAML file (the operator service plays it), its grip
+goes into a copy of the robot file (the FMU's hand spring-damper), the strategy into a copy of
+the gains file (``predictive``: ``supervisor.predictive.enabled: true``) or the run options
+(``baseline``: ``--supervisor off``), the FMU's noise seed into ``--seed``. The experiment
+harness (:func:`leadthrough.experiments.harness.run_system`) runs it in lockstep, like the
+paper's experiments. ``repulsive`` exists in the study only (no service adds the force).
+
+:func:`outcome_from_recording` measures the recording as :func:`~leadthrough.study.simulate.run_one`
+measures its run, over the same plant-time window.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from leadthrough.experiments import analysis
+from leadthrough.experiments.harness import RunResult, run_system
+from leadthrough.gains import load_gains
+from leadthrough.sandbox import isolated_deploy
+from leadthrough.study.sampling import LINKS, OperatorSample, scenario
+from leadthrough.study.simulate import RunOutcome
+from leadthrough.study.strategies import Strategy
+from services.common.deploy import DEFAULT_DEPLOY, load_deploy
+from services.common.robot import kappa2
+from services.runtime.options import ServiceOptions
+
+DISTRIBUTED: tuple[Strategy, ...] = ("baseline", "paper", "predictive")
+
+
+@dataclass
+class DistributedRun:
+    """A study run on the distributed system: its recording and the deploy copy it used."""
+
+    run: RunResult
+    deploy: Path
+
+
+def plan_files(s: OperatorSample, strategy: Strategy, work: Path, deploy: Path | str = DEFAULT_DEPLOY) -> Path:
+    """Write the scenario, robot and gains copies for ``s`` under ``strategy`` into ``work``; return the deploy copy."""
+    if strategy not in DISTRIBUTED:
+        raise ValueError(f"strategy {strategy!r} runs in the study only; on the distributed system: {DISTRIBUTED}")
+    work.mkdir(parents=True, exist_ok=True)
+    src = load_deploy(deploy)
+    robot = yaml.safe_load(src.robot_path.read_text())
+    robot["hand"] = {**robot.get("hand", {}), "stiffness": s.grip_stiffness, "damping": s.grip_damping}
+    robot_path = work / "robot.yaml"
+    robot_path.write_text(yaml.safe_dump(robot, sort_keys=False))
+    gains = yaml.safe_load(src.gains_path.read_text())
+    if strategy == "predictive":
+        gains["supervisor"]["predictive"]["enabled"] = True
+    gains_path = work / "gains.yaml"
+    gains_path.write_text(yaml.safe_dump(gains, sort_keys=False))
+    load_gains(gains_path)  # the copy must still be a valid gains file
+    sc_path = work / "scenario.yaml"
+    sc_path.write_text(yaml.safe_dump(scenario(s).model_dump(mode="json", exclude_none=True), sort_keys=False))
+    return isolated_deploy(
+        deploy, work, isolate=True, overrides={"robot": str(robot_path.resolve()), "gains": str(gains_path.resolve())}
+    )
+
+
+def run_distributed(
+    s: OperatorSample, strategy: Strategy, work: Path, duration: float, deploy: Path | str = DEFAULT_DEPLOY
+) -> DistributedRun:
+    """Run operator ``s`` under ``strategy`` for ``duration`` [s] of plant time on the distributed system."""
+    dep = plan_files(s, strategy, work, deploy)
+    q0 = (math.radians(s.q0_deg[0]), math.radians(s.q0_deg[1]))
+    opts = ServiceOptions(
+        duration=duration,
+        record=str(work / "run.mcap"),
+        scenario=str(work / "scenario.yaml"),
+        seed=s.fmu_seed,
+        q0=q0,
+        supervisor=strategy != "baseline",
+        state_dir=str(work / "state"),
+    )
+    return DistributedRun(run_system(dep, opts, work / "run.log"), dep)
+
+
+def outcome_from_recording(
+    rec: analysis.Recording,
+    s: OperatorSample,
+    strategy: Strategy,
+    t_end: float,
+    kappa_low: float,
+    zone_ends_deg: tuple[float, ...],
+) -> RunOutcome:
+    """The outcome of a recorded run over plant times ``[0, t_end]`` [s], measured as the study measures."""
+    sel = rec.t <= t_end + 1e-9
+    q = rec.q[sel]
+    kappa = np.array([kappa2(a, LINKS[0], LINKS[1]) for a in q[:, 1]])
+    max_abs = np.max(np.abs(q), axis=0)
+    crossed_k = bool(kappa.min() < kappa_low)
+    crossed_j = bool(max_abs[0] > math.radians(zone_ends_deg[0]) or max_abs[1] > math.radians(zone_ends_deg[1]))
+    peak = float(np.max(np.hypot(rec.contact[sel, 0], rec.contact[sel, 1])))
+    return RunOutcome(
+        index=s.index,
+        strategy=strategy,
+        experiment=s.experiment,
+        behaviour=s.behaviour,
+        speed=s.speed,
+        crossed=crossed_k or crossed_j,
+        crossed_kappa=crossed_k,
+        crossed_joint=crossed_j,
+        end_stop=bool(rec.end_stop[sel].any()),
+        peak_force=round(peak, 4),
+        min_kappa=round(float(kappa.min()), 6),
+        max_abs_deg=(round(math.degrees(max_abs[0]), 4), round(math.degrees(max_abs[1]), 4)),
+        reacted=False,  # the operator's reactions are in the log, not the recording
+        time=round(float(rec.t[sel][-1]), 3),
+    )
