@@ -127,7 +127,7 @@ def test_repulsion_is_zero_in_free_space_and_pushes_out_of_the_zones(gains: Gain
     f = rep.force(q)
     from services.common.robot import jac2
 
-    j11, j12, j21, j22 = jac2(q[0], q[1], *LINKS)
+    j11, _, j21, _ = jac2(q[0], q[1], *LINKS)
     assert j11 * f[0] + j21 * f[1] < 0.0  # the torque J^T F on joint 1 points back to the middle
     assert rep((0.0, math.radians(80.0)), (1.5, -2.0)) == (1.5, -2.0)
 
