@@ -6,7 +6,9 @@ joint-limit experiments with the supervisor and as the baseline (conventional im
 control, supervisors and safety layer off); the stubborn operator; and a teach -> replay. While
 a run goes on, the previous one is analysed and its report drawn in a worker thread. It writes
 ``out/demo/``: one folder per run (MCAP, service log, figures, index.md), ``summary.json`` and
-``index.md`` with the acceptance checks.
+``index.md`` with the acceptance checks. Between the lockstep and the realtime runs it runs a
+small operator study in process (``leadthrough study``: 200 simulated operators under the four
+strategies, ``out/demo/study/``).
 """
 
 from __future__ import annotations
@@ -47,6 +49,10 @@ from services.operator.core import load_scenario, resolve_scenario
 
 DEFAULT_OUT = Path("out/demo")
 BAR = 30
+STUDY_N = 200  # simulated operators of the demo's study (each under the four strategies)
+STUDY_SEED = 0
+STUDY_WORKERS = 2  # processes: the demo's other runs are over while it goes
+STUDY_PLANT_S = 30.0  # its expected wall time [s], in the progress bar's plant-second units
 
 
 class ProgressBar:
@@ -202,6 +208,9 @@ def checks(summary: dict[str, Any], kappa_min: float) -> list[tuple[str, bool, s
                 f"end-stop contacts {st['end_stop_contacts']}, min kappa {st['min_kappa']}",
             )
         )
+    st = get("study", "strategies")
+    if st:
+        out += study_checks(st)
     pt = get("position_tracking")
     if pt:
         ok = all(v <= 0.25 for v in pt["rms_error_deg"])
@@ -222,6 +231,35 @@ def checks(summary: dict[str, Any], kappa_min: float) -> list[tuple[str, bool, s
             fresh = f"stale {100 * m['stale_setpoint_fraction']:.2f} %, chain lag p50/p99 {m['chain_lag_ms']} ms"
             label = f"{name} {variant}".strip()
             out.append((f"{label}: setpoints fresh in >= 99 % of guiding cycles", why is None, why or fresh))
+    return out
+
+
+def study_checks(strategies: dict[str, Any]) -> list[tuple[str, bool, str]]:
+    """The operator study's acceptance checks (issue 16), on its results' ``strategies``."""
+    out: list[tuple[str, bool, str]] = []
+    pred, base = strategies.get("predictive"), strategies.get("baseline")
+    if pred:
+        r = pred["by_behaviour"]["reactive"]
+        if r["runs"]:
+            inside = 1.0 - r["crossing_rate"]
+            nums = (
+                f"{r['runs'] - r['crossings']} of {r['runs']} inside ({100 * inside:.1f} %, crossing rate ci95 "
+                f"{r['ci95']}), end stops {r['end_stops']}"
+            )
+            ok = inside >= 0.95 and r["end_stops"] == 0
+            out.append(("study: predictive keeps >= 95 % of reactive pushes inside, no end stop", ok, nums))
+    if base:
+        r = base["by_behaviour"]["reactive"]
+        if r["runs"]:
+            nums = f"{r['crossings']} of {r['runs']} cross ({100 * r['crossing_rate']:.1f} %)"
+            out.append(
+                ("study: the baseline crosses in nearly all reactive pushes (>= 90 %)", r["crossing_rate"] >= 0.9, nums)
+            )
+    for name, d in strategies.items():
+        ch = d.get("free_space_change")
+        if ch is not None and name != "baseline":
+            nums = f"{d['free_space_force_n']:.2f} N ({100 * ch:+.1f} % against the baseline)"
+            out.append((f"study: {name} free-space cost within 5 %", abs(ch) <= 0.05, nums))
     return out
 
 
@@ -260,6 +298,12 @@ def write_index(out: Path, summary: dict[str, Any], runs: list[tuple[str, str, s
         "| --- | --- |",
         "| ![](joint_limit/workspace.png) | ![](joint_limit-baseline/workspace.png) |",
         "| ![](joint_limit/joints.png) | ![](joint_limit-baseline/joints.png) |",
+        "",
+        "## Operator study (in process: the cores, the operator core and the FMU, no Zenoh)",
+        "",
+        "![](study/crossing-rate.png)",
+        "",
+        "![](study/peak-force.png)",
         "",
         "## summary.json",
         "",
@@ -338,6 +382,20 @@ def run_demo(
         Step("Teach", teach_sc.duration or 10.0, _teach),
         Step("Replay", (teach_sc.duration or 10.0) + 1.5, _replay),
     ]
+
+    def _study(progress: Callable[[float], None]) -> None:
+        from leadthrough.study.runner import run_study, write_study
+
+        res = run_study(STUDY_N, STUDY_SEED, workers=STUDY_WORKERS, progress=lambda d, n: progress(d / n))
+        write_study(res, out / "study", STUDY_SEED)
+        summary["study"] = {k: v for k, v in res.results.items() if k != "strategies"}
+        summary["study"]["strategies"] = {
+            name: {k: v for k, v in d.items() if not k.startswith("by_") or k == "by_behaviour"}
+            for name, d in res.results["strategies"].items()
+        }
+        runs.append(("study", f"Operator study: {STUDY_N} simulated operators, four strategies", "in process"))
+
+    steps.append(Step(f"Operator study ({STUDY_N} operators)", STUDY_PLANT_S, _study))
     if mode == "lockstep":  # what a robot runs: the wall clock, every service at its own rate
         steps += [
             experiment("singularity", True, "Singularity, supervised, realtime", "realtime"),

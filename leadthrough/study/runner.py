@@ -7,7 +7,8 @@ before anything is written, so ``--workers`` and ``--cluster`` give byte-identic
 ``runs.jsonl`` and ``results.json`` (apart from the timing fields) for the same seed.
 
 Writes ``DIR/runs.jsonl`` (one outcome per line, with its operator), ``DIR/results.json``
-(:mod:`leadthrough.study.results`), ``DIR/crossing-rate.png`` and ``DIR/peak-force.png``.
+(:mod:`leadthrough.study.results`), ``DIR/crossing-rate.png``, ``DIR/peak-force.png`` and
+``DIR/index.md`` (the table and the figures).
 """
 
 from __future__ import annotations
@@ -149,12 +150,34 @@ def write_study(res: StudyResult, out: Path | str, seed: int) -> list[Path]:
             f.write(json.dumps({**o.to_dict(), "operator": draw(seed, o.index).to_dict()}) + "\n")
     rj = out / "results.json"
     rj.write_text(json.dumps(res.results, indent=2) + "\n")
-    return [
+    paths = [
         runs,
         rj,
         figures.crossing_figure(res.results, out / "crossing-rate.png"),
         figures.peak_force_figure(res.outcomes, out / "peak-force.png"),
     ]
+    doc = res.results
+    index = out / "index.md"
+    index.write_text(
+        "\n".join(
+            [
+                f"# Operator study: {doc['operators']} simulated operators, seed {doc['seed']}",
+                "",
+                f"{doc['runs']} runs in {doc['wall_s']} s ({doc['engine']}, {doc['workers']} worker(s)); every run is "
+                "the real cores, the operator core and the ScaraPlant FMU in one process.",
+                "",
+                "```text",
+                table(doc),
+                "```",
+                "",
+                "![](crossing-rate.png)",
+                "",
+                "![](peak-force.png)",
+                "",
+            ]
+        )
+    )
+    return [*paths, index]
 
 
 def _bar(done: int, total: int) -> None:
@@ -165,8 +188,9 @@ def _bar(done: int, total: int) -> None:
 def table(doc: dict[str, Any]) -> str:
     """A text table of the results document."""
     lines = [
+        "crossing: kappa below the lower band or a joint past its zone end; reactive: the reactive operators' rate",
         f"{'strategy':<11} {'runs':>5} {'crossing':>9} {'ci95':>17} {'reactive':>9} {'end stop':>9} "
-        f"{'peak F p95':>10} {'free space':>10}"
+        f"{'peak F p95':>10} {'free space':>10}",
     ]
     for name, d in doc["strategies"].items():
         ci = d["ci95"]
