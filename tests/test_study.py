@@ -93,7 +93,7 @@ def test_singularity_push_goes_out_of_reach() -> None:
     m = push_move(s)
     assert m.at is not None and math.hypot(*m.at) > sum(LINKS)
     q = (math.radians(s.q0_deg[0]), math.radians(s.q0_deg[1]))
-    assert kappa2(q[1], *LINKS) > 0.12 and math.hypot(*fk2(q[0], q[1], *LINKS)) >= 0.40 - 1e-9
+    assert kappa2(q[1], *LINKS) > 0.12 and math.hypot(*fk2(q[0], q[1], *LINKS)) >= 0.38 - 1e-9
 
 
 # ---------------------------------------------------------------------- strategies

@@ -33,7 +33,7 @@ from services.common.robot import PlanarArm, RobotConfig
 from services.impedance.core import Impedance, ImpedanceInput
 from services.position.core import PositionController, PositionInput, Reference
 from services.sensor.core import ForceProcessor
-from services.supervisor.core import Supervisor
+from services.supervisor.core import Supervisor, SupervisorOutput
 
 FloatArray = NDArray[np.float64]
 
@@ -107,6 +107,7 @@ class ClosedLoop:
         self.log = Log()
         self.record = record
         self.extra_force = extra_force
+        self.last_supervisor: SupervisorOutput | None = None  # the newest chain tick's
 
     def close(self) -> None:
         """Release the FMU."""
@@ -180,6 +181,7 @@ class ClosedLoop:
         if not self.guiding:
             return
         sup = self.supervisor.step(out.q, t)
+        self.last_supervisor = sup
         q = (out.q[0], out.q[1])
         force = f.force if self.extra_force is None or not f.valid else self.extra_force(q, f.force)
         res = self.impedance.step(

@@ -53,6 +53,7 @@ def rates(runs: Sequence[RunOutcome]) -> dict[str, Any]:
         "ci95": [round(lo, 6), round(hi, 6)],
         "end_stop_rate": round(sum(r.end_stop for r in runs) / n, 6) if n else None,
         "end_stops": sum(r.end_stop for r in runs),
+        "unprompted_reactions": sum(r.unprompted for r in runs),
     }
     if n:
         out["peak_force_n"] = {

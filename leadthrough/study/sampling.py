@@ -6,7 +6,7 @@ behaviour), or, if stubborn, keeps pushing until it gives up. What is drawn:
 
 * the boundary (``experiment``): the stretched-arm singularity, the joint-1 end or the joint-2 end;
 * approach speed of the hand 0.02-0.25 m/s (uniform), with an acceleration that reaches it
-  within 30 mm (at least the scenarios' 0.25 m/s^2);
+  within 40 mm (at least the scenarios' 0.25 m/s^2);
 * reaction time 0.1-0.35 s (uniform): how long the resistance must last before the operator
   reacts (the force and the lag dwell of the operator core);
 * grip stiffness 500-2500 N/m and damping 10-30 N*s/m (the hand spring-damper in the FMU;
@@ -14,7 +14,7 @@ behaviour), or, if stubborn, keeps pushing until it gives up. What is drawn:
 * start pose and push direction: the start lies 20-60 mm (along the push) before the
   critical zone, plus what the hand covers while it sets the arm in motion (when an operator
   does not react yet); for the singularity at a polar angle -30..50 deg (tool radius at least
-  0.40 m), pushing 0.4 m along the radial direction turned by -30..30 deg; for joint i on
+  0.38 m), pushing 0.4 m along the radial direction turned by -30..30 deg; for joint i on
   either side, pushing along the joint-space arc to 15 deg beyond the range end;
 * behaviour: reactive (80 %) or stubborn (20 %; pushes with up to 30-60 N, patience 0.6 s).
 
@@ -44,9 +44,11 @@ GRIP_STIFFNESS_RANGE = (500.0, 2500.0)  # N/m
 GRIP_DAMPING_RANGE = (10.0, 30.0)  # N*s/m
 STUBBORN_FRACTION = 0.2
 START_DELAY = 0.3  # s: grip after the force sensor has tared (0.2 s)
-RAMP_DISTANCE = 0.03  # m within which the hand reaches its cruise speed
+RAMP_DISTANCE = 0.04  # m within which the hand reaches its cruise speed
+SETTLE = 0.4  # s after the ramp before resistance counts: 2 M_d / B_d, the decay time of the arm's
+# lag behind the hand through the grip (the hand-arm mode's real part is B_d / 2 M_d at any grip)
 R_ZONE = 0.5755  # m, tool radius where the singularity zone starts (kappa 0.12, elbow 33 deg)
-R_MIN = 0.40  # m, the smallest start radius (elbow 97 deg, short of joint 2's zone)
+R_MIN = 0.38  # m, the smallest start radius (elbow 102 deg, short of joint 2's zone)
 B_D = 125.0  # N*s/m, the impedance damping the operator is used to (deploy/gains.yaml)
 LINKS = (0.325, 0.275)  # m, deploy/robots/fum_scara.yaml
 
@@ -85,9 +87,9 @@ def _u(rng: np.random.Generator, lo_hi: tuple[float, float]) -> float:
 
 
 def grace(speed: float, accel: float) -> float:
-    """Time [s] into a push before resistance counts: the hand's ramp plus 0.2 s (the arm lags
-    the hand while it is set in motion, through the grip's spring and the impedance's mass)."""
-    return speed / accel + 0.2
+    """Time [s] into a push before resistance counts: the hand's ramp plus :data:`SETTLE` (the arm
+    lags the hand while it is set in motion, through the grip's spring and the impedance's mass)."""
+    return speed / accel + SETTLE
 
 
 def draw(seed: int, index: int) -> OperatorSample:
@@ -105,7 +107,7 @@ def draw(seed: int, index: int) -> OperatorSample:
     accel = max(0.25, speed * speed / (2 * RAMP_DISTANCE))
     # distance to the critical zone's start along the push: what the hand covers while setting
     # the arm in motion (no reaction yet), plus 20-60 mm at cruise speed
-    lead = speed * grace(speed, accel) + _u(rng, (0.02, 0.06))
+    lead = speed * speed / (2 * accel) + speed * SETTLE + _u(rng, (0.02, 0.06))
     l1, l2 = LINKS
     if experiment == "singularity":
         phi = math.radians(_u(rng, (-30.0, 50.0)))

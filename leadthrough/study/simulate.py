@@ -48,6 +48,12 @@ class OperatorLoop(ClosedLoop):
         self.guiding = True  # the impedance core runs from the start, as its node does
         self._hands: deque[tuple[float, tuple[float, float], tuple[float, float], bool]] = deque()
         self._tared_ticks: deque[bool] = deque([False, False], maxlen=2)  # sensor done before tick j-1, j
+        self.unprompted = False  # the operator's first reaction came with no zone and no warning
+        self._kappa_upper = gains.supervisor.kappa_bands()[1]
+        self._zone_starts = tuple(
+            math.radians(sorted({abs(p) for mf in rb.sets.values() for p in mf.points})[-2])
+            for rb in gains.supervisor.joints
+        )
 
     def step(self, q_ref: tuple[float, float] | None = None) -> None:
         """One plant period with the operator's hand (``q_ref`` is not used with an operator)."""
@@ -70,8 +76,19 @@ class OperatorLoop(ClosedLoop):
         super().step()
         if tick:
             ready = self._tared_ticks[0]  # the previous tick's sample said "not taring"
+            n_before = len(self.operator.reactions)
             h = self.operator.step(t + self.t_c, out.ee, out.contact_force, ready=ready)
             hands.append((t + self.t_c, h.anchor, h.velocity, h.engaged))
+            if n_before == 0 and self.operator.reactions:
+                self.unprompted = not self._warned(out.q)
+
+    def _warned(self, q: tuple[float, float]) -> bool:
+        """The arm is in a critical zone (the paper's), or the supervisor adds damping (predictive rules)."""
+        sup = self.last_supervisor
+        if sup is not None and self.impedance.cfg.supervisor_enabled and (sup.b_c > 0 or max(sup.b_j) > 0):
+            return True
+        in_zone = kappa2(q[1], LINKS[0], LINKS[1]) < self._kappa_upper
+        return in_zone or any(abs(a) > z for a, z in zip(q, self._zone_starts, strict=True))
 
 
 @dataclass
@@ -98,6 +115,7 @@ class RunOutcome:
     max_abs_deg: tuple[float, float]
     reacted: bool
     time: float
+    unprompted: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -180,6 +198,7 @@ def run_one(
             max_abs_deg=(round(math.degrees(max_q[0]), 4), round(math.degrees(max_q[1]), 4)),
             reacted=bool(op.reactions),
             time=round(loop.k * loop.dt, 3),
+            unprompted=loop.unprompted,
         )
     finally:
         loop.close()
