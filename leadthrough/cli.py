@@ -60,6 +60,16 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= v <= 1000:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1000], got {text}")
+    return v
+
+
 def _seed(text: str) -> int:
     try:
         v = int(text)
@@ -251,6 +261,13 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--workers", type=_positive_int, default=1, help="processes of a local pool (default 1)")
     sy.add_argument("--seed", type=_seed, default=0, help="study seed: the same seed draws the same operators")
     sy.add_argument("--cluster", metavar="ADDRESS", default=None, help="a Dask distributed scheduler (tcp://HOST:PORT)")
+    sy.add_argument(
+        "--verify",
+        type=_count,
+        default=0,
+        metavar="K",
+        help="repeat K of the runs on the distributed system (Zenoh, every service a process); exit 1 if any disagrees",
+    )
     sy.set_defaults(func=_study)
 
     rp = sub.add_parser("report", help="figures like the paper's and index.md for a recorded run")

@@ -72,3 +72,15 @@ def test_study_run_agrees_with_the_distributed_system(
 def test_repulsive_is_refused_on_the_distributed_system(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="study only"):
         plan_files(_first("singularity", 0.15), "repulsive", tmp_path)
+
+
+def test_study_cli_verifies_a_sample_on_the_distributed_system(tmp_path: Path) -> None:
+    import json
+
+    from leadthrough.cli import main
+
+    args = ["study", "--n", "2", "--out", str(tmp_path), "--strategies", "paper", "repulsive", "--verify", "1"]
+    assert main(args) == 0
+    check = json.loads((tmp_path / "results.json").read_text())["distributed_check"]
+    assert check["runs"] == 1 and check["agree"] == 1
+    assert check["cases"][0]["strategy"] == "paper"  # repulsive has no service: never picked

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -116,3 +117,54 @@ def outcome_from_recording(
         reacted=False,  # the operator's reactions are in the log, not the recording
         time=round(float(rec.t[sel][-1]), 3),
     )
+
+
+def agree(mine: RunOutcome, theirs: RunOutcome) -> bool:
+    """Same outcome: crossing (kappa and joints) and end-stop contact equal, the peak hand force
+    within 1 % (or 0.05 N)."""
+    same = (mine.crossed_kappa, mine.crossed_joint, mine.end_stop) == (
+        theirs.crossed_kappa,
+        theirs.crossed_joint,
+        theirs.end_stop,
+    )
+    return same and abs(mine.peak_force - theirs.peak_force) <= max(0.01 * mine.peak_force, 0.05)
+
+
+def verify(
+    outcomes: list[RunOutcome], seed: int, k: int, out: Path, deploy: Path | str = DEFAULT_DEPLOY
+) -> dict[str, Any]:
+    """Repeat ``k`` of the study's runs (drawn by ``seed`` among the strategies the services can
+    run) on the distributed system; per run both outcomes and whether they agree."""
+    from leadthrough.study.sampling import draw
+
+    pool = [o for o in outcomes if o.strategy in DISTRIBUTED]
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5EED]))
+    pick = sorted(rng.choice(len(pool), size=min(k, len(pool)), replace=False).tolist()) if pool else []
+    dep = load_deploy(deploy)
+    g = load_gains(dep.gains_path)
+    cases = []
+    for i in pick:
+        mine = pool[i]
+        s = draw(seed, mine.index)
+        work = out / f"{mine.index}-{mine.strategy}"
+        res = run_distributed(s, mine.strategy, work, mine.time + 0.2, deploy)
+        rec = analysis.load_recording(res.run.mcap)
+        theirs = outcome_from_recording(
+            rec,
+            s,
+            mine.strategy,
+            mine.time,
+            g.supervisor.kappa_bands()[0],
+            g.supervisor.zone_ends_deg(),
+        )
+        cases.append(
+            {
+                "index": mine.index,
+                "strategy": mine.strategy,
+                "agree": agree(mine, theirs),
+                "in_process": mine.to_dict(),
+                "distributed": theirs.to_dict(),
+                "wall_s": round(res.run.wall, 1),
+            }
+        )
+    return {"runs": len(cases), "agree": sum(c["agree"] for c in cases), "cases": cases}

@@ -212,12 +212,26 @@ def cli(args: Any) -> int:
     except (ValueError, RuntimeError) as exc:
         print(f"study: {exc}", file=sys.stderr)
         return 2
+    code = 0
+    if args.verify:
+        from leadthrough.study.distributed import verify
+
+        print(f"study: repeating {args.verify} run(s) on the distributed system", file=sys.stderr)
+        check = verify(res.outcomes, args.seed, args.verify, Path(args.out) / "distributed")
+        res.results["distributed_check"] = check
+        if check["agree"] != check["runs"]:
+            bad = [f"{c['index']}/{c['strategy']}" for c in check["cases"] if not c["agree"]]
+            print(f"study: FAIL: the distributed system disagrees on {', '.join(bad)}", file=sys.stderr)
+            code = 1
     paths = write_study(res, args.out, args.seed)
     print(table(res.results))
+    if args.verify:
+        c = res.results["distributed_check"]
+        print(f"distributed system: {c['agree']} of {c['runs']} repeated runs agree")
     cpu = os.cpu_count() or 1
     print(
         f"{len(res.outcomes)} runs of {args.n} operators in {res.wall:.1f} s ({res.results['engine']}, "
         f"{args.workers} worker(s) on {cpu} cores); wrote {', '.join(str(p) for p in paths)}",
         file=sys.stderr,
     )
-    return 0
+    return code
