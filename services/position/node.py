@@ -6,7 +6,7 @@ the measurement it came from); the node takes the newest setpoint whose time has
 the source that drives (:class:`~services.position.core.SetpointArbiter`: a replay wins over
 guiding, ``idle`` holds), and follows the smooth 1 kHz reference
 :class:`~services.position.core.Reference` reconstructs from it. In lockstep it waits (up to
-``INPUT_WAIT`` of wall time) for exactly the setpoint due at this cycle, so runs are
+half the plant's lockstep wait of wall time) for exactly the setpoint due at this cycle, so runs are
 deterministic; in realtime it uses what has arrived.
 
 A setpoint older than ``setpoint_timeout`` makes the controller hold the arm; the node says so
@@ -31,7 +31,10 @@ from services.position.core import (
 from services.runtime.node import Input, Node
 from services.runtime.options import ServiceOptions
 
-INPUT_WAIT = 0.5  # s of wall time a lockstep cycle waits for its setpoint (then: absent)
+#: Share of the plant's lockstep wait (``timeouts.lockstep_wait``, 2 s) a lockstep cycle waits for
+#: its setpoint (then: absent): long enough for a machine that stalls for a second, short enough
+#: that the plant, waiting for this cycle's command, does not give up first.
+INPUT_WAIT_SHARE = 0.5
 REPLAY_HOLDOFF = 0.05  # s of plant time a replay keeps the controller after its last setpoint
 
 
@@ -40,6 +43,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     rates = node.deploy.deploy.rates
     every, period = rates.chain_every, rates.chain_period
     dt = 1.0 / rates.plant
+    input_wait = INPUT_WAIT_SHARE * node.deploy.deploy.timeouts.lockstep_wait
     cfg = node.gains("position", PositionConfig)
     node.require_joints("position.joints", len(cfg.joints))
     ctrl = PositionController(cfg, tuple(j.motor.torque_max for j in node.robot.joints))
@@ -75,7 +79,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         def arrived(due: int = due, t: float = t) -> bool:
             return _due(setpoints, due, arbiter, t) is not None
 
-        if not skip and not node.wait(arrived, INPUT_WAIT) and node.running and current is not None:
+        if not skip and not node.wait(arrived, input_wait) and node.running and current is not None:
             waiting = False
             node.event("watchdog", seq=st.seq, t=t, detail=f"setpoint {due} missing: holding position")
 
