@@ -96,6 +96,14 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
                 while len(up.pids.get(name, [])) < 2 and time.monotonic() < deadline:
                     time.sleep(0.05)
                 assert len(up.pids[name]) == 2, f"{name} was not restarted:\n{up.text}"
+
+                # the next victim only once this one is back on the bus (a restart takes seconds)
+                def live() -> set[str]:
+                    replies = s.liveliness().get(keys.all_alive, timeout=1.0)
+                    return {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok}
+
+                while time.monotonic() < deadline and name not in live():
+                    time.sleep(0.1)
                 target = seqs[-1] + 2000
             _wait_seq(seqs, target, up)  # guiding goes on after the last restart
             sub.undeclare()

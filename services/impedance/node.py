@@ -24,6 +24,8 @@ statistics says which law runs.
 
 from __future__ import annotations
 
+import time
+
 from contracts import DampingCommand, ForceSample, JointSetpoint
 from services.common.robot import PlanarArm
 from services.impedance.core import Impedance, ImpedanceConfig, ImpedanceInput
@@ -59,12 +61,17 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         if node.new_runs != runs:  # the plant restarted: start again from the measured pose
             runs, damping_absent = node.new_runs, False
             imp.reset()
-        # staleness on this node's own clock (realtime: the wall clock since the newest
-        # measurement), never on a message's claim; in lockstep the clock is the messages
-        now = max(node.clock(), f.time) if node.realtime else f.time
-        if now - f.time > BACKLOG_AGE:  # a backlog after a stall: passed over, not replayed
-            force.skipped += 1
-            continue
+        # staleness on this node's own clock, never on a message's claim: in realtime the
+        # sample's time plus how long it has waited here since it arrived; in lockstep the
+        # clock is the messages. A sample far behind the run's clock (a stall's backlog) is
+        # passed over, not replayed.
+        now = f.time
+        if node.realtime:
+            wall = time.monotonic()
+            now += max(0.0, wall - (force.arrived(f.seq) or wall))
+            if node.clock() - f.time > BACKLOG_AGE:
+                force.skipped += 1
+                continue
         seq = f.seq
         if not node.realtime and not damping_absent and not node.wait(lambda: damping.get(seq) is not None, INPUT_WAIT):  # noqa: B023 - called within this iteration
             damping_absent = node.running

@@ -172,6 +172,7 @@ class Input(Generic[M]):
         self.prefer = prefer
         self.on_put = on_put
         self._by_seq: OrderedDict[int, M] = OrderedDict()
+        self._arrival: dict[int, float] = {}  # seq -> wall time [s] it arrived (this node's clock)
         self._fresh: deque[M] = deque()
         self.newest: M | None = None
         self.received = 0
@@ -179,7 +180,7 @@ class Input(Generic[M]):
         self.stale = 0  # counted by the node's own rules (e.g. a setpoint too old to use)
         self._ages: list[float] = []
 
-    def _put(self, msg: M, age: float) -> None:
+    def _put(self, msg: M, age: float, wall: float = 0.0) -> None:
         self.received += 1
         if self.on_put is not None:
             self.on_put(msg)
@@ -187,9 +188,11 @@ class Input(Generic[M]):
         old = self._by_seq.get(msg.seq)
         if old is None or self.prefer is None or self.prefer(msg, old):
             self._by_seq[msg.seq] = msg
+            self._arrival[msg.seq] = wall
             self._by_seq.move_to_end(msg.seq)
             while len(self._by_seq) > self.keep:
-                self._by_seq.popitem(last=False)
+                gone, _ = self._by_seq.popitem(last=False)
+                self._arrival.pop(gone, None)
         if self.newest is None or msg.seq >= self.newest.seq:
             self.newest = self._by_seq.get(msg.seq, msg)
         self._fresh.append(msg)
@@ -197,8 +200,13 @@ class Input(Generic[M]):
             self._fresh.popleft()
             self.skipped += 1
 
+    def arrived(self, seq: int) -> float | None:
+        """Wall time [s, ``time.monotonic``] the kept message of cycle ``seq`` arrived, or None."""
+        return self._arrival.get(seq)
+
     def clear(self) -> None:
         """Forget every message (a new run began: the old run's messages mean nothing now)."""
+        self._arrival.clear()
         self._by_seq.clear()
         self._fresh.clear()
         self.newest = None
@@ -482,7 +490,7 @@ class Node:
         elif verdict != "ok":
             self._reject(key, msg, verdict)
             return True
-        inp._put(msg, max(0.0, self.run.now(time.monotonic()) - msg.time))
+        inp._put(msg, max(0.0, self.run.now(time.monotonic()) - msg.time), wall)
         return True
 
     def wait(self, ready: Callable[[], bool], timeout: float) -> bool:
