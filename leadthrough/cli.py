@@ -64,36 +64,6 @@ def _study(args: argparse.Namespace) -> int:
     return cli(args)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 1 <= v <= 10_000_000:
-        raise argparse.ArgumentTypeError(f"must be in [1, 1e7], got {text}")
-    return v
-
-
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 0 <= v <= 1000:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1000], got {text}")
-    return v
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 0 <= v < 2**32:
-        raise argparse.ArgumentTypeError(f"must be in [0, 2**32), got {text}")
-    return v
-
-
 def _report(args: argparse.Namespace) -> int:
     from leadthrough.report.build import cli
 
@@ -199,6 +169,8 @@ def _board_emulator(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from services.runtime.options import int_in, seed
+
     """The argument parser with all subcommands."""
     p = _Parser(prog="leadthrough", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -286,7 +258,9 @@ def build_parser() -> argparse.ArgumentParser:
     sy = sub.add_parser(
         "study", help="Monte Carlo over simulated operators: crossing rates of the strategies (in process, no Zenoh)"
     )
-    sy.add_argument("--n", type=_positive_int, required=True, help="number of operators (each runs every strategy)")
+    sy.add_argument(
+        "--n", type=int_in(1, 10_000_000), required=True, help="number of operators (each runs every strategy)"
+    )
     sy.add_argument("--out", required=True, help="output folder: results.json, runs.jsonl, figures")
     sy.add_argument(
         "--strategies",
@@ -295,12 +269,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="strategies to compare (default: all four)",
     )
-    sy.add_argument("--workers", type=_positive_int, default=1, help="processes of a local pool (default 1)")
-    sy.add_argument("--seed", type=_seed, default=0, help="study seed: the same seed draws the same operators")
+    sy.add_argument("--workers", type=int_in(1, 10_000_000), default=1, help="processes of a local pool (default 1)")
+    sy.add_argument("--seed", type=seed, default=0, help="study seed: the same seed draws the same operators")
     sy.add_argument("--cluster", metavar="ADDRESS", default=None, help="a Dask distributed scheduler (tcp://HOST:PORT)")
     sy.add_argument(
         "--verify",
-        type=_count,
+        type=int_in(0, 1000),
         default=0,
         metavar="K",
         help="repeat K of the runs on the distributed system (Zenoh, every service a process); exit 1 if any disagrees",

@@ -32,7 +32,7 @@ from leadthrough.gains import load_gains
 from leadthrough.pendant.controls import HandReq, ReleaseReq, ReplayReq, Request, StopReq, SupervisorReq, TeachReq
 from leadthrough.pendant.replay import REARM, START_LEAD, ReplayRun, load_taught, replay_trajectory
 from services.common.deploy import LoadedDeploy
-from services.common.robot import fk2, jac2, kappa2
+from services.common.robot import PlanarArm, fk2, jac2
 from services.replay.core import Trajectory
 from services.runtime.node import Node
 
@@ -67,20 +67,8 @@ def workspace_config(deploy: LoadedDeploy, robot: Any) -> dict[str, Any]:
         "plant": deploy.deploy.plant,
         "mode": deploy.deploy.mode,
         # the elbow angle [rad] at each band: the singular zone is a ring around the stretched arm
-        "elbow_at_band": [_elbow_at(k, l1, l2) for k in (low, high)],
+        "elbow_at_band": [PlanarArm(robot).q2_at_kappa(k) for k in (low, high)],
     }
-
-
-def _elbow_at(kappa: float, l1: float, l2: float) -> float:
-    """Smallest elbow angle q2 >= 0 [rad] with kappa2(q2) >= ``kappa`` (bisection: kappa rises with q2 to 90 deg)."""
-    lo, hi = 0.0, math.pi / 2
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if kappa2(mid, l1, l2) < kappa:
-            lo = mid
-        else:
-            hi = mid
-    return hi
 
 
 def _plant_time(st: PlantState | None, node: Node) -> float:

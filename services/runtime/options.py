@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 
@@ -84,14 +85,22 @@ def duration(text: str) -> float:
     return v
 
 
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 0 <= v < 2**32:
-        raise argparse.ArgumentTypeError(f"must be in [0, 2**32), got {text}")
-    return v
+def int_in(lo: int, hi: int) -> Callable[[str], int]:
+    """An argparse type: an integer in [``lo``, ``hi``], else one clear line."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"must be in [{lo}, {hi}], got {text}")
+        return v
+
+    return parse
+
+
+seed = int_in(0, 2**32 - 1)
 
 
 def add_service_arguments(p: argparse.ArgumentParser) -> None:
@@ -99,7 +108,7 @@ def add_service_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=duration, default=0.0, help="plant time to run [s]; 0 = until stopped")
     p.add_argument("--record", default=None, help="MCAP file the recorder writes")
     p.add_argument("--scenario", default=None, help="operator scenario YAML")
-    p.add_argument("--seed", type=_seed, default=0, help="sensor-noise seed of the FMU plant")
+    p.add_argument("--seed", type=seed, default=0, help="sensor-noise seed of the FMU plant")
     p.add_argument("--q0", type=_q0, default=None, help="initial joint angles Q1,Q2 [rad] (FMU plant)")
     p.add_argument("--supervisor", choices=["on", "off"], default="on", help="off: conventional impedance control")
     p.add_argument("--state-dir", default="out/state", help="folder for state kept across service restarts")
