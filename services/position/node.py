@@ -125,6 +125,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         node.publish(
             "position/command",
             MotorCommand.model_construct(  # built every cycle; the plant validates it on decode
+                epoch=node.run.epoch,  # stamped here: Node.publish would copy it to stamp it
                 seq=st.seq,
                 time=st.time,
                 torque=list(out.torque),
