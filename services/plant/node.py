@@ -37,6 +37,7 @@ from services.common.config import ConfigError
 from services.common.robot import START_POSE
 from services.plant.interface import HandInput, Plant, PlantReading
 from services.plant.watchdog import CommandWatchdog
+from services.runtime import shutdown
 from services.runtime.node import Input, Node, wait_alive
 from services.runtime.options import ServiceOptions
 
@@ -135,7 +136,8 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             node.log(f"starting without {', '.join(missing)} (no liveliness token after {STARTUP_TIMEOUT:.0f} s)")
         _loop(node, plant, opts, commands, hands)
     finally:
-        plant.close()
+        with shutdown.deferred():  # motors off and the board told so, whatever signal comes next
+            plant.close()
 
 
 def _hand_at(h: HandCommand | None, t: float, stale_after: float) -> HandInput | None:

@@ -27,6 +27,7 @@ from contracts import MESSAGES, PlantTrace
 from contracts.graph import subscriptions
 from contracts.messages import TeachCommand
 from services.recorder.mcap_file import RecordingWriter
+from services.runtime import shutdown
 from services.runtime.node import RESTART_ENV, Node, RawInput
 from services.runtime.options import ServiceOptions
 
@@ -97,8 +98,9 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             pass
         drain()
     finally:
-        finish_taught(node.clock())
-        writer.finish()
+        with shutdown.deferred():  # a second signal must not cut the summary and footer short
+            finish_taught(node.clock())
+            writer.finish()
         node.log(f"wrote {writer.count} messages to {path} ({bad} invalid skipped)")
 
 

@@ -88,6 +88,7 @@ def run_router(deploy_path: str, host: str) -> int:
             while True:
                 time.sleep(1.0)
     except Shutdown:
+        shutdown.ignore_from_now()
         return 0
 
 
@@ -122,6 +123,7 @@ def run_service(name: str, deploy_path: str, host: str, opts: ServiceOptions) ->
             runner(node, opts)
     except Shutdown:
         pass
+    shutdown.ignore_from_now()  # done: a late signal must not raise inside the interpreter's exit
     return 0
 
 
