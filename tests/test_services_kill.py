@@ -130,8 +130,11 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
         else:
             have, step = set(run[topic]), every
         start = k - 5 * step - (k - 5 * step) % step
-        gap = next(c for c in range(start, max(have) + 1, step) if c not in have)
-        back = next(c for c in range(gap, max(have) + 1, step) if c in have)
+        ctx = f"{name} killed at {k}: {topic} seqs {min(have)}..{max(have)} ({len(have)}), states {min(st)}..{max(st)}"
+        gap = next((c for c in range(start, max(have) + 1, step) if c not in have), None)
+        assert gap is not None, f"no outage in {ctx}"
+        back = next((c for c in range(gap, max(have) + 1, step) if c in have), None)
+        assert back is not None, f"never back after {gap} in {ctx}"
         # at rest (or braked) within 50 ms of plant time, and held while the service is down
         down = [c for c in range(gap, back) if c in st]
         if len(down) > 50:

@@ -77,7 +77,10 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         skip = node.realtime or due < 0 or not waiting
 
         def arrived(due: int = due, t: float = t) -> bool:
-            return _due(setpoints, due, arbiter, t) is not None
+            # or a later one came: the due one went by (before a restarted controller subscribed,
+            # or while it lagged) and waiting for it would only put it further behind the plant
+            newest = setpoints.newest
+            return _due(setpoints, due, arbiter, t) is not None or (newest is not None and newest.seq > due)
 
         if not skip and not node.wait(arrived, input_wait) and node.running and current is not None:
             waiting = False
