@@ -13,7 +13,11 @@
     message events per 1 ms of servo time by topic (every publish and every delivery, recorder
     included, counted by the services themselves), chain lag and stale setpoints;
 (f) peak RSS per service (VmHWM) during (d);
-(g) the servo hop through the router over plain TCP, mTLS, and mTLS + ACL (``bench/tls.py``).
+(g) the servo hop through the router over plain TCP, mTLS, and mTLS + ACL (``bench/tls.py``);
+(h) what a connected teach pendant costs: realtime guiding as in (e) without a pendant, and
+    with ``leadthrough pendant`` and its page open in headless Chromium (at nice +19, as a
+    browser on the teaching PC would not compete, and at normal niceness on this host),
+    alternated, ``--page-rounds`` rounds (``bench/pendant.py`` has every variant).
 
 Run: ``python -m bench.loop`` (writes the figures into README.md; ``--no-readme`` to print only).
 """
@@ -29,9 +33,11 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
+from bench import pendant as bench_pendant
 from bench import tls as bench_tls
 from bench._readme import percentiles_us, update_readme
 from contracts import JointSetpoint, Keys, MotorCommand, PlantState
@@ -345,6 +351,53 @@ def _realtime(dep: Path, seconds: float, tmp: Path, label: str) -> dict[str, obj
     }
 
 
+#: (h): the variants of ``bench/pendant.py`` that answer "what does a connected page cost"
+PAGE_VARIANTS = ("without", "pendant + page, browser at nice +19", "pendant + page")
+
+
+def page_cost(seconds: float, rounds: int, tmp: Path) -> str:
+    """(h): realtime guiding without and with a connected pendant page, alternated; the
+    README paragraph (per run, and the median of each variant)."""
+    if rounds <= 0:
+        return "(h) left out (`--page-rounds 0`)."
+    if not Path(bench_pendant.CHROMIUM).is_file():
+        print(f"(h) left out: no {bench_pendant.CHROMIUM}")
+        return f"(h) left out: no {bench_pendant.CHROMIUM} on this machine (`apt-get install chromium`)."
+    runs: dict[str, list[dict[str, Any]]] = {v: [] for v in PAGE_VARIANTS}
+    for i in range(rounds):
+        for k, variant in enumerate(PAGE_VARIANTS):
+            r = bench_pendant.one_run(seconds, tmp / f"{i}-{k}", variant)
+            runs[variant].append(r)
+            m, n = int(r["misses"]), int(r["cycles"])
+            print(
+                f"(h) {variant}: misses {100 * m / n:.2f} %, chain lag {r['chain_lag_ms']} ms, "
+                f"stale {100 * float(r['stale']):.2f} %, page {float(r.get('fps', 0.0)):.0f} fps",
+                flush=True,
+            )
+
+    def med(xs: list[float]) -> float:
+        xs = sorted(xs)
+        return xs[len(xs) // 2] if len(xs) % 2 else 0.5 * (xs[len(xs) // 2 - 1] + xs[len(xs) // 2])
+
+    rows = ""
+    for variant, rs in runs.items():
+        miss = [100 * int(r["misses"]) / int(r["cycles"]) for r in rs]
+        lag = [r["chain_lag_ms"] for r in rs]
+        stale = [100 * float(r["stale"]) for r in rs]
+        fps = [float(r["fps"]) for r in rs if "fps" in r]
+        rows += (
+            f"| {variant} | {', '.join(f'{x:.2f}' for x in miss)} (median {med(miss):.2f}) | "
+            f"{', '.join(str(x) for x in lag)} | {', '.join(f'{x:.2f}' for x in stale)} | "
+            f"{', '.join(f'{x:.0f}' for x in fps)} |\n"
+        )
+    return (
+        f"(h) what a connected teach pendant costs: realtime guiding as in (e), {seconds:.0f} s per run, "
+        f"{rounds} rounds alternated (the page in headless Chromium on this host):\n\n"
+        "| run | deadline misses [%] per run | chain lag p50, p99 [ms] | stale setpoints [%] | page [fps] |\n"
+        "| --- | --- | --- | --- | --- |\n" + rows
+    )
+
+
 def main() -> None:
     """Measure and report."""
     ap = argparse.ArgumentParser(description=__doc__)
@@ -352,6 +405,7 @@ def main() -> None:
     ap.add_argument("--guide-seconds", type=float, default=10.0)
     ap.add_argument("--realtime-seconds", type=float, default=15.0)
     ap.add_argument("--tls-n", type=int, default=2000, help="round trips per block in (g)")
+    ap.add_argument("--page-rounds", type=int, default=3, help="rounds of (h); 0: leave (h) out")
     ap.add_argument("--no-readme", action="store_true")
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
@@ -389,6 +443,7 @@ def main() -> None:
     g_ratio = tls["mtls+acl"][0] / tls["tcp"][0]
     g_line = f"tcp p50 {tls['tcp'][0]:.0f} us, mTLS + ACL {tls['mtls+acl'][0]:.0f} us: {g_ratio:.2f} x"
     print(f"(g) servo hop via router: {g_line}")
+    h_body = page_cost(args.realtime_seconds, args.page_rounds, tmp / "page")
     ev: dict[str, float] = e["events"]  # type: ignore[assignment]
     cpu: dict[str, float] = e["cpu"]  # type: ignore[assignment]
     cpu2: dict[str, float] = e2["cpu"]  # type: ignore[assignment]
@@ -428,7 +483,9 @@ def main() -> None:
         + f"**{g_ratio:.2f} ×** (target ≤ 1.2 ×)"
         + ".\n\n(f) peak RSS per service: "
         + ", ".join(f"{n} {kb / 1024:.0f} MB" for n, kb in sorted(rss.items()))
-        + f".\n\nLoad average before the run {load0:.1f}, after {os.getloadavg()[0]:.1f} (2 cores)."
+        + ".\n\n"
+        + h_body
+        + f"\n\nLoad average before the run {load0:.1f}, after {os.getloadavg()[0]:.1f} (2 cores)."
     )
     if not args.no_readme:
         update_readme("loop", body)

@@ -15,6 +15,7 @@ Run: ``python -m bench.pendant`` (writes its figures into README.md; ``--no-read
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import signal
 import subprocess
@@ -65,13 +66,16 @@ def _page(url: str, stop: threading.Event, out: dict[str, float], nice: int) -> 
         page = ctx.new_page()
         page.goto(url)
         page.wait_for_function("() => window.pendant.state && window.pendant.state.t", timeout=60_000)
-        f0, t0 = page.evaluate("() => window.pendant.draws"), time.monotonic()
-        u0 = page.evaluate("() => window.pendant.updates")
+        # count over the half seconds in which states came (not the start-up or the stop, when the
+        # page is idle and draws nothing)
+        samples = [(time.monotonic(), *page.evaluate("() => [window.pendant.draws, window.pendant.updates]"))]
         while not stop.is_set():
-            time.sleep(0.2)
-        dt = time.monotonic() - t0
-        out["fps"] = (page.evaluate("() => window.pendant.draws") - f0) / dt
-        out["states_per_s"] = (page.evaluate("() => window.pendant.updates") - u0) / dt
+            time.sleep(0.5)
+            samples.append((time.monotonic(), *page.evaluate("() => [window.pendant.draws, window.pendant.updates]")))
+        live = [(b[0] - a[0], b[1] - a[1], b[2] - a[2]) for a, b in itertools.pairwise(samples) if b[2] > a[2]]
+        dt = sum(x[0] for x in live) or float("nan")
+        out["fps"] = sum(x[1] for x in live) / dt
+        out["states_per_s"] = sum(x[2] for x in live) / dt
         ctx.close()
 
 
