@@ -160,6 +160,8 @@ def one_run(seconds: float, tmp: Path, variant: str) -> dict[str, Any]:
 def _row(r: dict[str, Any]) -> str:
     pc = "" if r["pendant_cpu"] is None else f"{r['pendant_cpu']:.0f} %"
     fps = f"{r['fps']:.0f} fps, {r['states_per_s']:.0f} states/s" if "fps" in r else ""
+    if "fps" in r and r["fps"] != r["fps"]:  # NaN: no state came in any half second sampled
+        fps = "no new state while sampled"
     m, n = r["misses"], r["cycles"]
     return (
         f"| {r['variant']} | {m} ({100 * m / n:.2f} %) | {r['chain_lag_ms']} | "
