@@ -168,6 +168,7 @@ def _loop(
     start = time.monotonic()
     tick = start  # wall time cycle `seq` began (realtime schedule / degraded lockstep pacing)
     overruns = 0
+    node.settle()  # start-up is over: no full garbage collection of it inside the loop
     applied = Applied(torque=[0.0] * node.dof)
     last: MotorCommand | None = None
     trace: list[PlantState] = []  # this chain period's states, for the recorder

@@ -25,6 +25,7 @@ zenoh-python issue 434).
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import queue
@@ -268,6 +269,67 @@ class RawInput:
         return InputStats(received=n)
 
 
+#: s: a garbage-collector pause longer than this is said when the node closes
+GC_SAY_ABOVE = 0.002
+
+
+class GcWatch:
+    """Keeps the garbage collector's pauses out of the loop, and measures them.
+
+    A full (generation 2) collection walks every tracked object: with Zenoh, pydantic, numpy
+    and the contracts imported that is ~40 000 objects and 25 ms here, longer than the
+    heartbeat's 16 ms and 25 servo cycles. :meth:`settle` collects once when start-up is over
+    and freezes what survived (``gc.freeze``: moved to a permanent generation that later
+    collections skip), so a later full collection walks only what the loop made since, well
+    under a millisecond. Each collection's pause is timed (``gc.callbacks``); LoopStats carry
+    the window's longest as ``extra["gc_max_ms"]`` and the number as ``extra["gc_count"]``.
+
+    Measured in a 15 s realtime singularity run: 0-3 collections per service (messages are
+    freed by reference counting, so few survive to trigger one); the longest 3.0 ms (the
+    recorder) without the freeze, 0.5 ms with it. The collector is not what makes the servo
+    loop miss deadlines here, but a long-running node no longer risks a 25 ms pause.
+    """
+
+    def __init__(self) -> None:
+        self.collections = 0
+        self.longest = 0.0  # s, over the node's life
+        self._window_max = 0.0
+        self._window_n = 0
+        self._t0 = 0.0
+        self._settled = False
+        gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        pause = time.perf_counter() - self._t0
+        self.collections += 1
+        self._window_n += 1
+        self.longest = max(self.longest, pause)
+        self._window_max = max(self._window_max, pause)
+
+    def settle(self) -> None:
+        """Collect once and freeze the survivors (once per process)."""
+        if not self._settled:
+            self._settled = True
+            gc.collect()
+            gc.freeze()
+            # the settling collection is not the loop's
+            self._window_max, self._window_n, self.longest, self.collections = 0.0, 0, 0.0, 0
+
+    def window(self) -> dict[str, float]:
+        """The figures since the last call, for LoopStats: longest pause [ms] and count."""
+        out = {"gc_max_ms": self._window_max * 1e3, "gc_count": float(self._window_n)}
+        self._window_max, self._window_n = 0.0, 0
+        return out
+
+    def close(self) -> None:
+        """Stop timing (idempotent)."""
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
+
+
 class Node:
     """A service's connection to the bus: session, liveliness token, declared inputs, counters."""
 
@@ -313,6 +375,7 @@ class Node:
         self.rejected: Counter[str] = Counter()  # implausible messages dropped, by topic and reason
         self.new_runs = 0  # new runs (a restarted plant) this node resynchronised to
         self.cycles = 0
+        self._gc = GcWatch()
         self._stats_wall = time.monotonic()
         self._stats_cpu = time.process_time()
         self._stats_cycles = 0
@@ -336,7 +399,13 @@ class Node:
         # Declared when the node first waits for input, i.e. after its subscriptions: whoever
         # waits for this token (the plant, before cycle 0) then reaches those subscribers too.
         if self._token is None and self._session is not None:
+            self.settle()
             self._token = self._session.liveliness().declare_token(self.keys.alive(self.name))
+
+    def settle(self) -> None:
+        """Start-up is over: collect once and freeze what survived (:class:`GcWatch`). Called
+        before the node's first wait for input (and by the plant before cycle 0)."""
+        self._gc.settle()
 
     def __exit__(self, *exc: object) -> None:
         self.close()
@@ -344,6 +413,9 @@ class Node:
     def close(self) -> None:
         """Undeclare everything and close the session (idempotent)."""
         self.running = False
+        self._gc.close()
+        if self._gc.collections and self._gc.longest > GC_SAY_ABOVE:
+            self.log(f"gc: {self._gc.collections} collections, the longest {self._gc.longest * 1e3:.1f} ms")
         if sum(self.overflow.values()):
             self.log(f"inbox overflowed: dropped {dict(self.overflow)}")
         for s in self._subs:
@@ -604,7 +676,7 @@ class Node:
             inbox_depth=self._inbox.qsize(),
             dropped=sum(self.dropped.values()) + sum(self.overflow.values()) + sum(self.rejected.values()),
             cpu_percent=100.0 * (cpu - self._stats_cpu) / window,
-            extra={k: v for k, v in self.extra.items() if math.isfinite(v)},
+            extra={k: v for k, v in {**self.extra, **self._gc.window()}.items() if math.isfinite(v)},
         )
         self._stats_wall, self._stats_cpu, self._stats_cycles = now, cpu, self.cycles
         self.publish("stats/{service}", stats)
