@@ -92,6 +92,7 @@ def main() -> None:
     """Run the rows; print and write the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", default=",".join(ROWS), help=f"comma-separated, from {', '.join(ROWS)}")
+    ap.add_argument("--keep", metavar="DIR", help="keep each run's recording and log under DIR (default: deleted)")
     ap.add_argument("--no-readme", action="store_true")
     args = ap.parse_args()
     names = [r for r in args.rows.split(",") if r]
@@ -106,9 +107,10 @@ def main() -> None:
     ]
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="leadthrough-rt-") as tmp:
+        work = Path(args.keep) if args.keep else Path(tmp)
         for name in names:
             row = ROWS[name]
-            r = run_row(row, Path(tmp) / name)
+            r = run_row(row, work / name)
             lines.append(f"| {row.label} | {_fmt(r)} |")
             print(lines[-1], flush=True)
     body = "\n".join(lines) + (

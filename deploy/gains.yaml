@@ -115,12 +115,14 @@ position:
     - {kp: 540.0,  ki: 1500.0,  kd: 16.2,  tau_d: 0.0008, ff_velocity: 0.5, ff_acceleration: 0.0}
   velocity_filter_tau: 0.002       # s
   setpoint_timeout: 0.020          # s: an older setpoint -> hold the measured position
-  # The hand chain's heartbeat: a setpoint every 5 ms (200 Hz), each answering a measurement.
-  # Newest measurement answered older than link_timeout (a cut link, a stalled service): brake,
-  # until the enabling switch is released and pressed again. 16 ms + the cycle or two that apply
-  # the brake: braked within 20 ms of the last setpoint that came through; the chain may take
-  # up to 11 ms from measurement to setpoint (16 ms less the 5 ms period) before it trips.
+  # The hand chain's heartbeat: a setpoint every 5 ms (200 Hz). No new one for link_timeout (a
+  # cut link, a stalled service): brake, until the enabling switch is released and pressed
+  # again. 16 ms + the cycle or two that apply the brake: braked within 20 ms of the last
+  # setpoint that came through, i.e. of the cut. The chain's lag may grow by up to 11 ms (16 ms
+  # less the 5 ms period) from one setpoint to the next before it trips; a setpoint answering a
+  # measurement older than link_max_lag brakes as well (a chain too late to guide by).
   link_timeout: 0.016              # s
+  link_max_lag: 0.1                # s
   resume_tolerance: 0.001          # rad: guiding resumes only from the measured pose (<= 0.9 mm at the tool)
 
 sensor:

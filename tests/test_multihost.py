@@ -272,9 +272,9 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
         "link_cut",
     )
     sv = _up_in(namespaces["supervisory"], deploy, "supervisory", "--duration", str(CUT_RUN), *state)
-    for run in (rt, sv):  # the routers run at the deploy file's priority: check that they do
-        assert run.wait_for("listening", 60), run.text
-        assert os.sched_getscheduler(run.pids["router"][-1]) == os.SCHED_FIFO, run.text
+    for host_up in (rt, sv):  # the routers run at the deploy file's priority: check that they do
+        assert host_up.wait_for("listening", 60), host_up.text
+        assert os.sched_getscheduler(host_up.pids["router"][-1]) == os.SCHED_FIFO, host_up.text
     watch, seen = _watch(namespaces["rt"], deploy)
     try:
         deadline = time.monotonic() + 240
@@ -314,20 +314,31 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
     assert by_time[-1]["time"] > t_up + 3.0, "the run ended too soon after the cut"
     guiding = [s for s in by_time if t_cut - 0.05 <= s["time"] <= t_cut]
     assert guiding and guiding[-1]["status"]["enabling"] and not guiding[-1]["status"]["brake"], "not guiding"
-    # braked within 20 ms of the newest setpoint that came through (a setpoint cannot arrive before
-    # the measurement it answers, so from that measurement), and the position controller said
-    # why, with that setpoint's age
+    # braked within 20 ms of the newest setpoint that came through to the rt host (the link was
+    # cut after it came), and the position controller said why, with how long ago it came
     said = [e for e in events(run) if e["service"] == "position" and e["kind"] == "watchdog"]
     lost = next(e for e in said if "link or hand chain lost" in e["detail"] and e["time"] >= guiding[-1]["time"])
     assert "brake on" in lost["detail"] and "enabling switch" in lost["detail"], lost
-    t_sp = lost["time"] - lost["value"]  # the measurement the newest setpoint the rt host had answers
+    t_seen = lost["time"] - lost["value"]  # the plant time the newest setpoint came to the position controller
+    # the recording agrees: the command of the state at t_seen is the first that follows a
+    # recorded setpoint (each command echoes the age of its setpoint's measurement)
+    dt = 1.0 / load_deploy(deploy).deploy.rates.plant
+
+    def src(s: dict[str, Any]) -> float | None:  # the measurement behind the command a state echoes
+        age = s["applied"]["setpoint_age"]
+        return None if age is None else s["time"] - dt - age
+
+    at = next((i for i, s in enumerate(by_time) if abs(s["time"] - dt - t_seen) < 1e-6), None)
+    assert at is not None and src(by_time[at]) is not None, "no command at the time the Event names"
+    t_sp = src(by_time[at])
+    assert t_sp is not None and src(by_time[at - 1]) != pytest.approx(t_sp, abs=1e-6), "not the first command on it"
     assert any(abs(p["source_time"] - t_sp) < 1e-6 for p in sp.values()), "the Event names no recorded setpoint"
     braked = next(s for s in by_time if s["time"] > guiding[-1]["time"] and s["status"]["brake"])
-    delay = braked["time"] - t_sp
+    delay = braked["time"] - t_seen
     print(
-        f"link cut at t~{t_cut:.3f} s: newest setpoint from {t_sp:.3f} s, brake on at {braked['time']:.3f} s, "
-        f"{delay * 1e3:.1f} ms after it ({(braked['time'] - t_cut) * 1e3:.0f} ms after the cut); link up at "
-        f"t~{t_up:.3f} s"
+        f"link cut at t~{t_cut:.3f} s: newest setpoint came at {t_seen:.3f} s (answering {t_sp:.3f} s), brake on "
+        f"at {braked['time']:.3f} s, {delay * 1e3:.1f} ms after it came ({(braked['time'] - t_sp) * 1e3:.1f} ms "
+        f"after its measurement, {(braked['time'] - t_cut) * 1e3:.0f} ms after the cut); link up at t~{t_up:.3f} s"
     )
     assert lost["value"] <= timeout + 0.0011  # the first cycle the setpoint is too old
     assert delay <= 0.020, delay  # the cycle the command is sent in, the state that shows it, one late

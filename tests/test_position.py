@@ -158,8 +158,40 @@ def test_latch_brakes_when_setpoints_stop_and_says_why() -> None:
     assert all(g.follow and not g.event for k, g in gates if k < first)
     g = gates[first - 1][1]
     assert not g.follow and "brake on" in g.event and g.value == pytest.approx(first * DT)
-    assert re.search(r"newest setpoint 1[67] ms old \(limit 16 ms\)", g.event), g.event
+    assert re.search(r"newest setpoint came 1[67] ms ago \(limit 16 ms\)", g.event), g.event
     assert all(g.brake and not g.follow and not g.event for k, g in gates if k > first)  # said once
+
+
+def test_latch_times_the_heartbeat_by_arrival_so_a_slow_live_chain_guides_on() -> None:
+    """Setpoints every 5 ms that answer measurements 14 ms old (two hosts, a board plant): the
+    lag is above the 11 ms that timing by the measurement allowed, and still guiding goes on;
+    when they stop, the brake comes ``timeout`` after the last one came, whatever its lag."""
+    latch = _latch_running()
+    period, lag = 0.005, 0.014
+    seen = 0.1
+    for k in range(1, 2000):  # 2 s at 1 kHz
+        t = 0.1 + k * DT
+        if k % 5 == 0:
+            seen = t  # a new setpoint came
+        g = latch.step(t, Q, "guiding", seen - lag, Q, seen)
+        assert g == Gate(True, False), (k, g)
+    t_last = seen
+    gates = [(k, latch.step(t_last + k * DT, Q, "guiding", t_last - lag, Q, t_last)) for k in range(1, 40)]
+    first = next(k for k, g in gates if g.brake)
+    assert TIMEOUT - 1e-9 <= first * DT <= TIMEOUT + DT + 1e-9  # from the last arrival, not its measurement
+    g = gates[first - 1][1]
+    assert "came 1" in g.event and f"measurement {round((first * DT + lag) * 1e3)} ms old" in g.event, g.event
+    assert g.value == pytest.approx(first * DT)
+    assert period < TIMEOUT
+
+
+def test_latch_brakes_for_a_chain_too_late_to_guide_by() -> None:
+    latch = GuidingLatch(TIMEOUT, TOL, max_lag=0.1)
+    latch.step(0.0, Q, "idle", 0.0, Q)
+    assert latch.step(0.2, Q, "guiding", 0.15, Q, 0.2).follow  # 50 ms late: guides
+    g = latch.step(0.205, Q, "guiding", 0.09, Q, 0.205)  # came just now, answers 115 ms ago
+    assert g.brake and "too late" in g.event and "115 ms old (limit 100 ms)" in g.event, g.event
+    assert g.value == pytest.approx(0.115)
 
 
 def test_latch_stays_braked_until_the_switch_is_released_and_pressed_again() -> None:

@@ -50,7 +50,8 @@ class PositionConfig(BaseModel):
     joints: list[JointGains] = Field(min_length=1)
     velocity_filter_tau: Pos = 0.002
     setpoint_timeout: Pos = 0.020
-    link_timeout: Pos = 0.016  # s since the newest hand-chain setpoint's measurement: lost, brake
+    link_timeout: Pos = 0.016  # s since the newest hand-chain setpoint came: lost, brake
+    link_max_lag: Pos = 0.1  # s: a setpoint answering an older measurement is no heartbeat either
     resume_tolerance: Pos = 0.001  # rad: guiding starts only this close to the measured pose
 
 
@@ -176,8 +177,10 @@ class Gate:
 class GuidingLatch:
     """Hand-guiding setpoints drive the arm only from a fresh press of the enabling switch.
 
-    Phases, by the newest due setpoint (its mode and ``sp_time`` [s], the time of the
-    measurement it was computed from; *fresh*: at most ``timeout`` [s] old at plant time ``t``):
+    Phases, by the newest due setpoint (its mode, ``seen`` [s], the plant time it came to this
+    controller, and ``sp_time`` [s], the time of the measurement it was computed from; *fresh*:
+    it came at most ``timeout`` [s] before plant time ``t`` and answers a measurement at most
+    ``max_lag`` [s] old):
 
     * ``held``: guiding setpoints are refused and the arm is braked. The controller starts here
       (the plant starts braked: a (re)started controller does not take over an arm that an
@@ -190,32 +193,47 @@ class GuidingLatch:
 
     From ``ready`` or ``guiding``, a stale setpoint of the hand chain (guiding or idle: the link
     is cut or a service stalled) brakes the arm (``held``) and says why. The 200 Hz setpoint
-    stream is the heartbeat: a setpoint cannot arrive before the measurement it answers, so the
-    arm brakes at most ``timeout`` (plus the cycle that applies it) after the newest setpoint
-    that came through, long before the transport's own lease (10 s) notices a dead link. The
-    next setpoint answers a measurement one chain period later, so the chain may take up to
-    ``timeout`` minus one period from measurement to setpoint at this host.
+    stream is the heartbeat, timed by when each setpoint came here: a cut link or a silent
+    service brakes the arm ``timeout`` (plus the cycle that applies it) after the last setpoint
+    that came through, so within that of the cut, long before the transport's own lease (10 s)
+    notices a dead link. A chain that is alive but slow does not trip it: two hosts or a board
+    plant add a few milliseconds of lag, and only a jump in lag of ``timeout`` less one period
+    between two setpoints looks like silence. (Timing the heartbeat by the setpoint's
+    measurement instead tripped whenever the lag exceeded ``timeout`` less one period, 11 ms:
+    seven times in 15 s of guiding across two hosts.) A chain too late to guide by
+    (``max_lag``) brakes too; a merely stale one makes the controller hold (``setpoint_timeout``).
 
     A replay (modes ``replay`` and ``hold``) drives whenever it comes, never braked, and
     afterwards guiding needs a fresh press too: the replay moved the arm away from where the
     hand left it.
     """
 
-    def __init__(self, timeout: float, tolerance: float) -> None:
-        if not (timeout > 0 and math.isfinite(timeout) and tolerance > 0 and math.isfinite(tolerance)):
-            raise ValueError(f"timeout and tolerance must be finite and > 0, got {timeout}, {tolerance}")
+    def __init__(self, timeout: float, tolerance: float, max_lag: float = 0.1) -> None:
+        if not all(x > 0 and math.isfinite(x) for x in (timeout, tolerance, max_lag)):
+            raise ValueError(f"timeout, tolerance, max_lag must be finite and > 0: {timeout}, {tolerance}, {max_lag}")
         self.timeout = timeout
         self.tolerance = tolerance
+        self.max_lag = max_lag
         self.phase = "held"
         self.cause = ""  # why the arm is braked ("": at start, said by nobody)
         self._resumed = False  # the last brake had a cause: say so when guiding starts again
 
-    def step(self, t: float, q: Sequence[float], mode: str | None, sp_time: float, q_des: Sequence[float]) -> Gate:
+    def step(
+        self,
+        t: float,
+        q: Sequence[float],
+        mode: str | None,
+        sp_time: float,
+        q_des: Sequence[float],
+        seen: float | None = None,
+    ) -> Gate:
         """The gate for plant time ``t`` [s], measured joints ``q`` [rad] and the newest due
         setpoint: ``mode`` (None: none yet), ``sp_time`` [s] the time of the measurement it
-        answers, ``q_des`` [rad]."""
+        answers, ``q_des`` [rad], ``seen`` [s] the plant time it came (None: ``sp_time``)."""
+        since = t - (sp_time if seen is None else seen)
         age = t - sp_time
-        fresh = mode is not None and age <= self.timeout  # NaN: not fresh; < 0: due within rounding
+        # NaN: not fresh; < 0: due within rounding
+        fresh = mode is not None and since <= self.timeout and age <= self.max_lag
         if mode in ("replay", "hold"):
             self.phase, self.cause = "held", ""
             return Gate(True, False)
@@ -245,8 +263,16 @@ class GuidingLatch:
         # stale, or no setpoint yet
         if self.phase == "held":
             return Gate(False, True)
-        old = f"{age * 1e3:.0f} ms old" if math.isfinite(age) else "missing"
-        return self._brake(f"link or hand chain lost: newest setpoint {old} (limit {self.timeout * 1e3:.0f} ms)", age)
+        if mode is None or not math.isfinite(since):
+            return self._brake("link or hand chain lost: no setpoint")
+        if since > self.timeout:
+            why = (
+                f"link or hand chain lost: newest setpoint came {since * 1e3:.0f} ms ago "
+                f"(limit {self.timeout * 1e3:.0f} ms), answering a measurement {age * 1e3:.0f} ms old"
+            )
+            return self._brake(why, since)
+        why = f"hand chain too late: newest setpoint answers a measurement {age * 1e3:.0f} ms old"
+        return self._brake(f"{why} (limit {self.max_lag * 1e3:.0f} ms)", age)
 
     def _brake(self, why: str, value: float | None = None) -> Gate:
         self.phase = "held"

@@ -49,7 +49,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     ctrl = PositionController(cfg, tuple(j.motor.torque_max for j in node.robot.joints))
     ref = Reference(node.dof, blend=period, horizon=cfg.setpoint_timeout)
     arbiter = SetpointArbiter(REPLAY_HOLDOFF)
-    latch = GuidingLatch(cfg.link_timeout, cfg.resume_tolerance)  # brake on a silent chain, until re-pressed
+    latch = GuidingLatch(cfg.link_timeout, cfg.resume_tolerance, cfg.link_max_lag)  # brake on a silent chain
     state = node.input("plant/state/*", keep=4)
     setpoints: Input[JointSetpoint] = node.input(
         "setpoint",
@@ -58,6 +58,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         on_put=lambda sp: arbiter.note(sp.mode, sp.time),
     )
     current: JointSetpoint | None = None  # the setpoint the reference follows
+    seen = -1.0  # plant time [s] the current setpoint came (became due here): the heartbeat
     waiting = True  # lockstep: wait for due setpoints (False after a wait timed out, until one comes)
     holding = False
     stale_cycles = guiding_cycles = 0
@@ -71,7 +72,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             ref.reset()
             ctrl.reset()
             arbiter.reset()
-            latch = GuidingLatch(cfg.link_timeout, cfg.resume_tolerance)  # braked until re-pressed
+            latch = GuidingLatch(cfg.link_timeout, cfg.resume_tolerance, cfg.link_max_lag)  # braked until re-pressed
         due = (st.seq // every - 1) * every  # the tick whose setpoint is due now (time <= t_k)
         t = st.time
         skip = node.realtime or due < 0 or not waiting
@@ -96,9 +97,9 @@ def serve(node: Node, opts: ServiceOptions) -> None:
                 ref.reset()
             else:
                 ref.take(st.time, tuple(sp.q_des), tuple(sp.qd_des), sp.time)
-            current = sp
+            current, seen = sp, t
         c = current
-        gate = latch.step(t, st.q, c.mode if c else None, c.source_time if c else -1.0, c.q_des if c else st.q)
+        gate = latch.step(t, st.q, c.mode if c else None, c.source_time if c else -1.0, c.q_des if c else st.q, seen)
         if gate.event:
             node.event("watchdog", seq=st.seq, t=t, detail=gate.event, value=gate.value)
         if not gate.follow:
