@@ -32,7 +32,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 
 typecheck: $(STAMP)
-	$(BIN)/mypy contracts services plant_fmu leadthrough bench
+	$(BIN)/mypy contracts services plant_fmu leadthrough bench tests
 
 # The pendant's browser test drives Debian's chromium: installed here where we may (root, apt),
 # else that one test is skipped with a one-line reason.

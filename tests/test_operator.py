@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import math
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -31,7 +32,9 @@ def _scenario(**kw: object) -> Scenario:
     return Scenario.model_validate(base)
 
 
-def _follow(op: Operator, seconds: float, tool: tuple[float, float], felt: tuple[float, float] = (0.0, 0.0)) -> list:
+def _follow(
+    op: Operator, seconds: float, tool: tuple[float, float], felt: tuple[float, float] = (0.0, 0.0)
+) -> list[Any]:
     """Step with a tool that sits exactly on the anchor (a perfectly compliant arm)."""
     out = []
     t = 0.0
@@ -78,9 +81,9 @@ def test_joint_space_move_sweeps_the_arc() -> None:
     r0 = math.hypot(*start)
     for _, o in out:
         assert math.hypot(*o.anchor) == pytest.approx(r0, abs=2e-4)  # q2 fixed: a circle about the base
-    q_end = ik2(*out[-1][1].anchor, *L, 1.0) if out[-1][1].engaged else None
+    q_end = ik2(out[-1][1].anchor[0], out[-1][1].anchor[1], L[0], L[1], 1.0) if out[-1][1].engaged else None
     pts = [o.anchor for _, o in out if o.engaged]
-    q_last = ik2(*pts[-1], *L, 1.0)
+    q_last = ik2(pts[-1][0], pts[-1][1], L[0], L[1], 1.0)
     assert math.degrees(q_last[0]) == pytest.approx(100.0, abs=0.05)
     assert q_end is None or math.degrees(q_end[1]) == pytest.approx(85.0, abs=0.05)
 
@@ -94,7 +97,7 @@ def _reactive(**reaction: object) -> Scenario:
     )
 
 
-def _push_against(op: Operator, seconds: float, wall_x: float, k: float = 1000.0) -> list:
+def _push_against(op: Operator, seconds: float, wall_x: float, k: float = 1000.0) -> list[Any]:
     """A tool that follows the hand but stops at x = ``wall_x``; the felt force is the spring's."""
     tool = (0.4, 0.0)
     out = []
@@ -191,7 +194,7 @@ def test_scenario_errors_name_the_field(tmp_path: Path) -> None:
         load_scenario(p)
 
 
-def _run(op: Operator, t0: float, t1: float, tool: tuple[float, float], braked: bool) -> list:
+def _run(op: Operator, t0: float, t1: float, tool: tuple[float, float], braked: bool) -> list[Any]:
     """Step from ``t0`` to ``t1`` [s] with the tool on the anchor while gripped (or held where it is)."""
     out = []
     for k in range(round((t1 - t0) / DT)):

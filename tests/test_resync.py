@@ -26,7 +26,7 @@ import signal
 import time
 from collections import defaultdict
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import pytest
 import yaml
@@ -121,7 +121,9 @@ def _wait_seq(dep: Path, up: UpRun, target: int, timeout: float = 120.0) -> None
     assert seen[0] >= target, f"the plant reached only {seen[0]}:\n{up.text[-3000:]}"
 
 
-def _up(tmp: Path, mode: str, *extra: str, insecure: bool = False, duration: float = 10.0) -> tuple[Path, UpRun, Path]:
+def _up(
+    tmp: Path, mode: Literal["lockstep", "realtime"], *extra: str, insecure: bool = False, duration: float = 10.0
+) -> tuple[Path, UpRun, Path]:
     src = DEPLOY_DIR / "single-host.yaml"
     overrides: dict[str, Any] = {}
     if insecure:  # a source file with tcp/ endpoints: the attacker needs no certificate
@@ -176,8 +178,8 @@ def _attack(deploy_path: Path, n: int) -> int:
             s.put(KEYS.command, MotorCommand(epoch=epoch, seq=seq, time=t + 50.0, **full).model_dump_json())
             s.put(KEYS.command, MotorCommand(epoch=epoch - 1, seq=seq, time=t, **full).model_dump_json())
             far = {"q": [1.5, 2.2], "qd": [0.0, 0.0], "force_raw": (0.0, 0.0), "source": "fmu"}
-            future = PlantState(epoch=epoch, seq=seq + 100_000, time=t + 100.0, **far).model_dump_json()  # type: ignore[arg-type]
-            other = PlantState(epoch=epoch - 1, seq=seq + 1, time=t + 0.001, **far).model_dump_json()  # type: ignore[arg-type]
+            future = PlantState(epoch=epoch, seq=seq + 100_000, time=t + 100.0, **far).model_dump_json()
+            other = PlantState(epoch=epoch - 1, seq=seq + 1, time=t + 0.001, **far).model_dump_json()
             for key in (KEYS.plant_state_servo, KEYS.plant_state_chain):
                 s.put(key, future)
                 s.put(key, other)
@@ -193,7 +195,14 @@ def _attack(deploy_path: Path, n: int) -> int:
             s.put(KEYS.of("plant/trace"), '{"states": [' + m_q + "]}")
             s.put(KEYS.force, "[" * 100_000)
             if seq % every == 0:
-                damping = {"schema_version": 1, "epoch": epoch, "seq": seq, "time": t, "kappa": 1.0, "b_c": 0.0}
+                damping: dict[str, object] = {
+                    "schema_version": 1,
+                    "epoch": epoch,
+                    "seq": seq,
+                    "time": t,
+                    "kappa": 1.0,
+                    "b_c": 0.0,
+                }
                 damping |= {"b_j": [1e300, 0.0], "singular_zone": False, "joint_zones": [False, False]}
                 s.put(KEYS.damping, json.dumps(damping))
                 sp = JointSetpoint(

@@ -46,7 +46,7 @@ def test_each_service_may_put_only_what_it_publishes() -> None:
         writers = {t.publishers for t in TOPICS if t.key == key}
         assert writers == {(only,)} if only else writers == {("impedance", "replay")}
     assert f"{ROOT}/**" in next(r for r in _rules(acl, "recorder") if r["id"] == "recorder-sub")["key_exprs"]  # type: ignore[operator]
-    routers = next(s for s in acl["subjects"] if s["id"] == "routers")  # type: ignore[attr-defined]
+    routers = next(s for s in acl["subjects"] if s["id"] == "routers")
     assert routers["cert_common_names"] == ["router-rt", "router-supervisory"]
 
 

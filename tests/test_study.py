@@ -40,9 +40,9 @@ def test_wilson_matches_the_closed_form() -> None:
     lo, hi = results.wilson(0, 10)
     assert lo == 0.0 and hi == pytest.approx(0.27753, abs=1e-5)
     lo, hi = results.wilson(5, 10)
-    assert (lo, hi) == (pytest.approx(0.23659, abs=1e-5), pytest.approx(0.76341, abs=1e-5))
+    assert lo == pytest.approx(0.23659, abs=1e-5) and hi == pytest.approx(0.76341, abs=1e-5)
     lo, hi = results.wilson(95, 100)
-    assert (lo, hi) == (pytest.approx(0.88825, abs=1e-4), pytest.approx(0.97846, abs=1e-4))
+    assert lo == pytest.approx(0.88825, abs=1e-4) and hi == pytest.approx(0.97846, abs=1e-4)
 
 
 def test_wilson_is_symmetric_and_contains_the_rate() -> None:
