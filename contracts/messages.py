@@ -319,7 +319,8 @@ PathName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")]
 
 class StopRequest(Message):
     """The pendant's stop button: torque off and brake on at once, latched until the plant
-    restarts (``time``: the newest plant time the pendant had seen [s]). It can only make the
+    restarts (``time``: the plant time of the press [s], the newest state's time plus the wall time
+    from its arrival to the press). It can only make the
     robot safer, so it needs no enabling switch."""
 
     own_seq: ClassVar[bool] = True  # the pendant counts its requests

@@ -37,6 +37,8 @@ from services.replay.core import Trajectory
 from services.runtime.node import Node
 
 M = TypeVar("M", bound=Message)
+#: s: the most a stop's stamp is moved past the newest state (a stalled plant sends no states)
+STOP_STAMP_MAX = 0.05
 SNAPSHOT_PERIOD = 0.02  # s of wall time between snapshots (50 Hz: the page draws at >= 30 fps)
 HAND_PERIOD = 0.02  # s of wall time between two hand targets published (<= 50 Hz)
 STATS_LIVE = 3.0  # s of wall time: a service whose LoopStats are older is shown as not live
@@ -91,6 +93,7 @@ class Newest(Generic[M]):
         self.raw = node.raw_input(pattern)
         self.model = model
         self.value: M | None = None
+        self.wall = 0.0  # monotonic time [s] the newest arrival was taken from the inbox
         self._pending: tuple[str, bytes] | None = None
 
     def drain(self) -> list[tuple[str, bytes]]:
@@ -99,6 +102,7 @@ class Newest(Generic[M]):
         self.raw.items.clear()
         if items:
             self._pending = items[-1]
+            self.wall = time.monotonic()
         return items
 
     def get(self) -> M | None:
@@ -130,7 +134,7 @@ class PendantBus:
         self.deploy = deploy
         self.host = host
         self.work = work
-        self.requests: queue.SimpleQueue[Request] = queue.SimpleQueue()
+        self.requests: queue.SimpleQueue[tuple[Request, float]] = queue.SimpleQueue()  # and when it came [s]
         self.snapshot: dict[str, Any] = {"t": None, "connected": False}
         self.config: dict[str, Any] = {}
         self.running = True
@@ -145,7 +149,7 @@ class PendantBus:
 
     def submit(self, req: Request) -> None:
         """Hand a validated request to the bus loop (thread-safe)."""
-        self.requests.put(req)
+        self.requests.put((req, time.monotonic()))
 
     # ------------------------------------------------------------------ the loop
     def run(self) -> None:
@@ -196,11 +200,13 @@ class PendantBus:
                 health[s.service] = (now, s)
             while True:
                 try:
-                    req = self.requests.get_nowait()
+                    req, came = self.requests.get_nowait()
                 except queue.Empty:
                     break
                 if isinstance(req, HandReq):
                     pending_hand = req  # the newest target wins; sent at most every HAND_PERIOD
+                elif isinstance(req, StopReq):
+                    self._stop(node, state.get(), max(0.0, came - state.wall))
                 else:
                     self._act(node, req, state.get())
             if pending_hand is not None and now - hand_wall >= HAND_PERIOD:
@@ -237,14 +243,23 @@ class PendantBus:
         node.publish(key, msg)
 
     # ------------------------------------------------------------------ requests
+    def _stop(self, node: Node, st: PlantState | None, after: float) -> None:
+        """Publish the stop, stamped with the plant time of the press: the newest state's time plus
+        the wall time [s] from taking it to the press (``after``, at most :data:`STOP_STAMP_MAX`),
+        so a pendant that lags behind the states does not date the press too early (in lockstep,
+        where plant time runs at the real-time factor, about 0.9-1 here, the wall time stands in
+        for plant time)."""
+        t = _plant_time(st, node) + (min(after, STOP_STAMP_MAX) if st is not None else 0.0)
+        for _ in range(3):  # one is enough on a reliable link; three cost nothing
+            self._publish(node, "pendant/stop", StopRequest(seq=self._next_seq(), time=t, reason="pendant"))
+        if self.replay is not None:
+            self._end_replay("stop button")
+        node.log(f"stop button at plant time {t:.3f} s ({after * 1e3:.1f} ms after the newest state came)")
+
     def _act(self, node: Node, req: Request, st: PlantState | None) -> None:
         t = _plant_time(st, node)
         if isinstance(req, StopReq):
-            for _ in range(3):  # one is enough on a reliable link; three cost nothing
-                self._publish(node, "pendant/stop", StopRequest(seq=self._next_seq(), time=t, reason="pendant"))
-            if self.replay is not None:
-                self._end_replay("stop button")
-            node.log(f"stop button at plant time {t:.3f} s")
+            self._stop(node, st, 0.0)
         elif isinstance(req, TeachReq):
             cmd = TeachCommand(seq=self._next_seq(), time=t, action=req.action, name=req.name)
             self._publish(node, "pendant/teach", cmd)  # the recorder's Events say when it started and finished
