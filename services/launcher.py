@@ -40,6 +40,7 @@ from services.runtime.node import RESTART_ENV, session_config
 from services.runtime.options import ServiceOptions
 from services.runtime.process import PARENT_ENV, error_line
 from services.runtime.shutdown import Shutdown
+from services.runtime.stdio import line_atomic_stderr
 
 GRACE = 1.5  # s between SIGTERM and SIGKILL
 BRAKE_WAIT = 0.5  # s of braked plant (recorded) after its watchdog trips, on a safe stop
@@ -283,6 +284,7 @@ class Launcher:
 
     def run(self) -> int:
         """Start, supervise until the run ends or a signal arrives, stop; return the exit code."""
+        line_atomic_stderr()  # its children share this stderr: one write per line, never interleaved
         shutdown.install()
         code = 0
         try:

@@ -194,6 +194,41 @@ def _state(page: Any) -> dict[str, Any]:
     return s
 
 
+#: the browser shares this 2-core machine with the system it watches: it runs niced, as a
+#: browser on the robot's own host should (on a cell it belongs on the teaching PC), so the
+#: services, at normal priority in lockstep, are not kept waiting for a core by its rendering
+BROWSER_NICE = 10
+
+
+def _nice_browser(nice: int) -> None:
+    """Run every Chromium process this test started at niceness ``nice`` (at least)."""
+    me = os.getpid()
+
+    def parent(pid: int) -> int:
+        with open(f"/proc/{pid}/stat") as f:
+            return int(f.read().rsplit(")", 1)[1].split()[1])
+
+    for name in os.listdir("/proc"):
+        if not name.isdigit():
+            continue
+        pid = int(name)
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                exe = f.read().split(b"\0", 1)[0]
+            if b"chrom" not in exe:
+                continue
+            up = pid
+            while up > 1 and up != me:
+                up = parent(up)
+            if up != me:
+                continue
+            for tid in (int(t) for t in os.listdir(f"/proc/{pid}/task")):  # niceness is per thread on Linux
+                if os.getpriority(os.PRIO_PROCESS, tid) < nice:
+                    os.setpriority(os.PRIO_PROCESS, tid, nice)
+        except (OSError, ValueError, IndexError):
+            continue  # gone meanwhile
+
+
 @pytest.mark.slow
 def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
     """The page in headless Chromium: live values change while the mouse guides; teach and
@@ -220,10 +255,12 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
                 viewport={"width": 1440, "height": 780},
                 has_touch=True,
             )
+            _nice_browser(BROWSER_NICE)
             page = ctx.new_page()
             errors: list[str] = []
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.goto(f"http://127.0.0.1:{port}/")
+            _nice_browser(BROWSER_NICE)  # the page's renderer, started by new_page
             page.wait_for_function(
                 "() => window.pendant.state && window.pendant.state.force && !window.pendant.state.force.taring",
                 timeout=60_000,

@@ -38,6 +38,7 @@ def run_cli(args: argparse.Namespace) -> int:
     from services.plant.board_link import BoardKeyError, board_key, parse_address
     from services.runtime import shutdown
     from services.runtime.shutdown import Shutdown
+    from services.runtime.stdio import line_atomic_stderr
 
     deploy = load_deploy(args.deploy or DEFAULT_DEPLOY)
     d = deploy.deploy
@@ -71,6 +72,7 @@ def run_cli(args: argparse.Namespace) -> int:
         lockstep_timeout=timeout,
         quiet=args.quiet,
     )
+    line_atomic_stderr()  # started by the launcher beside the services: one write per line
     shutdown.install()
 
     def _estop(signum: int, frame: types.FrameType | None) -> None:

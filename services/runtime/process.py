@@ -25,6 +25,7 @@ from services.runtime.acl_log import audit_stderr
 from services.runtime.node import Node, session_config
 from services.runtime.options import ServiceOptions, add_service_arguments, service_options
 from services.runtime.shutdown import Shutdown
+from services.runtime.stdio import line_atomic_stderr
 
 Runner = Callable[[Node, ServiceOptions], None]
 
@@ -135,6 +136,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--host", required=True)
     add_service_arguments(p)
     a = p.parse_args(argv)
+    line_atomic_stderr()
     die_with_parent(clean=a.name in CLEAN_EXIT)
     try:
         if a.name == "router":
