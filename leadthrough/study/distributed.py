@@ -98,24 +98,17 @@ def outcome_from_recording(
     q = rec.q[sel]
     kappa = np.array([kappa2(a, LINKS[0], LINKS[1]) for a in q[:, 1]])
     max_abs = np.max(np.abs(q), axis=0)
-    crossed_k = bool(kappa.min() < kappa_low)
-    crossed_j = bool(max_abs[0] > math.radians(zone_ends_deg[0]) or max_abs[1] > math.radians(zone_ends_deg[1]))
-    peak = float(np.max(np.hypot(rec.contact[sel, 0], rec.contact[sel, 1])))
-    return RunOutcome(
-        index=s.index,
-        strategy=strategy,
-        experiment=s.experiment,
-        behaviour=s.behaviour,
-        speed=s.speed,
-        crossed=crossed_k or crossed_j,
-        crossed_kappa=crossed_k,
-        crossed_joint=crossed_j,
+    return RunOutcome.measured(
+        s,
+        strategy,
+        min_kappa=float(kappa.min()),
+        max_abs=(float(max_abs[0]), float(max_abs[1])),
+        peak_force=float(np.max(np.hypot(rec.contact[sel, 0], rec.contact[sel, 1]))),
         end_stop=bool(rec.end_stop[sel].any()),
-        peak_force=round(peak, 4),
-        min_kappa=round(float(kappa.min()), 6),
-        max_abs_deg=(round(math.degrees(max_abs[0]), 4), round(math.degrees(max_abs[1]), 4)),
         reacted=False,  # the operator's reactions are in the log, not the recording
-        time=round(float(rec.t[sel][-1]), 3),
+        time=float(rec.t[sel][-1]),
+        kappa_low=kappa_low,
+        ends=tuple(math.radians(a) for a in zone_ends_deg),
     )
 
 

@@ -117,6 +117,45 @@ class RunOutcome:
     time: float
     unprompted: bool = False
 
+    @classmethod
+    def measured(
+        cls,
+        s: OperatorSample,
+        strategy: str,
+        *,
+        min_kappa: float,
+        max_abs: tuple[float, float],
+        peak_force: float,
+        end_stop: bool,
+        reacted: bool,
+        time: float,
+        kappa_low: float,
+        ends: tuple[float, ...],
+        unprompted: bool = False,
+    ) -> RunOutcome:
+        """The outcome from a run's extremes, judged and rounded the one way the study does (the
+        in-process run and its repeat on the distributed system must agree): ``max_abs`` and
+        ``ends`` [rad], ``peak_force`` [N], ``time`` [s]."""
+        crossed_k = min_kappa < kappa_low
+        crossed_j = max_abs[0] > ends[0] or max_abs[1] > ends[1]
+        return cls(
+            index=s.index,
+            strategy=strategy,
+            experiment=s.experiment,
+            behaviour=s.behaviour,
+            speed=s.speed,
+            crossed=crossed_k or crossed_j,
+            crossed_kappa=crossed_k,
+            crossed_joint=crossed_j,
+            end_stop=end_stop,
+            peak_force=round(peak_force, 4),
+            min_kappa=round(min_kappa, 6),
+            max_abs_deg=(round(math.degrees(max_abs[0]), 4), round(math.degrees(max_abs[1]), 4)),
+            reacted=reacted,
+            time=round(time, 3),
+            unprompted=unprompted,
+        )
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
         d = asdict(self)
@@ -179,25 +218,17 @@ def run_one(
         # kappa(|q2|) rises on [0, 90 deg] and falls on [90, 180 deg]: its least value over the run
         # is at the smallest or the largest |q2| reached
         min_kappa = min(kappa2(lo2, LINKS[0], LINKS[1]), kappa2(hi2, LINKS[0], LINKS[1]))
-        max_q = (max_q1, hi2)
-        peak = math.sqrt(peak2)
-        crossed_k = min_kappa < kappa_low
-        crossed_j = max_q[0] > ends[0] or max_q[1] > ends[1]
-        return RunOutcome(
-            index=s.index,
-            strategy=strategy,
-            experiment=s.experiment,
-            behaviour=s.behaviour,
-            speed=s.speed,
-            crossed=crossed_k or crossed_j,
-            crossed_kappa=crossed_k,
-            crossed_joint=crossed_j,
+        return RunOutcome.measured(
+            s,
+            strategy,
+            min_kappa=min_kappa,
+            max_abs=(max_q1, hi2),
+            peak_force=math.sqrt(peak2),
             end_stop=end_stop,
-            peak_force=round(peak, 4),
-            min_kappa=round(min_kappa, 6),
-            max_abs_deg=(round(math.degrees(max_q[0]), 4), round(math.degrees(max_q[1]), 4)),
             reacted=bool(op.reactions),
-            time=round(loop.k * loop.dt, 3),
+            time=loop.k * loop.dt,
+            kappa_low=kappa_low,
+            ends=ends,
             unprompted=loop.unprompted,
         )
     finally:
