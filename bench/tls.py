@@ -21,14 +21,12 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
-import yaml
 import zenoh
 
 from bench._readme import percentiles_us, update_readme
 from contracts import Keys, PlantState
-from leadthrough.sandbox import isolated_deploy
+from leadthrough.sandbox import isolated_deploy, plain_tcp_source
 from services.common.config import DEPLOY_DIR
 from services.common.deploy import load_deploy
 from services.common.robot import load_robot
@@ -54,14 +52,7 @@ def _deploy(tmp: Path, setup: str) -> Path:
     src = DEPLOY_DIR / "single-host.yaml"
     if setup != "tcp":
         return isolated_deploy(src, tmp / setup, overrides={"security": {"certs": "certs", "create": True}})
-    data: dict[str, Any] = yaml.safe_load(src.read_text())
-    data["hosts"]["local"]["router"]["listen"] = ["tcp/127.0.0.1:7447"]
-    data["security"] = {"insecure_no_tls": True}
-    for key in ("robot", "gains"):
-        data[key] = str((DEPLOY_DIR / data[key]).resolve())
-    plain_src = tmp / "plain.yaml"
-    plain_src.write_text(yaml.safe_dump(data))
-    return isolated_deploy(plain_src, tmp / setup)
+    return isolated_deploy(plain_tcp_source(tmp, src), tmp / setup)
 
 
 #: setup -> whether its router holds the deploy's ACL (``mtls`` tells the TLS cost from the ACL's)

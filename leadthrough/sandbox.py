@@ -101,6 +101,23 @@ def isolated_deploy(
     return dst
 
 
+def plain_tcp_source(out_dir: Path, src: Path | str = DEPLOY_DIR / "single-host.yaml") -> Path:
+    """A copy of single-host deploy file ``src`` whose router listens on plain TCP with
+    ``security.insecure_no_tls`` (no certificates, no access control), for the runs that show
+    what an unsecured bus lets through; pass it to :func:`isolated_deploy` (which picks a free
+    port). Robot and gains paths become absolute."""
+    src = Path(src).resolve()
+    data: dict[str, Any] = yaml.safe_load(src.read_text())
+    data["hosts"]["local"]["router"]["listen"] = ["tcp/127.0.0.1:7447"]
+    data["security"] = {"insecure_no_tls": True}
+    for key in ("robot", "gains"):
+        data[key] = str((src.parent / data[key]).resolve())
+    out_dir.mkdir(parents=True, exist_ok=True)
+    dst = out_dir / f"plain-{src.stem}.yaml"
+    dst.write_text(yaml.safe_dump(data, sort_keys=False))
+    return dst
+
+
 def wait_for_line(lines: list[str], proc: subprocess.Popen[str], text: str, timeout: float) -> bool:
     """Wait until one of ``lines`` (a child's stderr, collected by a reader thread) contains
     ``text``; False after ``timeout`` [s] or once ``proc`` ended without it."""

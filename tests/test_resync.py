@@ -29,12 +29,11 @@ from pathlib import Path
 from typing import Any, Literal
 
 import pytest
-import yaml
 import zenoh
 
 from contracts import JointSetpoint, Keys, MotorCommand, PlantState
 from leadthrough.gains import load_gains
-from leadthrough.sandbox import UpRun, isolated_deploy, start_up
+from leadthrough.sandbox import UpRun, isolated_deploy, plain_tcp_source, start_up
 from services.common.config import DEPLOY_DIR
 from services.common.deploy import load_deploy
 from services.common.robot import fk2, jac2, load_robot
@@ -127,13 +126,7 @@ def _up(
     src = DEPLOY_DIR / "single-host.yaml"
     overrides: dict[str, Any] = {}
     if insecure:  # a source file with tcp/ endpoints: the attacker needs no certificate
-        data = yaml.safe_load(src.read_text())
-        data["hosts"]["local"]["router"]["listen"] = ["tcp/127.0.0.1:7447"]
-        data["security"] = {"insecure_no_tls": True}
-        for key in ("robot", "gains"):
-            data[key] = str((DEPLOY_DIR / data[key]).resolve())
-        src = tmp / "insecure.yaml"
-        src.write_text(yaml.safe_dump(data))
+        src = plain_tcp_source(tmp, src)
         overrides["security"] = {"insecure_no_tls": True}
     dep = isolated_deploy(src, tmp, mode=mode, overrides=overrides or None)
     scen = tmp / "scenario.yaml"

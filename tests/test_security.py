@@ -24,11 +24,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import yaml
 import zenoh
 
 from contracts import DampingCommand, ForceSample, JointSetpoint, Keys, MotorCommand
-from leadthrough.sandbox import UpRun, isolated_deploy, start_up
+from leadthrough.sandbox import UpRun, isolated_deploy, plain_tcp_source, start_up
 from services.common import security
 from services.common.config import DEPLOY_DIR
 from services.common.deploy import LoadedDeploy, load_deploy
@@ -142,13 +141,7 @@ def _newest_seq(deploy: LoadedDeploy, timeout: float = 60.0) -> int:
 def _run(tmp: Path, security_section: dict[str, Any], attack: bool, hostile: list[str]) -> tuple[UpRun, Path]:
     src = DEPLOY_DIR / "single-host.yaml"
     if security_section.get("insecure_no_tls"):  # a source file with tcp/ endpoints
-        data = yaml.safe_load(src.read_text())
-        data["hosts"]["local"]["router"]["listen"] = ["tcp/127.0.0.1:7447"]
-        data["security"] = security_section
-        for key in ("robot", "gains"):
-            data[key] = str((DEPLOY_DIR / data[key]).resolve())
-        src = tmp / "insecure.yaml"
-        src.write_text(yaml.safe_dump(data))
+        src = plain_tcp_source(tmp, src)
     dep = isolated_deploy(src, tmp, overrides={"security": security_section})
     deploy = load_deploy(dep)
     rec = tmp / "run.mcap"
