@@ -28,6 +28,7 @@ import argparse
 import json
 import os
 import queue
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -375,10 +376,6 @@ def page_cost(seconds: float, rounds: int, tmp: Path) -> str:
                 flush=True,
             )
 
-    def med(xs: list[float]) -> float:
-        xs = sorted(xs)
-        return xs[len(xs) // 2] if len(xs) % 2 else 0.5 * (xs[len(xs) // 2 - 1] + xs[len(xs) // 2])
-
     rows = ""
     for variant, rs in runs.items():
         miss = [100 * int(r["misses"]) / int(r["cycles"]) for r in rs]
@@ -386,7 +383,7 @@ def page_cost(seconds: float, rounds: int, tmp: Path) -> str:
         stale = [100 * float(r["stale"]) for r in rs]
         fps = [float(r["fps"]) for r in rs if "fps" in r]
         rows += (
-            f"| {variant} | {', '.join(f'{x:.2f}' for x in miss)} (median {med(miss):.2f}) | "
+            f"| {variant} | {', '.join(f'{x:.2f}' for x in miss)} (median {statistics.median(miss):.2f}) | "
             f"{', '.join(str(x) for x in lag)} | {', '.join(f'{x:.2f}' for x in stale)} | "
             f"{', '.join(f'{x:.0f}' for x in fps)} |\n"
         )

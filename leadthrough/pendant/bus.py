@@ -257,10 +257,9 @@ class PendantBus:
         node.log(f"stop button at plant time {t:.3f} s ({after * 1e3:.1f} ms after the newest state came)")
 
     def _act(self, node: Node, req: Request, st: PlantState | None) -> None:
+        """Act on a request other than a stop (:meth:`_stop`) or a hand target (sent by the loop)."""
         t = _plant_time(st, node)
-        if isinstance(req, StopReq):
-            self._stop(node, st, 0.0)
-        elif isinstance(req, TeachReq):
+        if isinstance(req, TeachReq):
             cmd = TeachCommand(seq=self._next_seq(), time=t, action=req.action, name=req.name)
             self._publish(node, "pendant/teach", cmd)  # the recorder's Events say when it started and finished
         elif isinstance(req, SupervisorReq):

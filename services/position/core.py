@@ -200,7 +200,7 @@ class GuidingLatch:
     plant add a few milliseconds of lag, and only a jump in lag of ``timeout`` less one period
     between two setpoints looks like silence. (Timing the heartbeat by the setpoint's
     measurement instead tripped whenever the lag exceeded ``timeout`` less one period, 11 ms:
-    seven times in 15 s of guiding across two hosts.) A chain too late to guide by
+    eight times in 15 s of guiding across two hosts.) A chain too late to guide by
     (``max_lag``) brakes too; a merely stale one makes the controller hold (``setpoint_timeout``).
 
     A replay (modes ``replay`` and ``hold``) drives whenever it comes, never braked, and
