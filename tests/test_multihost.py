@@ -320,19 +320,25 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
     lost = next(e for e in said if "link or hand chain lost" in e["detail"] and e["time"] >= guiding[-1]["time"])
     assert "brake on" in lost["detail"] and "enabling switch" in lost["detail"], lost
     t_seen = lost["time"] - lost["value"]  # the plant time the newest setpoint came to the position controller
-    # the recording agrees: the command of the state at t_seen is the first that follows a
-    # recorded setpoint (each command echoes the age of its setpoint's measurement)
-    dt = 1.0 / load_deploy(deploy).deploy.rates.plant
 
-    def src(s: dict[str, Any]) -> float | None:  # the measurement behind the command a state echoes
-        age = s["applied"]["setpoint_age"]
-        return None if age is None else s["time"] - dt - age
+    # the recording agrees: each state echoes the command the plant applied (its seq: the state it
+    # answered, which a late command makes older than the one before) and the age of that command's
+    # setpoint's measurement. The last guiding command before the brake followed a recorded
+    # setpoint, and the first command that followed it answered the state of t_seen (or, if
+    # that command came too late to be applied, one of the next few)
+    def src(s: dict[str, Any]) -> tuple[float, float] | None:  # (the command's state time, its setpoint's)
+        a = s["applied"]
+        if a["seq"] < 0 or a["setpoint_age"] is None or a["seq"] not in st:
+            return None
+        t_cmd = st[a["seq"]]["time"]
+        return t_cmd, t_cmd - a["setpoint_age"]
 
-    at = next((i for i, s in enumerate(by_time) if abs(s["time"] - dt - t_seen) < 1e-6), None)
-    assert at is not None and src(by_time[at]) is not None, "no command at the time the Event names"
-    t_sp = src(by_time[at])
-    assert t_sp is not None and src(by_time[at - 1]) != pytest.approx(t_sp, abs=1e-6), "not the first command on it"
+    followed = [x for s in by_time if s["time"] <= t_seen + 0.005 and (x := src(s)) is not None]
+    assert followed, "no command echoed a setpoint before the cut"
+    t_sp = followed[-1][1]
     assert any(abs(p["source_time"] - t_sp) < 1e-6 for p in sp.values()), "the Event names no recorded setpoint"
+    t_first = min(t_cmd for t_cmd, t_src in followed if abs(t_src - t_sp) < 1e-6)
+    assert -1e-6 <= t_first - t_seen <= 0.003, (t_first, t_seen)
     braked = next(s for s in by_time if s["time"] > guiding[-1]["time"] and s["status"]["brake"])
     delay = braked["time"] - t_seen
     print(
