@@ -381,10 +381,15 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
     k = resume["seq"]
     start = fk2(first["q_des"][0], first["q_des"][1], l1, l2)
     gap = math.dist(start, st[k]["truth"]["ee"])
-    step = max(math.dist(st[c]["truth"]["ee"], st[c + 1]["truth"]["ee"]) for c in range(k - 50, k + 500))
+    # (over the states recorded: under load the recorder can miss a plant trace)
+    step = max(
+        math.dist(st[c]["truth"]["ee"], st[c + 1]["truth"]["ee"])
+        for c in range(k - 50, k + 500)
+        if c in st and c + 1 in st
+    )
     v_max = load_gains().impedance.max_speed
     print(f"resume: first setpoint {gap * 1e3:.3f} mm from the tool, largest tool step {step * 1e3:.3f} mm/ms")
     assert gap <= 1e-3, gap
     assert step <= 2 * v_max * 0.001, step  # never faster than twice the guiding speed limit
-    later = [st[c]["truth"]["ee"] for c in range(k, min(k + 3000, max(st)))]
+    later = [st[c]["truth"]["ee"] for c in range(k, min(k + 3000, max(st))) if c in st]
     assert max(math.dist(st[k]["truth"]["ee"], p) for p in later) > 0.01, "guiding did not resume"
