@@ -292,6 +292,17 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
                 page.mouse.move(*px(x0 + 0.0011 * i * ux, y0 + 0.0011 * i * uy))
                 time.sleep(0.03)
                 seen.append(_state(page))
+            # lockstep runs as fast as the machine lets it, below real time on a loaded one, so
+            # the arm may still lag the cursor by centimetres: hold the button at the end of the
+            # sweep until the arm is heavy or has caught up (judged by the states, not the clock)
+            xe, ye = x0 + 0.11 * ux, y0 + 0.11 * uy
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:
+                time.sleep(0.03)
+                s = _state(page)
+                seen.append(s)
+                if s["damping"]["b_c"] > 10.0 or math.hypot(s["ee"][0] - xe, s["ee"][1] - ye) < 0.01:
+                    break
             time.sleep(0.5)
             f1, u1, w1 = page.evaluate("() => [window.pendant.draws, window.pendant.updates, performance.now()]")
             fps, sps = 1e3 * (f1 - f0) / (w1 - w0), 1e3 * (u1 - u0) / (w1 - w0)
@@ -305,7 +316,12 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
             assert math.hypot(s2["ee"][0] - x0, s2["ee"][1] - y0) > 0.05, (s1["ee"], s2["ee"])
             assert max(s["tool_speed"] for s in seen) > 0.01
             assert abs(s2["damping"]["kappa"] - kappa0) > 0.01
-            assert max(s["damping"]["b_c"] for s in seen) > 10.0, "the supervisor made the arm heavier"
+            lowest = min(seen, key=lambda s: s["damping"]["kappa"])
+            assert max(s["damping"]["b_c"] for s in seen) > 10.0, (
+                "the supervisor made the arm heavier",
+                {"kappa0": kappa0, "lowest": lowest["damping"], "at": lowest["ee"], "target": (xe, ye)},
+                {"plant_time": (s1["t"], s2["t"]), "ee": (s1["ee"], s2["ee"])},
+            )
             time.sleep(1.0)
             page.click("#teach-stop")
             page.wait_for_function("() => window.pendant.state.teaching.paths.length > 0", timeout=10_000)
