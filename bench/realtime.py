@@ -4,7 +4,9 @@ Each row runs the singularity and the joint-limit experiments in ``realtime`` on
 distributed system (``leadthrough experiment NAME --mode realtime --isolate``) and reports
 what the operator would feel and what the issue asks: the damping events, the smallest κ and
 whether it crossed the lower band, the end-stop contacts, the fraction of guiding cycles that
-ran on stale setpoints and the chain lag. Rows: single host (FMU plant), two hosts, the board
+ran on stale setpoints and the chain lag; and each experiment's baseline (the supervisor off,
+conventional impedance control), which must still cross (κ below the lower band, an end-stop
+contact). The last column says which of the targets a row misses. Rows: single host (FMU plant), two hosts, the board
 plant (the gateway against the emulator on its own 1 kHz clock), single host with two
 busy-loop processes beside it (one per core, normal priority), and single host without
 SCHED_FIFO.
@@ -28,9 +30,12 @@ from pathlib import Path
 from typing import Any
 
 from bench._readme import update_readme
-from leadthrough.experiments.harness import run_experiment
+from leadthrough.experiments.harness import run_experiment, run_file_stem
 from leadthrough.sandbox import PlantKind, isolated_deploy
 from services.common.config import DEPLOY_DIR
+
+#: the most guiding cycles that may run on stale setpoints (issue 11)
+STALE_MAX = 0.01
 
 
 @dataclass(frozen=True)
@@ -73,18 +78,48 @@ def run_row(row: Row, tmp: Path) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     with busy_loops(row.busy):
         for name in ("singularity", "joint_limit"):
-            section, _ = run_experiment(name, tmp / name, mode="realtime", deploy=dep, isolate=True, plant=row.plant)
-            out[name] = section
+            for supervisor in (True, False):
+                section, _ = run_experiment(
+                    name,
+                    tmp / run_file_stem(name, supervisor),
+                    supervisor,
+                    mode="realtime",
+                    deploy=dep,
+                    isolate=True,
+                    plant=row.plant,
+                )
+                out[run_file_stem(name, supervisor)] = section
     return out
+
+
+def verdict(r: dict[str, dict[str, Any]]) -> list[str]:
+    """What of the issue's realtime acceptance one row misses (empty: it meets all)."""
+    s, j = r["singularity"], r["joint_limit"]
+    sb, jb = r["singularity-baseline"], r["joint_limit-baseline"]
+    checks = [
+        ("singularity: 4 damping events", s["cartesian_damping_events"] == 4),
+        ("singularity: kappa never below the lower band", not s["crossed_kappa_low"]),
+        ("joint limits: [1, 1] damping events", list(j["joint_damping_events"]) == [1, 1]),
+        ("joint limits: no end-stop contact", j["end_stop_contacts"] == 0),
+        ("singularity baseline crosses the lower band", bool(sb["crossed_kappa_low"])),
+        ("joint-limit baseline reaches an end stop", jb["end_stop_contacts"] >= 1),
+    ]
+    checks += [(f"{k}: stale setpoints <= 1 %", r[k]["stale_setpoint_fraction"] <= STALE_MAX) for k in r]
+    return [what for what, ok in checks if not ok]
 
 
 def _fmt(r: dict[str, dict[str, Any]]) -> str:
     s, j = r["singularity"], r["joint_limit"]
+    sb, jb = r["singularity-baseline"], r["joint_limit-baseline"]
+    miss = verdict(r)
     return (
         f"{s['cartesian_damping_events']}, {s['min_kappa']:.4f}{' CROSSED' if s['crossed_kappa_low'] else ''}, "
         f"{100 * s['stale_setpoint_fraction']:.2f} %, {s['chain_lag_ms']} | "
         f"{j['joint_damping_events']}, {j['end_stop_contacts']}, {100 * j['stale_setpoint_fraction']:.2f} %, "
-        f"{j['chain_lag_ms']}"
+        f"{j['chain_lag_ms']} | "
+        f"{sb['min_kappa']:.4f}{' CROSSED' if sb['crossed_kappa_low'] else ''}, "
+        f"{100 * sb['stale_setpoint_fraction']:.2f} % / {jb['end_stop_contacts']}, "
+        f"{100 * jb['stale_setpoint_fraction']:.2f} % | " + ("yes" if not miss else "**no**: " + "; ".join(miss))
     )
 
 
@@ -102,8 +137,9 @@ def main() -> None:
     load0 = os.getloadavg()[0]
     lines = [
         "| setup | singularity: events, min κ, stale, chain lag p50/p99 [ms] "
-        "| joint limits: events, end-stop contacts, stale, chain lag [ms] |",
-        "| --- | --- | --- |",
+        "| joint limits: events, end-stop contacts, stale, chain lag [ms] "
+        "| baselines: singularity min κ, stale / joint-limit end-stop contacts, stale | meets the target |",
+        "| --- | --- | --- | --- | --- |",
     ]
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="leadthrough-rt-") as tmp:
@@ -115,7 +151,8 @@ def main() -> None:
             print(lines[-1], flush=True)
     body = "\n".join(lines) + (
         "\n\nTarget (issue 11): singularity 4 events and κ never below the lower band; joint limits [1, 1] "
-        "events and no end-stop contact; stale ≤ 1 %. "
+        "events and no end-stop contact; the baselines (supervisor off) still cross: κ below the lower band, "
+        "an end-stop contact; stale ≤ 1 % in every run. "
         f"Load average before the run {load0:.1f}, after {os.getloadavg()[0]:.1f} (2 cores); "
         f"{time.monotonic() - t0:.0f} s."
     )

@@ -272,12 +272,14 @@ class Launcher:
                 c.proc.wait()
 
     def stop(self) -> None:
-        """SIGTERM every child (services first, routers last), SIGKILL what outlives the grace period."""
+        """SIGTERM every child (services first, the recorder after them, so it keeps their last
+        Events, routers last), SIGKILL what outlives the grace period."""
         if self._stopping:
             return
         self._stopping = True
         started = any(c.history or c.proc is not None for c in self.routers + self.services)
-        self._stop_group(self.services)
+        self._stop_group([c for c in self.services if c.name != "recorder"])
+        self._stop_group([c for c in self.services if c.name == "recorder"])
         self._stop_group(self.routers)
         if started:
             self.say("stopped")

@@ -32,6 +32,12 @@ from services.runtime.node import RESTART_ENV, Node, RawInput
 from services.runtime.options import ServiceOptions
 
 
+#: s: on a stop, the recorder goes on taking messages until none has come for LINGER_QUIET,
+#: for LINGER_MAX at most, so a run's last messages (in flight when the stop came) are kept
+LINGER_QUIET = 0.1
+LINGER_MAX = 0.5
+
+
 def serve(node: Node, opts: ServiceOptions) -> None:
     """Record until shut down; the file is finished on SIGTERM/SIGINT."""
     base = Path(opts.record or f"out/runs/run-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
@@ -93,8 +99,11 @@ def serve(node: Node, opts: ServiceOptions) -> None:
                 node.cycles += 1
             drain()
             node.maybe_publish_stats()
-        # stopping: write what is still queued (a recorder behind the loop has a backlog)
-        while node.pump(0.0):
+        # stopping: write what is queued (a recorder behind the loop has a backlog) and what is
+        # still on its way: the plant's last trace, published as it finished the run, may not
+        # have reached this process yet when the launcher's stop came
+        linger_end = time.monotonic() + LINGER_MAX
+        while node.pump(min(LINGER_QUIET, max(0.0, linger_end - time.monotonic()))):
             pass
         drain()
     finally:
