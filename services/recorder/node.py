@@ -31,7 +31,6 @@ from services.runtime import shutdown
 from services.runtime.node import RESTART_ENV, Node, RawInput
 from services.runtime.options import ServiceOptions
 
-
 #: s: on a stop, the recorder goes on taking messages until none has come for LINGER_QUIET,
 #: for LINGER_MAX at most, so a run's last messages (in flight when the stop came) are kept
 LINGER_QUIET = 0.1
