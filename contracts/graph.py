@@ -117,9 +117,10 @@ TOPICS: tuple[Topic, ...] = (
         "setpoint",
         "JointSetpoint",
         ("impedance", "replay"),
-        ("position", "recorder", "pendant"),
+        ("position", "plant", "recorder", "pendant"),
         "chain",
-        "Where the arm should be at the setpoint's time; the mode says who drives.",
+        "Where the arm should be at the setpoint's time; the mode says who drives (the plant "
+        "takes it only with servo: in_plant, when it runs the position controller itself).",
     ),
     Topic(
         "operator/hand",

@@ -160,6 +160,8 @@ class Launcher:
                     argv.append(f"--q0={opts.q0[0]!r},{opts.q0[1]!r}")
                 self.services.append(Child("board-emulator", h, argv))
             for name in sorted(d.hosts[h].services, key=SERVICES.index):
+                if name == "position" and d.servo == "in_plant":
+                    continue  # the plant's process runs it (on this host: the deploy file is checked)
                 argv = [*service_argv(name, deploy.path, h), *opts.to_args()]
                 self.services.append(Child(name, h, argv))
         self._stopping = False

@@ -121,6 +121,13 @@ class Deploy(Strict):
     timeouts: Timeouts = Timeouts()
     restart: RestartPolicy = RestartPolicy()
     scouting_multicast: bool = False
+    # where the position controller runs (the servo loop):
+    # * process: its own service; every servo cycle is a Zenoh round trip plant -> position -> plant;
+    # * in_plant: in the plant's process, beside the plant (as ros2_control runs controllers in
+    #   the process of the hardware interface): no servo messages on the bus, no deadline lost
+    #   to a round trip; it still takes the setpoints over Zenoh and says what it does in
+    #   Events. The host that lists ``position`` must be the plant's.
+    servo: Literal["process", "in_plant"] = "process"
     # realtime: SCHED_FIFO priority per service, and for the hosts' routers ("router"): between
     # hosts every message passes both routers, so they are on the servo and chain paths
     priority: dict[ServiceName | Literal["router"], Annotated[int, Field(ge=0, le=99)]] = {}
@@ -141,6 +148,11 @@ class Deploy(Strict):
             raise ValueError("replay is started per run (leadthrough replay), not placed on a host")
         if missing:
             raise ValueError(f"no host runs {', '.join(missing)}")
+        if self.servo == "in_plant" and seen.get("position") != seen.get("plant"):
+            raise ValueError(
+                f"servo: in_plant runs the position controller in the plant's process: place position on "
+                f"the plant's host {seen.get('plant')!r}, not {seen.get('position')!r}"
+            )
         want = "tcp/" if self.security.insecure_no_tls else "tls/"
         for host, h in self.hosts.items():
             for ep in (*h.router.listen, *h.router.connect):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
+from contracts import MotorCommand, PlantState
 from services.plant.watchdog import Actuation
 
 
@@ -55,4 +56,14 @@ class Plant(Protocol):
 
     def close(self) -> None:
         """Release the plant (free the FMU, close sockets)."""
+        ...
+
+
+class ServoController(Protocol):
+    """A position controller run in the plant's process (``servo: in_plant``), as ros2_control
+    runs controllers in the process of the hardware interface: called once per servo cycle
+    with the state just published, it returns the command for that state (same ``seq``)."""
+
+    def step(self, st: PlantState) -> MotorCommand:
+        """The command answering state ``st``."""
         ...

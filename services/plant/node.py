@@ -28,6 +28,7 @@ import importlib
 import itertools
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
@@ -35,7 +36,7 @@ from contracts import Applied, HandCommand, MotorCommand, PlantState, PlantStatu
 from contracts.graph import SERVICES
 from services.common.config import ConfigError
 from services.common.robot import START_POSE
-from services.plant.interface import HandInput, Plant, PlantReading
+from services.plant.interface import HandInput, Plant, PlantReading, ServoController
 from services.plant.watchdog import CommandWatchdog
 from services.runtime import shutdown
 from services.runtime.node import Input, Node, wait_alive
@@ -118,23 +119,29 @@ def draw_epoch(state_dir: Path, robot: str) -> int:
     return epoch
 
 
-def serve(node: Node, opts: ServiceOptions) -> None:
-    """Run the clock until the duration is reached or shut down."""
+def serve(node: Node, opts: ServiceOptions, servo: Callable[[Node], ServoController] | None = None) -> None:
+    """Run the clock until the duration is reached or shut down. ``servo``: makes the position
+    controller this process runs beside the plant (``servo: in_plant``; the runtime passes it),
+    else the commands come from the bus (``position/command``)."""
     d = node.deploy.deploy
     node.own_epoch(draw_epoch(Path(opts.state_dir), node.robot.name))
     plant = make_plant(node, opts)
     try:
         placed = {s for h in d.hosts.values() for s in h.services}
         hand_expected = plant.needs_hand and "operator" in placed
-        commands = node.input("position/command", keep=8)
+        local = servo(node) if servo is not None else None
+        commands = node.input("position/command", keep=8) if local is None else None
         hands = node.input("operator/hand", keep=8) if hand_expected else None
         others = [s for s in SERVICES if s != "plant" and (s in placed or s in opts.expect)]
         if not hand_expected:
             others = [s for s in others if s != "operator"]
+        if local is not None:
+            others = [s for s in others if s != "position"]
+            node.log("the position controller runs in this process (servo: in_plant)")
         missing = wait_alive(node, others, STARTUP_TIMEOUT)
         if missing:
             node.log(f"starting without {', '.join(missing)} (no liveliness token after {STARTUP_TIMEOUT:.0f} s)")
-        _loop(node, plant, opts, commands, hands)
+        _loop(node, plant, opts, commands, hands, local)
     finally:
         with shutdown.deferred():  # motors off and the board told so, whatever signal comes next
             plant.close()
@@ -150,7 +157,12 @@ def _hand_at(h: HandCommand | None, t: float, stale_after: float) -> HandInput |
 
 
 def _loop(
-    node: Node, plant: Plant, opts: ServiceOptions, commands: Input[MotorCommand], hands: Input[HandCommand] | None
+    node: Node,
+    plant: Plant,
+    opts: ServiceOptions,
+    commands: Input[MotorCommand] | None,
+    hands: Input[HandCommand] | None,
+    local: ServoController | None = None,
 ) -> None:
     d = node.deploy.deploy
     stops = node.input("pendant/stop", keep=2)  # any valid stop request brakes: it only makes things safer
@@ -184,7 +196,14 @@ def _loop(
         node.run.tick(seq, reading.t, stamps[-1])
         state = _state(node.run.epoch, seq, reading, plant.source, misses, timeouts, applied, wd.stopped)
         trace.append(state)
-        node.publish("plant/state/chain" if seq % every == 0 else "plant/state/servo", state)
+        if seq % every == 0:
+            node.publish("plant/state/chain", state)
+        elif local is None:  # the servo states are for the position service only
+            node.publish("plant/state/servo", state)
+        mine: MotorCommand | None = None
+        if local is not None:  # the position controller, here: what came meanwhile first (setpoints, hands)
+            node.route_pending()
+            mine = local.step(state)  # in lockstep it waits for its setpoint
         if seq % every == every - 1 or (n_end is not None and seq == n_end):
             node.publish("plant/trace", PlantTrace(epoch=node.run.epoch, seq=seq, time=state.time, states=trace))
             trace = []
@@ -197,15 +216,17 @@ def _loop(
         else:
             deadline = tick + dt - GUARD
 
-        def has_command(s: int = seq) -> bool:
-            return commands.get(s) is not None
+        def has_command(s: int = seq, mine: MotorCommand | None = mine) -> bool:
+            return mine is not None or (commands is not None and commands.get(s) is not None)
 
         def has_hand(h_due: int = due, absent: bool = hand_absent) -> bool:
             return hands is None or h_due < 0 or not lockstep or absent or hands.get(h_due) is not None
 
         node.wait(lambda: has_command() and has_hand(), max(0.0, deadline - time.monotonic()))
-        for s in commands.seqs():
-            c = commands.get(s)
+        if mine is not None and wd.accept(seq, reading.t, tuple(mine.torque), mine.enable, mine.brake):
+            last = mine
+        for s in commands.seqs() if commands is not None else ():
+            c = commands.get(s) if commands is not None else None
             # a command answers one of this plant's states: its time is that state's, not its claim
             t_s = reading.t - (seq - s) * dt
             if c is not None and s <= seq and wd.accept(s, t_s, tuple(c.torque), c.enable, c.brake):

@@ -565,6 +565,12 @@ class Node:
         inp._put(msg, max(0.0, self.run.now(time.monotonic()) - msg.time), wall)
         return True
 
+    def route_pending(self) -> None:
+        """Route every item waiting in the inbox to its input, without waiting for more."""
+        for _ in range(INBOX_LIMIT):
+            if not self.pump(0.0):
+                break
+
     def wait(self, ready: Callable[[], bool], timeout: float) -> bool:
         """Route inbox items until ``ready()`` holds or ``timeout`` [s] passes; return ``ready()``."""
         deadline = time.monotonic() + timeout
@@ -579,9 +585,7 @@ class Node:
         or None after ``timeout`` [s]; counts a cycle and publishes LoopStats when due."""
         deadline = time.monotonic() + timeout
         if latest:  # route whatever waits in the inbox first: a backlog is passed over, not replayed
-            for _ in range(INBOX_LIMIT):
-                if not self.pump(0.0):
-                    break
+            self.route_pending()
         while True:
             m = inp.take(latest)
             if m is not None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import functools
 import importlib
 import os
 import re
@@ -118,6 +119,9 @@ def run_service(name: str, deploy_path: str, host: str, opts: ServiceOptions) ->
         raise SystemExit(f"unknown service {name!r}; services are {', '.join(SERVICES)}")
     runner: Runner = importlib.import_module(f"services.{name}.node").serve
     deploy = load_deploy(deploy_path)
+    if name == "plant" and deploy.deploy.servo == "in_plant":  # the servo loop beside the plant
+        servo = importlib.import_module("services.position.loop").PositionLoop
+        runner = functools.partial(importlib.import_module("services.plant.node").serve, servo=servo)
     set_priority(name, deploy.deploy.priority_of(name))
     try:
         with Node(name, deploy, host) as node:

@@ -1,0 +1,155 @@
+"""The position controller's servo cycle: PlantState k + the setpoint due at t_k -> MotorCommand k.
+
+One :class:`PositionLoop` runs wherever the deploy file puts the servo loop (``servo``):
+in the position service's own process (``process``: :mod:`services.position.node` takes each
+state from the bus and publishes the command), or in the plant's process (``in_plant``: the
+plant calls :meth:`PositionLoop.step` between publishing state k and stepping, with no servo
+message on the bus). Either way it takes the setpoints from the bus through the node it is
+given, and says what it does in that node's Events and LoopStats.
+
+A setpoint says where the arm should be at its ``time`` (one chain period after the
+measurement it came from); the loop takes the newest setpoint whose time has come, from the
+source that drives (:class:`~services.position.core.SetpointArbiter`: a replay wins over
+guiding, ``idle`` holds), and follows the smooth 1 kHz reference
+:class:`~services.position.core.Reference` reconstructs from it. In lockstep it waits (up to
+half the plant's lockstep wait of wall time) for exactly the setpoint due at this cycle, so
+runs are deterministic; in realtime it uses what has arrived.
+
+A setpoint older than ``setpoint_timeout`` makes the controller hold the arm; the loop says so
+with an Event when holding starts and ends, counts the cycles, and tells the plant in each
+command (``holding``, ``setpoint_age``) so the recording shows it. When the hand chain goes
+silent (a cut link, a stalled service) it brakes the arm instead, says why, and guiding resumes
+only after the enabling switch is released and pressed again
+(:class:`~services.position.core.GuidingLatch`).
+"""
+
+from __future__ import annotations
+
+from contracts import JointSetpoint, MotorCommand, PlantState
+from services.position.core import (
+    GuidingLatch,
+    PositionConfig,
+    PositionController,
+    PositionInput,
+    Reference,
+    SetpointArbiter,
+)
+from services.runtime.node import Input, Node
+
+#: Share of the plant's lockstep wait (``timeouts.lockstep_wait``, 2 s) a lockstep cycle waits for
+#: its setpoint (then: absent): long enough for a machine that stalls for a second, short enough
+#: that the plant, waiting for this cycle's command, does not give up first.
+INPUT_WAIT_SHARE = 0.5
+REPLAY_HOLDOFF = 0.05  # s of plant time a replay keeps the controller after its last setpoint
+
+
+class PositionLoop:
+    """The servo cycle of the position controller, on ``node`` (its setpoint input, Events, stats)."""
+
+    def __init__(self, node: Node) -> None:
+        rates = node.deploy.deploy.rates
+        self.node = node
+        self.every = rates.chain_every
+        self.dt = 1.0 / rates.plant
+        self.input_wait = INPUT_WAIT_SHARE * node.deploy.deploy.timeouts.lockstep_wait
+        self.cfg = cfg = node.gains("position", PositionConfig)
+        node.require_joints("position.joints", len(cfg.joints))
+        self.ctrl = PositionController(cfg, tuple(j.motor.torque_max for j in node.robot.joints))
+        self.ref = Reference(node.dof, blend=rates.chain_period, horizon=cfg.setpoint_timeout)
+        self.arbiter = arbiter = SetpointArbiter(REPLAY_HOLDOFF)
+        self.latch = self._latch()
+        self.setpoints: Input[JointSetpoint] = node.input(
+            "setpoint",
+            keep=4,
+            prefer=lambda new, old: arbiter.prefer(new.mode, old.mode),
+            on_put=lambda sp: arbiter.note(sp.mode, sp.time),
+        )
+        self.current: JointSetpoint | None = None  # the setpoint the reference follows
+        self.seen = -1.0  # plant time [s] the current setpoint came (became due here): the heartbeat
+        self.waiting = True  # lockstep: wait for due setpoints (False after a wait timed out, until one comes)
+        self.holding = False
+        self.stale_cycles = self.guiding_cycles = 0
+        self.runs = node.new_runs
+
+    def _latch(self) -> GuidingLatch:
+        return GuidingLatch(self.cfg.link_timeout, self.cfg.resume_tolerance, self.cfg.link_max_lag)
+
+    def _due(self, seq: int, t: float) -> JointSetpoint | None:
+        """The setpoint of tick ``seq`` if it has come from the source that drives at time ``t`` [s]."""
+        sp = self.setpoints.get(seq)
+        return sp if sp is not None and self.arbiter.admits(sp.mode, t) else None
+
+    def step(self, st: PlantState) -> MotorCommand:
+        """The command answering state ``st`` (its ``seq`` and ``time``)."""
+        node, setpoints, arbiter, ref = self.node, self.setpoints, self.arbiter, self.ref
+        if node.new_runs != self.runs:  # the plant restarted: nothing of the old run drives the arm
+            self.runs, self.current, self.waiting, self.holding = node.new_runs, None, True, False
+            ref.reset()
+            self.ctrl.reset()
+            arbiter.reset()
+            self.latch = self._latch()  # braked until re-pressed
+        due = (st.seq // self.every - 1) * self.every  # the tick whose setpoint is due now (time <= t_k)
+        t = st.time
+        skip = node.realtime or due < 0 or not self.waiting
+
+        def arrived() -> bool:
+            # or a later one came: the due one went by (before a restarted controller subscribed,
+            # or while it lagged) and waiting for it would only put it further behind the plant
+            newest = setpoints.newest
+            return self._due(due, t) is not None or (newest is not None and newest.seq > due)
+
+        if not skip and not node.wait(arrived, self.input_wait) and node.running and self.current is not None:
+            self.waiting = False
+            node.event("watchdog", seq=st.seq, t=t, detail=f"setpoint {due} missing: holding position")
+
+        sp = setpoints.newest_due(t, lambda m: arbiter.admits(m.mode, t))
+        cur = self.current
+        if sp is not None and (cur is None or sp.seq != cur.seq or sp.mode != cur.mode):
+            self.waiting = True
+            if sp.mode == "idle":
+                ref.reset()
+            else:
+                ref.take(st.time, tuple(sp.q_des), tuple(sp.qd_des), sp.time)
+            self.current, self.seen = sp, t
+        c = self.current
+        gate = self.latch.step(
+            t, st.q, c.mode if c else None, c.source_time if c else -1.0, c.q_des if c else st.q, self.seen
+        )
+        if gate.event:
+            node.event("watchdog", seq=st.seq, t=t, detail=gate.event, value=gate.value)
+        if not gate.follow:
+            ref.reset()
+        drive = c is not None and c.mode != "idle" and ref.active
+        if drive and c is not None:
+            q_des, qd_des = ref.at(st.time)
+            sp_time = c.time
+        else:
+            q_des, qd_des, sp_time = tuple(st.q), (0.0,) * node.dof, -1.0
+        enable = not (st.status.estop or st.status.fault or gate.brake)
+        out = self.ctrl.step(
+            PositionInput(t=st.time, q=tuple(st.q), q_des=q_des, qd_des=qd_des, setpoint_time=sp_time, enable=enable),
+            self.dt,
+        )
+        stale = drive and out.holding
+        setpoints.stale += stale
+        if stale != self.holding:
+            self.holding = stale
+            age = st.time - c.time if c is not None else 0.0
+            what = f"setpoints stale (newest {age * 1e3:.0f} ms old): holding the arm" if stale else "setpoints back"
+            node.event("watchdog", seq=st.seq, t=st.time, detail=what)
+        if st.status.enabling:
+            self.guiding_cycles += 1
+            self.stale_cycles += stale
+        age_s = st.time - c.source_time if c is not None and c.mode != "idle" else None
+        node.extra["stale_setpoint_fraction"] = self.stale_cycles / self.guiding_cycles if self.guiding_cycles else 0.0
+        node.extra["setpoint_age_ms"] = (age_s or 0.0) * 1e3
+        return MotorCommand.model_construct(  # built every cycle; the plant validates it on decode
+            epoch=node.run.epoch,  # stamped here: Node.publish would copy it to stamp it
+            seq=st.seq,
+            time=st.time,
+            torque=list(out.torque),
+            enable=out.enable,
+            brake=gate.brake,
+            setpoint_age=max(age_s, 0.0) if age_s is not None else None,
+            holding=stale or gate.brake,
+        )
