@@ -4,6 +4,8 @@ robot: robots/fum_scara.yaml
 gains: gains.yaml
 plant: fmu
 mode: lockstep
+servo: in_plant            # in_plant: the position controller runs in the plant's process (no servo
+                           # round trip on the bus) | process: its own service, a Zenoh round trip per cycle
 rates: {plant: 1000, chain: 200}  # Hz: servo loop (plant, position); hand chain (sensor, supervisor, impedance, operator)
 latency:                   # [s]; links that cross hosts carry a LAN hop (~1 ms budget)
   plant_position: 0.0003

@@ -23,7 +23,6 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from contracts.graph import SERVICES
 from services.common.deploy import LoadedDeploy
 from services.common.robot import load_robot
 
@@ -102,7 +101,7 @@ def units(
     r += ["", "[Install]", f"WantedBy={target}", ""]
     out[router_unit] = "\n".join(r)
     wanted = [router_unit]
-    for name in sorted(d.hosts[host].services, key=SERVICES.index):
+    for name in d.processes_on(host):  # with servo: in_plant, no unit of its own for position
         extra = [f"ExecStart={exec_start(name, ['--state-dir', state])}", *realtime(name)]
         u = common(f"leadthrough {robot}: {name} service on host {host}")
         u += [f"BindsTo={router_unit}", f"After={router_unit}"]

@@ -33,7 +33,6 @@ from pathlib import Path
 import zenoh
 
 from contracts import LoopStats
-from contracts.graph import SERVICES
 from services.common.deploy import LoadedDeploy, load_deploy
 from services.runtime import shutdown
 from services.runtime.node import RESTART_ENV, session_config
@@ -159,9 +158,7 @@ class Launcher:
                 if opts.q0 is not None:
                     argv.append(f"--q0={opts.q0[0]!r},{opts.q0[1]!r}")
                 self.services.append(Child("board-emulator", h, argv))
-            for name in sorted(d.hosts[h].services, key=SERVICES.index):
-                if name == "position" and d.servo == "in_plant":
-                    continue  # the plant's process runs it (on this host: the deploy file is checked)
+            for name in d.processes_on(h):  # with servo: in_plant the plant's process runs position
                 argv = [*service_argv(name, deploy.path, h), *opts.to_args()]
                 self.services.append(Child(name, h, argv))
         self._stopping = False
@@ -206,7 +203,7 @@ class Launcher:
             ep = self.deploy.deploy.hosts[r.host].router.listen[0]
             if not _port_open(ep, 10.0):
                 raise RefusedError(f"the router of host {r.host} did not open {ep}")
-        mine = {s for h in self.hosts for s in self.deploy.deploy.hosts[h].services}
+        mine = {s for h in self.hosts for s in self.deploy.deploy.processes_on(h)}
         try:  # another run of this robot reachable through our routers (e.g. another host's)
             live = sorted(mine & set(live_services(self.deploy, self.hosts[0])))
         except zenoh.ZError:
@@ -373,7 +370,7 @@ def status(deploy_path: str, host: str | None, watch: float = 0.0) -> int:
     h = host or next(iter(deploy.deploy.hosts))
     keys = Keys(load_robot(deploy.robot_path).name)
     conf = session_config(deploy, h, mode="client")
-    expected = [s for hh in deploy.deploy.hosts.values() for s in hh.services]
+    expected = [s for hh in deploy.deploy.hosts for s in deploy.deploy.processes_on(hh)]
     latest: dict[str, LoopStats] = {}
 
     def _on_stats(sample: zenoh.Sample) -> None:

@@ -316,7 +316,7 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
     assert guiding and guiding[-1]["status"]["enabling"] and not guiding[-1]["status"]["brake"], "not guiding"
     # braked within 20 ms of the newest setpoint that came through to the rt host (the link was
     # cut after it came), and the position controller said why, with how long ago it came
-    said = [e for e in events(run) if e["service"] == "position" and e["kind"] == "watchdog"]
+    said = [e for e in events(run) if e["service"] in ("position", "plant") and e["kind"] == "watchdog"]
     lost = next(e for e in said if "link or hand chain lost" in e["detail"] and e["time"] >= guiding[-1]["time"])
     assert "brake on" in lost["detail"] and "enabling switch" in lost["detail"], lost
     t_seen = lost["time"] - lost["value"]  # the plant time the newest setpoint came to the position controller

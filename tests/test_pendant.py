@@ -270,7 +270,7 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
             time.sleep(1.0)
             s1 = _state(page)
             assert s1["t"] > s0["t"]
-            assert {r["service"] for r in s1["health"] if r["live"]} >= {"plant", "position", "sensor", "supervisor"}
+            assert {r["service"] for r in s1["health"] if r["live"]} >= {"plant", "sensor", "supervisor", "impedance"}
             # ----- teach: start recording, guide with the mouse, stop
             page.click("#teach-start")
             page.wait_for_function("() => window.pendant.state.teaching.active !== ''", timeout=10_000)

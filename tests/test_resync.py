@@ -124,11 +124,11 @@ def _up(
     tmp: Path, mode: Literal["lockstep", "realtime"], *extra: str, insecure: bool = False, duration: float = 10.0
 ) -> tuple[Path, UpRun, Path]:
     src = DEPLOY_DIR / "single-host.yaml"
-    overrides: dict[str, Any] = {}
+    overrides: dict[str, Any] = {"servo": "process"}  # the position service's own inputs are attacked too
     if insecure:  # a source file with tcp/ endpoints: the attacker needs no certificate
         src = plain_tcp_source(tmp, src)
         overrides["security"] = {"insecure_no_tls": True}
-    dep = isolated_deploy(src, tmp, mode=mode, overrides=overrides or None)
+    dep = isolated_deploy(src, tmp, mode=mode, overrides=overrides)
     scen = tmp / "scenario.yaml"
     scen.write_text(SCENARIO)
     rec = tmp / "run.mcap"

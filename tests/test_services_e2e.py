@@ -168,7 +168,9 @@ def test_lockstep_shutdown_fast_and_clean(lockstep: tuple[UpRun, dict[str, Any]]
 
 
 def test_realtime_reports_misses(tmp_path: Path) -> None:
-    rt = isolated_deploy(DEPLOY / "single-host.yaml", tmp_path, mode="realtime")
+    """Realtime with the position controller as a service of its own: a command that misses
+    its cycle's deadline is counted, in every state and in the plant's last line."""
+    rt = isolated_deploy(DEPLOY / "single-host.yaml", tmp_path, mode="realtime", overrides={"servo": "process"})
     up, run = _run(rt, tmp_path)
     done = next(ln for ln in up.lines if "plant] done" in ln)
     misses = int(done.split("deadline misses ")[1].split(",")[0])
@@ -234,10 +236,9 @@ def test_sigterm_stops_everything(tmp_path: Path) -> None:
             "sensor",
             "supervisor",
             "impedance",
-            "position",
             "operator",
             "recorder",
-        }
+        }  # and no position: with servo: in_plant (the shipped default) the plant's process runs it
         t0 = time.monotonic()
         up.proc.send_signal(signal.SIGTERM)
         code = up.wait(10)

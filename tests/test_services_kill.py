@@ -33,6 +33,9 @@ from tests.svc_util import back_and_forth, load_run
 pytestmark = pytest.mark.slow
 
 # service -> the topic whose messages stop while it is dead
+#: the position controller as a service of its own (the shipped deploy files run it in the
+#: plant's process, servo: in_plant): these tests kill its process
+OWN_PROCESS = {"servo": "process"}
 VICTIMS = {
     "sensor": "sensor/force",
     "supervisor": "supervisor/damping",
@@ -64,7 +67,7 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
     scen = tmp_path / "scenario.yaml"
     scen.write_text(SCENARIO)
     rec = tmp_path / "kill.mcap"
-    dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp_path)
+    dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp_path, overrides=OWN_PROCESS)
     up = start_up(
         dep,
         "--duration",
@@ -166,7 +169,7 @@ def test_realtime_plant_brakes_when_commands_stop(tmp_path: Path) -> None:
     """Realtime: SIGKILL the position service; within 10 ms of plant time without commands the
     plant turns the torque off and engages the brake; the restarted position service commands
     again and releases the brake once the enabling switch has been pressed anew."""
-    dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp_path, mode="realtime")
+    dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp_path, mode="realtime", overrides=OWN_PROCESS)
     rec = tmp_path / "rt.mcap"
     up = start_up(dep, "--duration", "10", "--record", str(rec), "--state-dir", str(tmp_path / "state"))
     try:

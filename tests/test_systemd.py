@@ -19,7 +19,8 @@ def test_units_of_the_rt_host(tmp_path: Path) -> None:
     files = {p.name: p.read_text() for p in write_units(dep, "rt", tmp_path / "units")}
     target = files.pop("leadthrough-fum_scara-rt.target")
     router = files.pop("leadthrough-fum_scara-rt-router.service")
-    assert set(files) == {f"leadthrough-fum_scara-{s}.service" for s in ("plant", "position", "sensor")}
+    # servo: in_plant (the shipped default): the plant's process runs the position controller
+    assert set(files) == {f"leadthrough-fum_scara-{s}.service" for s in ("plant", "sensor")}
     for name in (*files, "leadthrough-fum_scara-rt-router.service"):
         assert name in target
     assert "services.runtime.process router" in router and "--host rt" in router
@@ -30,6 +31,8 @@ def test_units_of_the_rt_host(tmp_path: Path) -> None:
     assert "LimitRTPRIO=55" in files["leadthrough-fum_scara-sensor.service"]  # the hand chain, below the servo
     assert "LimitRTPRIO=55" in router  # between hosts every message passes the routers
     assert f"--deploy {dep.path}" in plant
+    own = load_deploy(isolated_deploy(DEPLOY_DIR / "two-host.yaml", tmp_path / "p", overrides={"servo": "process"}))
+    assert "leadthrough-fum_scara-position.service" in {p.name for p in write_units(own, "rt", tmp_path / "p" / "u")}
     if shutil.which("systemd-analyze") is None:
         pytest.skip("no systemd-analyze to verify the units")
     r = subprocess.run(

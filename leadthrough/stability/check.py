@@ -5,7 +5,8 @@ derivations in ``docs/stability.md``):
 
 * **servo joint i** -- the loop-at-a-time servo loop of joint i at the plant rate (the other
   joint's servo closed, the operator's hand on the handle or not), the position core's exact
-  discrete PID, one computation sample plus ``plant_position + position_plant``; over elbow
+  discrete PID, one computation sample plus the servo round trip's latency
+  (``plant_position + position_plant``, 0 with ``servo: in_plant``); over elbow
   angles from 0 to the joint-2 limit.
 * **hand guiding** -- the multirate loop lifted to the chain rate: the operator's arm (K_h,
   B_h, m_h) acting on the robot, the force sampled at the chain tick, the sensor filter and
@@ -99,14 +100,15 @@ class Report:
 
 
 def servo_timing(gains: Gains, deploy: Deploy) -> coupled.Servo:
-    """The position core's gains and the servo delay: one plant period + plant_position + position_plant [s]."""
+    """The position core's gains and the servo delay: one plant period + the servo round trip's
+    latency (plant_position + position_plant; 0 with ``servo: in_plant``) [s]."""
     dt = 1.0 / deploy.rates.plant
     js = gains.position.joints
 
     def arr(key: str) -> np.ndarray:
         return np.array([float(getattr(g, key)) for g in js])
 
-    delay = dt + deploy.latency.plant_position + deploy.latency.position_plant
+    delay = dt + deploy.servo_latency
     return coupled.Servo(
         arr("kp"), arr("ki"), arr("kd"), arr("tau_d"), arr("ff_velocity"), arr("ff_acceleration"), dt, delay
     )
@@ -170,7 +172,7 @@ def servo_cases(robot: RobotConfig, gains: Gains, deploy: Deploy, req: Requireme
     """Loop-at-a-time servo loops of both joints, hand released and held (stiffest, heaviest arm)."""
     arm = PlanarArm(robot)
     servo = servo_timing(gains, deploy)
-    latency = deploy.latency.plant_position + deploy.latency.position_plant
+    latency = deploy.servo_latency
     op = req.operator
     hands = sorted({(0.0, 0.0, 0.0), (op.stiffness.high, op.damping.low, op.mass.high)})
     q2_max = float(max(abs(arm.q_min[1]), abs(arm.q_max[1])))

@@ -11,7 +11,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from contracts.fields import NonNeg, Pos, Strict
-from contracts.graph import REQUIRED, ServiceName
+from contracts.graph import REQUIRED, SERVICES, ServiceName
 from services.common.config import DEPLOY_DIR, ConfigError, load_model
 
 DEFAULT_DEPLOY = DEPLOY_DIR / "single-host.yaml"
@@ -181,6 +181,21 @@ class Deploy(Strict):
         if self.mode != "realtime":
             return 0
         return next((v for k, v in self.priority.items() if k == service), 0)
+
+    def processes_on(self, host: str) -> list[ServiceName]:
+        """The services of ``host`` that run as processes of their own (in the graph's order):
+        all it lists, but ``position`` with ``servo: in_plant`` (the plant's process runs it)."""
+        return [
+            s
+            for s in sorted(self.hosts[host].services, key=SERVICES.index)
+            if not (s == "position" and self.servo == "in_plant")
+        ]
+
+    @property
+    def servo_latency(self) -> float:
+        """Transport latency of the servo round trip [s]: plant_position + position_plant, or 0
+        with ``servo: in_plant`` (a function call in the plant's process)."""
+        return 0.0 if self.servo == "in_plant" else self.latency.plant_position + self.latency.position_plant
 
     def host_of(self, service: str) -> str:
         """Name of the host that runs ``service``."""

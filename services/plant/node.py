@@ -119,7 +119,9 @@ def draw_epoch(state_dir: Path, robot: str) -> int:
     return epoch
 
 
-def serve(node: Node, opts: ServiceOptions, servo: Callable[[Node], ServoController] | None = None) -> None:
+def serve(
+    node: Node, opts: ServiceOptions, servo: Callable[[Node, ServiceOptions], ServoController] | None = None
+) -> None:
     """Run the clock until the duration is reached or shut down. ``servo``: makes the position
     controller this process runs beside the plant (``servo: in_plant``; the runtime passes it),
     else the commands come from the bus (``position/command``)."""
@@ -129,7 +131,7 @@ def serve(node: Node, opts: ServiceOptions, servo: Callable[[Node], ServoControl
     try:
         placed = {s for h in d.hosts.values() for s in h.services}
         hand_expected = plant.needs_hand and "operator" in placed
-        local = servo(node) if servo is not None else None
+        local = servo(node, opts) if servo is not None else None
         commands = node.input("position/command", keep=8) if local is None else None
         hands = node.input("operator/hand", keep=8) if hand_expected else None
         others = [s for s in SERVICES if s != "plant" and (s in placed or s in opts.expect)]

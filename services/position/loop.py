@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from contracts import JointSetpoint, MotorCommand, PlantState
 from services.position.core import (
+    MODE_RANK,
     GuidingLatch,
     PositionConfig,
     PositionController,
@@ -35,6 +36,7 @@ from services.position.core import (
     SetpointArbiter,
 )
 from services.runtime.node import Input, Node
+from services.runtime.options import ServiceOptions
 
 #: Share of the plant's lockstep wait (``timeouts.lockstep_wait``, 2 s) a lockstep cycle waits for
 #: its setpoint (then: absent): long enough for a machine that stalls for a second, short enough
@@ -46,7 +48,7 @@ REPLAY_HOLDOFF = 0.05  # s of plant time a replay keeps the controller after its
 class PositionLoop:
     """The servo cycle of the position controller, on ``node`` (its setpoint input, Events, stats)."""
 
-    def __init__(self, node: Node) -> None:
+    def __init__(self, node: Node, opts: ServiceOptions) -> None:
         rates = node.deploy.deploy.rates
         self.node = node
         self.every = rates.chain_every
@@ -58,11 +60,19 @@ class PositionLoop:
         self.ref = Reference(node.dof, blend=rates.chain_period, horizon=cfg.setpoint_timeout)
         self.arbiter = arbiter = SetpointArbiter(REPLAY_HOLDOFF)
         self.latch = self._latch()
+        # lockstep with a replay started for this run: two sources answer every chain tick (the
+        # replay and the impedance, which says idle), and the replay wins; a cycle waits for
+        # the replay's setpoint, so which of the two came first cannot change the run
+        self.replay_expected = "replay" in opts.expect
+        self.newest_replay = -1  # seq of the newest replay-ranked setpoint that came
+
+        def on_put(sp: JointSetpoint) -> None:
+            arbiter.note(sp.mode, sp.time)
+            if MODE_RANK[sp.mode] == MODE_RANK["replay"]:
+                self.newest_replay = max(self.newest_replay, sp.seq)
+
         self.setpoints: Input[JointSetpoint] = node.input(
-            "setpoint",
-            keep=4,
-            prefer=lambda new, old: arbiter.prefer(new.mode, old.mode),
-            on_put=lambda sp: arbiter.note(sp.mode, sp.time),
+            "setpoint", keep=4, prefer=lambda new, old: arbiter.prefer(new.mode, old.mode), on_put=on_put
         )
         self.current: JointSetpoint | None = None  # the setpoint the reference follows
         self.seen = -1.0  # plant time [s] the current setpoint came (became due here): the heartbeat
@@ -95,8 +105,11 @@ class PositionLoop:
         def arrived() -> bool:
             # or a later one came: the due one went by (before a restarted controller subscribed,
             # or while it lagged) and waiting for it would only put it further behind the plant
+            sp = self._due(due, t)
+            if self.replay_expected:
+                return (sp is not None and MODE_RANK[sp.mode] == MODE_RANK["replay"]) or self.newest_replay > due
             newest = setpoints.newest
-            return self._due(due, t) is not None or (newest is not None and newest.seq > due)
+            return sp is not None or (newest is not None and newest.seq > due)
 
         if not skip and not node.wait(arrived, self.input_wait) and node.running and self.current is not None:
             self.waiting = False

@@ -17,7 +17,7 @@ from services.runtime.options import ServiceOptions
 
 def serve(node: Node, opts: ServiceOptions) -> None:
     """Serve until shut down: each state from the bus in, its command out."""
-    loop = PositionLoop(node)
+    loop = PositionLoop(node, opts)
     state = node.input("plant/state/*", keep=4)
     while node.running:
         st = node.next(state, 0.1, latest=node.realtime)

@@ -32,7 +32,7 @@ import queue
 import sys
 import threading
 import time
-from collections import Counter, OrderedDict, deque
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from typing import Any, Generic, TypeVar
 
@@ -172,7 +172,7 @@ class Input(Generic[M]):
         self.keep = keep
         self.prefer = prefer
         self.on_put = on_put
-        self._by_seq: OrderedDict[int, M] = OrderedDict()
+        self._by_seq: dict[int, M] = {}
         self._arrival: dict[int, float] = {}  # seq -> wall time [s] it arrived (this node's clock)
         self._fresh: deque[M] = deque()
         self.newest: M | None = None
@@ -190,9 +190,12 @@ class Input(Generic[M]):
         if old is None or self.prefer is None or self.prefer(msg, old):
             self._by_seq[msg.seq] = msg
             self._arrival[msg.seq] = wall
-            self._by_seq.move_to_end(msg.seq)
+            # the oldest cycles go first, not the first arrivals: a source that lags (in lockstep
+            # nothing waits for the impedance while a replay drives) must not push out the newer
+            # cycles of another, or which came first would change a deterministic run
             while len(self._by_seq) > self.keep:
-                gone, _ = self._by_seq.popitem(last=False)
+                gone = min(self._by_seq)
+                del self._by_seq[gone]
                 self._arrival.pop(gone, None)
         if self.newest is None or msg.seq >= self.newest.seq:
             self.newest = self._by_seq.get(msg.seq, msg)
