@@ -7,8 +7,11 @@
     chain services get too);
 (c) chain: at each chain tick the real sensor, supervisor and impedance services answer with
     its setpoint (plant -> sensor -> impedance -> here), while the servo loop goes on;
-(d) lockstep real-time factor over 10 s of guiding, every service a separate process;
-(e) realtime guiding (the singularity scenario) with SCHED_FIFO and (e') without: deadline
+(d) lockstep real-time factor over 10 s of guiding, every service a separate process
+    (``servo: process``), and with the position controller in the plant's process
+    (``servo: in_plant``, the shipped default);
+(e) realtime guiding (the singularity scenario), servo: in_plant, with SCHED_FIFO and (e')
+    without, and (e'') servo: process with SCHED_FIFO: deadline
     misses, cycle-period jitter, whole-system CPU from /proc (every service and the router),
     message events per 1 ms of servo time by topic (every publish and every delivery, recorder
     included, counted by the services themselves), chain lag and stale setpoints;
@@ -414,6 +417,12 @@ def main() -> None:
     rt_normal = isolated_deploy(
         DEPLOY / "single-host.yaml", tmp / "rt-normal", mode="realtime", overrides={"priority": {}}
     )
+    # the same with the position controller as a process of its own (servo: process)
+    own = {"servo": "process"}
+    (tmp / "own").mkdir()
+    dep_own = isolated_deploy(DEPLOY / "single-host.yaml", tmp / "own", overrides=own)
+    (tmp / "rt-own").mkdir()
+    rt_own = isolated_deploy(DEPLOY / "single-host.yaml", tmp / "rt-own", mode="realtime", overrides=own)
     router = _router(dep)
     try:
         a = bare_ping_pong(dep, args.n)
@@ -428,12 +437,19 @@ def main() -> None:
     print(f"(a) bare ping-pong        p50 {a50:7.0f} us  p99 {a99:7.0f} us")
     print(f"(b) servo round trip      p50 {b50:7.0f} us  p99 {b99:7.0f} us  ({b50 / a50:.2f} x (a))")
     print(f"(c) chain tick -> setpoint p50 {c50:7.0f} us  p99 {c99:7.0f} us")
-    lines, rss, _, _ = system_run(dep, args.guide_seconds, tmp)
+    lines, rss, _, _ = system_run(dep_own, args.guide_seconds, tmp / "own")
     wall = float(_field(lines["done"], "wall").rstrip(" s") or "nan")
     rtf = args.guide_seconds / wall
-    print(f"(d) lockstep {args.guide_seconds:.0f} s: wall {wall:.2f} s, real-time factor {rtf:.2f}")
+    print(f"(d) lockstep {args.guide_seconds:.0f} s, servo: process: wall {wall:.2f} s, real-time factor {rtf:.2f}")
+    lines_in, _, _, _ = system_run(dep, args.guide_seconds, tmp)
+    wall_in = float(_field(lines_in["done"], "wall").rstrip(" s") or "nan")
+    rtf_in = args.guide_seconds / wall_in
+    print(
+        f"(d) lockstep {args.guide_seconds:.0f} s, servo: in_plant: wall {wall_in:.2f} s, real-time factor {rtf_in:.2f}"
+    )
     e = _realtime(rt, args.realtime_seconds, tmp / "rt", "e")
     e2 = _realtime(rt_normal, args.realtime_seconds, tmp / "rt-normal", "e'")
+    e3 = _realtime(rt_own, args.realtime_seconds, tmp / "rt-own", "e''")
     for name, kb in sorted(rss.items()):
         print(f"(f) peak RSS {name:11s} {kb / 1024:6.1f} MB")
     tls = {k: percentiles_us(v) for k, v in bench_tls.measure(args.tls_n, 3).items()}
@@ -444,6 +460,8 @@ def main() -> None:
     ev: dict[str, float] = e["events"]  # type: ignore[assignment]
     cpu: dict[str, float] = e["cpu"]  # type: ignore[assignment]
     cpu2: dict[str, float] = e2["cpu"]  # type: ignore[assignment]
+    cpu3: dict[str, float] = e3["cpu"]  # type: ignore[assignment]
+    ev3: dict[str, float] = e3["events"]  # type: ignore[assignment]
 
     def _rt_row(label: str, r: dict[str, object], target: str) -> str:
         c: dict[str, float] = r["cpu"]  # type: ignore[assignment]
@@ -461,19 +479,24 @@ def main() -> None:
         f"| (b) servo round trip plant → position → plant | {b50:.0f} µs | {b99:.0f} µs | p50 ≤ 1.5 × (a): "
         f"{b50 / a50:.2f} × |\n"
         f"| (c) chain tick → sensor, supervisor → impedance → setpoint | {c50:.0f} µs | {c99:.0f} µs | |\n"
-        f"\n(d) lockstep, {args.guide_seconds:.0f} s of guiding, every service its own process: wall {wall:.2f} s, "
-        f"**real-time factor {rtf:.2f}** (target ≥ 2).\n\n"
+        f"\n(d) lockstep, {args.guide_seconds:.0f} s of guiding: every service its own process (servo: process) "
+        f"wall {wall:.2f} s, **real-time factor {rtf:.2f}** (target ≥ 2); the position controller in the plant's "
+        f"process (servo: in_plant, the shipped default) wall {wall_in:.2f} s, **real-time factor {rtf_in:.2f}**.\n\n"
         f"(e) realtime guiding, singularity scenario, {args.realtime_seconds:.0f} s:\n\n"
         "| run | deadline misses | CPU (of 2 cores, /proc) | chain lag p50, p99 [ms] | stale setpoints "
         "| cycle period |\n"
         "| --- | --- | ---: | --- | ---: | --- |\n"
-        + _rt_row("SCHED_FIFO servo path", e, "≤ 0.1 %")
-        + _rt_row("normal priority", e2, "≤ 0.5 %")
-        + "\nCPU by service with SCHED_FIFO (% of one core; target for the whole system ≤ 50 % of two): "
+        + _rt_row("servo: in_plant, SCHED_FIFO", e, "≤ 0.1 %")
+        + _rt_row("servo: in_plant, normal priority", e2, "≤ 0.5 %")
+        + _rt_row("servo: process, SCHED_FIFO", e3, "≤ 0.1 %")
+        + "\nCPU by service, servo: in_plant, SCHED_FIFO (% of one core; target for the whole system ≤ 50 % of two): "
         + ", ".join(f"{n} {v:.0f}" for n, v in sorted(cpu.items(), key=lambda x: -x[1]))
-        + f"; normal priority: {sum(cpu2.values()) / 2:.0f} % of two.\n\n"
-        + f"Message events per 1 ms of servo time (target ≤ 10, aim 8): **{sum(ev.values()):.2f}**: "
-        + ", ".join(f"`{k}` {v:.2f}" for k, v in sorted(ev.items(), key=lambda x: -x[1]))
+        + f"; normal priority: {sum(cpu2.values()) / 2:.0f} % of two; servo: process: "
+        + ", ".join(f"{n} {v:.0f}" for n, v in sorted(cpu3.items(), key=lambda x: -x[1]))
+        + ".\n\n"
+        + f"Message events per 1 ms of servo time, servo: in_plant (target ≤ 10, aim 8): **{sum(ev.values()):.2f}**: "
+        + ", ".join(f"`{k}` {v:.2f}" for k, v in sorted(ev.items(), key=lambda x: -x[1]) if v > 0)
+        + f"; servo: process: **{sum(ev3.values()):.2f}**"
         + ".\n\n(g) what mTLS and the ACL cost the servo hop (through the router, `bench/tls.py`, 3 alternating "
         + f"blocks of {args.tls_n}): plain TCP p50 {tls['tcp'][0]:.0f} µs, p99 {tls['tcp'][1]:.0f} µs; mTLS "
         + f"{tls['mtls'][0]:.0f} µs; mTLS + ACL {tls['mtls+acl'][0]:.0f} µs, p99 {tls['mtls+acl'][1]:.0f} µs: "

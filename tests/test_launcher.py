@@ -112,7 +112,8 @@ def test_sigkill_of_up_takes_every_child_along(tmp_path: Path) -> None:
         assert up.wait_for("listening", 60), up.text
         with _plant_seqs(dep, seqs):
             _wait_cycling(up, seqs)
-        assert len(up.pids) >= 8, up.pids  # router and seven services
+        # the router and every service that is a process of its own (servo: in_plant: not position)
+        assert len(up.pids) >= 1 + len(load_deploy(dep).deploy.processes_on("local")), up.pids
         os.kill(up.proc.pid, signal.SIGKILL)
         up.proc.wait(timeout=5)
         deadline = time.monotonic() + 1.0

@@ -63,6 +63,11 @@ def _internal(imported: set[str]) -> set[str]:
 GRAPH = {m: _internal(_imports(p, m)) - {m} for m, p in MODULES.items()}
 
 
+#: a service's modules that run on a Node (layer 5): its node, and the position controller's
+#: servo cycle, which its node or the plant's process (servo: in_plant) runs
+NODE_LEVEL = ("node", "loop")
+
+
 def layer(module: str) -> int:
     """0 contracts; 1 ground floor; 2 the FMU model; 3 service cores and drivers; 4 the runtime;
     5 nodes and the launcher; 6 the application; 7 benchmarks."""
@@ -84,7 +89,7 @@ def layer(module: str) -> int:
         return 4
     if svc == "launcher":
         return 5
-    return 5 if sub == "node" else 3
+    return 5 if sub in NODE_LEVEL else 3
 
 
 def service_of(module: str) -> str | None:

@@ -235,7 +235,10 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
     replay through the buttons (an MCAP appears, the arm moves); the stop button brakes the
     arm within 20 ms of plant time."""
     sync_playwright = _playwright()
-    deploy = isolated_deploy(DEPLOY_DIR / "single-host.yaml", tmp_path, mode="lockstep")
+    # servo: process: the round trip paces the lockstep run near real time; with the servo in
+    # the plant's process lockstep runs flat out (~1.6x real time) and takes both cores from
+    # the niced browser, which then draws below 30 fps on this 2-core machine
+    deploy = isolated_deploy(DEPLOY_DIR / "single-host.yaml", tmp_path, mode="lockstep", overrides={"servo": "process"})
     rec = tmp_path / "run.mcap"
     run = start_up(
         deploy, "--duration", "300", "--record", str(rec), "--scenario", "hands_off", "--state-dir", str(tmp_path / "s")

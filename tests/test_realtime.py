@@ -14,6 +14,8 @@ import pytest
 
 from leadthrough.experiments import analysis
 from leadthrough.experiments.harness import run_experiment
+from leadthrough.gains import load_gains
+from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 
 pytestmark = pytest.mark.slow
 
@@ -50,4 +52,8 @@ def _check_realtime_run(tmp_path: Path) -> None:
     assert section["stale_setpoint_fraction"] <= 0.05, section
     assert section["cartesian_damping_events"] == 4, section
     assert not section["crossed_kappa_low"], section
-    assert section["chain_lag_ms"][1] < 25.0, section
+    # and its setpoints answer recent measurements: p99 below half the lag at which the position
+    # controller refuses them (position.link_max_lag)
+    assert (
+        section["chain_lag_ms"][1] < 0.5e3 * load_gains(load_deploy(DEFAULT_DEPLOY).gains_path).position.link_max_lag
+    ), section

@@ -142,7 +142,9 @@ def _run(tmp: Path, security_section: dict[str, Any], attack: bool, hostile: lis
     src = DEPLOY_DIR / "single-host.yaml"
     if security_section.get("insecure_no_tls"):  # a source file with tcp/ endpoints
         src = plain_tcp_source(tmp, src)
-    dep = isolated_deploy(src, tmp, overrides={"security": security_section})
+    # servo: process: the attacks send motor commands, which only a position service's own
+    # process takes from the bus (with servo: in_plant no process subscribes them at all)
+    dep = isolated_deploy(src, tmp, overrides={"security": security_section, "servo": "process"})
     deploy = load_deploy(dep)
     rec = tmp / "run.mcap"
     run = start_up(

@@ -50,6 +50,8 @@ def _write_variant(
     d["robot"] = str(DEPLOY_DIR / "robots" / "fum_scara.yaml")
     d["gains"] = "gains.yaml"
     d["latency"].update(latency or {})
+    if latency and ("plant_position" in latency or "position_plant" in latency):
+        d["servo"] = "process"  # the servo round trip's latency counts only with its own process
     (tmp_path / "gains.yaml").write_text(yaml.safe_dump(g))
     (tmp_path / "deploy.yaml").write_text(yaml.safe_dump(d))
     (tmp_path / "requirements.yaml").write_text(yaml.safe_dump(r))
@@ -140,6 +142,16 @@ def test_latency_beyond_delay_margin_fails_servo_loop(tmp_path: Path) -> None:
     dm = rows[("servo joint 1", "delay margin")]
     assert not dm.passed and dm.value < dm.required
     assert not rows[("servo joint 2", "delay margin")].passed
+
+
+def test_servo_in_plant_takes_no_servo_transport_latency(tmp_path: Path) -> None:
+    """servo: in_plant: the declared plant <-> position latency does not count (a function call)."""
+    files = _write_variant(tmp_path, latency={"plant_position": 0.004})
+    d = yaml.safe_load(files[0].read_text())
+    d["servo"] = "in_plant"
+    files[0].write_text(yaml.safe_dump(d))
+    rows = {(r.loop, r.metric): r for r in _report(files).rows}
+    assert rows[("servo joint 1", "delay margin")].passed and rows[("servo joint 2", "delay margin")].passed
 
 
 def test_delay_margin_floor_is_one_sample(tmp_path: Path) -> None:

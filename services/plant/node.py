@@ -2,6 +2,9 @@
 
 Each cycle k it publishes PlantState k — on ``plant/state/chain`` at the hand chain's ticks,
 on ``plant/state/servo`` otherwise — takes MotorCommand k, then steps the plant by one period.
+With ``servo: in_plant`` the position controller runs here (a :class:`ServoController` the
+runtime passes in): the plant calls it with state k instead of publishing the servo states
+and waiting for the command from the bus.
 With the FMU plant (or the board emulator) the simulated operator's hand comes at the chain's
 rate: each HandCommand says where the hand is at its time, and between two the plant moves
 the anchor along the hand's velocity. The state echoes what the plant applied (``applied``).

@@ -61,15 +61,19 @@ class PositionLoop:
         self.arbiter = arbiter = SetpointArbiter(REPLAY_HOLDOFF)
         self.latch = self._latch()
         # lockstep with a replay started for this run: two sources answer every chain tick (the
-        # replay and the impedance, which says idle), and the replay wins; a cycle waits for
-        # the replay's setpoint, so which of the two came first cannot change the run
+        # replay, which wins, and the impedance, which says idle); a cycle waits for both, so
+        # which came first cannot change the run, and the hand chain, which nothing else
+        # waits for while a replay drives, stays within a tick of the plant
         self.replay_expected = "replay" in opts.expect
         self.newest_replay = -1  # seq of the newest replay-ranked setpoint that came
+        self.newest_chain = -1  # seq of the newest setpoint of the hand chain (the impedance)
 
         def on_put(sp: JointSetpoint) -> None:
             arbiter.note(sp.mode, sp.time)
             if MODE_RANK[sp.mode] == MODE_RANK["replay"]:
                 self.newest_replay = max(self.newest_replay, sp.seq)
+            else:
+                self.newest_chain = max(self.newest_chain, sp.seq)
 
         self.setpoints: Input[JointSetpoint] = node.input(
             "setpoint", keep=4, prefer=lambda new, old: arbiter.prefer(new.mode, old.mode), on_put=on_put
@@ -107,7 +111,8 @@ class PositionLoop:
             # or while it lagged) and waiting for it would only put it further behind the plant
             sp = self._due(due, t)
             if self.replay_expected:
-                return (sp is not None and MODE_RANK[sp.mode] == MODE_RANK["replay"]) or self.newest_replay > due
+                replay = (sp is not None and MODE_RANK[sp.mode] == MODE_RANK["replay"]) or self.newest_replay > due
+                return replay and self.newest_chain >= due
             newest = setpoints.newest
             return sp is not None or (newest is not None and newest.seq > due)
 
