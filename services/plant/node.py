@@ -132,7 +132,7 @@ def serve(
     node.own_epoch(draw_epoch(Path(opts.state_dir), node.robot.name))
     plant = make_plant(node, opts)
     try:
-        placed = {s for h in d.hosts.values() for s in h.services}
+        placed = {s for h in d.hosts for s in d.processes_on(h)}  # with servo: in_plant, not position
         hand_expected = plant.needs_hand and "operator" in placed
         local = servo(node, opts) if servo is not None else None
         commands = node.input("position/command", keep=8) if local is None else None
@@ -141,7 +141,6 @@ def serve(
         if not hand_expected:
             others = [s for s in others if s != "operator"]
         if local is not None:
-            others = [s for s in others if s != "position"]
             node.log("the position controller runs in this process (servo: in_plant)")
         missing = wait_alive(node, others, STARTUP_TIMEOUT)
         if missing:
@@ -230,11 +229,10 @@ def _loop(
         node.wait(lambda: has_command() and has_hand(), max(0.0, deadline - time.monotonic()))
         if mine is not None and wd.accept(seq, reading.t, tuple(mine.torque), mine.enable, mine.brake):
             last = mine
-        for s in commands.seqs() if commands is not None else ():
-            c = commands.get(s) if commands is not None else None
+        for s, c in commands.items() if commands is not None else ():
             # a command answers one of this plant's states: its time is that state's, not its claim
             t_s = reading.t - (seq - s) * dt
-            if c is not None and s <= seq and wd.accept(s, t_s, tuple(c.torque), c.enable, c.brake):
+            if s <= seq and wd.accept(s, t_s, tuple(c.torque), c.enable, c.brake):
                 last = c
         node.cycles += 1
         node.maybe_publish_stats()

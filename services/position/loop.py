@@ -161,7 +161,9 @@ class PositionLoop:
         age_s = st.time - c.source_time if c is not None and c.mode != "idle" else None
         node.extra["stale_setpoint_fraction"] = self.stale_cycles / self.guiding_cycles if self.guiding_cycles else 0.0
         node.extra["setpoint_age_ms"] = (age_s or 0.0) * 1e3
-        return MotorCommand.model_construct(  # built every cycle; the plant validates it on decode
+        # built every cycle: over the bus the plant validates it on decode; in the plant's process
+        # its command watchdog takes it only with one finite torque per joint (CommandWatchdog.accept)
+        return MotorCommand.model_construct(
             epoch=node.run.epoch,  # stamped here: Node.publish would copy it to stamp it
             seq=st.seq,
             time=st.time,

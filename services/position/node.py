@@ -3,9 +3,9 @@
 The servo round trip is plant -> position -> plant; the hand-guiding chain runs beside it at
 its own rate. The control law (setpoint selection, the 1 kHz reference, the heartbeat latch,
 holding on stale setpoints) is :class:`~services.position.loop.PositionLoop`, on the pure
-cores of :mod:`services.position.core`. This is the deploy file's ``servo: process`` (the
-default); with ``servo: in_plant`` the plant's process runs the same loop and this service is
-not started.
+cores of :mod:`services.position.core`. This service runs with ``servo: process`` (the
+deploy model's default); with ``servo: in_plant`` (what the shipped deploy files say) the
+plant's process runs the same loop and this service is not started.
 """
 
 from __future__ import annotations

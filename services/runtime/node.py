@@ -232,6 +232,10 @@ class Input(Generic[M]):
         """The seqs remembered, in ascending order."""
         return sorted(self._by_seq)
 
+    def items(self) -> list[tuple[int, M]]:
+        """(seq, message) of every seq remembered, in ascending seq order."""
+        return sorted(self._by_seq.items())
+
     def take(self, latest: bool) -> M | None:
         """The next message not yet taken (``latest``: the newest, passing over the rest)."""
         if not self._fresh:

@@ -117,11 +117,11 @@ def run_service(name: str, deploy_path: str, host: str, opts: ServiceOptions) ->
     """Run service ``name`` until it finishes (the plant, with a duration) or is shut down."""
     if name not in SERVICES:
         raise SystemExit(f"unknown service {name!r}; services are {', '.join(SERVICES)}")
-    runner: Runner = importlib.import_module(f"services.{name}.node").serve
+    serve = importlib.import_module(f"services.{name}.node").serve
     deploy = load_deploy(deploy_path)
+    runner: Runner = serve
     if name == "plant" and deploy.deploy.servo == "in_plant":  # the servo loop beside the plant
-        servo = importlib.import_module("services.position.loop").PositionLoop
-        runner = functools.partial(importlib.import_module("services.plant.node").serve, servo=servo)
+        runner = functools.partial(serve, servo=importlib.import_module("services.position.loop").PositionLoop)
     set_priority(name, deploy.deploy.priority_of(name))
     try:
         with Node(name, deploy, host) as node:
