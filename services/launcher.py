@@ -42,6 +42,10 @@ from services.runtime.shutdown import Shutdown
 from services.runtime.stdio import line_atomic_stderr
 
 GRACE = 1.5  # s between SIGTERM and SIGKILL
+#: s between SIGTERM and SIGKILL for the recorder: it takes what is still in flight (up to
+#: 0.5 s), writes out its backlog and then the file's summary and footer, which on a loaded
+#: machine took longer than GRACE (CI: a killed recorder left an MCAP without its footer)
+RECORDER_GRACE = 5.0
 BRAKE_WAIT = 0.5  # s of braked plant (recorded) after its watchdog trips, on a safe stop
 
 
@@ -254,19 +258,19 @@ class Launcher:
             time.sleep(wait + BRAKE_WAIT)
         self.stop()
 
-    def _stop_group(self, group: list[Child]) -> None:
-        """SIGTERM each live child of ``group`` once; SIGKILL those that outlive the grace period."""
+    def _stop_group(self, group: list[Child], grace: float = GRACE) -> None:
+        """SIGTERM each live child of ``group`` once; SIGKILL those that outlive ``grace`` [s]."""
         live = [c for c in group if c.proc is not None and c.proc.poll() is None]
         for c in live:
             assert c.proc is not None
             c.proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + GRACE
+        deadline = time.monotonic() + grace
         for c in live:
             assert c.proc is not None
             try:
                 c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                self.say(f"{c.label} did not stop within {GRACE} s of SIGTERM: killing it")
+                self.say(f"{c.label} did not stop within {grace} s of SIGTERM: killing it")
                 c.proc.kill()
                 c.proc.wait()
 
@@ -278,7 +282,7 @@ class Launcher:
         self._stopping = True
         started = any(c.history or c.proc is not None for c in self.routers + self.services)
         self._stop_group([c for c in self.services if c.name != "recorder"])
-        self._stop_group([c for c in self.services if c.name == "recorder"])
+        self._stop_group([c for c in self.services if c.name == "recorder"], RECORDER_GRACE)
         self._stop_group(self.routers)
         if started:
             self.say("stopped")
