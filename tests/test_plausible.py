@@ -82,14 +82,17 @@ def test_lockstep_allows_a_faster_pace() -> None:
 
 
 def test_a_late_backlog_does_not_set_the_realtime_clock_back() -> None:
-    """A node stopped for 1 s gets the messages of that second in a burst when it resumes:
-    they are old by its clock, which keeps the least delayed offset it has seen."""
+    """A node stopped for 1 s gets the messages of that second in a burst when it resumes: the
+    clock keeps the least delayed offset it has seen, losing OFFSET_DECAY of it per second, so
+    the burst's older part is old by its clock (and each message moves it forward only)."""
     c = RunClock(Limits(rate=RATE, window=250, pace=2.0, lead=0.25, lead_ahead=0.010), realtime=True)
     for k in range(101):  # plant time = wall time
         assert c.judge(E1, k, k / RATE, False, wall=k / RATE) == "ok"
+    before = 0.1 + (1.1 - 0.1) * (1.0 - OFFSET_DECAY)  # the clock at wall 1.1 s, from the offset before the stop
     for k in range(101, 1101, 5):  # delivered at once, at wall 1.1 s
         assert c.judge(E1, k, k / RATE, False, wall=1.1) == "ok"
-        assert c.now(1.1) == pytest.approx(1.1, abs=1.01 * OFFSET_DECAY)  # not k / RATE
+        assert c.now(1.1) == pytest.approx(max(before, k / RATE), abs=1e-9)
+    assert c.now(1.1) - 0.101 >= 0.4  # the burst's first message is 0.4 s old or more by the clock
 
 
 def test_the_realtime_clock_follows_a_plant_slower_than_the_wall_clock() -> None:
@@ -98,4 +101,20 @@ def test_the_realtime_clock_follows_a_plant_slower_than_the_wall_clock() -> None
     for k in range(0, 20_000, 5):
         wall = k / RATE * 1.01  # the plant runs at 99 %
         assert c.judge(E1, k, k / RATE, False, wall=wall) == "ok"
-    assert c.now(20.0 * 1.01) == pytest.approx(20.0, abs=0.002)
+    # (between messages the clock runs OFFSET_DECAY slower than the wall clock: 2.5 ms behind after 5 ms)
+    assert c.now(20.0 * 1.01) == pytest.approx(20.0, abs=0.003)
+
+
+@pytest.mark.parametrize("pace", [0.9, 0.7, 0.55])
+def test_the_realtime_clock_follows_a_plant_losing_much_time_to_overruns(pace: float) -> None:
+    """A loaded machine runs the simulated plant well below real time for seconds: a fresh
+    message (delivered 1 ms after its time) must not look old (the impedance would pass it over
+    as a backlog, BACKLOG_AGE 0.1 s), and the clock is never far ahead of the plant."""
+    c = RunClock(LIM, realtime=True)
+    worst = 0.0
+    for k in range(0, 10_000, 5):  # 200 Hz of chain states
+        t = k / RATE
+        wall = t / pace + 0.001
+        assert c.judge(E1, k, t, False, wall=wall) == "ok"
+        worst = max(worst, c.now(wall + 0.004) - (t + 0.004 * pace))  # just before the next one
+    assert worst <= 0.005, worst

@@ -34,10 +34,13 @@ NEW_RUN_SEQS = 2000
 #: Wall time [s] over which a realtime node remembers how far ahead of its wall clock the plant
 #: has been: longer than the stalls it must see through (a process stopped for a second).
 OFFSET_MEMORY = 2.0
-#: How fast [s per s] a remembered offset loses credit: a realtime plant that loses time to
-#: overruns (it resynchronises its schedule instead of bursting) is followed within
-#: milliseconds, while a backlog after a stall of a second still looks old.
-OFFSET_DECAY = 0.02
+#: How fast [s per s] a remembered offset loses credit. It must exceed the time a realtime plant
+#: loses to overruns (it resynchronises its schedule instead of bursting): a loaded machine
+#: (CPU steal, 2 cores) runs the simulated plant at 70-90 % of real time for seconds, and a
+#: clock that stayed ahead of it made every fresh force sample look like a stall's backlog (the
+#: impedance passed them all over and the arm braked). At 0.5 a plant at half speed or more is
+#: followed within a message; a backlog after a stall of a second still looks half a second old.
+OFFSET_DECAY = 0.5
 
 Verdict = Literal["ok", "new_run", "other_epoch", "seq_jump", "time_ahead"]
 
