@@ -83,7 +83,9 @@ def test_position_tracking_experiment(tmp_path: Path) -> None:
     assert res.mcap.is_file() and res.mcap.stat().st_size > 0
     assert len(section["rms_error_deg"]) == 2 and len(section["max_error_deg"]) == 2
     assert all(v <= 0.25 for v in section["rms_error_deg"]), section
-    assert section["watchdog_events"] == 0
+    events = analysis.load_recording(res.mcap).events
+    said = [(e["service"], e["time"], e["detail"]) for e in events if e.get("kind") == "watchdog"]
+    assert section["watchdog_events"] == len(said) == 0, said
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert _missing({"position_tracking": REQUIRED["position_tracking"]}, summary) == []
     # the impedance loop stood aside: once the replay began, every setpoint was the replay's

@@ -212,18 +212,23 @@ CUT_PRIORITY = {
 
 # Run inside the rt namespace: prints "plant time, enabling, engaged" of each force sample, so the
 # test knows when the operator guides (the test's own namespace cannot reach the routers).
+# what the plant says at each chain tick: its time, the enabling switch, and whether the arm is
+# guided (switch pressed, brake off). The cut is made while the arm is guided: a loaded machine
+# can trip the 16 ms heartbeat before it (the heartbeat working, not the cut this test makes),
+# and the operator then re-presses the switch.
 WATCH = """
 import sys, zenoh
-from contracts import ForceSample, Keys
+from contracts import Keys, PlantState
 from services.common.deploy import load_deploy
 from services.common.robot import load_robot
 from services.runtime.node import session_config
 keys = Keys(load_robot().name)
 def show(smp):
-    f = ForceSample.model_validate_json(smp.payload.to_bytes())
-    print(f"{f.time:.4f} {int(f.enabling)} {int(f.engaged)}", flush=True)
+    s = PlantState.model_validate_json(smp.payload.to_bytes())
+    on = s.status.enabling
+    print(f"{s.time:.4f} {int(on)} {int(on and not s.status.brake)}", flush=True)
 with zenoh.open(session_config(load_deploy(sys.argv[1]), "rt", mode="client")) as s:
-    sub = s.declare_subscriber(keys.force, show)
+    sub = s.declare_subscriber(keys.plant_state_chain, show)
     sys.stdin.read()
 """
 
@@ -242,8 +247,8 @@ def _watch(ns: str, deploy: Path) -> tuple[subprocess.Popen[str], list[tuple[flo
     def read() -> None:
         assert proc.stdout is not None
         for line in proc.stdout:
-            t, enabling, engaged = line.split()
-            seen.append((float(t), enabling == "1", engaged == "1"))
+            t, enabling, guided = line.split()
+            seen.append((float(t), enabling == "1", guided == "1"))
 
     threading.Thread(target=read, daemon=True).start()
     return proc, seen
@@ -284,9 +289,10 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
         if not seen and watch.poll() is not None:
             assert watch.stderr is not None
             raise AssertionError(f"the watcher failed: {watch.stderr.read()}")
-        assert seen and seen[-1][0] >= CUT_AT, f"not guiding ({len(seen)} samples: {seen[-3:]})\n{rt.text}\n{sv.text}"
+        guided = seen and seen[-1][0] >= CUT_AT and seen[-1][2]
+        assert guided, f"not guiding ({len(seen)} samples: {seen[-3:]})\n{rt.text}\n{sv.text}"
         down = _ip("-n", namespaces["rt"], "link", "set", veth, "down")
-        t_cut = seen[-1][0]  # plant time, about (the newest force sample seen)
+        t_cut = seen[-1][0]  # plant time, about (the newest plant state seen)
         assert down.returncode == 0, down.stderr
         time.sleep(CUT)
         up = _ip("-n", namespaces["rt"], "link", "set", veth, "up")
