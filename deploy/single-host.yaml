@@ -13,7 +13,7 @@ latency:                   # declared one-way link latencies [s], used by check-
   sensor_impedance: 0.0003
   supervisor_impedance: 0.0003
   impedance_position: 0.0003
-timeouts: {command_stale: 0.010, lockstep_wait: 2.0}
+timeouts: {command_stale: 0.010, lockstep_wait: 4.0}
 restart: {max_restarts: 5, backoff_s: 0.2, backoff_max_s: 5.0}
 scouting_multicast: false
 priority: {plant: 60, position: 60, operator: 60, sensor: 55, supervisor: 55, impedance: 55}

@@ -14,7 +14,7 @@ latency:                   # [s]; links that cross hosts carry a LAN hop (~1 ms 
   sensor_impedance: 0.0010
   supervisor_impedance: 0.0003
   impedance_position: 0.0010
-timeouts: {command_stale: 0.010, lockstep_wait: 2.0}
+timeouts: {command_stale: 0.010, lockstep_wait: 4.0}
 restart: {max_restarts: 5, backoff_s: 0.2, backoff_max_s: 5.0}
 scouting_multicast: false
 priority: {plant: 60, position: 60, operator: 60, sensor: 55, supervisor: 55, impedance: 55, router: 55}

@@ -69,13 +69,34 @@ class Latency(Strict):
     impedance_position: NonNeg = 0.0003
 
 
+#: Shares of ``timeouts.lockstep_wait`` the stages of a lockstep cycle wait for their input (then
+#: they go on without it and say so): shorter the earlier a stage is in the cycle, so a stalled
+#: stage is reported where it stalled, not by the ones waiting behind it.
+LOCKSTEP_CHAIN_SHARE = 0.25  # the operator (force sample), the impedance (damping command)
+LOCKSTEP_SERVO_SHARE = 0.5  # the position controller (its setpoint)
+
+
 class Timeouts(Strict):
     """Watchdogs [s]: the plant without motor commands (torque off, brake on), the simulated
-    hand without hand commands (it lets go), a lockstep wait for command k."""
+    hand without hand commands (it lets go), and the longest a lockstep cycle waits [s of wall
+    time] for a message (the plant for command k; the stages before it wait shares of it:
+    :data:`LOCKSTEP_CHAIN_SHARE`, :data:`LOCKSTEP_SERVO_SHARE`). A lockstep run is deterministic
+    only while no wait times out, so it is long enough to ride out a loaded machine's stall (a
+    CI run timed out a 0.5 s wait) and short enough to notice a dead service in seconds."""
 
     command_stale: Pos = 0.010
     hand_stale: Pos = 0.020
-    lockstep_wait: Pos = 2.0
+    lockstep_wait: Pos = 4.0
+
+    @property
+    def chain_wait(self) -> float:
+        """How long [s of wall time] a lockstep chain stage waits for its input."""
+        return LOCKSTEP_CHAIN_SHARE * self.lockstep_wait
+
+    @property
+    def servo_wait(self) -> float:
+        """How long [s of wall time] the lockstep position controller waits for its setpoint."""
+        return LOCKSTEP_SERVO_SHARE * self.lockstep_wait
 
 
 class BoardConfig(Strict):

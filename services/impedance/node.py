@@ -3,7 +3,7 @@
 The force sample carries the pose and switch state it was measured at, so the impedance needs
 no PlantState. The setpoint is where the arm should be one chain period later (its ``time``);
 ``source_time`` is the time of the measurement. In lockstep the node waits (up to
-``INPUT_WAIT`` of wall time) for the damping command of the same tick, so runs are
+``timeouts.chain_wait`` of wall time) for the damping command of the same tick, so runs are
 deterministic; a command still missing is then handled by the core's staleness rule
 (``fallback_damping``) and the node stops waiting until commands return. In realtime it
 computes as soon as the force sample arrives, with the newest damping command (a backlog of
@@ -32,7 +32,6 @@ from services.impedance.core import Impedance, ImpedanceConfig, ImpedanceInput
 from services.runtime.node import Node
 from services.runtime.options import ServiceOptions
 
-INPUT_WAIT = 0.5  # s of wall time a lockstep tick waits for its damping command (then: absent)
 REST_SPEED = 1e-4  # m/s: below this, a setpoint with the enabling switch released is at rest
 BACKLOG_AGE = 0.1  # s: a force sample this old by the node's clock is a stall's backlog: passed over
 
@@ -40,6 +39,7 @@ BACKLOG_AGE = 0.1  # s: a force sample this old by the node's clock is a stall's
 def serve(node: Node, opts: ServiceOptions) -> None:
     """Serve until shut down."""
     dt = node.deploy.deploy.rates.chain_period
+    wait = node.deploy.deploy.timeouts.chain_wait  # s of wall time a lockstep tick waits for its damping
     cfg = law = node.gains("impedance", ImpedanceConfig)
     if not opts.supervisor:  # the baseline: conventional impedance control
         cfg = cfg.baseline()
@@ -73,7 +73,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
                 force.skipped += 1
                 continue
         seq = f.seq
-        if not node.realtime and not damping_absent and not node.wait(lambda: damping.get(seq) is not None, INPUT_WAIT):  # noqa: B023 - called within this iteration
+        if not node.realtime and not damping_absent and not node.wait(lambda: damping.get(seq) is not None, wait):  # noqa: B023 - called within this iteration
             damping_absent = node.running
             if damping_absent:
                 node.event("watchdog", seq=seq, t=f.time, detail=f"damping {seq} missing: fallback damping")

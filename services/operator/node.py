@@ -21,8 +21,6 @@ from services.operator.core import DEFAULT_SCENARIO, Operator, PendantHand, load
 from services.runtime.node import Node
 from services.runtime.options import ServiceOptions
 
-INPUT_WAIT = 0.5  # s of wall time a lockstep tick waits for the previous tick's force sample
-
 
 def serve(node: Node, opts: ServiceOptions) -> None:
     """Serve until shut down."""
@@ -54,7 +52,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
                 return force.get(prev) or (newest if newest is not None and newest.seq >= prev else None)
 
             if not node.realtime and prev >= 0:
-                node.wait(lambda: sample() is not None, INPUT_WAIT)
+                node.wait(lambda: sample() is not None, node.deploy.deploy.timeouts.chain_wait)
             f = sample() if not node.realtime else force.newest
             tared = f is not None and not f.taring
         if st.truth is not None:

@@ -38,10 +38,6 @@ from services.position.core import (
 from services.runtime.node import Input, Node
 from services.runtime.options import ServiceOptions
 
-#: Share of the plant's lockstep wait (``timeouts.lockstep_wait``, 2 s) a lockstep cycle waits for
-#: its setpoint (then: absent): long enough for a machine that stalls for a second, short enough
-#: that the plant, waiting for this cycle's command, does not give up first.
-INPUT_WAIT_SHARE = 0.5
 REPLAY_HOLDOFF = 0.05  # s of plant time a replay keeps the controller after its last setpoint
 
 
@@ -53,7 +49,7 @@ class PositionLoop:
         self.node = node
         self.every = rates.chain_every
         self.dt = 1.0 / rates.plant
-        self.input_wait = INPUT_WAIT_SHARE * node.deploy.deploy.timeouts.lockstep_wait
+        self.input_wait = node.deploy.deploy.timeouts.servo_wait  # lockstep: then the setpoint is absent
         self.cfg = cfg = node.gains("position", PositionConfig)
         node.require_joints("position.joints", len(cfg.joints))
         self.ctrl = PositionController(cfg, tuple(j.motor.torque_max for j in node.robot.joints))
