@@ -283,16 +283,21 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
     watch, seen = _watch(namespaces["rt"], deploy)
     try:
         deadline = time.monotonic() + 240
-        while not (seen and seen[-1][0] >= CUT_AT and seen[-1][1] and seen[-1][2]) and time.monotonic() < deadline:
+        last = None  # the newest state seen (the watcher goes on appending)
+        while time.monotonic() < deadline:
             assert rt.proc.poll() is None and sv.proc.poll() is None, rt.text + "\n---\n" + sv.text
+            last = seen[-1] if seen else None
+            if last is not None and last[0] >= CUT_AT and last[2]:
+                break
             time.sleep(0.005)
         if not seen and watch.poll() is not None:
             assert watch.stderr is not None
             raise AssertionError(f"the watcher failed: {watch.stderr.read()}")
-        guided = seen and seen[-1][0] >= CUT_AT and seen[-1][2]
-        assert guided, f"not guiding ({len(seen)} samples: {seen[-3:]})\n{rt.text}\n{sv.text}"
+        assert last is not None and last[0] >= CUT_AT and last[2], (
+            f"not guiding ({len(seen)} samples: {seen[-3:]})\n{rt.text}\n{sv.text}"
+        )
         down = _ip("-n", namespaces["rt"], "link", "set", veth, "down")
-        t_cut = seen[-1][0]  # plant time, about (the newest plant state seen)
+        t_cut = last[0]  # plant time, about (the newest plant state seen guided)
         assert down.returncode == 0, down.stderr
         time.sleep(CUT)
         up = _ip("-n", namespaces["rt"], "link", "set", veth, "up")
@@ -397,5 +402,7 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
     print(f"resume: first setpoint {gap * 1e3:.3f} mm from the tool, largest tool step {step * 1e3:.3f} mm/ms")
     assert gap <= 1e-3, gap
     assert step <= 2 * v_max * 0.001, step  # never faster than twice the guiding speed limit
-    later = [st[c]["truth"]["ee"] for c in range(k, min(k + 3000, max(st))) if c in st]
+    # (for the rest of the run: on a loaded machine the 16 ms heartbeat can trip again after the
+    # resume, and the operator then takes 1.5 s to press the switch anew)
+    later = [st[c]["truth"]["ee"] for c in range(k, max(st)) if c in st]
     assert max(math.dist(st[k]["truth"]["ee"], p) for p in later) > 0.01, "guiding did not resume"

@@ -266,6 +266,12 @@ def test_up_starts_the_board_emulator(tmp_path: Path) -> None:
     _contiguous(run, "plant/state", last=N)
 
 
+def _matched(pub: zenoh.Publisher) -> bool:
+    """Whether a subscriber matches ``pub`` (zenoh 1.x returns a MatchingStatus; its stub says bool)."""
+    status: Any = pub.matching_status
+    return bool(status.matching)
+
+
 def test_inbox_is_bounded(tmp_path: Path) -> None:
     """A node that does not read its inbox drops (and counts) what exceeds INBOX_LIMIT."""
     from services.runtime.node import INBOX_LIMIT, Node
@@ -283,8 +289,13 @@ def test_inbox_is_bounded(tmp_path: Path) -> None:
             zenoh.open(session_config(deploy, "local", mode="client", identity="sensor")) as s,
         ):
             node.raw_input("sensor/force")
-            time.sleep(0.5)
-            pub = s.declare_publisher(node.keys.force)
+            # every put reaches the node: it is subscribed (as the router knows) and the
+            # publisher blocks rather than drops when the link is congested
+            pub = s.declare_publisher(node.keys.force, congestion_control=zenoh.CongestionControl.BLOCK)
+            deadline = time.monotonic() + 20
+            while not _matched(pub) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert _matched(pub), "the node's subscription never reached the publisher"
             for _ in range(INBOX_LIMIT + 500):
                 pub.put(b"x")
             deadline = time.monotonic() + 20

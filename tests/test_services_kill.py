@@ -159,7 +159,9 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
     # consecutive setpoints are a chain period apart: never faster than the guiding limit
     v_max = load_gains().impedance.max_speed
     assert max(jumps) <= 1.02 * v_max * load_deploy(dep).deploy.rates.chain_period, max(jumps)
-    resumed = [b for a, b in itertools.pairwise(seq_sp) if b > a + every and b in st]
+    # (an outage of the chain, not of the recording: the states between were recorded; the
+    # recorder's own restart leaves a gap in everything while the arm may be moving)
+    resumed = [b for a, b in itertools.pairwise(seq_sp) if b > a + every and all(c in st for c in range(a + 1, b + 1))]
     assert resumed
     for b in resumed:
         assert math.dist(fk2(sp[b]["q_des"][0], sp[b]["q_des"][1], l1, l2), st[b]["truth"]["ee"]) < 1e-3, b
@@ -190,13 +192,16 @@ def test_realtime_plant_brakes_when_commands_stop(tmp_path: Path) -> None:
     st = run["plant/state"]
     # the plant's own watchdog (no command applied: seq -1; the position controller may have
     # braked before, when a loaded machine delayed the hand chain's setpoints past its heartbeat)
-    braked = next(c for c in range(2400, max(st)) if st[c]["status"]["brake"] and st[c]["applied"]["seq"] < 0)
-    last = max(st[c]["applied"]["seq"] for c in range(2400, braked))  # the newest command applied
-    t_last = st[last]["time"]  # a command has its state's time
+    # (over the states recorded: under load the recorder can miss a plant trace)
+    braked = next(
+        c for c in range(2400, max(st)) if c in st and st[c]["status"]["brake"] and st[c]["applied"]["seq"] < 0
+    )
+    last = max(st[c]["applied"]["seq"] for c in range(2400, braked) if c in st)  # the newest command applied
+    t_last = st[last]["time"] if last in st else last / load_deploy(dep).deploy.rates.plant  # its state's time
     assert st[braked]["time"] - t_last <= 0.010 + 0.0025  # 10 ms, the cycle it is noticed in, the next state
     assert not st[braked]["status"]["enabled"]
-    back = next(c for c in range(braked, max(st)) if st[c]["applied"]["seq"] >= 0)
+    back = next(c for c in range(braked, max(st)) if c in st and st[c]["applied"]["seq"] >= 0)
     assert back > braked  # commands again once the restarted position service answers
     # it keeps the arm braked until the operator has released the enabling switch and pressed it
     # again (the simulated operator does, seeing the brake), then releases the brake
-    assert any(not st[c]["status"]["brake"] for c in range(back, max(st) + 1))
+    assert any(not st[c]["status"]["brake"] for c in range(back, max(st) + 1) if c in st)

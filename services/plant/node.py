@@ -47,6 +47,9 @@ from services.runtime.options import ServiceOptions
 
 STARTUP_TIMEOUT = 60.0  # s to wait for the other services' liveliness tokens
 GUARD = 0.0002  # s before a realtime deadline reserved for stepping the plant
+#: s of plant time a stopped plant (a signal, not the run's end) runs braked, torque off, before
+#: it lets go of the arm: the recording ends with the arm braked, whatever was stopped before it
+BRAKE_OUT = 0.05
 
 
 def make_plant(node: Node, opts: ServiceOptions) -> Plant:
@@ -101,6 +104,44 @@ def _state(
         applied=applied,
         truth=truth,
     )
+
+
+def _brake_out(
+    node: Node,
+    plant: Plant,
+    wd: CommandWatchdog,
+    seq: int,
+    reading: PlantReading,
+    applied: Applied,
+    trace: list[PlantState],
+    counts: tuple[int, int],
+) -> tuple[int, PlantReading]:
+    """Run :data:`BRAKE_OUT` of plant time with the torque off and the brake on (at the plant's
+    rate in realtime), from cycle ``seq`` (its ``reading``, after ``applied``), publishing the
+    states and the trace; ``counts``: deadline misses, command timeouts. Returns the last cycle."""
+    d = node.deploy.deploy
+    dt, every = 1.0 / d.rates.plant, d.rates.chain_every
+    wd.stop()
+    node.event("watchdog", seq=seq, t=reading.t, detail="plant stopping: torque off, brake on")
+    braked = Applied.model_construct(seq=-1, torque=[0.0] * node.dof, enable=False, brake=True)
+    tick = time.monotonic()
+    for k in range(round(BRAKE_OUT / dt) + 1):
+        state = _state(node.run.epoch, seq, reading, plant.source, *counts, applied if k == 0 else braked, True)
+        trace.append(state)
+        if seq % every == 0:
+            node.publish("plant/state/chain", state)
+        if seq % every == every - 1 and k < round(BRAKE_OUT / dt):  # a chain period's trace, as in the loop
+            node.publish("plant/trace", PlantTrace(epoch=node.run.epoch, seq=seq, time=reading.t, states=trace))
+            trace = []
+        if k == round(BRAKE_OUT / dt):
+            break
+        reading = plant.step(wd.decide(reading.t)[0], None)
+        seq += 1
+        if node.realtime:
+            tick += dt
+            time.sleep(max(0.0, tick - time.monotonic()))
+    node.publish("plant/trace", PlantTrace(epoch=node.run.epoch, seq=seq, time=reading.t, states=trace))
+    return seq, reading
 
 
 def draw_epoch(state_dir: Path, robot: str) -> int:
@@ -285,6 +326,9 @@ def _loop(
             elif wait < -dt:  # more than a cycle behind: resynchronise instead of bursting
                 overruns += 1
                 tick = time.monotonic()
+    if not node.running:  # stopped by a signal mid-run: brake the arm, and record it, before letting go
+        with shutdown.deferred():
+            seq, reading = _brake_out(node, plant, wd, seq, reading, applied, trace, (misses, timeouts))
     node.event(
         "stopped",
         seq=seq,
