@@ -360,7 +360,8 @@ class Node:
         self._inbox_bytes = [0]  # payload bytes queued (changed under _inbox_lock)
         self._inbox_lock = threading.Lock()
         self._session: zenoh.Session | None = None
-        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._pubs: dict[str, zenoh.Publisher] = {}  # by full key
+        self._by_topic: dict[str, zenoh.Publisher] = {}  # by topic key (publish's lookup)
         self._subs: list[zenoh.Subscriber[Any]] = []
         self._token: zenoh.LivelinessToken | None = None
         self._event_seq = 0
@@ -406,6 +407,11 @@ class Node:
         # Declared when the node first waits for input, i.e. after its subscriptions: whoever
         # waits for this token (the plant, before cycle 0) then reaches those subscribers too.
         if self._token is None and self._session is not None:
+            # every publisher this node may need, now: declaring one costs milliseconds, which
+            # a first put in the loop (a first Event, the first LoopStats) would add to its cycle
+            for t in TOPICS:
+                if self.name in t.publishers:
+                    self._topic_publisher(t.key)
             self.settle()
             self._token = self._session.liveliness().declare_token(self.keys.alive(self.name))
 
@@ -431,6 +437,7 @@ class Node:
         for p in self._pubs.values():
             p.undeclare()
         self._pubs.clear()
+        self._by_topic.clear()
         if self._token is not None:
             self._token.undeclare()
             self._token = None
@@ -640,13 +647,19 @@ class Node:
 
     def publish(self, topic_key: str, msg: BaseModel) -> None:
         """Publish ``msg`` as JSON on declared topic ``topic_key`` (its own stream for per-service topics)."""
+        pub = self._by_topic.get(topic_key) or self._topic_publisher(topic_key)
+        if isinstance(msg, Message) and msg.epoch != self.run.epoch:  # every output is of this node's run
+            msg = msg.model_copy(update={"epoch": self.run.epoch})
+        pub.put(msg.model_dump_json())
+        self.published[topic_key] += 1
+
+    def _topic_publisher(self, topic_key: str) -> zenoh.Publisher:
+        """The publisher of declared topic ``topic_key`` (this node's own stream of a per-service one)."""
         t = TOPIC_BY_KEY.get(topic_key)
         if t is None or self.name not in t.publishers:
             raise ConfigError(f"{self.name}: not a declared publisher of {topic_key!r} (contracts/graph.py)")
-        if isinstance(msg, Message) and msg.epoch != self.run.epoch:  # every output is of this node's run
-            msg = msg.model_copy(update={"epoch": self.run.epoch})
-        self.publisher(self.keys.of(topic_key, self.name)).put(msg.model_dump_json())
-        self.published[topic_key] += 1
+        pub = self._by_topic[topic_key] = self.publisher(self.keys.of(topic_key, self.name))
+        return pub
 
     def event(self, kind: str, *, seq: int | None = None, t: float | None = None, **fields: Any) -> None:
         """Publish an Event from this service (``t``: plant time [s], default :meth:`clock`)."""
