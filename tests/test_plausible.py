@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.runtime.plausible import NEW_RUN_SEQS, OFFSET_DECAY, Limits, RunClock
+from services.runtime.plausible import FLOW_GAP, NEW_RUN_SEQS, OFFSET_DECAY, Limits, RunClock
 
 RATE = 1000.0
 LIM = Limits(rate=RATE, window=20, pace=2.0, lead=0.002, lead_ahead=0.010)
@@ -83,16 +83,17 @@ def test_lockstep_allows_a_faster_pace() -> None:
 
 def test_a_late_backlog_does_not_set_the_realtime_clock_back() -> None:
     """A node stopped for 1 s gets the messages of that second in a burst when it resumes: the
-    clock keeps the least delayed offset it has seen, losing OFFSET_DECAY of it per second, so
-    the burst's older part is old by its clock (and each message moves it forward only)."""
+    clock keeps the least delayed offset it has seen (its credit decays only while measurements
+    flow, FLOW_GAP of the silence at most), so the backlog is old by its clock, and each message
+    moves the clock forward only."""
     c = RunClock(Limits(rate=RATE, window=250, pace=2.0, lead=0.25, lead_ahead=0.010), realtime=True)
     for k in range(101):  # plant time = wall time
         assert c.judge(E1, k, k / RATE, False, wall=k / RATE) == "ok"
-    before = 0.1 + (1.1 - 0.1) * (1.0 - OFFSET_DECAY)  # the clock at wall 1.1 s, from the offset before the stop
+    before = 1.1 - OFFSET_DECAY * FLOW_GAP  # the clock at wall 1.1 s, from the offset before the stop
     for k in range(101, 1101, 5):  # delivered at once, at wall 1.1 s
         assert c.judge(E1, k, k / RATE, False, wall=1.1) == "ok"
         assert c.now(1.1) == pytest.approx(max(before, k / RATE), abs=1e-9)
-    assert c.now(1.1) - 0.101 >= 0.4  # the burst's first message is 0.4 s old or more by the clock
+    assert c.now(1.1) - 0.101 >= 0.95  # the burst's first message is a second old by the clock
 
 
 def test_the_realtime_clock_follows_a_plant_slower_than_the_wall_clock() -> None:

@@ -16,9 +16,12 @@ trusted only as far as they fit what this node has seen and its own wall clock:
 
 The first plausible message of a run sets the clock; later ones move it forward only. In
 realtime the clock is the wall clock plus the largest offset (plant time minus arrival time)
-seen over the last :data:`OFFSET_MEMORY` seconds, each offset losing :data:`OFFSET_DECAY` per
-second of age: the least delayed message tells best where the plant is, and a backlog
-delivered late after a stall cannot set the clock back.
+seen over the last :data:`OFFSET_MEMORY` seconds: the least delayed message tells best where
+the plant is. Each offset loses :data:`OFFSET_DECAY` of credit per second of *flow*: wall time
+while measurements keep arriving, gaps between arrivals counting at most :data:`FLOW_GAP`. So a
+plant that runs slower than the wall clock (measurements keep coming, each a little later than
+the last one promised) is followed, while after a stall of this node (nothing arrived, then the
+backlog at once) the remembered offset still has its credit and the backlog is old by the clock.
 """
 
 from __future__ import annotations
@@ -34,13 +37,16 @@ NEW_RUN_SEQS = 2000
 #: Wall time [s] over which a realtime node remembers how far ahead of its wall clock the plant
 #: has been: longer than the stalls it must see through (a process stopped for a second).
 OFFSET_MEMORY = 2.0
-#: How fast [s per s] a remembered offset loses credit. It must exceed the time a realtime plant
-#: loses to overruns (it resynchronises its schedule instead of bursting): a loaded machine
-#: (CPU steal, 2 cores) runs the simulated plant at 70-90 % of real time for seconds, and a
-#: clock that stayed ahead of it made every fresh force sample look like a stall's backlog (the
-#: impedance passed them all over and the arm braked). At 0.5 a plant at half speed or more is
-#: followed within a message; a backlog after a stall of a second still looks half a second old.
+#: How fast [s per s of flow] a remembered offset loses credit. It must exceed the time a
+#: realtime plant loses to overruns (it resynchronises its schedule instead of bursting): a
+#: loaded machine (CPU steal, 2 cores) runs the simulated plant at 70-90 % of real time for
+#: seconds, and a clock that stayed ahead of it made every fresh force sample look like a
+#: stall's backlog (the impedance passed them all over and the arm braked). At 0.5 a plant at
+#: half speed or more is followed within a message.
 OFFSET_DECAY = 0.5
+#: Longest gap [s] between two measurements' arrivals that counts as flow (decays credit): ten
+#: chain periods. A longer silence is a stall, of this node or of the plant, not a slow plant.
+FLOW_GAP = 0.05
 
 Verdict = Literal["ok", "new_run", "other_epoch", "seq_jump", "time_ahead"]
 
@@ -82,8 +88,10 @@ class RunClock:
         self.timed = False
         self._wall_seq = 0.0  # wall time [s] the newest seq was seen
         self._wall_t = 0.0  # wall time [s] the newest time was seen
-        # realtime: (arrival wall time, offset + OFFSET_DECAY * arrival) [s], keys decreasing
+        # realtime: (arrival wall time, offset + OFFSET_DECAY * flow at arrival) [s], keys decreasing
         self._offsets: deque[tuple[float, float]] = deque()
+        self._flow = 0.0  # flow [s] at the newest measurement's arrival (see FLOW_GAP)
+        self._arrived: float | None = None  # wall time [s] of the newest measurement's arrival
 
     def tick(self, seq: int, t: float, wall: float) -> None:
         """The clock itself (the plant) says where it is: cycle ``seq`` at time ``t`` [s]."""
@@ -97,14 +105,22 @@ class RunClock:
             return self.t_max
         while len(self._offsets) > 1 and self._offsets[0][0] < wall - OFFSET_MEMORY:
             self._offsets.popleft()
-        return max(self.t_max, wall + self._offsets[0][1] - OFFSET_DECAY * wall)
+        return max(self.t_max, wall + self._offsets[0][1] - OFFSET_DECAY * self._flow_at(wall))
+
+    def _flow_at(self, wall: float) -> float:
+        """The flow [s] at wall time ``wall`` [s]: since the newest arrival, at most FLOW_GAP more."""
+        if self._arrived is None:
+            return 0.0
+        return self._flow + min(max(0.0, wall - self._arrived), FLOW_GAP)
 
     def _measured(self, t: float, wall: float) -> None:
         """A measurement of plant time ``t`` [s] arrived at wall time ``wall`` [s]."""
         if t > self.t_max or not self.timed:
             self.t_max, self._wall_t, self.timed = t, wall, True
         if self.realtime:
-            key = t - wall + OFFSET_DECAY * wall  # the offset, decayed alike for all at any later time
+            if self._arrived is None or wall >= self._arrived:
+                self._flow, self._arrived = self._flow_at(wall), wall
+            key = t - wall + OFFSET_DECAY * self._flow  # the offset, decayed alike for all at any later time
             while self._offsets and self._offsets[-1][1] <= key:
                 self._offsets.pop()
             self._offsets.append((wall, key))
