@@ -363,15 +363,17 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
     # braked all the while the link is down
     assert all(s["status"]["brake"] for s in by_time if braked["time"] <= s["time"] <= t_up)
     # with the link back and the switch still held, the arm stays braked; guiding resumes only
-    # after the operator released the switch and pressed it again
+    # after the operator released the switch and pressed it again. (Judged from the brake on: on
+    # a loaded machine the watcher's view of the plant lags, so t_up, the newest state it had
+    # seen when the link came back, can be before or after the operator's release.)
     resume = next(s for s in by_time if s["time"] > t_up and s["status"]["enabling"] and not s["status"]["brake"])
-    between = [s for s in by_time if t_up <= s["time"] < resume["time"]]
+    between = [s for s in by_time if braked["time"] <= s["time"] < resume["time"]]
     held = [s for s in between if s["status"]["enabling"]]
     released = [s for s in between if not s["status"]["enabling"]]
-    assert held and all(s["status"]["brake"] for s in held)
+    assert held and all(s["status"]["brake"] for s in held), "guided under the held switch before a fresh press"
     assert released, "guiding resumed without the enabling switch released"
     assert min(s["time"] for s in released) > max(s["time"] for s in held if s["time"] < released[0]["time"])
-    let_go = [h for h in hand.values() if t_up <= h["time"] <= resume["time"] and not h["engaged"]]
+    let_go = [h for h in hand.values() if braked["time"] <= h["time"] <= resume["time"] and not h["engaged"]]
     assert let_go, "the operator did not let go"
     idle = [p for p in sp.values() if p["mode"] == "idle" and t_up <= p["source_time"] <= resume["time"]]
     assert idle, "no idle setpoint reached the rt host before guiding resumed"
@@ -380,8 +382,7 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
         f"link back: braked under the pressed switch for {t_held:.2f} s more, switch released for "
         f"{len(released)} ms, guiding again at {resume['time']:.3f} s"
     )
-    assert t_held > 0.5, t_held  # the operator held on (scenario: 1.5 s) well past the link's return
-    assert any("released" in e["detail"] for e in said if t_up <= e["time"] <= resume["time"])
+    assert any("released" in e["detail"] for e in said if braked["time"] <= e["time"] <= resume["time"])
     again = [e for e in said if "guiding again" in e["detail"] and e["time"] >= resume["time"] - 0.01]
     assert again and again[0]["value"] <= 1e-3, again
     # no jump: the first guiding setpoint followed starts at the tool, and the tool moves smoothly

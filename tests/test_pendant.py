@@ -272,7 +272,11 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
             s0 = _state(page)
             time.sleep(1.0)
             s1 = _state(page)
-            assert s1["t"] > s0["t"]
+            deadline = time.monotonic() + 10  # (a loaded machine can hold lockstep back for a while)
+            while s1["t"] <= s0["t"] and time.monotonic() < deadline:
+                time.sleep(0.1)
+                s1 = _state(page)
+            assert s1["t"] > s0["t"], "the state does not advance"
             assert {r["service"] for r in s1["health"] if r["live"]} >= {"plant", "sensor", "supervisor", "impedance"}
             # ----- teach: start recording, guide with the mouse, stop
             page.click("#teach-start")
