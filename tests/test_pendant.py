@@ -373,6 +373,13 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
             for i in range(1, 31):  # inwards, away from the singularity: the arm moves freely
                 page.mouse.move(*px(x3 - 0.002 * i * ux, y3 - 0.002 * i * uy))
                 time.sleep(0.03)
+            # stop while the arm moves (judged by the states: a loaded machine runs lockstep
+            # behind the cursor), the cursor still leading it inwards
+            deadline, i = time.monotonic() + 30, 30
+            while _state(page)["tool_speed"] < 0.01 and time.monotonic() < deadline and i < 60:
+                i += 1
+                page.mouse.move(*px(x3 - 0.002 * i * ux, y3 - 0.002 * i * uy))
+                time.sleep(0.05)
             sb = page.locator("#stop").bounding_box()
             page.touchscreen.tap(sb["x"] + sb["width"] / 2, sb["y"] + sb["height"] / 2)
             page.wait_for_function("() => window.pendant.state.status.estop", timeout=5_000)
