@@ -197,6 +197,12 @@ def test_realtime_plant_brakes_when_commands_stop(tmp_path: Path) -> None:
         c for c in range(2400, max(st)) if c in st and st[c]["status"]["brake"] and st[c]["applied"]["seq"] < 0
     )
     last = max(st[c]["applied"]["seq"] for c in range(2400, braked) if c in st)  # the newest command applied
+    # a state the recorder missed before the brake may have applied a newer command (one that
+    # answered that state at the latest): judge against the newest such state, a bound that holds
+    missed = [c for c in range(last + 1, braked) if c not in st]
+    if missed:
+        print(f"states {missed[0]}-{missed[-1]} not recorded: the newest command may answer one of them")
+        last = max(last, missed[-1])
     t_last = st[last]["time"] if last in st else last / load_deploy(dep).deploy.rates.plant  # its state's time
     assert st[braked]["time"] - t_last <= 0.010 + 0.0025  # 10 ms, the cycle it is noticed in, the next state
     assert not st[braked]["status"]["enabled"]
