@@ -26,6 +26,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     """Serve until shut down."""
     rates = node.deploy.deploy.rates
     every, period = rates.chain_every, rates.chain_period
+    chain_wait = node.deploy.deploy.timeouts.chain_wait  # s of wall time a lockstep tick waits for its sample
     scenario = load_scenario(resolve_scenario(opts.scenario) if opts.scenario else DEFAULT_SCENARIO)
     l1, l2 = node.robot.links[0].length, node.robot.links[1].length
     op = Operator(scenario, (l1, l2))
@@ -52,7 +53,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
                 return force.get(prev) or (newest if newest is not None and newest.seq >= prev else None)
 
             if not node.realtime and prev >= 0:
-                node.wait(lambda: sample() is not None, node.deploy.deploy.timeouts.chain_wait)
+                node.wait(lambda: sample() is not None, chain_wait)
             f = sample() if not node.realtime else force.newest
             tared = f is not None and not f.taring
         if st.truth is not None:

@@ -124,23 +124,22 @@ def _brake_out(
     wd.stop()
     node.event("watchdog", seq=seq, t=reading.t, detail="plant stopping: torque off, brake on")
     braked = Applied.model_construct(seq=-1, torque=[0.0] * node.dof, enable=False, brake=True)
+    n = round(BRAKE_OUT / dt)
     tick = time.monotonic()
-    for k in range(round(BRAKE_OUT / dt) + 1):
-        state = _state(node.run.epoch, seq, reading, plant.source, *counts, applied if k == 0 else braked, True)
+    for k in range(n + 1):
+        if k:  # a braked cycle (k = 0: the state the loop stopped at, after its last command)
+            reading = plant.step(wd.decide(reading.t)[0], None)
+            seq += 1
+            if node.realtime:
+                tick += dt
+                time.sleep(max(0.0, tick - time.monotonic()))
+        state = _state(node.run.epoch, seq, reading, plant.source, *counts, braked if k else applied, True)
         trace.append(state)
         if seq % every == 0:
             node.publish("plant/state/chain", state)
-        if seq % every == every - 1 and k < round(BRAKE_OUT / dt):  # a chain period's trace, as in the loop
+        if seq % every == every - 1 or k == n:  # a chain period's trace, as in the loop, and the rest
             node.publish("plant/trace", PlantTrace(epoch=node.run.epoch, seq=seq, time=reading.t, states=trace))
             trace = []
-        if k == round(BRAKE_OUT / dt):
-            break
-        reading = plant.step(wd.decide(reading.t)[0], None)
-        seq += 1
-        if node.realtime:
-            tick += dt
-            time.sleep(max(0.0, tick - time.monotonic()))
-    node.publish("plant/trace", PlantTrace(epoch=node.run.epoch, seq=seq, time=reading.t, states=trace))
     return seq, reading
 
 

@@ -647,7 +647,9 @@ class Node:
 
     def publish(self, topic_key: str, msg: BaseModel) -> None:
         """Publish ``msg`` as JSON on declared topic ``topic_key`` (its own stream for per-service topics)."""
-        pub = self._by_topic.get(topic_key) or self._topic_publisher(topic_key)
+        pub = self._by_topic.get(topic_key)
+        if pub is None:
+            pub = self._topic_publisher(topic_key)
         if isinstance(msg, Message) and msg.epoch != self.run.epoch:  # every output is of this node's run
             msg = msg.model_copy(update={"epoch": self.run.epoch})
         pub.put(msg.model_dump_json())

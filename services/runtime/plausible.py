@@ -144,7 +144,12 @@ class RunClock:
             return "seq_jump"
         if self.timed:
             since = max(0.0, wall - self._wall_t)
-            clock = self.now(wall) + OFFSET_DECAY * since if self.realtime else self.t_max + lim.pace * since
+            # realtime: the clock without the credit lost since the newest measurement (what the
+            # decay takes off; a silence counts FLOW_GAP at most, as in now())
+            if self.realtime:
+                clock = self.now(wall) + OFFSET_DECAY * min(since, FLOW_GAP)
+            else:
+                clock = self.t_max + lim.pace * since
             if t - ahead > clock + lim.lead:
                 return "time_ahead"
         if seq > self.seq_max:
