@@ -376,7 +376,7 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
             # stop while the arm moves (judged by the states: a loaded machine runs lockstep
             # behind the cursor), the cursor still leading it inwards
             deadline, i = time.monotonic() + 30, 30
-            while _state(page)["tool_speed"] < 0.01 and time.monotonic() < deadline and i < 60:
+            while _state(page)["tool_speed"] < 0.03 and time.monotonic() < deadline and i < 60:
                 i += 1
                 page.mouse.move(*px(x3 - 0.002 * i * ux, y3 - 0.002 * i * uy))
                 time.sleep(0.05)
