@@ -49,9 +49,19 @@ def _up(deploy: Path, tmp: Path, name: str, *extra: str) -> dict[str, Any]:
     return load_run(rec)
 
 
+def _fallbacks(run: dict[str, Any]) -> list[dict[str, Any]]:
+    """The events after which the run is no longer the clean, deterministic chain."""
+    return [e for e in events(run) if e["kind"] in ("watchdog", "deadline_miss", "fault")]
+
+
 def _first_fallback(run: dict[str, Any]) -> int:
-    bad = [int(e["seq"]) for e in events(run) if e["kind"] in ("watchdog", "deadline_miss", "fault")]
-    return min(bad, default=N)
+    return min((int(e["seq"]) for e in _fallbacks(run)), default=N)
+
+
+def _said(run: dict[str, Any]) -> list[tuple[str, str, float, str]]:
+    """(service, kind, time, detail) of the fallbacks and dropped messages: why a run fell back."""
+    why = [e for e in events(run) if e in _fallbacks(run) or e["kind"] == "invalid_input"]
+    return [(e["service"], e["kind"], e["time"], e["detail"]) for e in why]
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +89,9 @@ def test_board_run_is_complete_and_clean(runs: tuple[dict[str, Any], dict[str, A
 def test_board_run_matches_the_fmu_run(runs: tuple[dict[str, Any], dict[str, Any]]) -> None:
     fmu, board = runs
     end = min(_first_fallback(fmu), _first_fallback(board))
-    assert end >= MIN_CLEAN, f"the chain fell back at cycle {end}: too early to compare"
+    assert end >= MIN_CLEAN, (
+        f"the chain fell back at cycle {end}: too early to compare (fmu: {_said(fmu)}; board: {_said(board)})"
+    )
     robot = load_robot()
     quantum = [2 * math.pi / (j.motor.encoder_counts_per_rev * j.motor.gear_ratio) for j in robot.joints]
     sa, sb = fmu["plant/state"], board["plant/state"]

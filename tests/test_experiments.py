@@ -85,7 +85,9 @@ def test_position_tracking_experiment(tmp_path: Path) -> None:
     assert all(v <= 0.25 for v in section["rms_error_deg"]), section
     events = analysis.load_recording(res.mcap).events
     said = [(e["service"], e["time"], e["detail"]) for e in events if e.get("kind") == "watchdog"]
-    assert section["watchdog_events"] == len(said) == 0, said
+    dropped = [(e["service"], e["time"], e["detail"]) for e in events if e.get("kind") == "invalid_input"]
+    assert section["watchdog_events"] == len(said) == 0, (said, dropped)
+    assert dropped == []  # every message of a clean run is plausible
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert _missing({"position_tracking": REQUIRED["position_tracking"]}, summary) == []
     # the impedance loop stood aside: once the replay began, every setpoint was the replay's

@@ -403,7 +403,17 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
     print(f"resume: first setpoint {gap * 1e3:.3f} mm from the tool, largest tool step {step * 1e3:.3f} mm/ms")
     assert gap <= 1e-3, gap
     assert step <= 2 * v_max * 0.001, step  # never faster than twice the guiding speed limit
-    # (for the rest of the run: on a loaded machine the 16 ms heartbeat can trip again after the
-    # resume, and the operator then takes 1.5 s to press the switch anew)
-    later = [st[c]["truth"]["ee"] for c in range(k, max(st)) if c in st]
-    assert max(math.dist(st[k]["truth"]["ee"], p) for p in later) > 0.01, "guiding did not resume"
+    # the arm follows the hand again: the tool travels under guiding (enabling, brake off) after
+    # the resume. (Over the rest of the run: on a loaded machine the 16 ms heartbeat can trip
+    # again, and the operator then takes 1.8 s to let go and press the switch anew.)
+    trips = [e for e in said if "link or hand chain lost" in e["detail"] and e["time"] > resume["time"]]
+    guided = [
+        math.dist(st[c]["truth"]["ee"], st[c + 1]["truth"]["ee"])
+        for c in range(k, max(st))
+        if c in st and c + 1 in st and st[c + 1]["status"]["enabling"] and not st[c + 1]["status"]["brake"]
+    ]
+    print(
+        f"after the resume: {len(guided)} guided cycles, tool travel {sum(guided) * 1e3:.1f} mm, "
+        f"heartbeat trips {[round(e['time'], 3) for e in trips]}"
+    )
+    assert sum(guided) >= 0.005, "guiding did not resume"  # 0.1 s of the hand's 5 cm/s

@@ -59,6 +59,18 @@ def test_seq_jumps_beyond_the_window_and_the_wall_clock_are_dropped() -> None:
     assert c.seq_max == 120
 
 
+def test_a_message_that_waited_in_the_inbox_is_not_a_seq_jump() -> None:
+    """The plant ticks (seq 105 at wall 0.105 s) while a command of seq 100, which arrived at
+    wall 0.060 s, still waits in its inbox: judged with its arrival time, it is behind the
+    newest seq, not ahead (a negative wall-time allowance dropped it, and a lockstep plant
+    then waited its whole lockstep_wait for a hand command that had come)."""
+    for pace in (2.0, 20.0):
+        c = RunClock(Limits(rate=RATE, window=20, pace=pace, lead=0.002, lead_ahead=0.010), False, own_epoch=E1)
+        c.tick(105, 0.105, wall=0.105)
+        assert c.judge(E1, 100, 0.105, True, wall=0.060) == "ok"
+        assert c.judge(E1, 100 + 21 + 5, 0.126, False, wall=0.060) == "seq_jump"  # the window still holds
+
+
 def test_a_stalled_consumer_accepts_what_the_plant_did_meanwhile() -> None:
     """SIGSTOP for 1 s: the plant went on 1000 cycles; that is plausible on the wall clock."""
     c = _running()

@@ -140,7 +140,10 @@ class RunClock:
             self.epoch = epoch
             self._forget()
         ahead = lim.lead_ahead if leads else 0.0
-        if self.seq_max >= 0 and seq > self.seq_max + lim.window + lim.rate * lim.pace * (wall - self._wall_seq):
+        # (a message that waited in the inbox arrived before the newest seq was seen, e.g. the
+        # plant's own tick: no wall time passed for it, never a negative allowance)
+        elapsed = max(0.0, wall - self._wall_seq)
+        if self.seq_max >= 0 and seq > self.seq_max + lim.window + lim.rate * lim.pace * elapsed:
             return "seq_jump"
         if self.timed:
             since = max(0.0, wall - self._wall_t)
