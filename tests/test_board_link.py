@@ -12,6 +12,11 @@ import pytest
 
 from contracts import board as P  # noqa: N812
 from leadthrough.board_emulator.emulator import EmulatorProcess, running_emulator
+from leadthrough.sandbox import isolated_deploy
+from services.common.config import DEPLOY_DIR
+from services.common.deploy import load_deploy
+from services.common.robot import load_robot
+from services.plant.board import BoardPlant
 from services.plant.board_link import BoardClient, board_key, parse_address
 
 WATCHDOG = 0.010  # s of board time
@@ -190,3 +195,29 @@ def test_gateway_stops_realtime_watchdog_and_estop(key_file: Path) -> None:
             assert newest(True).status & P.ST_ESTOP
         finally:
             c.close()
+
+
+def test_realtime_gateway_starts_from_the_newest_frame(tmp_path: Path) -> None:
+    """The plant node waits for the other services after the gateway synced; in realtime the
+    board streams meanwhile, so the loop's first reading must be the newest frame, not the
+    start-up one (a CI run began 0.27 s behind the board, and the nodes' run clocks then
+    dropped every later state as "time ahead")."""
+    key = tmp_path / "keys" / "board.key"
+    with running_emulator(DEPLOY_DIR / "single-host-board.yaml", lockstep=False, key_file=key) as emu:
+        path = isolated_deploy(
+            DEPLOY_DIR / "single-host-board.yaml",
+            tmp_path,
+            mode="realtime",
+            overrides={"board": {"address": emu.address}},
+        )
+        loaded = load_deploy(path)
+        said: list[str] = []
+        plant = BoardPlant(loaded, load_robot(loaded.robot_path), 0.001, lambda *a, **k: None, said.append)
+        try:
+            synced = plant._reading.t  # the start-up frame's board time [s]
+            time.sleep(0.4)  # the node's start-up waits
+            first = plant.reading().t
+            assert first - synced >= 0.35, (synced, first)
+            assert plant.reading().t - first < 0.05  # and the next one is fresh too
+        finally:
+            plant.close()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.runtime.plausible import FLOW_GAP, NEW_RUN_SEQS, OFFSET_DECAY, Limits, RunClock
+from services.runtime.plausible import FLOW_GAP, NEW_RUN_SEQS, OFFSET_DECAY, STEP_AFTER, STEP_COUNT, Limits, RunClock
 
 RATE = 1000.0
 LIM = Limits(rate=RATE, window=20, pace=2.0, lead=0.002, lead_ahead=0.010)
@@ -131,3 +131,34 @@ def test_the_realtime_clock_follows_a_plant_losing_much_time_to_overruns(pace: f
         assert c.judge(E1, k, t, False, wall=wall) == "ok"
         worst = max(worst, c.now(wall + 0.004) - (t + 0.004 * pace))  # just before the next one
     assert worst <= 0.005, worst
+
+
+@pytest.mark.parametrize("realtime", [True, False])
+def test_a_clock_set_by_a_late_first_measurement_steps_to_a_consistent_stream(realtime: bool) -> None:
+    """The first state came 0.3 s late (a gateway began with a stale board frame): every later
+    one is "time ahead". After STEP_AFTER s and STEP_COUNT consistent ones, none accepted, the
+    clock steps to them; before that, and for any one message, they are dropped."""
+    lim = Limits(rate=RATE, window=250, pace=2.0 if realtime else 20.0, lead=0.25, lead_ahead=0.010)
+    c = RunClock(lim, realtime)
+    assert c.judge(E1, 0, 2.5, False, wall=0.0) == "ok"
+    lag = 0.3 if realtime else 0.3 + 20.0 * 0.5  # lockstep: ahead of the clock's 20x pace too
+    verdicts = []
+    for k in range(1, 300):  # a 200 Hz stream, 0.3 s (lockstep: far) ahead of the clock
+        w = k * 0.005
+        verdicts.append(c.judge(E1, 5 * k, 2.5 + lag + w * (21.0 if not realtime else 1.0), False, wall=w))
+        if verdicts[-1] != "time_ahead":
+            break
+    assert verdicts[-1] == "clock_step" and len(verdicts) - 1 >= STEP_COUNT
+    assert (len(verdicts) - 1) * 0.005 >= STEP_AFTER - 0.005
+    assert c.judge(E1, 5 * len(verdicts) + 5, c.t_max + 0.005, False, wall=len(verdicts) * 0.005 + 0.005) == "ok"
+
+
+def test_a_forged_stream_cannot_step_the_clock_while_the_plant_gets_through() -> None:
+    lim = Limits(rate=RATE, window=250, pace=2.0, lead=0.25, lead_ahead=0.010)
+    c = RunClock(lim, True)
+    for k in range(400):  # 2 s: the plant's states every 5 ms, a forged one 1 s ahead between them
+        w = k * 0.005
+        assert c.judge(E1, 5 * k, w, False, wall=w) == "ok"
+        assert c.judge(E1, 5 * k + 1, w + 1.0, False, wall=w + 0.001) == "time_ahead"
+    # and a lone far-future message is dropped however long the silence before it
+    assert c.judge(E1, 2010, 9.0, False, wall=5.0) == "time_ahead"

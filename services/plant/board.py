@@ -192,7 +192,15 @@ class BoardPlant:
 
     # ---------------------------------------------------------------- Plant interface
     def reading(self) -> PlantReading:
-        """The newest sample."""
+        """The newest sample. Realtime: the newest frame the board has sent meanwhile (it streams
+        at 1 kHz), so a loop that starts after the plant node's start-up waits does not begin
+        with the start-up frame: that frame's board time was stale by as long as the waits (a
+        CI run began 0.27 s behind, and every node's run clock, set by that first state, then
+        dropped the fresh states as "time ahead" for the whole run)."""
+        if not self.lockstep:
+            f = self.client.drain()
+            if f is not None:
+                return self._take(f)
         return self._reading
 
     def _send(self, ack: int, act: Actuation, hand: HandInput | None) -> int:

@@ -573,6 +573,13 @@ class Node:
         verdict = "ok" if msg.own_seq else self.run.judge(msg.epoch, msg.seq, msg.time, msg.leads, wall)
         if verdict == "new_run":
             self._new_run(key, msg)
+        elif verdict == "clock_step":
+            detail = (
+                f"{self.keys.topic_of(key)}: every measurement was ahead of this node's clock for a second: "
+                f"its first one came late; clock stepped {self.run.stepped:.3f} s ahead to seq {msg.seq}"
+            )
+            self.log(detail)
+            self.event("watchdog", seq=msg.seq, t=msg.time, detail=detail)
         elif verdict != "ok":
             self._reject(key, msg, verdict)
             return True

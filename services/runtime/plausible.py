@@ -14,7 +14,10 @@ trusted only as far as they fit what this node has seen and its own wall clock:
   seen, advanced by the wall clock in realtime); setpoints and hand commands say a time one
   chain period ahead by design (``leads``), so they get ``lead_ahead`` more.
 
-The first plausible message of a run sets the clock; later ones move it forward only. In
+The first plausible message of a run sets the clock; later ones move it forward only. If
+every measurement is "time ahead" for :data:`STEP_AFTER` seconds (:data:`STEP_COUNT` or more,
+consistent with each other, none accepted), the first one came late: the clock steps to them
+(``clock_step``, which the node reports) rather than drop the plant's states for good. In
 realtime the clock is the wall clock plus the largest offset (plant time minus arrival time)
 seen over the last :data:`OFFSET_MEMORY` seconds: the least delayed message tells best where
 the plant is. Each offset loses :data:`OFFSET_DECAY` of credit per second of *flow*: wall time
@@ -48,7 +51,27 @@ OFFSET_DECAY = 0.5
 #: chain periods. A longer silence is a stall, of this node or of the plant, not a slow plant.
 FLOW_GAP = 0.05
 
-Verdict = Literal["ok", "new_run", "other_epoch", "seq_jump", "time_ahead"]
+#: Wall time [s] and count of measurements that must all be "time ahead", mutually consistent
+#: and with none accepted in between, before the clock steps to them. A node whose first
+#: measurement came late (a gateway that began its run with a stale board frame) would else drop
+#: every fresh one for the whole run. A forged stream cannot step it while the plant's own
+#: measurements get through: one accepted measurement starts the count again.
+STEP_AFTER = 1.0
+STEP_COUNT = 20
+
+Verdict = Literal["ok", "new_run", "other_epoch", "seq_jump", "time_ahead", "clock_step"]
+
+
+@dataclass(slots=True)
+class _Ahead:
+    """A run of "time ahead" measurements: since ``wall`` [s], ``count`` of them; the newest of
+    seq ``seq``, time ``t`` [s] and ``offset`` (time minus arrival [s]; realtime)."""
+
+    wall: float
+    offset: float
+    seq: int
+    t: float
+    count: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,6 +115,8 @@ class RunClock:
         self._offsets: deque[tuple[float, float]] = deque()
         self._flow = 0.0  # flow [s] at the newest measurement's arrival (see FLOW_GAP)
         self._arrived: float | None = None  # wall time [s] of the newest measurement's arrival
+        self._ahead: _Ahead | None = None  # measurements dropped as "time ahead" since the last accepted
+        self.stepped = 0.0  # how far [s] the clock stepped last (``clock_step``)
 
     def tick(self, seq: int, t: float, wall: float) -> None:
         """The clock itself (the plant) says where it is: cycle ``seq`` at time ``t`` [s]."""
@@ -125,6 +150,21 @@ class RunClock:
                 self._offsets.pop()
             self._offsets.append((wall, key))
 
+    def _steps_to(self, seq: int, t: float, wall: float) -> bool:
+        """Count a measurement (``seq``, time ``t`` [s], arrived at ``wall`` [s]) dropped as
+        "time ahead"; True once such measurements, consistent with each other (seq and time
+        increasing; realtime: each one's offset within ``lead`` of the one before), have come for ``STEP_AFTER`` s of
+        wall time and ``STEP_COUNT`` messages with none accepted in between."""
+        a, off = self._ahead, t - wall
+        if a is None or seq <= a.seq or t < a.t or (self.realtime and abs(off - a.offset) > self.limits.lead):
+            self._ahead = _Ahead(wall, off, seq, t, 1)
+            return False
+        a.seq, a.t, a.offset, a.count = seq, t, off, a.count + 1  # (a slow plant's offset drifts)
+        if wall - a.wall >= STEP_AFTER and a.count >= STEP_COUNT:
+            self._ahead = None
+            return True
+        return False
+
     def judge(self, epoch: int, seq: int, t: float, leads: bool, wall: float) -> Verdict:
         """Whether a message (``epoch``, cycle ``seq``, time ``t`` [s]) arriving at wall time
         ``wall`` [s] may be used; ``"new_run"``: yes, and it begins a new run (resynchronise).
@@ -154,7 +194,11 @@ class RunClock:
             else:
                 clock = self.t_max + lim.pace * since
             if t - ahead > clock + lim.lead:
-                return "time_ahead"
+                if leads or not self._steps_to(seq, t, wall):
+                    return "time_ahead"
+                self.stepped, verdict = t - clock, "clock_step"
+            elif not leads:
+                self._ahead = None
         if seq > self.seq_max:
             self.seq_max, self._wall_seq = seq, wall
         if not leads:  # only measurements move the clock
