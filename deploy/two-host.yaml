@@ -17,11 +17,14 @@ latency:                   # [s]; links that cross hosts carry a LAN hop (~1 ms 
 timeouts: {command_stale: 0.010, lockstep_wait: 4.0}
 restart: {max_restarts: 5, backoff_s: 0.2, backoff_max_s: 5.0}
 scouting_multicast: false
-priority: {plant: 60, position: 60, operator: 60, sensor: 55, supervisor: 55, impedance: 55, router: 55}
+priority: {plant: 60, position: 60, operator: 60, sensor: 55, supervisor: 55, impedance: 55, router: 65}
   # realtime mode: SCHED_FIFO for the servo path (and the simulated hand the FMU plant waits
   # for) and, below it, the hand chain, whose setpoints are the servo side's heartbeat (a chain
-  # starved by other programs would brake the arm), and the routers, which carry every message
-  # between the hosts; needs root or CAP_SYS_NICE, else normal priority
+  # starved by other programs would brake the arm); needs root or CAP_SYS_NICE, else normal
+  # priority. The routers carry every message between the hosts, so every service waits on
+  # them: they run above all of them. (At 55, below the plant and the operator, the grip
+  # stalled the routers' deliveries by 20-40 ms and tripped the 16 ms heartbeat in every
+  # two-host run: a priority inversion. At 65: no trip in 6 of 6 runs.)
 hosts:
   rt:
     router: {listen: ["tls/127.0.0.1:7447"]}

@@ -206,7 +206,7 @@ CUT_PRIORITY = {
     "sensor": 55,
     "supervisor": 55,
     "impedance": 55,
-    "router": 55,  # every message between the hosts passes both routers: they are on the chain's path
+    "router": 65,  # every message between the hosts passes both routers: above every service on it
 }
 
 

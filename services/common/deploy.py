@@ -150,7 +150,8 @@ class Deploy(Strict):
     #   Events. The host that lists ``position`` must be the plant's.
     servo: Literal["process", "in_plant"] = "process"
     # realtime: SCHED_FIFO priority per service, and for the hosts' routers ("router"): between
-    # hosts every message passes both routers, so they are on the servo and chain paths
+    # hosts every message passes both routers, so they are on the servo and chain paths (give
+    # them more than any service: a service above its router waits on it, priority inversion)
     priority: dict[ServiceName | Literal["router"], Annotated[int, Field(ge=0, le=99)]] = {}
     hosts: dict[str, HostConfig] = Field(min_length=1)
     board: BoardConfig | None = None  # plant: board only (default: BoardConfig())
