@@ -29,7 +29,7 @@ def test_units_of_the_rt_host(tmp_path: Path) -> None:
     assert "Restart=on-failure" in plant and "RestartSec=0.2" in plant and "StartLimitBurst=6" in plant
     assert "LimitRTPRIO=60" in plant and "CAP_SYS_NICE" in plant  # realtime: the servo path's priority
     assert "LimitRTPRIO=55" in files["leadthrough-fum_scara-sensor.service"]  # the hand chain, below the servo
-    assert "LimitRTPRIO=55" in router  # between hosts every message passes the routers
+    assert "LimitRTPRIO=65" in router  # between hosts every message passes the routers: above every service
     assert f"--deploy {dep.path}" in plant
     own = load_deploy(isolated_deploy(DEPLOY_DIR / "two-host.yaml", tmp_path / "p", overrides={"servo": "process"}))
     assert "leadthrough-fum_scara-position.service" in {p.name for p in write_units(own, "rt", tmp_path / "p" / "u")}
