@@ -202,6 +202,8 @@ class Launcher:
     def start(self) -> None:
         """Start the routers (waiting for their ports), check the bus is free, then start the services."""
         self.preflight()
+        for line in self.deploy.deploy.priority_inversions():
+            self.say(f"WARNING {line}")
         for r in self.routers:
             self._spawn(r)
             ep = self.deploy.deploy.hosts[r.host].router.listen[0]

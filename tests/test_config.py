@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from leadthrough.gains import DEFAULT_GAINS, load_gains
-from services.common.config import ConfigError
+from services.common.config import DEPLOY_DIR, ConfigError
 from services.common.deploy import load_deploy
 from services.common.robot import DEFAULT_ROBOT, load_robot
 
@@ -97,3 +97,17 @@ def test_run_options_round_trip() -> None:
     p = argparse.ArgumentParser()
     add_service_arguments(p)
     assert service_options(p.parse_args(opts.to_args())) == opts
+
+
+def test_routers_below_a_service_are_a_priority_inversion_warning(tmp_path: Path) -> None:
+    """Two hosts in realtime: routers must run above every prioritised service (shipped: 65)."""
+    shipped = load_deploy(DEPLOY_DIR / "two-host.yaml").deploy
+    assert shipped.model_copy(update={"mode": "realtime"}).priority_inversions() == []
+    low = shipped.model_copy(update={"mode": "realtime", "priority": {**shipped.priority, "router": 55}})
+    (line,) = low.priority_inversions()
+    assert "SCHED_FIFO 55" in line and "operator 60" in line and "plant 60" in line and "router: 65" in line
+    unset = shipped.model_copy(update={"mode": "realtime", "priority": {"plant": 60}})
+    assert "normal priority" in unset.priority_inversions()[0]
+    assert low.model_copy(update={"mode": "lockstep"}).priority_inversions() == []
+    single = load_deploy(DEPLOY_DIR / "single-host.yaml").deploy.model_copy(update={"mode": "realtime"})
+    assert single.priority_inversions() == []  # one host: not warned (no difference measured)

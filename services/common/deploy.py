@@ -194,6 +194,27 @@ class Deploy(Strict):
             )
         return self
 
+    def priority_inversions(self) -> list[str]:
+        """Warnings for a realtime deployment on several hosts whose routers run below a service
+        that runs under SCHED_FIFO: every message between the hosts passes both routers, so every
+        service waits on them (measured: two-host routers at 55 below a plant at 60 stalled the
+        deliveries 20-40 ms at the grip and tripped the 16 ms heartbeat in every run). Empty in
+        lockstep, on one host (its router at normal priority made no difference in A/B runs)
+        or when nothing is prioritised."""
+        services = {k: v for k, v in self.priority.items() if k != "router" and v > 0}
+        if self.mode != "realtime" or len(self.hosts) < 2 or not services:
+            return []
+        top = max(services.values())
+        router = self.priority_of("router")
+        if router > top:
+            return []
+        over = ", ".join(f"{k} {v}" for k, v in sorted(services.items()) if v >= router)
+        what = f"SCHED_FIFO {router}" if router else "normal priority"
+        return [
+            f"priority: the routers run at {what}, not above {over}: every service waits on messages "
+            f"the routers carry (priority inversion); give them more (priority: {{router: {min(top + 5, 99)}}})"
+        ]
+
     def priority_of(self, service: str) -> int:
         """SCHED_FIFO priority of ``service`` (0: normal scheduling); realtime mode only.
 
