@@ -23,7 +23,7 @@ priority: {plant: 60, position: 60, operator: 60, sensor: 55, supervisor: 55, im
   # starved by other programs would brake the arm); needs root or CAP_SYS_NICE, else normal
   # priority. The routers carry every message between the hosts, so every service waits on
   # them: they run above all of them. (At 55, below the plant and the operator, the grip
-  # stalled the routers' deliveries by 20-40 ms and tripped the 16 ms heartbeat in every
+  # stalled the routers' deliveries by 14-39 ms and tripped the 16 ms heartbeat in every
   # two-host run: a priority inversion. At 65: no trip in 6 of 6 runs.)
 hosts:
   rt:

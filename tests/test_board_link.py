@@ -214,7 +214,7 @@ def test_realtime_gateway_starts_from_the_newest_frame(tmp_path: Path) -> None:
         said: list[str] = []
         plant = BoardPlant(loaded, load_robot(loaded.robot_path), 0.001, lambda *a, **k: None, said.append)
         try:
-            synced = plant._reading.t  # the start-up frame's board time [s]
+            synced = plant.reading().t  # the start-up frame's board time [s] (nothing newer yet)
             time.sleep(0.4)  # the node's start-up waits
             first = plant.reading().t
             assert first - synced >= 0.35, (synced, first)

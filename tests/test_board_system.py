@@ -49,18 +49,16 @@ def _up(deploy: Path, tmp: Path, name: str, *extra: str) -> dict[str, Any]:
     return load_run(rec)
 
 
-def _fallbacks(run: dict[str, Any]) -> list[dict[str, Any]]:
-    """The events after which the run is no longer the clean, deterministic chain."""
-    return [e for e in events(run) if e["kind"] in ("watchdog", "deadline_miss", "fault")]
+FALLBACK = ("watchdog", "deadline_miss", "fault")  # after these the run is no longer the clean chain
 
 
 def _first_fallback(run: dict[str, Any]) -> int:
-    return min((int(e["seq"]) for e in _fallbacks(run)), default=N)
+    return min((int(e["seq"]) for e in events(run) if e["kind"] in FALLBACK), default=N)
 
 
 def _said(run: dict[str, Any]) -> list[tuple[str, str, float, str]]:
     """(service, kind, time, detail) of the fallbacks and dropped messages: why a run fell back."""
-    why = [e for e in events(run) if e in _fallbacks(run) or e["kind"] == "invalid_input"]
+    why = [e for e in events(run) if e["kind"] in (*FALLBACK, "invalid_input")]
     return [(e["service"], e["kind"], e["time"], e["detail"]) for e in why]
 
 

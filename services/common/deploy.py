@@ -198,7 +198,7 @@ class Deploy(Strict):
         """Warnings for a realtime deployment on several hosts whose routers run below a service
         that runs under SCHED_FIFO: every message between the hosts passes both routers, so every
         service waits on them (measured: two-host routers at 55 below a plant at 60 stalled the
-        deliveries 20-40 ms at the grip and tripped the 16 ms heartbeat in every run). Empty in
+        deliveries 14-39 ms at the grip and tripped the 16 ms heartbeat in every run). Empty in
         lockstep, on one host (its router at normal priority made no difference in A/B runs)
         or when nothing is prioritised."""
         services = {k: v for k, v in self.priority.items() if k != "router" and v > 0}

@@ -153,8 +153,8 @@ class RunClock:
     def _steps_to(self, seq: int, t: float, wall: float) -> bool:
         """Count a measurement (``seq``, time ``t`` [s], arrived at ``wall`` [s]) dropped as
         "time ahead"; True once such measurements, consistent with each other (seq and time
-        increasing; realtime: each one's offset within ``lead`` of the one before), have come for ``STEP_AFTER`` s of
-        wall time and ``STEP_COUNT`` messages with none accepted in between."""
+        increasing; realtime: each one's offset within ``lead`` of the one before), have come
+        for ``STEP_AFTER`` s of wall time and ``STEP_COUNT`` messages, none accepted between."""
         a, off = self._ahead, t - wall
         if a is None or seq <= a.seq or t < a.t or (self.realtime and abs(off - a.offset) > self.limits.lead):
             self._ahead = _Ahead(wall, off, seq, t, 1)
