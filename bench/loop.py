@@ -17,6 +17,9 @@
     included, counted by the services themselves), chain lag and stale setpoints;
 (f) peak RSS per service (VmHWM) during (d);
 (g) the servo hop through the router over plain TCP, mTLS, and mTLS + ACL (``bench/tls.py``);
+(i) the floor (``bench/floor.py``): the same message graph on the same sessions with every
+    service a bare forwarder (no decoding, no control law), realtime CPU and deadline misses
+    and the lockstep real-time factor for both servo placements: what the bus alone costs;
 (h) what a connected teach pendant costs: realtime guiding as in (e) without a pendant, and
     with ``leadthrough pendant`` and its page open in headless Chromium (at nice +19, as a
     browser on the teaching PC would not compete, and at normal niceness on this host),
@@ -41,6 +44,7 @@ from typing import Any
 
 import zenoh
 
+from bench import floor as bench_floor
 from bench import pendant as bench_pendant
 from bench import tls as bench_tls
 from bench._readme import percentiles_us, update_readme
@@ -406,6 +410,7 @@ def main() -> None:
     ap.add_argument("--realtime-seconds", type=float, default=15.0)
     ap.add_argument("--tls-n", type=int, default=2000, help="round trips per block in (g)")
     ap.add_argument("--page-rounds", type=int, default=3, help="rounds of (h); 0: leave (h) out")
+    ap.add_argument("--floor-seconds", type=float, default=10.0, help="plant time per run of (i) [s]")
     ap.add_argument("--no-readme", action="store_true")
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
@@ -456,6 +461,9 @@ def main() -> None:
     g_ratio = tls["mtls+acl"][0] / tls["tcp"][0]
     g_line = f"tcp p50 {tls['tcp'][0]:.0f} us, mTLS + ACL {tls['mtls+acl'][0]:.0f} us: {g_ratio:.2f} x"
     print(f"(g) servo hop via router: {g_line}")
+    floor = {(r.mode, r.servo): r for r in bench_floor.measure(args.floor_seconds, tmp / "floor")}
+    for r in floor.values():
+        print(f"(i) floor: {bench_floor.describe(r)}")
     h_body = page_cost(args.realtime_seconds, args.page_rounds, tmp / "page")
     ev: dict[str, float] = e["events"]  # type: ignore[assignment]
     cpu: dict[str, float] = e["cpu"]  # type: ignore[assignment]
@@ -497,7 +505,9 @@ def main() -> None:
         + f"Message events per 1 ms of servo time, servo: in_plant (target ≤ 10, aim 8): **{sum(ev.values()):.2f}**: "
         + ", ".join(f"`{k}` {v:.2f}" for k, v in sorted(ev.items(), key=lambda x: -x[1]) if v > 0)
         + f"; servo: process: **{sum(ev3.values()):.2f}**"
-        + ".\n\n(g) what mTLS and the ACL cost the servo hop (through the router, `bench/tls.py`, 3 alternating "
+        + ".\n\n"
+        + _floor_text(floor, sum(cpu.values()) / 2, rtf, rtf_in, e3)
+        + "\n\n(g) what mTLS and the ACL cost the servo hop (through the router, `bench/tls.py`, 3 alternating "
         + f"blocks of {args.tls_n}): plain TCP p50 {tls['tcp'][0]:.0f} µs, p99 {tls['tcp'][1]:.0f} µs; mTLS "
         + f"{tls['mtls'][0]:.0f} µs; mTLS + ACL {tls['mtls+acl'][0]:.0f} µs, p99 {tls['mtls+acl'][1]:.0f} µs: "
         + f"**{g_ratio:.2f} ×** (target ≤ 1.2 ×)"
@@ -509,6 +519,28 @@ def main() -> None:
     )
     if not args.no_readme:
         update_readme("loop", body)
+
+
+def _floor_text(
+    floor: dict[tuple[bench_floor.Mode, str], bench_floor.FloorRun],
+    cpu_two: float,
+    rtf: float,
+    rtf_in: float,
+    e3: dict[str, object],
+) -> str:
+    """(i): the floor's figures beside the system's, target by target."""
+    ri, rp = floor["realtime", "in_plant"], floor["realtime", "process"]
+    li, lp = floor["lockstep", "in_plant"], floor["lockstep", "process"]
+    m3, n3 = int(e3["misses"]), int(e3["cycles"])  # type: ignore[call-overload]
+    return (
+        f"(i) the floor (`bench/floor.py`, {ri.seconds:g} s per run): the same graph on the same sessions (mTLS, ACL, "
+        "router, the deploy file's priorities) with every service a bare forwarder, beside the system above. "
+        f"Realtime, servo: in_plant: CPU **{ri.cpu_total / 2:.0f} %** of two cores (the system {cpu_two:.0f} %, "
+        f"target ≤ 50 %); servo: process: deadline misses **{100 * rp.plant.misses / rp.plant.cycles:.2f} %** "
+        f"(the system {100 * m3 / n3:.2f} %, target ≤ 0.1 %). Lockstep real-time factor, servo: process "
+        f"**{lp.rtf:.2f}** (the system {rtf:.2f}, target ≥ 2); servo: in_plant **{li.rtf:.2f}** (the system "
+        f"{rtf_in:.2f})."
+    )
 
 
 if __name__ == "__main__":
