@@ -23,6 +23,7 @@ from contracts.messages import (
     PlantStatus,
     PlantTrace,
     PlantTruth,
+    built,
     decode,
 )
 
@@ -44,5 +45,6 @@ __all__ = [
     "PlantStatus",
     "PlantTrace",
     "PlantTruth",
+    "built",
     "decode",
 ]

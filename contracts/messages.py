@@ -312,6 +312,44 @@ def decode(model: type[T], payload: bytes | bytearray | memoryview | str, dof: i
     return model.model_validate_json(data, context=context)
 
 
+B = TypeVar("B", bound=BaseModel)
+
+#: Per model: every field in declaration order with its default (required ones: a placeholder),
+#: and the names of the required fields (:func:`built`).
+_TEMPLATES: dict[type[BaseModel], tuple[dict[str, Any], frozenset[str]]] = {}
+
+
+def built(model: type[B], /, **fields: Any) -> B:
+    """``model`` from a node's own, trusted ``fields`` without validation: what a loop builds
+    every cycle (the plant's state, the servo's command), which every receiver validates on
+    decode. Like ``model_construct`` (same fields, same order, the same JSON) at half its
+    cost (the plant calls it five times per 1 kHz cycle; pydantic's walks every field and
+    copies every default each time). Defaults are shared, not copied: a built message
+    is never changed in place. Raises TypeError on a missing required field or an unknown one.
+    """
+    shape = _TEMPLATES.get(model)
+    if shape is None:
+        template = {
+            name: (None if f.is_required() else f.get_default(call_default_factory=True))
+            for name, f in model.model_fields.items()
+        }
+        required = frozenset(name for name, f in model.model_fields.items() if f.is_required())
+        shape = _TEMPLATES[model] = (template, required)
+    template, required = shape
+    d = template.copy()
+    d.update(fields)  # known keys keep their place: the field order, as in the model's own JSON
+    if len(d) != len(template) or not required <= fields.keys():
+        unknown = sorted(set(fields) - set(template))
+        missing = sorted(required - fields.keys())
+        raise TypeError(f"{model.__name__}: unknown fields {unknown}, missing {missing}")
+    m = model.__new__(model)
+    object.__setattr__(m, "__dict__", d)
+    object.__setattr__(m, "__pydantic_fields_set__", set(fields))
+    object.__setattr__(m, "__pydantic_extra__", None)
+    object.__setattr__(m, "__pydantic_private__", None)
+    return m
+
+
 # ---------------------------------------------------------------- the teach pendant (issue 15)
 #: A taught path's name: what the pendant may ask the recorder to call a file (no path, no dots).
 PathName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")]

@@ -76,3 +76,35 @@ def test_keys() -> None:
     assert k.everything == "leadthrough/fum_scara/**"
     with pytest.raises(ValueError, match="letters"):
         Keys("bad/name")
+
+
+def test_built_equals_the_validated_message() -> None:
+    """``built`` (the loops' unvalidated construction) gives the message the constructor would:
+    the same fields in the same order, the same JSON, defaults filled; and it refuses a missing
+    or unknown field instead of publishing half a message."""
+    from contracts import Applied, PlantStatus, PlantTruth, built
+
+    status = {"enabled": True, "brake": False, "enabling": True, "deadline_misses": 3}
+    applied = {"seq": 6, "torque": [1.5, -0.5], "enable": True, "brake": False, "setpoint_age": 0.012}
+    truth = {"ee": (0.4, 0.1), "contact_force": (2.0, -1.0), "qd": [0.1, 0.2]}
+    state = {"epoch": 9, "seq": 7, "time": 0.007, "q": [0.1, 0.2], "qd": [0.0, 0.3], "force_raw": (1.0, 2.0)}
+    validated = PlantState(
+        **state, source="fmu", status=PlantStatus(**status), applied=Applied(**applied), truth=PlantTruth(**truth)
+    )
+    fast = built(
+        PlantState,
+        **state,
+        source="fmu",
+        status=built(PlantStatus, **status),
+        applied=built(Applied, **applied),
+        truth=built(PlantTruth, **truth),
+    )
+    assert fast == validated
+    assert fast.model_dump_json() == validated.model_dump_json()
+    assert decode(PlantState, fast.model_dump_json(), dof=2) == validated
+    cmd = {"epoch": 1, "seq": 2, "time": 0.002, "torque": [0.5, 0.25], "enable": True}
+    assert built(MotorCommand, **cmd).model_dump_json() == MotorCommand(**cmd).model_dump_json()
+    with pytest.raises(TypeError, match=r"missing \['enable', 'time', 'torque'\]"):
+        built(MotorCommand, seq=1)
+    with pytest.raises(TypeError, match=r"unknown fields \['torques'\]"):
+        built(MotorCommand, **cmd, torques=[0.0, 0.0])

@@ -35,7 +35,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
-from contracts import Applied, HandCommand, MotorCommand, PlantState, PlantStatus, PlantTrace, PlantTruth
+from contracts import Applied, HandCommand, MotorCommand, PlantState, PlantStatus, PlantTrace, PlantTruth, built
 from contracts.graph import SERVICES
 from services.common.config import ConfigError
 from services.common.robot import START_POSE
@@ -78,18 +78,20 @@ def _state(
     applied: Applied,
     stopped: bool = False,
 ) -> PlantState:
-    # model_construct: our own output, built every cycle; every receiver validates it on decode
+    # built, not validated: our own output, every cycle; every receiver validates it on decode
     truth = None
     if r.ee is not None and r.contact_force is not None and r.qd_true is not None:
-        truth = PlantTruth.model_construct(ee=r.ee, contact_force=r.contact_force, qd=list(r.qd_true))
-    return PlantState.model_construct(
+        truth = built(PlantTruth, ee=r.ee, contact_force=r.contact_force, qd=list(r.qd_true))
+    return built(
+        PlantState,
         epoch=epoch,
         seq=seq,
         time=r.t,
         q=list(r.q),
         qd=list(r.qd),
         force_raw=r.force_raw,
-        status=PlantStatus.model_construct(
+        status=built(
+            PlantStatus,
             enabled=r.enabled,
             brake=r.brake,
             estop=r.estop or stopped,
@@ -123,7 +125,7 @@ def _brake_out(
     dt, every = 1.0 / d.rates.plant, d.rates.chain_every
     wd.stop()
     node.event("watchdog", seq=seq, t=reading.t, detail="plant stopping: torque off, brake on")
-    braked = Applied.model_construct(seq=-1, torque=[0.0] * node.dof, enable=False, brake=True)
+    braked = built(Applied, seq=-1, torque=[0.0] * node.dof, enable=False, brake=True)
     n = round(BRAKE_OUT / dt)
     tick = time.monotonic()
     for k in range(n + 1):
@@ -307,7 +309,8 @@ def _loop(
         hand = _hand_at(hands.newest_due(reading.t), reading.t, d.timeouts.hand_stale) if hands else None
         if hands is not None and hand is None and hands.newest is not None:
             hands.stale += 1  # hand commands came, but none fresh: the hand lets go
-        applied = Applied.model_construct(
+        applied = built(
+            Applied,
             seq=-1 if stale else wd.last_seq,
             torque=list(act.torque),
             enable=act.enable,

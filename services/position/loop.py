@@ -25,7 +25,7 @@ only after the enabling switch is released and pressed again
 
 from __future__ import annotations
 
-from contracts import JointSetpoint, MotorCommand, PlantState
+from contracts import JointSetpoint, MotorCommand, PlantState, built
 from services.position.core import (
     MODE_RANK,
     GuidingLatch,
@@ -159,7 +159,8 @@ class PositionLoop:
         node.extra["setpoint_age_ms"] = (age_s or 0.0) * 1e3
         # built every cycle: over the bus the plant validates it on decode; in the plant's process
         # its command watchdog takes it only with one finite torque per joint (CommandWatchdog.accept)
-        return MotorCommand.model_construct(
+        return built(
+            MotorCommand,
             epoch=node.run.epoch,  # stamped here: Node.publish would copy it to stamp it
             seq=st.seq,
             time=st.time,

@@ -588,6 +588,8 @@ class Node:
 
     def route_pending(self) -> None:
         """Route every item waiting in the inbox to its input, without waiting for more."""
+        if self._token is not None and self._inbox.empty():  # the usual case, each servo cycle
+            return
         for _ in range(INBOX_LIMIT):
             if not self.pump(0.0):
                 break
