@@ -269,8 +269,8 @@ def run(mode: Mode, servo: str, seconds: float, tmp: Path) -> FloorRun:
     try:
         time.sleep(1.0)
         for n in [*names, "plant"]:
-            out = subprocess.PIPE if n == "plant" else subprocess.DEVNULL
-            procs[n] = subprocess.Popen([py, "-m", "bench.floor", "node", n, str(dep), str(seconds), servo], stdout=out)
+            to = subprocess.PIPE if n == "plant" else subprocess.DEVNULL
+            procs[n] = subprocess.Popen([py, "-m", "bench.floor", "node", n, str(dep), str(seconds), servo], stdout=to)
         # CPU over the middle of a realtime run (after start-up, before the end)
         time.sleep(START + 1.5 + min(1.0, 0.1 * seconds))
         pids = {**{n: p.pid for n, p in procs.items()}, "router": router.pid}
@@ -278,12 +278,13 @@ def run(mode: Mode, servo: str, seconds: float, tmp: Path) -> FloorRun:
         time.sleep(0.6 * seconds if mode == "realtime" else 0.0)
         hz, dt = os.sysconf("SC_CLK_TCK"), time.monotonic() - t0
         cpu = {n: 100.0 * (_ticks(p) - c0[n]) / hz / dt for n, p in pids.items()} if mode == "realtime" else {}
-        stdout = procs["plant"].stdout
-        assert stdout is not None
-        line = stdout.readline()
-        if not line:
-            raise SystemExit("floor plant: no result (see its stderr)")
-        plant = PlantRun(**json.loads(line))
+        try:  # lockstep as slow as real time, or a wait the plant gives up on: its result or an error
+            out, _ = procs["plant"].communicate(timeout=START + 2 * seconds + 2 * LOCKSTEP_WAIT + 10)
+        except subprocess.TimeoutExpired:
+            raise SystemExit(f"floor plant ({mode}, servo: {servo}): no result after {2 * seconds:g} s") from None
+        if not out:
+            raise SystemExit(f"floor plant ({mode}, servo: {servo}): no result (see its stderr)")
+        plant = PlantRun(**json.loads(out.decode().splitlines()[-1]))
     finally:
         for p in [*procs.values(), router]:
             p.kill()
