@@ -132,6 +132,34 @@ def wait_for_line(lines: list[str], proc: subprocess.Popen[str], text: str, time
     return False
 
 
+def _proc_state(pid: int) -> str:
+    """``R``/``S``/``D``... and the kernel function a process waits in, from /proc."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        wchan = Path(f"/proc/{pid}/wchan").read_text().strip() or "-"
+    except OSError:
+        return "gone"
+    return f"{state}, waiting in {wchan}"
+
+
+class UpTimeoutError(subprocess.TimeoutExpired):
+    """``leadthrough up`` did not exit in time: what still runs, and what it said last."""
+
+    def __init__(self, exc: subprocess.TimeoutExpired, run: UpRun) -> None:
+        super().__init__(exc.cmd, exc.timeout)
+        left = [
+            f"{name} pid={pid} ({_proc_state(pid)})" for name, pids in run.pids.items() for pid in pids if alive(pid)
+        ]
+        self.detail = (
+            f"leadthrough up (pid {run.proc.pid}, {_proc_state(run.proc.pid)}) did not exit within "
+            f"{exc.timeout:g} s; its children still running: {', '.join(left) or 'none'}; its last lines:\n"
+            + "\n".join(run.lines[-40:])
+        )
+
+    def __str__(self) -> str:
+        return self.detail
+
+
 @dataclass
 class UpRun:
     """A running ``leadthrough up`` whose stderr is collected line by line."""
@@ -158,8 +186,12 @@ class UpRun:
         return wait_for_line(self.lines, self.proc, text, timeout)
 
     def wait(self, timeout: float) -> int:
-        """Wait for the launcher to exit; return its code."""
-        code = self.proc.wait(timeout=timeout)
+        """Wait for the launcher to exit; return its code. On a timeout the error says which of
+        its children still run (their state and kernel wait channel) and its last lines."""
+        try:
+            code = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired as exc:
+            raise UpTimeoutError(exc, self) from None
         time.sleep(0.1)
         return code
 

@@ -42,6 +42,7 @@ from services.runtime.shutdown import Shutdown
 from services.runtime.stdio import line_atomic_stderr
 
 GRACE = 1.5  # s between SIGTERM and SIGKILL
+KILL_WAIT = 10.0  # s to wait for a SIGKILLed child before going on without it
 #: s between SIGTERM and SIGKILL for the recorder: it takes what is still in flight (up to
 #: 0.5 s), writes out its backlog and then the file's summary and footer, which on a loaded
 #: machine took longer than GRACE (CI: a killed recorder left an MCAP without its footer)
@@ -274,7 +275,10 @@ class Launcher:
             except subprocess.TimeoutExpired:
                 self.say(f"{c.label} did not stop within {grace} s of SIGTERM: killing it")
                 c.proc.kill()
-                c.proc.wait()
+                try:  # a SIGKILLed process is gone at once unless stuck in the kernel (state D)
+                    c.proc.wait(timeout=KILL_WAIT)
+                except subprocess.TimeoutExpired:
+                    self.say(f"{c.label} still there {KILL_WAIT:g} s after SIGKILL (stuck in the kernel?): leaving it")
 
     def stop(self) -> None:
         """SIGTERM every child (services first, the recorder after them, so it keeps their last
@@ -309,6 +313,7 @@ class Launcher:
             code = 1
         finally:
             self.stop()
+        shutdown.ignore_from_now()  # done: a late signal must not raise inside the interpreter's exit
         return code
 
 

@@ -23,7 +23,7 @@ import pytest
 import zenoh
 
 from contracts import Keys
-from leadthrough.sandbox import ROOT, UpRun, alive, isolated_deploy, start_up
+from leadthrough.sandbox import ROOT, UpRun, UpTimeoutError, alive, isolated_deploy, start_up
 from services.common.config import DEPLOY_DIR as DEPLOY
 from services.common.deploy import load_deploy
 from services.common.robot import load_robot
@@ -114,6 +114,9 @@ def test_sigkill_of_up_takes_every_child_along(tmp_path: Path) -> None:
             _wait_cycling(up, seqs)
         # the router and every service that is a process of its own (servo: in_plant: not position)
         assert len(up.pids) >= 1 + len(load_deploy(dep).deploy.processes_on("local")), up.pids
+        # a wait that times out says what still runs (how a hung stop would show in CI)
+        with pytest.raises(UpTimeoutError, match=rf"children still running: .*plant pid={up.pids['plant'][-1]} \("):
+            up.wait(0.2)
         os.kill(up.proc.pid, signal.SIGKILL)
         up.proc.wait(timeout=5)
         deadline = time.monotonic() + 1.0
