@@ -203,7 +203,7 @@ class Launcher:
     def start(self) -> None:
         """Start the routers (waiting for their ports), check the bus is free, then start the services."""
         self.preflight()
-        for line in self.deploy.deploy.priority_inversions():
+        for line in self.deploy.deploy.priority_inversions() + self.deploy.deploy.servo_over_bus():
             self.say(f"WARNING {line}")
         for r in self.routers:
             self._spawn(r)

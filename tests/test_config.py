@@ -111,3 +111,15 @@ def test_routers_below_a_service_are_a_priority_inversion_warning(tmp_path: Path
     assert low.model_copy(update={"mode": "lockstep"}).priority_inversions() == []
     single = load_deploy(DEPLOY_DIR / "single-host.yaml").deploy.model_copy(update={"mode": "realtime"})
     assert single.priority_inversions() == []  # one host: not warned (no difference measured)
+
+
+def test_a_realtime_servo_loop_over_the_bus_is_warned() -> None:
+    """Realtime with ``servo: process`` (every cycle a Zenoh round trip) gets a warning naming
+    the fix; the shipped deploy files (in_plant) and lockstep do not."""
+    for name in ("single-host.yaml", "two-host.yaml", "single-host-board.yaml"):
+        shipped = load_deploy(DEPLOY_DIR / name).deploy
+        assert shipped.model_copy(update={"mode": "realtime"}).servo_over_bus() == [], name
+    own = load_deploy(DEPLOY_DIR / "single-host.yaml").deploy.model_copy(update={"servo": "process"})
+    assert own.servo_over_bus() == []  # lockstep: as fast as the round trips go, nothing missed
+    (line,) = own.model_copy(update={"mode": "realtime"}).servo_over_bus()
+    assert "servo: process in realtime" in line and "servo: in_plant" in line

@@ -179,6 +179,7 @@ def test_realtime_reports_misses(tmp_path: Path) -> None:
     assert last["status"]["deadline_misses"] == misses
     assert max(run["plant/state"]) == N
     assert misses < N  # reported, and the loop kept running
+    assert "[up] WARNING servo: process in realtime" in up.text, up.text  # and up said why to expect them
 
 
 def test_two_host_on_one_machine(tmp_path: Path) -> None:
