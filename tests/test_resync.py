@@ -306,6 +306,9 @@ def test_plant_restart_starts_a_new_run_without_a_jump(tmp_path: Path) -> None:
     fastest = max(_tool_speed(s) for s in new["plant/state"].values())
     assert fastest <= 1.1 * V_MAX, f"the arm moved at {fastest:.3f} m/s after the restart"
     assert any(s["applied"]["seq"] >= 0 and not s["status"]["brake"] for s in new["plant/state"].values())
+    # the operator waited for the new run's tare again (it stops receiving the samples after a
+    # tare and takes them up again in a new run) and grips again
+    assert any(h["engaged"] for h in new["operator/hand"].values()), "the operator never gripped in the new run"
 
 
 def test_impedance_stopped_for_a_second_resumes_without_a_jump(tmp_path: Path) -> None:

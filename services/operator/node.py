@@ -2,9 +2,10 @@
 
 The operator feels the plant's ground-truth contact force and sees the tool point (both in
 ``PlantState.truth``); each reaction of a reactive operator is logged on stderr. It grips the
-handle only once the force sensor has tared (it watches the sensor's samples). A hand command
-says where the hand is one chain period later (its ``time``); the plant moves the anchor along
-the hand's velocity in between. When the arm is braked under the hand (the state's brake bit)
+handle only once the force sensor has tared: it watches the sensor's samples until then and
+stops receiving them once the tare is done (a restarted plant's new run starts it again). A
+hand command says where the hand is one chain period later (its ``time``); the plant moves the
+anchor along the hand's velocity in between. When the arm is braked under the hand (the state's brake bit)
 it lets go and grips again, as a person would (``regrip`` in the scenario).
 
 A person on the web pendant (``pendant/hand``, simulation only: only this simulated operator
@@ -45,6 +46,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         if node.new_runs != runs:  # the plant restarted: the scenario begins again, after a tare
             runs, tared, reported, released = node.new_runs, False, 0, 0
             op, person = Operator(scenario, (l1, l2)), PendantHand()
+            node.resume(force)
         if not tared:  # deterministic in lockstep: decide on the previous tick's sample (or a later one)
             prev = st.seq - every
 
@@ -56,6 +58,8 @@ def serve(node: Node, opts: ServiceOptions) -> None:
                 node.wait(lambda: sample() is not None, chain_wait)
             f = sample() if not node.realtime else force.newest
             tared = f is not None and not f.taring
+            if tared:  # the samples say nothing more to the operator this run: stop receiving them
+                node.pause(force)
         if st.truth is not None:
             tool, felt = st.truth.ee, st.truth.contact_force
         else:

@@ -362,7 +362,7 @@ class Node:
         self._session: zenoh.Session | None = None
         self._pubs: dict[str, zenoh.Publisher] = {}  # by full key
         self._by_topic: dict[str, zenoh.Publisher] = {}  # by topic key (publish's lookup)
-        self._subs: list[zenoh.Subscriber[Any]] = []
+        self._subs: dict[int, zenoh.Subscriber[Any]] = {}  # by input index (a paused input has none)
         self._token: zenoh.LivelinessToken | None = None
         self._event_seq = 0
         self._stats_seq = 0
@@ -431,7 +431,7 @@ class Node:
             self.log(f"gc: {self._gc.collections} collections, the longest {self._gc.longest * 1e3:.1f} ms")
         if sum(self.overflow.values()):
             self.log(f"inbox overflowed: dropped {dict(self.overflow)}")
-        for s in self._subs:
+        for s in self._subs.values():
             s.undeclare()
         self._subs.clear()
         for p in self._pubs.values():
@@ -479,7 +479,7 @@ class Node:
                 held[0] += len(data)
             inbox.put((index, str(sample.key_expr), data, time.monotonic()))
 
-        self._subs.append(self.session.declare_subscriber(key, _cb))
+        self._subs[index] = self.session.declare_subscriber(key, _cb)
 
     def input(
         self,
@@ -499,6 +499,20 @@ class Node:
         self._inputs.append(inp)
         self._subscribe(pattern, len(self._inputs) - 1)
         return inp
+
+    def pause(self, inp: Input[Any]) -> None:
+        """Stop receiving ``inp`` until :meth:`resume`: its subscription is undeclared, so its
+        messages cost this node nothing (each delivery is ~50 µs of CPU here). What it holds
+        stays; what is still in the inbox is routed to it as usual."""
+        sub = self._subs.pop(self._inputs.index(inp), None)
+        if sub is not None:
+            sub.undeclare()
+
+    def resume(self, inp: Input[Any]) -> None:
+        """Receive ``inp`` again after :meth:`pause` (nothing of what came meanwhile)."""
+        index = self._inputs.index(inp)
+        if index not in self._subs:
+            self._subscribe(inp.pattern, index)
 
     def raw_input(self, pattern: str) -> RawInput:
         """Declare a raw input (the recorder): payloads are handed over undecoded."""
