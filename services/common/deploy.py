@@ -218,13 +218,14 @@ class Deploy(Strict):
     def servo_over_bus(self) -> list[str]:
         """A warning for a realtime deployment whose servo loop is a Zenoh round trip per cycle
         (``servo: process``): on 2 cores with zenoh-python it misses its 1 kHz deadlines (the
-        loop benchmark: 63 % with the services, 12 % with bare forwarders on the same sessions;
-        the round trip takes ~0.7 ms of the 1 ms). Empty in lockstep or with ``servo: in_plant``."""
+        loop benchmark: 30-63 % with the services, 0.8-12 % with bare forwarders on the same
+        sessions; the round trip takes 0.5-0.7 ms of the 1 ms). Empty in lockstep or with
+        ``servo: in_plant``."""
         if self.mode != "realtime" or self.servo != "process":
             return []
         return [
             "servo: process in realtime: every 1 kHz servo cycle is a Zenoh round trip plant -> position -> plant "
-            "(~0.7 ms of the 1 ms on a 2-core machine; the loop benchmark misses 12-63 % of the deadlines); "
+            "(0.5-0.7 ms of the 1 ms on a 2-core machine; the loop benchmark missed 30-63 % of the deadlines); "
             "run the position controller in the plant's process (servo: in_plant)"
         ]
 
