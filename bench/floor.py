@@ -226,7 +226,8 @@ def node_main(argv: list[str]) -> None:
     bus.session.close()
 
 
-def _ticks(pid: int) -> int:
+def cpu_ticks(pid: int) -> int:
+    """User + system CPU of process ``pid`` so far [clock ticks], from /proc (0: gone)."""
     try:
         f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
@@ -274,10 +275,10 @@ def run(mode: Mode, servo: str, seconds: float, tmp: Path) -> FloorRun:
         # CPU over the middle of a realtime run (after start-up, before the end)
         time.sleep(START + 1.5 + min(1.0, 0.1 * seconds))
         pids = {**{n: p.pid for n, p in procs.items()}, "router": router.pid}
-        c0, t0 = {n: _ticks(p) for n, p in pids.items()}, time.monotonic()
+        c0, t0 = {n: cpu_ticks(p) for n, p in pids.items()}, time.monotonic()
         time.sleep(0.6 * seconds if mode == "realtime" else 0.0)
         hz, dt = os.sysconf("SC_CLK_TCK"), time.monotonic() - t0
-        cpu = {n: 100.0 * (_ticks(p) - c0[n]) / hz / dt for n, p in pids.items()} if mode == "realtime" else {}
+        cpu = {n: 100.0 * (cpu_ticks(p) - c0[n]) / hz / dt for n, p in pids.items()} if mode == "realtime" else {}
         try:  # lockstep as slow as real time, or a wait the plant gives up on: its result or an error
             out, _ = procs["plant"].communicate(timeout=START + 2 * seconds + 2 * LOCKSTEP_WAIT + 10)
         except subprocess.TimeoutExpired:

@@ -236,14 +236,6 @@ def _service_pids() -> dict[int, str]:
     return out
 
 
-def _cpu_ticks(pid: int) -> int:
-    try:
-        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return int(f[11]) + int(f[12])
-    except OSError:
-        return 0
-
-
 def system_run(
     deploy_path: Path, duration: float, tmp: Path, scenario: str | None = None
 ) -> tuple[dict[str, str], dict[str, int], dict[str, float], Path]:
@@ -265,12 +257,13 @@ def system_run(
             now = time.monotonic()
             if t_cpu is None and now - t0 > 5.0:  # after start-up: every process of this run
                 mine = {p: c for p, c in _service_pids().items() if str(deploy_path) in c}
-                t_cpu = (now, {p: _cpu_ticks(p) for p in mine})
+                t_cpu = (now, {p: bench_floor.cpu_ticks(p) for p in mine})
                 names = {p: c.split("services.runtime.process ")[1].split()[0] for p, c in mine.items()}
             elif t_cpu is not None and not cpu and now - t_cpu[0] > max(3.0, 0.5 * duration - 5.0):
                 hz = os.sysconf("SC_CLK_TCK")
                 for p, c0 in t_cpu[1].items():
-                    cpu[names[p]] = cpu.get(names[p], 0.0) + 100.0 * (_cpu_ticks(p) - c0) / hz / (now - t_cpu[0])
+                    used = (bench_floor.cpu_ticks(p) - c0) / hz
+                    cpu[names[p]] = cpu.get(names[p], 0.0) + 100.0 * used / (now - t_cpu[0])
             time.sleep(0.2)
     finally:
         up.kill_all()

@@ -5,8 +5,8 @@ The operator feels the plant's ground-truth contact force and sees the tool poin
 handle only once the force sensor has tared: it watches the sensor's samples until then and
 stops receiving them once the tare is done (a restarted plant's new run starts it again). A
 hand command says where the hand is one chain period later (its ``time``); the plant moves the
-anchor along the hand's velocity in between. When the arm is braked under the hand (the state's brake bit)
-it lets go and grips again, as a person would (``regrip`` in the scenario).
+anchor along the hand's velocity in between. When the arm is braked under the hand (the
+state's brake bit) it lets go and grips again, as a person would (``regrip`` in the scenario).
 
 A person on the web pendant (``pendant/hand``, simulation only: only this simulated operator
 takes it) takes the hand over from the scenario with their first HandTarget and keeps it for
