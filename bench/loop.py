@@ -106,7 +106,8 @@ def _state(seq: int, q: tuple[float, float]) -> bytes:
     )
 
 
-EVERY = 5  # plant cycles per chain tick in the shipped deploy files (1000 / 200 Hz)
+#: plant cycles per chain tick in the shipped deploy file (1000 / 200 Hz)
+EVERY = load_deploy().deploy.rates.chain_every
 
 
 def service_round_trips(deploy_path: Path, n: int) -> tuple[list[float], list[float]]:

@@ -18,6 +18,7 @@ from leadthrough.stability import models
 from leadthrough.stability.cli import check_files
 from leadthrough.stability.margins import disk_margin, frequency_grid, loop_margins, response
 from services.common.config import DEPLOY_DIR
+from services.common.deploy import load_deploy
 
 # NOTES reference case (python-control 0.10.2 section)
 J, B, KP, KI, KD, WF, DT = 0.01, 0.1, 64.8, 626.0, 1.19, 1257.0, 1e-3
@@ -161,18 +162,22 @@ def test_delay_margin_floor_is_one_sample(tmp_path: Path) -> None:
     }
     rows = {(r.loop, r.metric): r for r in _report(_write_variant(tmp_path, latency=zero)).rows}
     assert rows[("servo joint 1", "delay margin")].required == pytest.approx(1e-3)
-    assert rows[("hand guiding", "delay margin")].required == pytest.approx(5e-3)
+    chain_period = load_deploy(DEPLOY_DIR / "single-host.yaml").deploy.rates.chain_period
+    assert rows[("hand guiding", "delay margin")].required == pytest.approx(chain_period)  # 5 ms at 200 Hz
     files = _write_variant(tmp_path, requirements={"delay_margin_min_samples": 0.5})
     assert _cli(files) == 2
 
 
 def test_chain_transport_counts_in_whole_samples(tmp_path: Path) -> None:
     from leadthrough.stability.check import takeover_samples
-    from services.common.deploy import load_deploy
 
-    assert takeover_samples(load_deploy(DEPLOY_DIR / "two-host.yaml").deploy) == 5  # 2.3 ms: absorbed
-    files = _write_variant(tmp_path, latency={"sensor_impedance": 0.004, "impedance_position": 0.0021})
-    assert takeover_samples(load_deploy(files[0]).deploy) == 7  # 6.4 ms -> the 7th plant sample
+    two_host = load_deploy(DEPLOY_DIR / "two-host.yaml").deploy
+    every = two_host.rates.chain_every  # 5 plant samples at 200 Hz
+    assert takeover_samples(two_host) == every  # 2.3 ms: absorbed
+    # plant_sensor 0.3 ms + these: one chain period + 2.4 ms -> the (every + 3)-th plant sample
+    over = {"sensor_impedance": every * 1e-3, "impedance_position": 0.0021}
+    files = _write_variant(tmp_path, latency=over)
+    assert takeover_samples(load_deploy(files[0]).deploy) == every + 3
     rows = {(r.loop, r.metric): r for r in _report(files).rows}
     base = {(r.loop, r.metric): r for r in _report(_write_variant(tmp_path)).rows}
     assert rows[("hand guiding", "phase margin")].value < base[("hand guiding", "phase margin")].value

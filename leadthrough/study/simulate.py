@@ -1,12 +1,12 @@
 """One study run: one simulated operator, one strategy, the real cores and the FMU in one process.
 
 :class:`OperatorLoop` is :class:`~leadthrough.stability.closed_loop.ClosedLoop` (the cores +
-Reference + ScaraPlant FMU with the lockstep timing of the nodes) with the operator core in the
-loop, timed as the operator node and the plant node time it: at each chain tick the operator
-sees the tool point and the contact force of that tick's plant state, decides whether the
-sensor has tared from the previous tick's force sample, and says where its hand is one chain
-period later; the plant takes the newest hand command due at each plant step and moves the
-anchor along the command's velocity in between.
+Reference + ScaraPlant FMU with the lockstep timing of the nodes, at the shipped deploy file's
+rates) with the operator core in the loop, timed as the operator node and the plant node time
+it: at each chain tick the operator sees the tool point and the contact force of that tick's
+plant state, decides whether the sensor has tared from the previous tick's force sample, and
+says where its hand is one chain period later; the plant takes the newest hand command due at
+each plant step and moves the anchor along the command's velocity in between.
 
 :func:`run_one` plays an :class:`~leadthrough.study.sampling.OperatorSample` under a strategy
 until the operator has finished its push (a reactive operator backed off, a stubborn one gave
@@ -28,6 +28,7 @@ from leadthrough.gains import Gains, load_gains
 from leadthrough.stability.closed_loop import ClosedLoop
 from leadthrough.study.sampling import LINKS, OperatorSample, scenario
 from leadthrough.study.strategies import Strategy, repulsion_for, strategy_gains
+from services.common.deploy import load_deploy
 from services.common.robot import RobotConfig, fk2, kappa2, load_robot
 from services.operator.core import Move, Operator, Phase, Scenario
 
@@ -168,6 +169,14 @@ def _defaults() -> tuple[RobotConfig, Gains]:
     return load_robot(), load_gains()
 
 
+@lru_cache(maxsize=1)
+def _timing() -> dict[str, Any]:
+    """The shipped deploy file's rates as :class:`ClosedLoop` timing: plant rate [Hz], plant
+    periods per chain tick, and the setpoint's take-over one chain period after its tick."""
+    rates = load_deploy().deploy.rates
+    return {"rate": rates.plant, "every": rates.chain_every, "takeover": rates.chain_every}
+
+
 def make_loop(
     s: OperatorSample, strategy: Strategy, robot: RobotConfig | None = None, gains: Gains | None = None
 ) -> OperatorLoop:
@@ -178,7 +187,9 @@ def make_loop(
     g = strategy_gains(strategy, gains)
     extra = repulsion_for(g, LINKS) if strategy == "repulsive" else None
     overrides = {"hand_stiffness": s.grip_stiffness, "hand_damping": s.grip_damping}
-    return OperatorLoop(robot, g, scenario(s), seed=s.fmu_seed, overrides=overrides, record=False, extra_force=extra)
+    return OperatorLoop(
+        robot, g, scenario(s), seed=s.fmu_seed, overrides=overrides, record=False, extra_force=extra, **_timing()
+    )
 
 
 def run_one(
@@ -271,7 +282,7 @@ def free_space_force(strategy: Strategy, robot: RobotConfig | None = None, gains
     forces: list[float] = []
     for q0, direction in FREE_SPACE_MOVES:
         sc = free_space_scenario(q0, direction)
-        loop = OperatorLoop(robot, g, sc, seed=0, record=False, extra_force=extra)
+        loop = OperatorLoop(robot, g, sc, seed=0, record=False, extra_force=extra, **_timing())
         try:
             u = (math.cos(math.radians(direction)), math.sin(math.radians(direction)))
             acc, m = 0.0, 0

@@ -192,7 +192,7 @@ class GuidingLatch:
     * ``guiding``: fresh guiding setpoints drive; a fresh idle one makes it ``ready``.
 
     From ``ready`` or ``guiding``, a stale setpoint of the hand chain (guiding or idle: the link
-    is cut or a service stalled) brakes the arm (``held``) and says why. The 200 Hz setpoint
+    is cut or a service stalled) brakes the arm (``held``) and says why. The chain-rate setpoint
     stream is the heartbeat, timed by when each setpoint came here: a cut link or a silent
     service brakes the arm ``timeout`` (plus the cycle that applies it) after the last setpoint
     that came through, so within that of the cut, long before the transport's own lease (10 s)
