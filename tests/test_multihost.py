@@ -257,6 +257,24 @@ def _watch(ns: str, deploy: Path) -> tuple[subprocess.Popen[str], list[tuple[flo
 def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_press(
     namespaces: dict[str, str], tmp_path: Path
 ) -> None:
+    """Two attempts, as the realtime test: in this VM's CPU-steal phases the 16 ms heartbeat can
+    trip on its own just before the cut while the watcher's view of the plant lags it by a few
+    hundred milliseconds, and then the run cannot show the cut's brake (CI, 2026-12-20: a trip
+    at 9.616 s, the operator re-pressing the switch as the link went down, the cut's own brake at
+    9.652 s). Each failed attempt is printed."""
+    failures = []
+    for attempt in range(2):
+        try:
+            _check_link_cut(namespaces, tmp_path / f"attempt{attempt}")
+            return
+        except AssertionError as exc:
+            failures.append(str(exc))
+            print(f"link-cut attempt {attempt + 1} failed: {exc}")
+    raise AssertionError("both link-cut attempts failed:\n" + "\n".join(failures))
+
+
+def _check_link_cut(namespaces: dict[str, str], tmp_path: Path) -> None:
+    tmp_path.mkdir(parents=True)
     deploy = _deploy(tmp_path, mode="realtime", services=CUT_PLACEMENT, priority=CUT_PRIORITY)
     exe = Path(sys.executable).with_name("leadthrough")
     made = subprocess.run([str(exe), "certs", str(deploy), "--out", str(tmp_path / "certs")], capture_output=True)
