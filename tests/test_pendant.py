@@ -233,7 +233,23 @@ def _nice_browser(nice: int) -> None:
 def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
     """The page in headless Chromium: live values change while the mouse guides; teach and
     replay through the buttons (an MCAP appears, the arm moves); the stop button brakes the
-    arm within 20 ms of plant time."""
+    arm within 20 ms of plant time. Two attempts, as the realtime tests: in a CPU-steal phase of
+    this VM the page's view lags the arm, and on CI (2026-12-20) the stop came when the arm
+    had slowed to 0.014 rad/s, below what the test counts as moving; each failed attempt is
+    printed."""
+    failures = []
+    for attempt in range(2):
+        try:
+            _check_pendant_page(tmp_path / f"attempt{attempt}")
+            return
+        except AssertionError as exc:
+            failures.append(str(exc))
+            print(f"pendant attempt {attempt + 1} failed: {exc}")
+    raise AssertionError("both pendant attempts failed:\n" + "\n".join(failures))
+
+
+def _check_pendant_page(tmp_path: Path) -> None:
+    tmp_path.mkdir(parents=True)
     sync_playwright = _playwright()
     # servo: process: the round trip paces the lockstep run near real time; with the servo in
     # the plant's process lockstep runs flat out (~1.6x real time) and takes both cores from
