@@ -106,14 +106,11 @@ def _state(seq: int, q: tuple[float, float]) -> bytes:
     )
 
 
-#: plant cycles per chain tick in the shipped deploy file (1000 / 200 Hz)
-EVERY = load_deploy().deploy.rates.chain_every
-
-
 def service_round_trips(deploy_path: Path, n: int) -> tuple[list[float], list[float]]:
     """(b) state -> command round trips with the real position service; (c) state -> setpoint
     through the real sensor, supervisor and impedance services [s]."""
     keys = Keys(load_robot().name)
+    every = load_deploy(deploy_path).deploy.rates.chain_every  # plant cycles per chain tick
     procs = [
         subprocess.Popen(
             [
@@ -165,20 +162,20 @@ def service_round_trips(deploy_path: Path, n: int) -> tuple[list[float], list[fl
                     break
                 time.sleep(0.2)
             time.sleep(1.0)  # let the subscriptions propagate
-            # as the plant runs: consecutive cycles, every EVERY-th a chain tick; each state is
+            # as the plant runs: consecutive cycles, every `every`-th a chain tick; each state is
             # answered by the position service (the round trip), a chain tick also by the chain,
             # whose setpoint arrives while the servo loop goes on
             sent_at: dict[int, float] = {}
-            warm = 300 * EVERY
+            warm = 300 * every
             start = time.perf_counter()
-            for seq in range(warm + EVERY * n):
+            for seq in range(warm + every * n):
                 payload = _state(seq, (0.0, 1.2))
                 wait = start + seq * 1e-3 - time.perf_counter()  # on the plant's 1 kHz schedule
                 if wait > 0:
                     time.sleep(wait)
                 t0 = time.perf_counter()
-                pubs[seq % EVERY == 0].put(payload)
-                if seq % EVERY == 0:
+                pubs[seq % every == 0].put(payload)
+                if seq % every == 0:
                     sent_at[seq] = t0
                 got_cmd = None
                 deadline = t0 + 2.0

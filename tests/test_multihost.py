@@ -40,7 +40,7 @@ from leadthrough.sandbox import ROOT, UpRun, isolated_deploy, start_up
 from services.common.config import DEPLOY_DIR
 from services.common.deploy import load_deploy
 from services.common.robot import fk2, load_robot
-from tests.svc_util import events, load_run
+from tests.svc_util import events, load_run, two_attempts
 
 pytestmark = pytest.mark.slow
 DURATION = 4.0
@@ -262,15 +262,7 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
     hundred milliseconds, and then the run cannot show the cut's brake (CI, 2026-12-20: a trip
     at 9.616 s, the operator re-pressing the switch as the link went down, the cut's own brake at
     9.652 s). Each failed attempt is printed."""
-    failures = []
-    for attempt in range(2):
-        try:
-            _check_link_cut(namespaces, tmp_path / f"attempt{attempt}")
-            return
-        except AssertionError as exc:
-            failures.append(str(exc))
-            print(f"link-cut attempt {attempt + 1} failed: {exc}")
-    raise AssertionError("both link-cut attempts failed:\n" + "\n".join(failures))
+    two_attempts("link-cut", lambda tmp: _check_link_cut(namespaces, tmp), tmp_path)
 
 
 def _check_link_cut(namespaces: dict[str, str], tmp_path: Path) -> None:

@@ -29,7 +29,7 @@ from services.common import security
 from services.common.config import DEPLOY_DIR
 from services.operator.core import PendantHand
 from services.plant.watchdog import CommandWatchdog
-from tests.svc_util import read_standard
+from tests.svc_util import read_standard, two_attempts
 
 CHROMIUM = Path("/usr/bin/chromium")
 FLAGS = [
@@ -237,15 +237,7 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
     this VM the page's view lags the arm, and on CI (2026-12-20) the stop came when the arm
     had slowed to 0.014 rad/s, below what the test counts as moving; each failed attempt is
     printed."""
-    failures = []
-    for attempt in range(2):
-        try:
-            _check_pendant_page(tmp_path / f"attempt{attempt}")
-            return
-        except AssertionError as exc:
-            failures.append(str(exc))
-            print(f"pendant attempt {attempt + 1} failed: {exc}")
-    raise AssertionError("both pendant attempts failed:\n" + "\n".join(failures))
+    two_attempts("pendant", _check_pendant_page, tmp_path)
 
 
 def _check_pendant_page(tmp_path: Path) -> None:

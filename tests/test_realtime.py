@@ -16,6 +16,7 @@ from leadthrough.experiments import analysis
 from leadthrough.experiments.harness import run_experiment
 from leadthrough.gains import load_gains
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
+from tests.svc_util import two_attempts
 
 pytestmark = pytest.mark.slow
 
@@ -24,15 +25,7 @@ def test_realtime_guiding_follows_the_hand(tmp_path: Path) -> None:
     """Two attempts: a realtime run on a shared machine is timing-sensitive (a heartbeat trip
     makes the scripted operator grip again mid-push); each failed attempt is printed, and one
     crossing of the lower kappa band seen on CI is an open finding of issue 11."""
-    failures = []
-    for attempt in range(2):
-        try:
-            _check_realtime_run(tmp_path / f"attempt{attempt}")
-            return
-        except AssertionError as exc:
-            failures.append(str(exc))
-            print(f"realtime attempt {attempt + 1} failed: {exc}")
-    raise AssertionError("both realtime attempts failed:\n" + "\n".join(failures))
+    two_attempts("realtime", _check_realtime_run, tmp_path)
 
 
 def _check_realtime_run(tmp_path: Path) -> None:

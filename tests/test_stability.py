@@ -172,12 +172,12 @@ def test_chain_transport_counts_in_whole_samples(tmp_path: Path) -> None:
     from leadthrough.stability.check import takeover_samples
 
     two_host = load_deploy(DEPLOY_DIR / "two-host.yaml").deploy
-    every = two_host.rates.chain_every  # 5 plant samples at 200 Hz
-    assert takeover_samples(two_host) == every  # 2.3 ms: absorbed
-    # plant_sensor 0.3 ms + these: one chain period + 2.4 ms -> the (every + 3)-th plant sample
-    over = {"sensor_impedance": every * 1e-3, "impedance_position": 0.0021}
+    rates = two_host.rates
+    assert takeover_samples(two_host) == rates.chain_every  # 2.3 ms: absorbed
+    # plant_sensor 0.3 ms + these: one chain period + 2.4 ms -> 3 plant samples (at 1 kHz) after it
+    over = {"sensor_impedance": rates.chain_period, "impedance_position": 0.0021}
     files = _write_variant(tmp_path, latency=over)
-    assert takeover_samples(load_deploy(files[0]).deploy) == every + 3
+    assert takeover_samples(load_deploy(files[0]).deploy) == rates.chain_every + math.ceil(0.0024 * rates.plant)
     rows = {(r.loop, r.metric): r for r in _report(files).rows}
     base = {(r.loop, r.metric): r for r in _report(_write_variant(tmp_path)).rows}
     assert rows[("hand guiding", "phase margin")].value < base[("hand guiding", "phase margin")].value

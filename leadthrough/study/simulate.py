@@ -25,6 +25,7 @@ from typing import Any
 
 import plant_fmu.plant as fmu_plant
 from leadthrough.gains import Gains, load_gains
+from leadthrough.stability.check import takeover_samples
 from leadthrough.stability.closed_loop import ClosedLoop
 from leadthrough.study.sampling import LINKS, OperatorSample, scenario
 from leadthrough.study.strategies import Strategy, repulsion_for, strategy_gains
@@ -171,10 +172,12 @@ def _defaults() -> tuple[RobotConfig, Gains]:
 
 @lru_cache(maxsize=1)
 def _timing() -> dict[str, Any]:
-    """The shipped deploy file's rates as :class:`ClosedLoop` timing: plant rate [Hz], plant
-    periods per chain tick, and the setpoint's take-over one chain period after its tick."""
-    rates = load_deploy().deploy.rates
-    return {"rate": rates.plant, "every": rates.chain_every, "takeover": rates.chain_every}
+    """The shipped deploy file's timing as :class:`ClosedLoop` takes it: plant rate [Hz], plant
+    periods per chain tick, and the plant samples from a tick to the setpoint's take-over (as
+    the stability check counts them, :func:`~leadthrough.stability.check.takeover_samples`)."""
+    deploy = load_deploy().deploy
+    rates = deploy.rates
+    return {"rate": rates.plant, "every": rates.chain_every, "takeover": takeover_samples(deploy)}
 
 
 def make_loop(
