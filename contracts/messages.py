@@ -90,6 +90,7 @@ class PlantStatus(BaseModel):
     fault: bool = False
     end_stop: bool = False
     enabling: bool = False  # the handle's enabling switch is held (FMU: the hand is engaged)
+    safety_stop: bool = False  # the safety monitor holds the arm until the enabling switch is pressed anew
     deadline_misses: Count = 0
     command_timeouts: Count = 0
 
@@ -224,6 +225,7 @@ class Event(Message):
         "zone_entered",
         "zone_left",
         "watchdog",
+        "safety",
         "fault",
         "invalid_input",
         "deadline_miss",

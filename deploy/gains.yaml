@@ -16,11 +16,17 @@ impedance:
                                    # counted (checked): a silent supervisor makes the arm as heavy as it
                                    # could ever ask for
   safety:
-    enabled: true                  # hard layer beyond the paper; off in the baseline
+    # The hard layer and the safety monitor (beyond the paper). The arm never passes a joint
+    # range end nor goes below kappa_min: the setpoint bounds sit inside them by a margin that
+    # `leadthrough check-limits` derives from the robot file and the position gains (how far the
+    # servo gives way under the largest push it holds, and how far a safety stop travels).
+    enabled: true                  # off only in the simulated baseline (a board plant keeps it)
     kappa_min: 0.025               # [assumption] |q2| >= 7 deg; below the FLC's lower band
-    kappa_margin_deg: 0.5          # the setpoint stays 0.5 deg of elbow above it: the arm lags the setpoint
-    joint_margin_deg: 0.0          # setpoint limit = the joint range itself
-    brake_decel: 20.0              # [assumption] rad/s^2, braking towards a bound
+    kappa_margin_deg: 0.0          # extra margin [deg] on top of the derived one
+    joint_margin_deg: 0.0          # extra margin [deg] on top of the derived one
+    brake_decel: 10.0              # [assumption] rad/s^2, braking the setpoint towards a bound: at 20
+                                   # it took 27 of joint 1's 60 N*m, at 10 the servo keeps 36 N*m for the push
+    hold_deflection_deg: 0.25      # [assumption] the safety stop's hold gives full motor torque at 0.25 deg
 
 supervisor:
   # Singularity FLC (paper Fig. 5-6): input kappa = sigma_min/sigma_max, output x250 -> B_c.

@@ -117,6 +117,12 @@ def _check_stability(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _check_limits(args: argparse.Namespace) -> int:
+    from leadthrough.stability.limits_cli import run
+
+    return run(args)
+
+
 def _up(args: argparse.Namespace) -> int:
     from services.launcher import up
     from services.runtime.options import service_options
@@ -333,6 +339,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
     s.add_argument("--plots", metavar="DIR", help="write Bode/Nyquist PNGs into DIR")
     s.set_defaults(func=_check_stability)
+
+    lim = sub.add_parser(
+        "check-limits", help="the safety margins derived from the robot and gains; exit 1 if none fits"
+    )
+    lim.add_argument("--gains", help="gains YAML (default: the deploy file's)")
+    lim.add_argument("--robot", help="robot YAML (default: the deploy file's)")
+    lim.add_argument("--deploy", default=None, help="deploy YAML (default: deploy/single-host.yaml)")
+    lim.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    lim.set_defaults(func=_check_limits)
     return p
 
 

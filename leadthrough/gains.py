@@ -14,6 +14,7 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, model_validator
 
 from services.common.config import DEPLOY_DIR, ConfigError, load_model
+from services.common.limits import SafetyLimits, limits_for
 from services.common.robot import PlanarArm, RobotConfig, load_robot
 from services.impedance.core import Impedance, ImpedanceConfig
 from services.position.core import PositionConfig, PositionController
@@ -103,6 +104,12 @@ class Cores:
     position: PositionController
 
 
+def safety_limits(robot: RobotConfig, gains: Gains, plant_rate: float = 1000.0) -> SafetyLimits:
+    """The hard layer's and the safety monitor's bounds for ``robot`` and ``gains`` at the plant
+    rate [Hz] (:mod:`services.common.limits`; raises ``NoMarginError`` when no margin fits)."""
+    return limits_for(robot, gains.position.joints, plant_rate, gains.impedance.safety)
+
+
 def make_cores(robot: RobotConfig | None = None, gains: Gains | None = None) -> Cores:
     """Build all four cores (defaults: the shipped FUM SCARA robot and gains files)."""
     robot = robot or load_robot()
@@ -114,6 +121,6 @@ def make_cores(robot: RobotConfig | None = None, gains: Gains | None = None) -> 
         gains=gains,
         sensor=ForceProcessor(gains.sensor, robot.force_sensor.range),
         supervisor=Supervisor(gains.supervisor, (arm.lengths[0], arm.lengths[1])),
-        impedance=Impedance.for_arm(gains.impedance, arm),
+        impedance=Impedance.for_arm(gains.impedance, arm, safety_limits(robot, gains)),
         position=PositionController(gains.position, tuple(j.motor.torque_max for j in robot.joints)),
     )

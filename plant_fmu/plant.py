@@ -131,8 +131,11 @@ def robot_parameters(robot: RobotConfig) -> dict[str, float | int]:
         p[f"joint{i}_encoder_counts"] = joint.motor.encoder_counts_per_rev
         p[f"joint{i}_viscous"] = joint.friction.viscous
         p[f"joint{i}_coulomb"] = joint.friction.coulomb
+        p[f"joint{i}_brake_torque"] = joint.motor.brake_torque
     p["end_stop_stiffness"] = robot.end_stop.stiffness
     p["end_stop_damping"] = robot.end_stop.damping
+    p["brake_stiffness"] = robot.brake.stiffness
+    p["brake_damping"] = robot.brake.damping
     p["friction_smoothing_velocity"] = robot.friction_smoothing_velocity
     p["force_sensor_range"] = robot.force_sensor.range
     p["force_sensor_noise_std"] = robot.force_sensor.noise_std

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from leadthrough.gains import Gains
+from leadthrough.gains import Gains, safety_limits
 from services.common.robot import PlanarArm, fk2, kappa2
 from services.impedance.core import Impedance, ImpedanceInput, ImpedanceOutput
 
@@ -17,7 +17,7 @@ DT = 0.001
 def _imp(arm: PlanarArm, gains: Gains, **changes: object) -> Impedance:
     safety = gains.impedance.safety.model_copy(update=changes.pop("safety", {}))  # type: ignore[arg-type]
     cfg = gains.impedance.model_copy(update={"force_deadband": 0.0, "safety": safety, **changes})
-    return Impedance.for_arm(cfg, arm)
+    return Impedance.for_arm(cfg, arm, safety_limits(arm.config, gains.model_copy(update={"impedance": cfg})))
 
 
 def _run(
@@ -82,7 +82,7 @@ def test_setpoint_stays_put_without_force(arm: PlanarArm, gains: Gains) -> None:
 
 
 def test_deadband_removes_small_forces(arm: PlanarArm, gains: Gains) -> None:
-    imp = Impedance.for_arm(gains.impedance, arm)  # shipped deadband 0.5 N
+    imp = Impedance.for_arm(gains.impedance, arm, safety_limits(arm.config, gains))  # shipped deadband 0.5 N
     outs = _run(imp, Q0, (0.3, -0.2), 500)
     np.testing.assert_allclose(outs[-1].q_des, Q0, atol=1e-12)
 
@@ -158,12 +158,15 @@ def test_safety_holds_at_joint_range_and_releases(arm: PlanarArm, gains: Gains) 
     push = tuple(80.0 * j[:, 0] / np.linalg.norm(j[:, 0]))
     outs = _run(imp, q0, (float(push[0]), float(push[1])), 3000)
     q1max = max(o.q_des[0] for o in outs)
-    assert q1max <= arm.q_max[0] + 1e-12
-    assert outs[-1].q_des[0] == pytest.approx(arm.q_max[0], abs=1e-6)  # boundary reached
+    lim = safety_limits(arm.config, gains)
+    bound = lim.setpoint[0][1]  # the range end less the derived margin
+    assert bound <= arm.q_max[0] - math.radians(1.0)  # the margin is real (about 1.9 deg here)
+    assert q1max <= bound + 1e-12
+    assert outs[-1].q_des[0] == pytest.approx(bound, abs=1e-6)  # boundary reached
     assert outs[-1].limited[0]
     # pull back: it moves away at once
     back = _run(imp, q0, (-float(push[0]), -float(push[1])), 200, t0=3.0)
-    assert back[-1].q_des[0] < arm.q_max[0] - math.radians(1.0)
+    assert back[-1].q_des[0] < bound - math.radians(1.0)
 
 
 def test_safety_holds_at_kappa_min_and_releases(arm: PlanarArm, gains: Gains) -> None:
@@ -173,8 +176,10 @@ def test_safety_holds_at_kappa_min_and_releases(arm: PlanarArm, gains: Gains) ->
     out_dir = x0 / np.linalg.norm(x0)
     outs = _run(imp, q0, (float(80 * out_dir[0]), float(80 * out_dir[1])), 4000)  # stubborn radial push
     kmin = gains.impedance.safety.kappa_min
-    floor = kappa2(imp.joint_bounds()[1][0], *arm.lengths)  # kappa_min plus the margin
-    assert kmin < floor < kappa2(arm.q2_at_kappa(kmin) + math.radians(1.0), *arm.lengths)
+    floor = kappa2(imp.joint_bounds()[1][0], *arm.lengths)  # kappa_min plus the derived margin
+    margin = safety_limits(arm.config, gains).joints[1].margin
+    assert imp.joint_bounds()[1][0] == pytest.approx(arm.q2_at_kappa(kmin) + margin)
+    assert kmin < floor < gains.supervisor.kappa_bands()[0]  # below the warning's lower band
     kap = [kappa2(o.q_des[1], *arm.lengths) for o in outs]
     assert min(kap) >= floor * (1 - 1e-9)
     assert min(kap) == pytest.approx(floor, rel=1e-3)  # reached, not crossed
@@ -214,7 +219,7 @@ def test_no_windup_past_the_reach(arm: PlanarArm, gains: Gains, supervised: bool
     from services.supervisor.core import Supervisor
 
     cfg = gains.impedance if supervised else gains.impedance.baseline()
-    imp = Impedance.for_arm(cfg, arm)
+    imp = Impedance.for_arm(cfg, arm, safety_limits(arm.config, gains))
     sup = Supervisor(gains.supervisor, (arm.lengths[0], arm.lengths[1]))
     reach = arm.lengths[0] + arm.lengths[1]
     q = (0.3, 0.0)

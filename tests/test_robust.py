@@ -39,7 +39,7 @@ from contracts.fields import (
     TORQUE_MAX,
     VALUE_MAX,
 )
-from leadthrough.gains import Gains, load_gains, make_cores
+from leadthrough.gains import Gains, load_gains, make_cores, safety_limits
 from services.common.robot import fk2, load_robot
 from services.impedance.core import Impedance, ImpedanceInput
 from services.operator.core import DEFAULT_SCENARIO, Operator, load_scenario
@@ -270,7 +270,11 @@ def test_extreme_valid_messages_through_every_core(
     """What the services do with each message, on cores that live through several of them,
     then one ordinary cycle: no exception, and every output fits the message it goes out in."""
     cores = make_cores(ROBOT, GAINS)
-    imp = Impedance.for_arm(GAINS.impedance.baseline(), cores.arm) if baseline else cores.impedance
+    imp = (
+        Impedance.for_arm(GAINS.impedance.baseline(), cores.arm, safety_limits(load_robot(), GAINS))
+        if baseline
+        else cores.impedance
+    )
     op = Operator(load_scenario(DEFAULT_SCENARIO), (cores.arm.lengths[0], cores.arm.lengths[1]))
     traj = tracking_trajectory()
     l1, l2 = cores.arm.lengths[0], cores.arm.lengths[1]

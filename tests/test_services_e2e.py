@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 
 from contracts import Keys
 from leadthrough.experiments import analysis
-from leadthrough.gains import load_gains
+from leadthrough.gains import load_gains, safety_limits
 from leadthrough.sandbox import UpRun, alive, isolated_deploy, start_up
 from services.common.config import DEPLOY_DIR as DEPLOY
 from services.common.deploy import load_deploy
@@ -100,7 +100,7 @@ def test_lockstep_node_reproduces_the_core(lockstep: tuple[UpRun, dict[str, Any]
     """Feeding the recorded inputs to a fresh impedance core gives the recorded setpoints exactly."""
     _, run = lockstep
     arm = PlanarArm(load_robot())
-    imp = Impedance.for_arm(load_gains().impedance, arm)
+    imp = Impedance.for_arm(load_gains().impedance, arm, safety_limits(arm.config, load_gains()))
     fo, da, sp = run["sensor/force"], run["supervisor/damping"], run["setpoint"]
     worst = 0.0
     for c in range(0, N, EVERY):

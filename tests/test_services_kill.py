@@ -5,6 +5,14 @@ for as long as the service is down, the launcher must restart it, and guiding mu
 with no setpoint jump larger than 1 mm. Where the hand chain went silent (sensor, impedance)
 or the position controller restarted, the arm stays braked until the enabling switch is pressed
 anew: the simulated operator, seeing the brake, lets go and grips again, as a person would.
+
+The speed check (:func:`setpoint_violations`) measures what the arm is commanded along: a
+guiding setpoint answering a state with the motors on and the brake off moves at most
+``impedance.max_speed`` per chain period from the setpoint before it. Every other setpoint (idle,
+or answering a braked or torque-off state) is a stop: the impedance starts again from the
+measured pose there and nobody drives the arm with it (the position controller holds or brakes),
+so it must be where the tool is, not within a step of the setpoint before, which led the arm by
+the servo's tracking lag (up to 1.6 mm in this scenario).
 """
 
 from __future__ import annotations
@@ -53,6 +61,46 @@ def _tool_speed(st: dict[str, Any], l1: float, l2: float) -> float:
     q, qd = st["q"], st["truth"]["qd"]
     j11, j12, j21, j22 = jac2(q[0], q[1], l1, l2)
     return math.hypot(j11 * qd[0] + j12 * qd[1], j21 * qd[0] + j22 * qd[1])
+
+
+def setpoint_violations(
+    sp: dict[int, dict[str, Any]],
+    st: dict[int, dict[str, Any]],
+    every: int,
+    lengths: tuple[float, float],
+    step_max: float,
+    at_tool: float = 1e-3,
+) -> list[tuple[int, int, float, str]]:
+    """Setpoints (by seq, recorded ``sp`` and plant states ``st``) that break the no-jump rule:
+    ``(previous seq, seq, distance [m], why)``.
+
+    A guiding setpoint the arm may be driven along (its state has the motors on and the brake
+    off; a state the recorder missed counts as such) is at most ``step_max`` [m] at the tool
+    from the setpoint one chain tick (``every`` cycles) before it. A stop (idle, or the plant
+    braked or torque off at its state: the impedance follows the measured pose, the position
+    controller holds or brakes the arm) is within ``at_tool`` [m] of the tool instead.
+    """
+    l1, l2 = lengths
+
+    def x(c: int) -> tuple[float, float]:
+        q = sp[c]["q_des"]
+        return fk2(q[0], q[1], l1, l2)
+
+    bad = []
+    for a, b in itertools.pairwise(sorted(sp)):
+        if b != a + every:
+            continue
+        s = st.get(b)
+        driving = sp[b]["mode"] == "guiding" and (s is None or (s["status"]["enabled"] and not s["status"]["brake"]))
+        if driving:
+            d = math.dist(x(a), x(b))
+            if d > step_max:
+                bad.append((a, b, d, "guided step faster than the speed limit"))
+        elif s is not None:
+            d = math.dist(x(b), s["truth"]["ee"])
+            if d > at_tool:
+                bad.append((a, b, d, f"{sp[b]['mode']} stop not at the tool"))
+    return bad
 
 
 def _wait_seq(seqs: list[int], target: int, up: UpRun, timeout: float = 120.0) -> None:
@@ -148,17 +196,13 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
         later = [c for c in range(back, back + 2500) if c in st]
         assert max(math.dist(st[back]["truth"]["ee"], st[c]["truth"]["ee"]) for c in later) > 0.01, name
         print(f"{name}: killed at {k}, outputs missing from {gap} to {back} ({back - gap} cycles)")
-    # no setpoint jump: consecutive setpoints (a chain period apart) move no faster than the
-    # guiding limit, and where setpoints resume after an outage, the first one is where the tool is
+    # no setpoint jump: consecutive guiding setpoints the arm is driven along (a chain period
+    # apart) move no faster than the guiding limit, every stop (idle, braked, torque off) is where
+    # the tool is, and where setpoints resume after an outage, the first one is where the tool is
     seq_sp = sorted(sp)
-    jumps = [
-        math.dist(fk2(sp[a]["q_des"][0], sp[a]["q_des"][1], l1, l2), fk2(sp[b]["q_des"][0], sp[b]["q_des"][1], l1, l2))
-        for a, b in itertools.pairwise(seq_sp)
-        if b == a + every
-    ]
-    # consecutive setpoints are a chain period apart: never faster than the guiding limit
-    v_max = load_gains().impedance.max_speed
-    assert max(jumps) <= 1.02 * v_max * load_deploy(dep).deploy.rates.chain_period, max(jumps)
+    step_max = 1.02 * load_gains().impedance.max_speed * load_deploy(dep).deploy.rates.chain_period
+    bad = setpoint_violations(sp, st, every, (l1, l2), step_max)
+    assert not bad, bad[:5]
     # (an outage of the chain, not of the recording: the states between were recorded; the
     # recorder's own restart leaves a gap in everything while the arm may be moving)
     resumed = [b for a, b in itertools.pairwise(seq_sp) if b > a + every and all(c in st for c in range(a + 1, b + 1))]

@@ -26,6 +26,7 @@ joints:
       rotor_inertia: 3.3e-5           # [assumption] kg*m^2, motor side (400 W AC servo class)
       gear_ratio: 100.0               # [assumption] harmonic drive
       torque_max: 60.0                # [assumption] N*m, joint side (after the gear)
+      brake_torque: 100.0             # [assumption] N*m, joint side: holding brake (motor side x gear)
       encoder_counts_per_rev: 10000   # [assumption] motor side, quadrature-decoded
     friction:
       viscous: 1.0                    # [assumption] N*m*s/rad, joint side
@@ -37,6 +38,7 @@ joints:
       rotor_inertia: 1.4e-5           # [assumption] kg*m^2 (200 W AC servo class)
       gear_ratio: 80.0                # [assumption] harmonic drive
       torque_max: 30.0                # [assumption] N*m, joint side
+      brake_torque: 50.0              # [assumption] N*m, joint side
       encoder_counts_per_rev: 10000   # [assumption]
     friction:
       viscous: 0.5                    # [assumption] N*m*s/rad
@@ -44,6 +46,12 @@ joints:
 
 end_stop:
   stiffness: 20000.0          # [assumption] N*m/rad, hard rubber bumper
+  damping: 200.0              # [assumption] N*m*s/rad
+
+brake:
+  # Holding brakes (stop category 1: the safety monitor brakes, then holds): engaged, a stiff
+  # spring about the pose where they caught the arm, slipping past each joint's brake_torque.
+  stiffness: 1.0e5            # [assumption] N*m/rad
   damping: 200.0              # [assumption] N*m*s/rad
 
 friction_smoothing_velocity: 0.01   # [assumption] rad/s, Coulomb term uses tanh(qd / this)

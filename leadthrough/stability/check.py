@@ -31,7 +31,7 @@ from itertools import product
 import control as ct
 import numpy as np
 
-from leadthrough.gains import Gains, check_compatible
+from leadthrough.gains import Gains, check_compatible, safety_limits
 from leadthrough.stability import coupled
 from leadthrough.stability.margins import (
     Margins,
@@ -197,7 +197,7 @@ def damping_cases(gains: Gains, robot: RobotConfig, q2: float) -> dict[str, np.n
     supervisors only ``B_d`` applies.
     """
     arm = PlanarArm(robot)
-    imp = Impedance.for_arm(gains.impedance, arm)
+    imp = Impedance.for_arm(gains.impedance, arm, safety_limits(robot, gains))
     q = (0.0, q2)
     out: dict[str, np.ndarray] = {}
 

@@ -28,9 +28,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 import plant_fmu.plant as fmu_plant
-from leadthrough.gains import Gains
+from leadthrough.gains import Gains, safety_limits
 from services.common.robot import PlanarArm, RobotConfig
 from services.impedance.core import Impedance, ImpedanceInput
+from services.plant.safety import SafetyMonitor
+from services.plant.watchdog import Actuation
 from services.position.core import PositionController, PositionInput, Reference
 from services.sensor.core import ForceProcessor
 from services.supervisor.core import Supervisor, SupervisorOutput
@@ -91,7 +93,17 @@ class ClosedLoop:
         self.plant = fmu_plant.ScaraFMU(robot, seed=seed, q0=q0, overrides=overrides)
         self.sensor = ForceProcessor(gains.sensor, robot.force_sensor.range)
         self.supervisor = Supervisor(gains.supervisor, (self.arm.lengths[0], self.arm.lengths[1]))
-        self.impedance = Impedance.for_arm(gains.impedance, self.arm)
+        self.limits = safety_limits(robot, gains, rate)
+        self.impedance = Impedance.for_arm(gains.impedance, self.arm, self.limits)
+        self.monitor: SafetyMonitor | None = None  # the plant's safety monitor, as the plant node runs it
+        if gains.impedance.safety.enabled:
+            self.monitor = SafetyMonitor(
+                self.limits,
+                (self.arm.lengths[0], self.arm.lengths[1]),
+                (robot.joints[0].motor.torque_max, robot.joints[1].motor.torque_max),
+                robot.force_sensor.range,
+            )
+        self.safety_events: list[tuple[float, str]] = []  # (plant time [s], the monitor's Event line)
         self.position = PositionController(gains.position, tuple(j.motor.torque_max for j in robot.joints))
         self.reference = Reference(2, blend=self.t_c, horizon=4 * self.t_c)
         self.reference.take(0.0, q0, (0.0, 0.0), 0.0)
@@ -153,7 +165,8 @@ class ClosedLoop:
             sp_time = t
         else:
             r, qd_r, sp_time = q_ref, (0.0, 0.0), t
-        res = self.position.step(PositionInput(t, out.q, r, qd_r, sp_time), self.dt)
+        stopped = self.monitor is not None and self.monitor.stopped
+        res = self.position.step(PositionInput(t, out.q, r, qd_r, sp_time, enable=not stopped), self.dt)
         if self.record:
             self.log.t.append(t)
             self.log.q.append(out.q)
@@ -163,11 +176,18 @@ class ClosedLoop:
         hand = self.hand or fmu_plant.PlantInputs()
         n, f = self._delay_n, self._delay_f
         u_new = self._torques[n]  # u_{k-n}: acts from t_k + f on
+        brake = False
+        if self.monitor is not None:  # after the servo, before the plant steps: as the plant node
+            v = self.monitor.step(out.q, out.qd, out.force_sensor, hand.hand_engaged, Actuation(u_new, True, False))
+            if v.event:
+                self.safety_events.append((t, v.event))
+            if v.stopped:
+                u_new, brake = (v.act.torque[0], v.act.torque[1]), True
         if f > 1e-12:
-            self.plant.step(f, _inputs(hand, self._last_old))
-            self.out = self.plant.step(self.dt - f, _inputs(hand, u_new))
+            self.plant.step(f, _inputs(hand, self._last_old, brake))
+            self.out = self.plant.step(self.dt - f, _inputs(hand, u_new, brake))
         else:
-            self.out = self.plant.step(self.dt, _inputs(hand, u_new))
+            self.out = self.plant.step(self.dt, _inputs(hand, u_new, brake))
         self._last_old = u_new
         self.k += 1
 
@@ -185,15 +205,28 @@ class ClosedLoop:
         q = (out.q[0], out.q[1])
         force = f.force if self.extra_force is None or not f.valid else self.extra_force(q, f.force)
         res = self.impedance.step(
-            ImpedanceInput(t, q, force, f.valid, t, sup.b_c, (sup.b_j[0], sup.b_j[1]), t, enabling=held), self.t_c
+            ImpedanceInput(
+                t,
+                q,
+                force,
+                f.valid,
+                t,
+                sup.b_c,
+                (sup.b_j[0], sup.b_j[1]),
+                t,
+                engaged=self.monitor is None or not self.monitor.stopped,
+                enabling=held,
+            ),
+            self.t_c,
         )
         self._pending.append((self.k + self.takeover, res.q_des, res.qd_des, t + self.t_c))
 
 
-def _inputs(hand: fmu_plant.PlantInputs, torque: tuple[float, float]) -> fmu_plant.PlantInputs:
+def _inputs(hand: fmu_plant.PlantInputs, torque: tuple[float, float], brake: bool = False) -> fmu_plant.PlantInputs:
     return fmu_plant.PlantInputs(
         torque=torque,
         enable=True,
+        brake=brake,
         hand_anchor=hand.hand_anchor,
         hand_velocity=hand.hand_velocity,
         hand_engaged=hand.hand_engaged,

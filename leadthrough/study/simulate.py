@@ -79,7 +79,7 @@ class OperatorLoop(ClosedLoop):
         if tick:
             ready = self._tared_ticks[0]  # the previous tick's sample said "not taring"
             n_before = len(self.operator.reactions)
-            h = self.operator.step(t + self.t_c, out.ee, out.contact_force, ready=ready)
+            h = self.operator.step(t + self.t_c, out.ee, out.contact_force, ready=ready, braked=out.brake_engaged)
             hands.append((t + self.t_c, h.anchor, h.velocity, h.engaged))
             if n_before == 0 and self.operator.reactions:
                 self.unprompted = not self._warned(out.q)

@@ -156,6 +156,15 @@ class Deploy(Strict):
     hosts: dict[str, HostConfig] = Field(min_length=1)
     board: BoardConfig | None = None  # plant: board only (default: BoardConfig())
     security: SecurityConfig = SecurityConfig()
+    # true: the baseline (--supervisor off) on a board plant also turns the hard layer and the
+    # safety monitor off, as the simulated baseline does; every start warns. false (default): on
+    # a real robot the baseline turns the supervisors off only
+    unsafe_baseline: bool = False
+
+    def keeps_layer(self, supervised: bool) -> bool:
+        """Do the hard layer and the safety monitor stay on for this run? Always when supervised;
+        in the baseline only on a real robot (``plant: board``) unless ``unsafe_baseline``."""
+        return supervised or (self.plant == "board" and not self.unsafe_baseline)
 
     @model_validator(mode="after")
     def _check(self) -> Deploy:

@@ -52,7 +52,8 @@ class GearCompliance(Strict):
 
 
 class MotorConfig(Strict):
-    """Motor and gear: rotor inertia [kg*m^2, motor side], gear ratio, joint-side torque limit [N*m].
+    """Motor and gear: rotor inertia [kg*m^2, motor side], gear ratio, joint-side torque limit [N*m],
+    holding brake's slip torque [N*m, joint side].
 
     ``gear``: optional gear compliance (the stability check models it; the FMU simulates it).
     """
@@ -62,6 +63,7 @@ class MotorConfig(Strict):
     torque_max: Pos
     encoder_counts_per_rev: Annotated[int, Field(gt=0)]
     gear: GearCompliance | None = None
+    brake_torque: NonNeg = 0.0  # N*m, joint side: the holding brake's slip torque (0: no brake)
 
 
 class FrictionConfig(Strict):
@@ -98,6 +100,14 @@ class EndStopConfig(Strict):
 
     stiffness: Pos
     damping: NonNeg
+
+
+class BrakeConfig(Strict):
+    """Holding brakes, engaged: a spring [N*m/rad] and damper [N*m*s/rad] about the pose where
+    they caught the arm, slipping at each joint's ``motor.brake_torque``."""
+
+    stiffness: Pos = 1.0e5
+    damping: NonNeg = 200.0
 
 
 class ForceSensorConfig(Strict):
@@ -151,6 +161,7 @@ class RobotConfig(Strict):
     links: list[LinkConfig] = Field(min_length=2)
     joints: list[JointConfig] = Field(min_length=2)
     end_stop: EndStopConfig
+    brake: BrakeConfig = BrakeConfig()
     friction_smoothing_velocity: Pos
     force_sensor: ForceSensorConfig
     hand: HandConfig

@@ -19,8 +19,11 @@ No windup: a candidate point out of the arm's reach is projected onto it by the 
 Cartesian state ``X_d``, ``V_d`` follows the projected pose (safety layer on or off), so a
 setpoint pushed against the reach moves back the moment the force turns.
 
-Safety layer (beyond the paper): the joint setpoint stays inside the joint ranges and on the
-safe side of ``kappa_min`` (for a 2-link arm, a bound on |q2|). Approaching a bound, the joint
+Safety layer (beyond the paper): the joint setpoint stays inside the joint ranges and above
+``kappa_min`` (for a 2-link arm, a floor on |q2|) by the margin
+:mod:`services.common.limits` derives from the robot file and the servo gains: the arm gives way
+past its setpoint under a push by at most that, so the arm itself stays inside; the safety
+monitor beside the plant stops it if a push exceeds what the servo holds. Approaching a bound, the joint
 velocity towards it is limited to ``sqrt(2 a d)`` (``d`` distance left, ``a`` braking
 deceleration), so the boundary is reached, not crossed; motion away from it is never limited.
 
@@ -37,25 +40,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict
 
 from contracts.fields import ANGLE_MAX, DAMPING_MAX, FORCE_MAX, JOINT_SPEED_MAX, TIME_MAX, NonNeg, Pos
+from services.common.limits import SafetyConfig, SafetyLimits
 from services.common.robot import PlanarArm, fk2, ik2, jac2
 
-
-class SafetyConfig(BaseModel):
-    """Hard setpoint limits: kappa floor (the setpoint keeps ``kappa_margin_deg`` of elbow angle
-    above it, so the measured arm, which lags the setpoint, stays above it too), joint-range
-    margin [deg], braking deceleration [rad/s^2]."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    enabled: bool = True
-    kappa_min: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.025
-    kappa_margin_deg: NonNeg = 0.5
-    joint_margin_deg: NonNeg = 0.0
-    brake_decel: Pos = 20.0
+__all__ = ["FallbackDamping", "Impedance", "ImpedanceConfig", "ImpedanceInput", "ImpedanceOutput", "SafetyConfig"]
 
 
 class FallbackDamping(BaseModel):
@@ -84,8 +76,11 @@ class ImpedanceConfig(BaseModel):
     fallback_damping: FallbackDamping
     safety: SafetyConfig = SafetyConfig()
 
-    def baseline(self) -> ImpedanceConfig:
-        """Conventional impedance control (the paper's comparison): supervisors and safety layer off."""
+    def baseline(self, keep_layer: bool = False) -> ImpedanceConfig:
+        """Conventional impedance control (the paper's comparison): supervisors off, and the hard
+        layer off too unless ``keep_layer`` (a real robot keeps it: the deploy file's ``unsafe_baseline``)."""
+        if keep_layer:
+            return self.model_copy(update={"supervisor_enabled": False})
         return self.model_copy(
             update={"supervisor_enabled": False, "safety": self.safety.model_copy(update={"enabled": False})}
         )
@@ -135,20 +130,15 @@ class ImpedanceOutput:
 class Impedance:
     """Admittance integrator with fuzzy damping inputs and a hard safety layer (2-link arm).
 
-    ``lengths`` [m]; ``q_min``/``q_max``: joint ranges [rad]; ``q2_kappa_min``: |q2| [rad] at
-    ``kappa_min``. :meth:`for_arm` takes all of these from the robot model.
+    ``lengths`` [m]; ``q_min``/``q_max``: the setpoint box [rad]; ``q2_floor``: the |q2| [rad]
+    the setpoint keeps. :meth:`for_arm` takes them from the robot model and the derived limits.
     """
 
     @classmethod
-    def for_arm(cls, config: ImpedanceConfig, arm: PlanarArm) -> Impedance:
-        """The impedance core for ``arm`` (its link lengths, joint ranges and kappa floor)."""
-        return cls(
-            config,
-            (arm.lengths[0], arm.lengths[1]),
-            (float(arm.q_min[0]), float(arm.q_min[1])),
-            (float(arm.q_max[0]), float(arm.q_max[1])),
-            arm.q2_at_kappa(config.safety.kappa_min),
-        )
+    def for_arm(cls, config: ImpedanceConfig, arm: PlanarArm, limits: SafetyLimits) -> Impedance:
+        """The impedance core for ``arm`` (its link lengths) with the setpoint bounds of ``limits``."""
+        (lo1, hi1), (lo2, hi2) = limits.setpoint
+        return cls(config, (arm.lengths[0], arm.lengths[1]), (lo1, lo2), (hi1, hi2), limits.setpoint_floor)
 
     def __init__(
         self,
@@ -156,14 +146,13 @@ class Impedance:
         lengths: tuple[float, float],
         q_min: tuple[float, float],
         q_max: tuple[float, float],
-        q2_kappa_min: float,
+        q2_floor: float,
     ) -> None:
         self.cfg = config
         self.l1, self.l2 = lengths
-        m = math.radians(config.safety.joint_margin_deg)
-        self.lo = (q_min[0] + m, q_min[1] + m)
-        self.hi = (q_max[0] - m, q_max[1] - m)
-        self.q2_kmin = q2_kappa_min + math.radians(config.safety.kappa_margin_deg)
+        self.lo = (q_min[0], q_min[1])
+        self.hi = (q_max[0], q_max[1])
+        self.q2_kmin = q2_floor
         self._init = False
         self._t_prev = -math.inf
         self.x = (0.0, 0.0)

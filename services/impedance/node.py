@@ -27,6 +27,7 @@ from __future__ import annotations
 import time
 
 from contracts import DampingCommand, ForceSample, JointSetpoint
+from services.common.limits import ServoGainsView, limits_for
 from services.common.robot import PlanarArm
 from services.impedance.core import Impedance, ImpedanceConfig, ImpedanceInput
 from services.runtime.node import Node
@@ -40,11 +41,14 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     """Serve until shut down."""
     dt = node.deploy.deploy.rates.chain_period
     wait = node.deploy.deploy.timeouts.chain_wait  # s of wall time a lockstep tick waits for its damping
+    d = node.deploy.deploy
     cfg = law = node.gains("impedance", ImpedanceConfig)
+    keep = d.keeps_layer(False)  # a baseline on a real robot keeps the hard layer
     if not opts.supervisor:  # the baseline: conventional impedance control
-        cfg = cfg.baseline()
+        cfg = cfg.baseline(keep_layer=keep)
     arm = PlanarArm(node.robot)
-    imp = Impedance.for_arm(cfg, arm)
+    limits = limits_for(node.robot, node.gains("position", ServoGainsView).joints, d.rates.plant, law.safety)
+    imp = Impedance.for_arm(cfg, arm, limits)
     supervised = opts.supervisor
     simulated = node.deploy.deploy.plant == "fmu"
     refused = False
@@ -106,7 +110,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
                 node.event("invalid_input", seq=f.seq, t=f.time, detail="baseline refused: only with the FMU plant")
             elif want is not None and want.supervised != supervised and simulated:
                 supervised = want.supervised
-                imp = Impedance.for_arm(law if supervised else law.baseline(), arm)
+                imp = Impedance.for_arm(law if supervised else law.baseline(keep_layer=keep), arm, limits)
                 node.extra["supervised"] = float(supervised)
                 what = "supervised" if supervised else "baseline: conventional impedance control, safety layer off"
                 node.event("started", seq=f.seq, t=f.time, detail=f"impedance law: {what} (pendant)")

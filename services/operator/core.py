@@ -78,6 +78,7 @@ class Regrip(Strict):
     notice: NonNeg = 0.05  # s braked before the operator reacts (a human feels the arm lock)
     release: Pos = 0.2  # s the handle and its enabling switch stay released
     grace: NonNeg = 0.3  # s after gripping before a brake counts again
+    give_up: bool = False  # after gripping again, go on with the next move (not the interrupted one)
 
 
 class Move(Strict):
@@ -391,7 +392,7 @@ class Operator:
         the next move), or the rest of the pause or hold."""
         self._anchor, self._t_grip, self._t_braked = tool, t, -1.0
         if self._resume is Phase.MOVE:
-            self._start_move(self.move_index, t)
+            self._start_move(self.move_index + (1 if self.sc.regrip.give_up else 0), t)
         elif self._resume is Phase.BACK_OFF:
             self._start_move(self.move_index + 1, t)
         else:

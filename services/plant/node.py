@@ -38,8 +38,10 @@ from typing import Literal
 from contracts import Applied, HandCommand, MotorCommand, PlantState, PlantStatus, PlantTrace, PlantTruth, built
 from contracts.graph import SERVICES
 from services.common.config import ConfigError
+from services.common.limits import SafetySectionView, ServoGainsView, limits_for
 from services.common.robot import START_POSE
 from services.plant.interface import HandInput, Plant, PlantReading, ServoController
+from services.plant.safety import SafetyMonitor
 from services.plant.watchdog import CommandWatchdog
 from services.runtime import shutdown
 from services.runtime.node import Input, Node, wait_alive
@@ -77,6 +79,7 @@ def _state(
     timeouts: int,
     applied: Applied,
     stopped: bool = False,
+    safety_stop: bool = False,
 ) -> PlantState:
     # built, not validated: our own output, every cycle; every receiver validates it on decode
     truth = None
@@ -99,6 +102,7 @@ def _state(
             fault=r.fault,
             end_stop=r.end_stop,
             enabling=r.enabling,
+            safety_stop=safety_stop,
             deadline_misses=misses,
             command_timeouts=timeouts,
         ),
@@ -164,6 +168,25 @@ def draw_epoch(state_dir: Path, robot: str) -> int:
     return epoch
 
 
+def make_monitor(node: Node, opts: ServiceOptions) -> SafetyMonitor | None:
+    """The safety monitor for this run, or None in a baseline that turns it off (the simulated
+    baseline, or ``unsafe_baseline`` on a board plant, which says so)."""
+    d = node.deploy.deploy
+    if not d.keeps_layer(opts.supervisor):
+        if d.plant == "board":
+            node.log("WARNING: unsafe_baseline: the hard layer and the safety monitor are OFF on a real robot")
+        return None
+    safety = node.gains("impedance", SafetySectionView).safety
+    limits = limits_for(node.robot, node.gains("position", ServoGainsView).joints, d.rates.plant, safety)
+    arm = node.robot
+    return SafetyMonitor(
+        limits,
+        (arm.links[0].length, arm.links[1].length),
+        (arm.joints[0].motor.torque_max, arm.joints[1].motor.torque_max),
+        arm.force_sensor.range,
+    )
+
+
 def serve(
     node: Node, opts: ServiceOptions, servo: Callable[[Node, ServiceOptions], ServoController] | None = None
 ) -> None:
@@ -187,7 +210,7 @@ def serve(
         missing = wait_alive(node, others, STARTUP_TIMEOUT)
         if missing:
             node.log(f"starting without {', '.join(missing)} (no liveliness token after {STARTUP_TIMEOUT:.0f} s)")
-        _loop(node, plant, opts, commands, hands, local)
+        _loop(node, plant, opts, commands, hands, local, make_monitor(node, opts))
     finally:
         with shutdown.deferred():  # motors off and the board told so, whatever signal comes next
             plant.close()
@@ -209,6 +232,7 @@ def _loop(
     commands: Input[MotorCommand] | None,
     hands: Input[HandCommand] | None,
     local: ServoController | None = None,
+    monitor: SafetyMonitor | None = None,
 ) -> None:
     d = node.deploy.deploy
     stops = node.input("pendant/stop", keep=2)  # any valid stop request brakes: it only makes things safer
@@ -240,7 +264,8 @@ def _loop(
     while node.running and (n_end is None or seq <= n_end):
         stamps.append(time.monotonic())
         node.run.tick(seq, reading.t, stamps[-1])
-        state = _state(node.run.epoch, seq, reading, plant.source, misses, timeouts, applied, wd.stopped)
+        held = monitor is not None and monitor.stopped
+        state = _state(node.run.epoch, seq, reading, plant.source, misses, timeouts, applied, wd.stopped, held)
         trace.append(state)
         if seq % every == 0:
             node.publish("plant/state/chain", state)
@@ -306,6 +331,14 @@ def _loop(
             what = "stale: torque off, brake on" if stale else "back: torque on"
             node.event("watchdog", seq=seq, t=reading.t, detail=f"motor commands {what}")
             was_stale = stale
+        if monitor is not None:  # the measured arm, after everything else decided: it only adds braking
+            verdict = monitor.step(
+                (reading.q[0], reading.q[1]), (reading.qd[0], reading.qd[1]), reading.force_raw, reading.enabling, act
+            )
+            act = verdict.act
+            if verdict.event:
+                node.event("safety", seq=seq, t=reading.t, detail=verdict.event, value=verdict.value)
+            node.extra["safety_stops"] = float(monitor.stops)
         hand = _hand_at(hands.newest_due(reading.t), reading.t, d.timeouts.hand_stale) if hands else None
         if hands is not None and hand is None and hands.newest is not None:
             hands.stale += 1  # hand commands came, but none fresh: the hand lets go

@@ -274,6 +274,11 @@ class GuidingLatch:
         why = f"hand chain too late: newest setpoint answers a measurement {age * 1e3:.0f} ms old"
         return self._brake(f"{why} (limit {self.max_lag * 1e3:.0f} ms)", age)
 
+    def hold(self, why: str) -> None:
+        """Something outside the hand chain stopped the arm (the plant's safety monitor): guiding
+        needs a fresh press of the enabling switch, as after a lost chain."""
+        self.phase, self.cause = "held", why
+
     def _brake(self, why: str, value: float | None = None) -> Gate:
         self.phase = "held"
         self.cause = why

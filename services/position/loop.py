@@ -78,6 +78,7 @@ class PositionLoop:
         self.seen = -1.0  # plant time [s] the current setpoint came (became due here): the heartbeat
         self.waiting = True  # lockstep: wait for due setpoints (False after a wait timed out, until one comes)
         self.holding = False
+        self.safety_stop = False  # the plant's safety monitor holds the arm (status.safety_stop)
         self.stale_cycles = self.guiding_cycles = 0
         self.runs = node.new_runs
 
@@ -126,6 +127,9 @@ class PositionLoop:
                 ref.take(st.time, tuple(sp.q_des), tuple(sp.qd_des), sp.time)
             self.current, self.seen = sp, t
         c = self.current
+        if st.status.safety_stop and not self.safety_stop:  # the plant's monitor stopped the arm
+            self.latch.hold("safety stop")
+        self.safety_stop = st.status.safety_stop
         gate = self.latch.step(
             t, st.q, c.mode if c else None, c.source_time if c else -1.0, c.q_des if c else st.q, self.seen
         )
@@ -139,7 +143,7 @@ class PositionLoop:
             sp_time = c.time
         else:
             q_des, qd_des, sp_time = tuple(st.q), (0.0,) * node.dof, -1.0
-        enable = not (st.status.estop or st.status.fault or gate.brake)
+        enable = not (st.status.estop or st.status.fault or gate.brake or st.status.safety_stop)
         out = self.ctrl.step(
             PositionInput(t=st.time, q=tuple(st.q), q_des=q_des, qd_des=qd_des, setpoint_time=sp_time, enable=enable),
             self.dt,

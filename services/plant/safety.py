@@ -1,0 +1,226 @@
+"""Safety monitor (pure): the servo loop's own guard on the *measured* arm, at the plant rate.
+
+It runs in the plant's process, every plant cycle, after the command watchdog and before the
+plant steps, independent of the hand chain, the supervisors and the position controller (as a
+robot's safety controller does its soft axis limiting). Each cycle it checks:
+
+* the measured joint angles against the monitored bounds, and ``|q2|`` against the monitored
+  floor above ``kappa_min`` (:class:`~services.common.limits.SafetyLimits`);
+* the operator's push at the handle, as joint torques ``J^T F`` from the raw force sample,
+  against what the servo holds without saturating (``servo_capacity``); a sample at or beyond
+  the sensor's range, or not finite, counts as beyond it.
+
+If one fails it stops the arm, stop category 1: the brakes engage where the arm is and the
+motors hold that pose (a stiff PD, full torque at ``hold_deflection``) while the operator
+pushes, so the holding capacity is motor and brake together; it says why, once, with the
+figures. The stop is latched: it lets go only once the enabling switch has been released and
+pressed again with the arm at rest. If the arm rests past a monitored bound then, that joint is
+in *recovery* until it is back inside: its bound is where the arm rested (never relaxed further
+by a later stop: a stubborn operator cannot ratchet the arm outwards stop by stop), it may be
+guided back in, and any push outwards above ``RECOVERY_PUSH`` of what its servo holds stops it
+again at once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+from services.common.limits import RECOVERY_TOLERANCE, SafetyLimits
+from services.plant.watchdog import Actuation
+
+#: rad/s: the arm counts as at rest below this joint speed (a re-press lets go only then).
+REST_SPEED = 0.02
+#: Fraction of the servo's capacity an outward push on a joint in recovery may reach.
+RECOVERY_PUSH = 0.1
+
+Phase = Literal["armed", "stopped", "released"]
+
+
+@dataclass(slots=True)
+class Verdict:
+    """One cycle's decision: the actuation to apply, whether the monitor holds the arm, and an
+    Event line (``""``: none) with its figure ``value``."""
+
+    act: Actuation
+    stopped: bool
+    event: str = ""
+    value: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Bound:
+    """One side of one joint, as an outward coordinate ``s = sign * q`` [rad] (joint 2's floor:
+    ``s = -|q2|``, outwards towards q2 = 0): the monitored and the setpoint bound in it."""
+
+    name: str
+    joint: int
+    sign: float  # +1 upper end, -1 lower end, 0 the elbow floor (outwards = towards q2 = 0)
+    monitored: float
+    setpoint: float
+
+    def outward(self, q: tuple[float, float]) -> float:
+        """How far out the arm is [rad] in this bound's coordinate."""
+        return -abs(q[1]) if self.sign == 0 else self.sign * q[self.joint]
+
+    def direction(self, q: tuple[float, float]) -> float:
+        """+1 or -1: the joint direction that is outwards for this bound at ``q``."""
+        if self.sign != 0:
+            return self.sign
+        return -1.0 if q[1] >= 0 else 1.0
+
+
+class SafetyMonitor:
+    """The monitor of a 2-joint planar arm; ``lengths`` [m], ``torque_max`` [N*m] per joint,
+    ``force_range`` [N] per sensor axis."""
+
+    def __init__(
+        self,
+        limits: SafetyLimits,
+        lengths: tuple[float, float],
+        torque_max: tuple[float, float],
+        force_range: float,
+    ) -> None:
+        self.limits = limits
+        self.l1, self.l2 = lengths
+        self.tmax = torque_max
+        self.force_range = force_range
+        self.capacity = tuple(j.servo_capacity for j in limits.joints)
+        self.hold_gains = tuple((j.hold_kp, j.hold_kd) for j in limits.joints)
+        bounds = []
+        for i in range(2):
+            (mlo, mhi), (slo, shi) = limits.monitored[i], limits.setpoint[i]
+            bounds.append(Bound(f"joint {i + 1} upper end", i, 1.0, mhi, shi))
+            bounds.append(Bound(f"joint {i + 1} lower end", i, -1.0, -mlo, -slo))
+        bounds.append(Bound("elbow floor (kappa_min)", 1, 0.0, -limits.monitored_floor, -limits.setpoint_floor))
+        self.bounds = tuple(bounds)
+        self.recovery: list[float | None] = [None] * len(bounds)  # per bound: where the arm rested (+ tolerance)
+        self.phase: Phase = "armed"
+        self.cause = ""
+        self.q_hold = (0.0, 0.0)
+        self.stops = 0  # safety stops so far
+        self._enabling_prev = False
+
+    @property
+    def stopped(self) -> bool:
+        """The monitor holds the arm (a safety stop, not yet released by a fresh press)."""
+        return self.phase != "armed"
+
+    def reset(self) -> None:
+        """A new run (the plant restarted): nothing latched, no recovery."""
+        self.recovery = [None] * len(self.bounds)
+        self.phase, self.cause = "armed", ""
+
+    def check(
+        self, q: tuple[float, float], force_raw: tuple[float, float], qd: tuple[float, float] = (0.0, 0.0)
+    ) -> tuple[str, float | None]:
+        """Why the arm must stop at measured ``q`` [rad], ``qd`` [rad/s] and raw sensor-frame
+        force [N] ("" if it need not)."""
+        if not all(math.isfinite(a) for a in (*q, *qd, *force_raw)):
+            return "measurement not finite", None
+        fx, fy = force_raw
+        tau = self.push_torque(q, force_raw)
+        for b, rec in zip(self.bounds, self.recovery, strict=True):
+            s = b.outward(q)
+            if rec is None:
+                if s > b.monitored:
+                    where = f"joint {b.joint + 1} at {math.degrees(q[b.joint]):.2f} deg"
+                    return f"{b.name}: {where}, past its monitored bound", math.degrees(q[b.joint])
+                continue
+            d = b.direction(q)
+            push = tau[b.joint] * d
+            if push > RECOVERY_PUSH * self.capacity[b.joint]:
+                return f"{b.name}: push of {push:.1f} N*m outwards while past the bound (recovery: only back in)", push
+            if s > rec and qd[b.joint] * d > REST_SPEED:
+                return (
+                    f"{b.name}: joint {b.joint + 1} moving out past where it rested (recovery: only back in)",
+                    math.degrees(q[b.joint]),
+                )
+        if max(abs(fx), abs(fy)) >= self.force_range:
+            return f"handle force beyond the sensor's range ({max(abs(fx), abs(fy)):.0f} N)", math.hypot(fx, fy)
+        for i in range(2):
+            if abs(tau[i]) > self.capacity[i]:
+                return (
+                    f"push of {abs(tau[i]):.1f} N*m on joint {i + 1} ({math.hypot(fx, fy):.0f} N at the handle) "
+                    f"exceeds what its servo holds ({self.capacity[i]:.1f} N*m)",
+                    abs(tau[i]),
+                )
+        return "", None
+
+    def push_torque(self, q: tuple[float, float], force_raw: tuple[float, float]) -> tuple[float, float]:
+        """Joint torques [N*m] of the handle force ``force_raw`` [N] (sensor axes fixed to link 2)."""
+        p = q[0] + q[1]
+        c, s = math.cos(p), math.sin(p)
+        fx = c * force_raw[0] - s * force_raw[1]
+        fy = s * force_raw[0] + c * force_raw[1]
+        s1, c1 = math.sin(q[0]), math.cos(q[0])
+        l1, l2 = self.l1, self.l2
+        t1 = (-l1 * s1 - l2 * s) * fx + (l1 * c1 + l2 * c) * fy
+        t2 = -l2 * s * fx + l2 * c * fy
+        return t1, t2
+
+    def step(
+        self,
+        q: tuple[float, float],
+        qd: tuple[float, float],
+        force_raw: tuple[float, float],
+        enabling: bool,
+        act: Actuation,
+    ) -> Verdict:
+        """The actuation for this cycle: ``act`` (what the command watchdog decided) while armed,
+        else brake on and the motors holding the pose the arm stopped at."""
+        pressed = enabling and not self._enabling_prev
+        self._enabling_prev = enabling
+        event, value = "", None
+        if self.phase == "armed":
+            why, value = self.check(q, force_raw, qd)
+            if not why:
+                self._tighten(q)
+                return Verdict(act, False)
+            self.phase, self.cause, self.stops = "stopped", why, self.stops + 1
+            self.q_hold = (q[0], q[1]) if all(math.isfinite(a) for a in q) else self.q_hold
+            event = f"safety stop: {why}: brake on, motors hold; release and press the enabling switch to guide again"
+        elif self.phase == "stopped" and not enabling:
+            self.phase = "released"
+        elif self.phase == "released" and pressed:
+            at_rest = all(math.isfinite(v) and abs(v) < REST_SPEED for v in qd)
+            if at_rest and all(math.isfinite(a) for a in q):
+                recovering = self._relax(q)
+                self.phase, self.cause = "armed", ""
+                note = "safety stop released by a fresh press of the enabling switch"
+                if recovering:
+                    note += f" (recovery, {', '.join(recovering)}: only back in)"
+                return Verdict(act, False, note, None)
+        return Verdict(self._hold(q, qd), True, event, value)
+
+    def _hold(self, q: tuple[float, float], qd: tuple[float, float]) -> Actuation:
+        torque = []
+        for i in range(2):
+            kp, kd = self.hold_gains[i]
+            u = kp * (self.q_hold[i] - q[i]) - kd * qd[i]
+            u = u if math.isfinite(u) else 0.0
+            torque.append(min(max(u, -self.tmax[i]), self.tmax[i]))
+        return Actuation(tuple(torque), True, True)
+
+    def _relax(self, q: tuple[float, float]) -> list[str]:
+        """Start a recovery for each bound the arm rests past the setpoint bound of: its limit is
+        where it is (plus a tolerance), and a later stop never moves it further out."""
+        names = []
+        for k, b in enumerate(self.bounds):
+            s = b.outward(q)
+            if s > b.setpoint:
+                if self.recovery[k] is None:
+                    self.recovery[k] = s + RECOVERY_TOLERANCE
+                names.append(b.name)
+        return names
+
+    def _tighten(self, q: tuple[float, float]) -> None:
+        """Move each recovery limit in with the arm; a bound is out of recovery once the arm is
+        back inside its setpoint bound."""
+        for k, b in enumerate(self.bounds):
+            rec = self.recovery[k]
+            if rec is None:
+                continue
+            s = b.outward(q)
+            self.recovery[k] = None if s <= b.setpoint else min(rec, s + RECOVERY_TOLERANCE)
