@@ -148,7 +148,11 @@ def test_summary_has_the_issue_keys(pushes: dict[str, Path], tmp_path: Path) -> 
     merge_summary(path, summary_section("joint_limit", analysis.joint_limit_metrics(r_sup, gains.supervisor), True))
     merge_summary(path, summary_section("joint_limit", analysis.joint_limit_metrics(r_base, gains.supervisor), False))
     kmin = gains.impedance.safety.kappa_min
-    merge_summary(path, summary_section("stubborn_operator", analysis.stubborn_metrics(r_sup, kmin), True))
+    ranges = [(-110.0, 110.0), (-130.0, 130.0)]
+    klow = gains.supervisor.kappa_bands()[0]
+    stub = analysis.stubborn_metrics(r_sup, kmin, klow, ranges)
+    assert {"safety_stops", "below_kappa_band", "to_range_end_deg"} <= set(stub)
+    merge_summary(path, summary_section("stubborn_operator", stub, True))
     merge_summary(path, summary_section("position_tracking", analysis.tracking_metrics(r_sup), True))
     merge_summary(path, {"replay": {"path_rms_error_mm": 0.1, "path_max_error_mm": 0.3}})
     summary = json.loads(path.read_text())

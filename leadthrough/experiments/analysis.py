@@ -218,14 +218,36 @@ def joint_limit_metrics(run: Recording, sup: SupervisorConfig) -> dict[str, Any]
     }
 
 
-def stubborn_metrics(run: Recording, kappa_min: float) -> dict[str, Any]:
-    """End-stop contacts and minimum kappa (the safety layer's two promises)."""
+def safety_stops(run: Recording) -> int:
+    """Safety stops the plant's monitor made (its Events of kind ``safety`` that stop the arm)."""
+    stop = "safety stop:"  # the monitor's stop line (its release line says "released")
+    return sum(1 for e in run.events if e.get("kind") == "safety" and str(e.get("detail", "")).startswith(stop))
+
+
+def to_range_end_deg(run: Recording, ranges_deg: list[tuple[float, float]]) -> list[float]:
+    """Closest approach of each joint to its range end [deg] (negative: past it) over the run."""
+    out = []
+    for i, (lo, hi) in enumerate(ranges_deg):
+        q = np.degrees(run.q[:, i]) if len(run.q) else np.array([0.0])
+        out.append(_r(float(min(hi - q.max(), q.min() - lo)), 3))
+    return out
+
+
+def stubborn_metrics(
+    run: Recording, kappa_min: float, kappa_low: float, ranges_deg: list[tuple[float, float]]
+) -> dict[str, Any]:
+    """The safety layer's promises, each counted on its own: end-stop contacts, kappa below
+    ``kappa_min`` and below the paper's lower band ``kappa_low``, the monitor's safety stops;
+    beside them the closest approaches (degrees to each range end, the least kappa)."""
     kmin = float(run.kappa.min()) if len(run.kappa) else math.nan
     return {
         "end_stop_contacts": rising_edges(run.end_stop),
         "min_kappa": _r(kmin, 5),
         "kappa_min": kappa_min,
         "below_kappa_min": bool(kmin < kappa_min),
+        "below_kappa_band": bool(kmin < kappa_low),
+        "safety_stops": safety_stops(run),
+        "to_range_end_deg": to_range_end_deg(run, ranges_deg),
         "max_abs_joint_deg": max_abs_joint_deg(run),
         "max_contact_force_n": _r(float(np.hypot(run.contact[:, 0], run.contact[:, 1]).max()), 1),
     }

@@ -200,12 +200,14 @@ def checks(summary: dict[str, Any], kappa_min: float) -> list[tuple[str, bool, s
         )
     st = get("stubborn_operator")
     if st:
-        ok = st["end_stop_contacts"] == 0 and st["min_kappa"] >= kappa_min
+        ends = st.get("to_range_end_deg", [math.nan, math.nan])
+        ok = st["end_stop_contacts"] == 0 and st["min_kappa"] >= kappa_min and min(ends) >= 0.0
         out.append(
             (
-                f"stubborn_operator: no end-stop contact, kappa never below kappa_min = {kappa_min}",
+                f"stubborn_operator: no end-stop contact, every joint inside its range, kappa >= {kappa_min}",
                 ok,
-                f"end-stop contacts {st['end_stop_contacts']}, min kappa {st['min_kappa']}",
+                f"end-stop contacts {st['end_stop_contacts']}, closest to a range end {ends} deg "
+                f"(end stops 0.5 deg beyond), min kappa {st['min_kappa']}, safety stops {st.get('safety_stops', 0)}",
             )
         )
     st = get("study", "strategies")

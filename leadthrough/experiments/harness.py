@@ -31,6 +31,7 @@ from leadthrough.experiments import analysis
 from leadthrough.gains import load_gains
 from leadthrough.sandbox import Mode, PlantKind, isolated_deploy
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
+from services.common.robot import load_robot
 from services.launcher import Child, Launcher, service_argv
 from services.operator.core import load_scenario, resolve_scenario
 from services.replay.core import TRACKING_START_DEG, tracking_trajectory
@@ -266,10 +267,13 @@ def analyse(
     elif name == "joint_limit":
         out = analysis.joint_limit_metrics(data, gains.supervisor)
     elif name == "stubborn_operator":
-        out = analysis.stubborn_metrics(data, gains.impedance.safety.kappa_min)
+        ranges = [(j.range_deg[0], j.range_deg[1]) for j in load_robot(loaded.robot_path).joints]
+        kappa_low = gains.supervisor.kappa_bands()[0]
+        out = analysis.stubborn_metrics(data, gains.impedance.safety.kappa_min, kappa_low, ranges)
     else:
         raise KeyError(name)
     out["watchdog_events"] = sum(1 for e in data.events if e.get("kind") == "watchdog")
+    out.setdefault("safety_stops", analysis.safety_stops(data))
     out["deadline_misses"] = data.deadline_misses
     out["mode"] = loaded.deploy.mode
     if name != "position_tracking":

@@ -92,6 +92,8 @@ def outcome_from_recording(
     t_end: float,
     kappa_low: float,
     zone_ends_deg: tuple[float, ...],
+    kappa_min: float = 0.0,
+    range_ends_deg: tuple[float, float] = (110.0, 130.0),
 ) -> RunOutcome:
     """The outcome of a recorded run over plant times ``[0, t_end]`` [s], measured as the study measures."""
     sel = rec.t <= t_end + 1e-9
@@ -109,6 +111,12 @@ def outcome_from_recording(
         time=float(rec.t[sel][-1]),
         kappa_low=kappa_low,
         ends=tuple(math.radians(a) for a in zone_ends_deg),
+        kappa_min=kappa_min,
+        safety_stops=analysis.safety_stops(rec),
+        to_end=(
+            math.radians(range_ends_deg[0]) - float(max_abs[0]),
+            math.radians(range_ends_deg[1]) - float(max_abs[1]),
+        ),
     )
 
 

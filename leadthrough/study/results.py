@@ -53,8 +53,17 @@ def rates(runs: Sequence[RunOutcome]) -> dict[str, Any]:
         "ci95": [round(lo, 6), round(hi, 6)],
         "end_stop_rate": round(sum(r.end_stop for r in runs) / n, 6) if n else None,
         "end_stops": sum(r.end_stop for r in runs),
+        "below_kappa_min": sum(r.below_kappa_min for r in runs),
+        "below_kappa_band": sum(r.crossed_kappa for r in runs),
+        "safety_stops": sum(r.safety_stops for r in runs),
+        "runs_with_safety_stop": sum(r.safety_stops > 0 for r in runs),
         "unprompted_reactions": sum(r.unprompted for r in runs),
     }
+    if n:
+        ends = np.array([r.to_end_deg for r in runs], dtype=float)
+        kap = np.array([r.min_kappa for r in runs], dtype=float)
+        out["closest_to_range_end_deg"] = [round(float(ends[:, i].min()), 4) for i in range(2)]
+        out["min_kappa"] = round(float(kap.min()), 6)
     if n:
         out["peak_force_n"] = {
             "median": round(float(np.median(peaks)), 3),

@@ -62,6 +62,8 @@ class StudyResult:
 def _outcome(d: dict[str, Any]) -> RunOutcome:
     d = dict(d)
     d["max_abs_deg"] = tuple(d["max_abs_deg"])
+    if "to_end_deg" in d:
+        d["to_end_deg"] = tuple(d["to_end_deg"])
     return RunOutcome(**d)
 
 

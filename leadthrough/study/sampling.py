@@ -15,8 +15,10 @@ behaviour), or, if stubborn, keeps pushing until it gives up. What is drawn:
   critical zone, plus what the hand covers while it sets the arm in motion (when an operator
   does not react yet); for the singularity at a polar angle -30..50 deg (tool radius at least
   0.38 m), pushing 0.4 m along the radial direction turned by -30..30 deg; for joint i on
-  either side, pushing along the joint-space arc to 15 deg beyond the range end;
-* behaviour: reactive (80 %) or stubborn (20 %; pushes with up to 30-60 N, patience 0.6 s).
+  either side, pushing along the joint-space arc to 15 deg beyond the range end (a stubborn
+  operator 40 deg: far enough for its hand spring to reach its force);
+* behaviour: reactive (80 %) or stubborn (20 %; pushes with up to 30-250 N, patience 0.6 s,
+  and when the arm locks under it, lets go, grips again and pushes on).
 
 The draw of run ``index`` depends on ``(seed, index)`` only (numpy's SeedSequence), so a run
 gives the same operator on one worker, in a process pool, on a Dask cluster or alone on the
@@ -43,6 +45,9 @@ REACTION_RANGE = (0.10, 0.35)  # s, human reaction time
 GRIP_STIFFNESS_RANGE = (500.0, 2500.0)  # N/m
 GRIP_DAMPING_RANGE = (10.0, 30.0)  # N*s/m
 STUBBORN_FRACTION = 0.2
+#: N: a stubborn operator's push, from a firm one to beyond what the motors hold (FUM SCARA:
+#: 61 N on joint 1's longest lever, 85 N on joint 2's; leadthrough check-limits)
+STUBBORN_FORCE_RANGE = (30.0, 250.0)
 START_DELAY = 0.3  # s: grip after the force sensor has tared (0.2 s)
 RAMP_DISTANCE = 0.04  # m within which the hand reaches its cruise speed
 SETTLE = 0.4  # s after the ramp before resistance counts: 2 M_d / B_d, the decay time of the arm's
@@ -125,7 +130,7 @@ def draw(seed: int, index: int) -> OperatorSample:
         q1 = _u(rng, (-30.0, 30.0))
         q2 = side * (105.0 - min(math.degrees(lead / l2), 60.0))
         q0, direction = (q1, q2), side
-    max_force = _u(rng, (30.0, 60.0)) if behaviour == "stubborn" else 80.0
+    max_force = _u(rng, STUBBORN_FORCE_RANGE) if behaviour == "stubborn" else 80.0
     fmu_seed = int(rng.integers(2**31))
     return OperatorSample(
         seed,
@@ -156,9 +161,10 @@ def push_move(s: OperatorSample) -> Move:
         x0 = fk2(q1, q2, *LINKS)
         a = math.atan2(x0[1], x0[0]) + math.radians(s.direction)
         return Move(at=(x0[0] + 0.4 * math.cos(a), x0[1] + 0.4 * math.sin(a)), label="push: singularity")
+    beyond = 40.0 if s.behaviour == "stubborn" else 15.0
     if s.experiment == "joint1":
-        return Move(joints_deg=(s.direction * 125.0, s.q0_deg[1]), label="push: joint 1 end")
-    return Move(joints_deg=(s.q0_deg[0], s.direction * 145.0), label="push: joint 2 end")
+        return Move(joints_deg=(s.direction * (110.0 + beyond), s.q0_deg[1]), label="push: joint 1 end")
+    return Move(joints_deg=(s.q0_deg[0], s.direction * (130.0 + beyond)), label="push: joint 2 end")
 
 
 def scenario(s: OperatorSample) -> Scenario:

@@ -118,6 +118,9 @@ class RunOutcome:
     reacted: bool
     time: float
     unprompted: bool = False
+    below_kappa_min: bool = False  # kappa fell below the safety layer's kappa_min (the promise)
+    safety_stops: int = 0  # stops of the plant's safety monitor
+    to_end_deg: tuple[float, float] = (math.inf, math.inf)  # closest approach to each joint's range end
 
     @classmethod
     def measured(
@@ -134,6 +137,9 @@ class RunOutcome:
         kappa_low: float,
         ends: tuple[float, ...],
         unprompted: bool = False,
+        kappa_min: float = 0.0,
+        safety_stops: int = 0,
+        to_end: tuple[float, float] = (math.inf, math.inf),
     ) -> RunOutcome:
         """The outcome from a run's extremes, judged and rounded the one way the study does (the
         in-process run and its repeat on the distributed system must agree): ``max_abs`` and
@@ -156,12 +162,16 @@ class RunOutcome:
             reacted=reacted,
             time=round(time, 3),
             unprompted=unprompted,
+            below_kappa_min=min_kappa < kappa_min,
+            safety_stops=safety_stops,
+            to_end_deg=(round(math.degrees(to_end[0]), 4), round(math.degrees(to_end[1]), 4)),
         )
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
         d = asdict(self)
         d["max_abs_deg"] = list(self.max_abs_deg)
+        d["to_end_deg"] = list(self.to_end_deg)
         return d
 
 
@@ -209,6 +219,8 @@ def run_one(
         n_max = round((sc.duration or 10.0) / loop.dt)
         lo2, hi2 = math.inf, 0.0  # smallest and largest |q2| [rad]: kappa is least at one of them
         max_q1 = 0.0
+        r1, r2 = robot_limits(loop)
+        to_end = [math.inf, math.inf]
         peak2 = 0.0  # squared peak hand force [N^2]
         end_stop = False
         op = loop.operator
@@ -222,6 +234,11 @@ def run_one(
                 lo2 = q2
             if q2 > hi2:
                 hi2 = q2
+            d1, d2 = r1 - q1, r2 - q2
+            if d1 < to_end[0]:
+                to_end[0] = d1
+            if d2 < to_end[1]:
+                to_end[1] = d2
             fx, fy = out.contact_force
             if fx * fx + fy * fy > peak2:
                 peak2 = fx * fx + fy * fy
@@ -244,9 +261,21 @@ def run_one(
             kappa_low=kappa_low,
             ends=ends,
             unprompted=loop.unprompted,
+            kappa_min=gains.impedance.safety.kappa_min,
+            safety_stops=loop.monitor.stops if loop.monitor is not None else 0,
+            to_end=(to_end[0], to_end[1]),
         )
     finally:
         loop.close()
+
+
+def robot_limits(loop: ClosedLoop) -> tuple[float, float]:
+    """Each joint's range end |q| [rad] (symmetric ranges: the nearer end)."""
+    a = loop.arm
+    return (
+        float(min(abs(a.q_min[0]), abs(a.q_max[0]))),
+        float(min(abs(a.q_min[1]), abs(a.q_max[1]))),
+    )
 
 
 def free_space_scenario(q0_deg: tuple[float, float], direction_deg: float, distance: float = 0.15) -> Scenario:

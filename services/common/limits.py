@@ -367,8 +367,14 @@ def _derive(
 ) -> SafetyLimits:
     if robot.dof != 2 or len(servo_gains) != 2:
         raise NoMarginError(f"robot {robot.name}: the safety limits are derived for 2-joint planar arms")
-    arm = PlanarArm(robot)
     joints = tuple(derive_joint(robot, i, servo_gains[i], plant_rate, brake_decel, hold_deflection) for i in range(2))
+    return assemble(robot, joints, kappa_min)
+
+
+def assemble(robot: RobotConfig, joints: tuple[JointLimit, ...], kappa_min: float) -> SafetyLimits:
+    """The bounds from each joint's figures (:func:`derive_joint`): the setpoint bound ``margin``
+    inside the protected one, the monitored bound ``deflection + watch`` beyond the setpoint bound."""
+    arm = PlanarArm(robot)
     q2k = arm.q2_at_kappa(kappa_min)
     box = ((float(arm.q_min[0]), float(arm.q_max[0])), (float(arm.q_min[1]), float(arm.q_max[1])))
     for (lo, hi), j in zip(box, joints, strict=True):
