@@ -51,3 +51,28 @@ def test_board_plant_matches_fmu_plant(name: str, tmp_path: Path) -> None:
     assert "board-emulator" in res.log.read_text()
     print(f"{name}: fmu {fmu}\n{name}: board {board}")
     _compare(fmu, board, name)
+
+
+def test_board_baseline_keeps_the_hard_layer(tmp_path: Path) -> None:
+    """On a board plant `--supervisor off` turns the supervisors off only: the hard layer and the
+    safety monitor stay on (no end-stop contact, a warning); `unsafe_baseline: true` gives the
+    simulated baseline back (the joint reaches its end stop) and warns that it is unsafe."""
+    import yaml
+
+    from services.common.deploy import DEFAULT_DEPLOY
+
+    kept, res = run_experiment("joint_limit", tmp_path / "kept", supervisor=False, isolate=True, plant="board")
+    log = res.log.read_text()
+    assert "the hard layer and the safety monitor stay on" in log
+    assert kept["end_stop_contacts"] == 0, kept
+    data = yaml.safe_load(Path(DEFAULT_DEPLOY).read_text())
+    data["unsafe_baseline"] = True
+    for key in ("robot", "gains"):
+        data[key] = str((Path(DEFAULT_DEPLOY).parent / data[key]).resolve())
+    unsafe_deploy = tmp_path / "unsafe.yaml"
+    unsafe_deploy.write_text(yaml.safe_dump(data))
+    off, res = run_experiment(
+        "joint_limit", tmp_path / "off", supervisor=False, isolate=True, plant="board", deploy=unsafe_deploy
+    )
+    assert "unsafe_baseline" in res.log.read_text() and "OFF" in res.log.read_text()
+    assert off["end_stop_contacts"] >= 1, off

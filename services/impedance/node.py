@@ -46,6 +46,10 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     keep = d.keeps_layer(False)  # a baseline on a real robot keeps the hard layer
     if not opts.supervisor:  # the baseline: conventional impedance control
         cfg = cfg.baseline(keep_layer=keep)
+        if keep:
+            node.log("warning: baseline on a real robot: supervisors off; the hard layer and the safety monitor stay on")
+        elif d.plant == "board":
+            node.log("WARNING: unsafe_baseline: supervisors, hard layer and safety monitor OFF on a real robot")
     arm = PlanarArm(node.robot)
     limits = limits_for(node.robot, node.gains("position", ServoGainsView).joints, d.rates.plant, law.safety)
     imp = Impedance.for_arm(cfg, arm, limits)
