@@ -249,7 +249,9 @@ def build_parser() -> argparse.ArgumentParser:
         a.add_argument("--no-report", action="store_true", help="do not draw the report figures (RUN/index.md)")
 
     ex = sub.add_parser("experiment", help="run one of the paper's experiments; write DIR/summary.json and the MCAP")
-    ex.add_argument("name", choices=["position_tracking", "singularity", "joint_limit", "stubborn_operator"])
+    ex.add_argument(
+        "name", choices=["position_tracking", "singularity", "joint_limit", "stubborn_operator", "stubborn_hard"]
+    )
     ex.add_argument("--out", required=True, help="output folder")
     ex.add_argument("--supervisor", choices=["on", "off"], default="on", help="off: the conventional baseline")
     ex.add_argument(

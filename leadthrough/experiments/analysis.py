@@ -66,6 +66,7 @@ class Recording:
     anchor: FloatArray
     engaged: BoolArray
     events: list[dict[str, Any]] = field(default_factory=list)
+    safety_stop: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # the monitor holds the arm
     deadline_misses: int = 0  # the plant's count at the last recorded state (realtime runs)
 
     @property
@@ -112,6 +113,7 @@ def load_recording(path: Path | str) -> Recording:
                     s["enabling"],
                     math.nan if age is None else float(age),
                     bool(ap.get("holding", False)),
+                    bool(s.get("safety_stop", False)),
                 )
             )
         elif tail == "supervisor/damping":
@@ -150,6 +152,7 @@ def load_recording(path: Path | str) -> Recording:
         enabling=np.asarray([r[9] for r in st], dtype=bool),
         sp_age=np.asarray([r[10] for r in st], dtype=np.float64),
         holding=np.asarray([r[11] for r in st], dtype=bool),
+        safety_stop=np.asarray([r[12] for r in st], dtype=bool),
         td=da[:, 0],
         kappa=da[:, 1],
         b_c=da[:, 2],
@@ -282,16 +285,19 @@ def tracking_errors(run: Recording) -> tuple[FloatArray, FloatArray]:
 def chain_figures(run: Recording) -> dict[str, Any]:
     """The hand chain seen from the servo loop, over the guiding cycles (enabling switch held):
     ``chain_lag_ms`` p50/p99 (age of the measurement behind the reference at each cycle) and
-    ``stale_setpoint_fraction`` (cycles the position controller held on stale setpoints)."""
-    g = run.enabling & np.isfinite(run.sp_age)
+    ``stale_setpoint_fraction`` (cycles the position controller held on stale setpoints).
+    Cycles in a safety stop are not guiding (the monitor holds the arm; they are counted as
+    safety stops)."""
+    guiding = run.enabling & ~run.safety_stop if len(run.safety_stop) == len(run.enabling) else run.enabling
+    g = guiding & np.isfinite(run.sp_age)
     if not g.any():
         return {"chain_lag_ms": [math.nan, math.nan], "stale_setpoint_fraction": 0.0, "guiding_cycles": 0}
     age = run.sp_age[g] * 1e3
-    stale = float(run.holding[run.enabling].mean())
+    stale = float(run.holding[guiding].mean())
     return {
         "chain_lag_ms": [_r(float(np.percentile(age, 50)), 2), _r(float(np.percentile(age, 99)), 2)],
         "stale_setpoint_fraction": _r(stale, 5),
-        "guiding_cycles": int(run.enabling.sum()),
+        "guiding_cycles": int(guiding.sum()),
     }
 
 

@@ -63,6 +63,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment("singularity", "singularity", "Pushing towards the singularity (Fig. 13-18)", baseline=True),
         Experiment("joint_limit", "joint_limit", "Pushing towards the joint ends (Fig. 19-24)", baseline=True),
         Experiment("stubborn_operator", "stubborn", "A stubborn operator against the safety layer"),
+        Experiment("stubborn_hard", "stubborn_hard", "A stubborn operator beyond the motors' capacity (250 N)"),
     )
 }
 
@@ -266,7 +267,7 @@ def analyse(
         out = analysis.singularity_metrics(data, gains.supervisor)
     elif name == "joint_limit":
         out = analysis.joint_limit_metrics(data, gains.supervisor)
-    elif name == "stubborn_operator":
+    elif name in ("stubborn_operator", "stubborn_hard"):
         ranges = [(j.range_deg[0], j.range_deg[1]) for j in load_robot(loaded.robot_path).joints]
         kappa_low = gains.supervisor.kappa_bands()[0]
         out = analysis.stubborn_metrics(data, gains.impedance.safety.kappa_min, kappa_low, ranges)

@@ -155,7 +155,7 @@ class PositionLoop:
             age = st.time - c.time if c is not None else 0.0
             what = f"setpoints stale (newest {age * 1e3:.0f} ms old): holding the arm" if stale else "setpoints back"
             node.event("watchdog", seq=st.seq, t=st.time, detail=what)
-        if st.status.enabling:
+        if st.status.enabling and not st.status.safety_stop:  # a safety stop is counted as such
             self.guiding_cycles += 1
             self.stale_cycles += stale
         age_s = st.time - c.source_time if c is not None and c.mode != "idle" else None

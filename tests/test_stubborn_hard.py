@@ -1,0 +1,57 @@
+"""Beyond the motors' capacity on the distributed system: 250 N into each joint end and the
+stretched arm (deploy/scenarios/stubborn_hard.yaml), lockstep and realtime.
+
+Each push trips a safety stop of the plant's monitor before any contact; motor and brake hold
+the arm while the operator leans on it with up to 250 N; the operator lets go, grips again (the
+fresh press that releases the stop) and guides the arm back to the start. The pushes below the
+capacity are the demo's stubborn operator (60 N, no stop) and the in-process family
+(tests/test_stubborn_family.py).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from leadthrough.experiments import analysis
+from leadthrough.experiments.harness import run_experiment
+from leadthrough.gains import load_gains
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_pushes_beyond_capacity_stop_hold_and_come_back(mode: str, tmp_path: Path) -> None:
+    section, res = run_experiment("stubborn_hard", tmp_path, mode=mode, isolate=True)  # type: ignore[arg-type]
+    run = analysis.load_recording(res.mcap)
+    kmin = load_gains().impedance.safety.kappa_min
+    assert section["end_stop_contacts"] == 0, section
+    assert min(section["to_range_end_deg"]) > 0.0, section
+    assert section["min_kappa"] >= kmin, section
+    assert section["max_contact_force_n"] > 200.0, section  # leaned on well past the capacity
+    stops = [e for e in run.events if e.get("kind") == "safety" and e["detail"].startswith("safety stop:")]
+    released = [e for e in run.events if e.get("kind") == "safety" and "fresh press" in e["detail"]]
+    assert stops and len(released) >= len(stops) - 1, [e["detail"] for e in stops + released]
+    if mode == "lockstep":  # each boundary's push stopped the arm (in realtime a heartbeat brake of
+        # the busy machine can make the operator give up a push before it reaches the capacity)
+        for where in ("joint 1", "joint 2", "sensor's range"):
+            assert any(where in e["detail"] for e in stops), (where, [e["detail"] for e in stops])
+    # at rest while held: from 0.1 s into each stop on, the arm does not creep under the lean
+    held = run.safety_stop.astype(int)
+    starts, ends = np.flatnonzero(np.diff(held) == 1) + 1, np.flatnonzero(np.diff(held) == -1) + 1
+    assert len(starts) == len(stops)
+    for a, b in zip(starts, ends, strict=False):
+        later = run.t[a:b] >= run.t[a] + 0.1
+        q = np.degrees(run.q[a:b][later])
+        assert len(q) and float((q.max(axis=0) - q.min(axis=0)).max()) < 0.15, (run.t[a], q.max(axis=0) - q.min(axis=0))
+    # guided back: the run ends near the start pose
+    end = np.degrees(run.q[-1])
+    assert math.dist(end, (70.0, 85.0)) < 5.0, end
+    print(
+        f"{mode}: {len(stops)} safety stops, stale {section['stale_setpoint_fraction']}, {section['to_range_end_deg']}"
+    )
+    if mode == "lockstep":
+        assert section["stale_setpoint_fraction"] <= 0.01, section
