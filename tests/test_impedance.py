@@ -252,3 +252,19 @@ def test_no_windup_past_the_reach(arm: PlanarArm, gains: Gains, supervised: bool
             leave = k - n_out + 1
     print(f"left the stretched pose {leave} ms after the push back")
     assert leave is not None and leave * DT <= 0.020, leave
+
+
+def test_the_pendant_never_turns_the_hard_layer_off_on_a_real_robot(gains: Gains) -> None:
+    from services.common.deploy import load_deploy
+    from services.impedance.core import pendant_law
+
+    law = gains.impedance
+    assert pendant_law(law, False, simulated=False) is None  # refused: the law stays as started
+    assert pendant_law(law, True, simulated=False) is None
+    base = pendant_law(law, False, simulated=True)
+    assert base is not None and not base.safety.enabled and not base.supervisor_enabled  # the simulated baseline
+    # the board baseline from the command line keeps the layer, unless unsafe_baseline
+    board = load_deploy().deploy.model_copy(update={"plant": "board"})
+    assert board.keeps_layer(False) and law.baseline(keep_layer=True).safety.enabled
+    assert not board.model_copy(update={"unsafe_baseline": True}).keeps_layer(False)
+    assert not load_deploy().deploy.keeps_layer(False)  # the FMU plant: the simulated baseline

@@ -258,6 +258,16 @@ def study_checks(strategies: dict[str, Any]) -> list[tuple[str, bool, str]]:
                 ("study: the baseline crosses in nearly all reactive pushes (>= 90 %)", r["crossing_rate"] >= 0.9, nums)
             )
     for name, d in strategies.items():
+        if name == "baseline" or "below_kappa_min" not in d:
+            continue
+        nums = (
+            f"end stops {d['end_stops']}, below kappa_min {d['below_kappa_min']} of {d['runs']} runs; closest to a "
+            f"range end {d.get('closest_to_range_end_deg')} deg, min kappa {d.get('min_kappa')}; "
+            f"safety stops {d['safety_stops']} in {d['runs_with_safety_stop']} runs"
+        )
+        ok = d["end_stops"] == 0 and d["below_kappa_min"] == 0
+        out.append((f"study: {name} (hard layer on): no end stop, kappa never below kappa_min", ok, nums))
+    for name, d in strategies.items():
         ch = d.get("free_space_change")
         if ch is not None and name != "baseline":
             nums = f"{d['free_space_force_n']:.2f} N ({100 * ch:+.1f} % against the baseline)"

@@ -86,6 +86,15 @@ class ImpedanceConfig(BaseModel):
         )
 
 
+def pendant_law(law: ImpedanceConfig, supervised: bool, simulated: bool) -> ImpedanceConfig | None:
+    """The law the pendant's supervisor switch asks for (``supervised`` False: the baseline), or
+    None where it is refused: on a real robot (``simulated`` False) the switch changes nothing,
+    so it can never turn the hard layer off there."""
+    if not simulated:
+        return None
+    return law if supervised else law.baseline()
+
+
 @dataclass(slots=True)
 class ImpedanceInput:
     """One cycle's inputs.

@@ -29,7 +29,7 @@ import time
 from contracts import DampingCommand, ForceSample, JointSetpoint
 from services.common.limits import ServoGainsView, limits_for
 from services.common.robot import PlanarArm
-from services.impedance.core import Impedance, ImpedanceConfig, ImpedanceInput
+from services.impedance.core import Impedance, ImpedanceConfig, ImpedanceInput, pendant_law
 from services.runtime.node import Node
 from services.runtime.options import ServiceOptions
 
@@ -47,7 +47,9 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     if not opts.supervisor:  # the baseline: conventional impedance control
         cfg = cfg.baseline(keep_layer=keep)
         if keep:
-            node.log("warning: baseline on a real robot: supervisors off; the hard layer and the safety monitor stay on")
+            node.log(
+                "warning: baseline on a real robot: supervisors off; the hard layer and the safety monitor stay on"
+            )
         elif d.plant == "board":
             node.log("WARNING: unsafe_baseline: supervisors, hard layer and safety monitor OFF on a real robot")
     arm = PlanarArm(node.robot)
@@ -109,12 +111,13 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         if idle:  # nothing to drive: the next guiding starts from the measured pose
             imp.reset()
             want = modes.newest
-            if want is not None and want.supervised != supervised and not simulated and not refused:
+            asked = pendant_law(law, want.supervised, simulated) if want is not None else None
+            if want is not None and want.supervised != supervised and asked is None and not refused:
                 refused = True
                 node.event("invalid_input", seq=f.seq, t=f.time, detail="baseline refused: only with the FMU plant")
-            elif want is not None and want.supervised != supervised and simulated:
+            elif want is not None and want.supervised != supervised and asked is not None:
                 supervised = want.supervised
-                imp = Impedance.for_arm(law if supervised else law.baseline(keep_layer=keep), arm, limits)
+                imp = Impedance.for_arm(asked, arm, limits)
                 node.extra["supervised"] = float(supervised)
                 what = "supervised" if supervised else "baseline: conventional impedance control, safety layer off"
                 node.event("started", seq=f.seq, t=f.time, detail=f"impedance law: {what} (pendant)")
