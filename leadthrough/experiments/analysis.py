@@ -81,7 +81,7 @@ class Recording:
 
 def load_recording(path: Path | str) -> Recording:
     """Read every message of a run's MCAP (a truncated file is read up to its last chunk)."""
-    st: list[tuple[float, int, float, float, float, float, float, float, bool, bool, float, bool]] = []
+    st: list[tuple[float, int, float, float, float, float, float, float, bool, bool, float, bool, bool]] = []
     dmp: list[tuple[float, float, float, float, float]] = []
     sp_at: dict[int, tuple[int, float, float, float, float, float, bool]] = {}
     frc: list[tuple[float, float, float]] = []
