@@ -120,3 +120,10 @@ def test_recovery_lets_the_arm_back_in_only(mon: SafetyMonitor) -> None:
     for a in (q[1], lim.setpoint[1][1] - 0.001):
         assert not mon.step((0.3, a), (0.0, -0.05), inward, True, GO).stopped
     assert mon.recovery[2] is None
+
+
+def test_the_elbow_floor_counts_only_while_guiding(mon: SafetyMonitor) -> None:
+    """A replay may take the elbow through the stretched arm (nobody at the handle); guiding may not."""
+    q = (0.2, 0.5 * mon.limits.monitored_floor)
+    assert not mon.step(q, REST, REST, False, GO).stopped
+    assert mon.step(q, REST, REST, True, GO).stopped

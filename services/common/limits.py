@@ -107,10 +107,12 @@ class Pid(Protocol):
     def tau_d(self) -> float: ...
 
 
-#: Substeps per plant period of the one-joint model (the FMU's solver runs at 0.1 ms too).
-SUBSTEPS = 10
-#: s of plant time each case of the one-joint model runs (the servo settles within ~0.3 s).
-HORIZON = 1.0
+#: Substeps per plant period of the one-joint model (0.2 ms at 1 kHz; 10 substeps change the
+#: figures by < 0.01 deg and double the time).
+SUBSTEPS = 5
+#: s of plant time each case of the one-joint model runs (the servo settles within ~0.3 s; 1 s
+#: gives the same figures).
+HORIZON = 0.6
 #: Ramp times [s] of the pushes besides the step.
 RAMPS = (0.05, 0.2)
 #: Number of push levels between the servo's capacity and the holding capacity.

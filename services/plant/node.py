@@ -207,10 +207,11 @@ def serve(
             others = [s for s in others if s != "operator"]
         if local is not None:
             node.log("the position controller runs in this process (servo: in_plant)")
+        monitor = make_monitor(node, opts)  # while the others start
         missing = wait_alive(node, others, STARTUP_TIMEOUT)
         if missing:
             node.log(f"starting without {', '.join(missing)} (no liveliness token after {STARTUP_TIMEOUT:.0f} s)")
-        _loop(node, plant, opts, commands, hands, local, make_monitor(node, opts))
+        _loop(node, plant, opts, commands, hands, local, monitor)
     finally:
         with shutdown.deferred():  # motors off and the board told so, whatever signal comes next
             plant.close()

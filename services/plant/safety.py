@@ -4,8 +4,9 @@ It runs in the plant's process, every plant cycle, after the command watchdog an
 plant steps, independent of the hand chain, the supervisors and the position controller (as a
 robot's safety controller does its soft axis limiting). Each cycle it checks:
 
-* the measured joint angles against the monitored bounds, and ``|q2|`` against the monitored
-  floor above ``kappa_min`` (:class:`~services.common.limits.SafetyLimits`);
+* the measured joint angles against the monitored bounds, and, while the enabling switch is
+  held, ``|q2|`` against the monitored floor above ``kappa_min``
+  (:class:`~services.common.limits.SafetyLimits`);
 * the operator's push at the handle, as joint torques ``J^T F`` from the raw force sample,
   against what the servo holds without saturating (``servo_capacity``); a sample at or beyond
   the sensor's range, or not finite, counts as beyond it.
@@ -113,15 +114,23 @@ class SafetyMonitor:
         self.phase, self.cause = "armed", ""
 
     def check(
-        self, q: tuple[float, float], force_raw: tuple[float, float], qd: tuple[float, float] = (0.0, 0.0)
+        self,
+        q: tuple[float, float],
+        force_raw: tuple[float, float],
+        qd: tuple[float, float] = (0.0, 0.0),
+        guiding: bool = True,
     ) -> tuple[str, float | None]:
         """Why the arm must stop at measured ``q`` [rad], ``qd`` [rad/s] and raw sensor-frame
-        force [N] ("" if it need not)."""
+        force [N] ("" if it need not). The elbow floor (kappa) counts only while ``guiding`` (the
+        enabling switch held): the singularity is a limit of hand guiding, not of a joint-space
+        motion such as a replay, which may pass through the stretched arm."""
         if not all(math.isfinite(a) for a in (*q, *qd, *force_raw)):
             return "measurement not finite", None
         fx, fy = force_raw
         tau = self.push_torque(q, force_raw)
         for b, rec in zip(self.bounds, self.recovery, strict=True):
+            if b.sign == 0 and not guiding:
+                continue
             s = b.outward(q)
             if rec is None:
                 if s > b.monitored:
@@ -174,7 +183,7 @@ class SafetyMonitor:
         self._enabling_prev = enabling
         event, value = "", None
         if self.phase == "armed":
-            why, value = self.check(q, force_raw, qd)
+            why, value = self.check(q, force_raw, qd, enabling)
             if not why:
                 self._tighten(q)
                 return Verdict(act, False)
