@@ -17,8 +17,9 @@ behaviour), or, if stubborn, keeps pushing until it gives up. What is drawn:
   0.38 m), pushing 0.4 m along the radial direction turned by -30..30 deg; for joint i on
   either side, pushing along the joint-space arc to 15 deg beyond the range end (a stubborn
   operator 40 deg: far enough for its hand spring to reach its force);
-* behaviour: reactive (80 %) or stubborn (20 %; pushes with up to 30-250 N, patience 0.6 s,
-  and when the arm locks under it, lets go, grips again and pushes on).
+* behaviour: reactive (80 %) or stubborn (20 %; pushes with up to 30-250 N, patience 0.6 s;
+  when the arm locks under it, a safety stop, it lets go, grips again and gives the push up:
+  the family in ``leadthrough/study/stubborn.py`` has the operator who pushes on).
 
 The draw of run ``index`` depends on ``(seed, index)`` only (numpy's SeedSequence), so a run
 gives the same operator on one worker, in a process pool, on a Dask cluster or alone on the
@@ -34,7 +35,7 @@ from typing import Any, Literal
 import numpy as np
 
 from services.common.robot import fk2
-from services.operator.core import Move, Reaction, Scenario
+from services.operator.core import Move, Reaction, Regrip, Scenario
 
 Experiment = Literal["singularity", "joint1", "joint2"]
 Behaviour = Literal["reactive", "stubborn"]
@@ -199,6 +200,7 @@ def scenario(s: OperatorSample) -> Scenario:
         hold=0.2,
         moves=[push_move(s), Move(at=home, speed=0.15, react=False, label="home")],
         reaction=reaction,
+        regrip=Regrip(give_up=s.behaviour == "stubborn"),
         q0_deg=s.q0_deg,
         duration=duration(s),
     )

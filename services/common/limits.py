@@ -338,6 +338,10 @@ def limits_for(robot: RobotConfig, servo: Sequence[Pid], plant_rate: float, safe
     return dataclasses.replace(lim, setpoint=setp, setpoint_floor=floor)
 
 
+#: Derived limits by their inputs: every core of a process (and every study run) shares them.
+_CACHE: dict[tuple[object, ...], SafetyLimits] = {}
+
+
 def derive(
     robot: RobotConfig,
     servo_gains: tuple[tuple[float, float, float, float], ...],
@@ -347,30 +351,17 @@ def derive(
     hold_deflection: float,
 ) -> SafetyLimits:
     """The safety limits of ``robot`` under ``servo_gains`` (kp, ki, kd, tau_d per joint) at
-    ``plant_rate`` [Hz]; raises :class:`NoMarginError` with one line when no margin fits."""
-    key = (robot.model_dump_json(), tuple(servo_gains), plant_rate, kappa_min, brake_decel, hold_deflection)
+    ``plant_rate`` [Hz]; raises :class:`NoMarginError` with one line when no margin fits.
+    Cached by the inputs (the derivation takes ~0.5 s)."""
+    gains = tuple(servo_gains)
+    key = (robot.model_dump_json(), gains, plant_rate, kappa_min, brake_decel, hold_deflection)
     found = _CACHE.get(key)
     if found is None:
-        found = _CACHE[key] = _derive(robot, tuple(servo_gains), plant_rate, kappa_min, brake_decel, hold_deflection)
+        if robot.dof != 2 or len(gains) != 2:
+            raise NoMarginError(f"robot {robot.name}: the safety limits are derived for 2-joint planar arms")
+        joints = tuple(derive_joint(robot, i, gains[i], plant_rate, brake_decel, hold_deflection) for i in range(2))
+        found = _CACHE[key] = assemble(robot, joints, kappa_min)
     return found
-
-
-#: Derived limits by their inputs: every core of a process (and every study run) shares them.
-_CACHE: dict[tuple[object, ...], SafetyLimits] = {}
-
-
-def _derive(
-    robot: RobotConfig,
-    servo_gains: tuple[tuple[float, float, float, float], ...],
-    plant_rate: float,
-    kappa_min: float,
-    brake_decel: float,
-    hold_deflection: float,
-) -> SafetyLimits:
-    if robot.dof != 2 or len(servo_gains) != 2:
-        raise NoMarginError(f"robot {robot.name}: the safety limits are derived for 2-joint planar arms")
-    joints = tuple(derive_joint(robot, i, servo_gains[i], plant_rate, brake_decel, hold_deflection) for i in range(2))
-    return assemble(robot, joints, kappa_min)
 
 
 def assemble(robot: RobotConfig, joints: tuple[JointLimit, ...], kappa_min: float) -> SafetyLimits:
