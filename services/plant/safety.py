@@ -15,11 +15,12 @@ If one fails it stops the arm, stop category 1: the brakes engage where the arm 
 motors hold that pose (a stiff PD, full torque at ``hold_deflection``) while the operator
 pushes, so the holding capacity is motor and brake together; it says why, once, with the
 figures. The stop is latched: it lets go only once the enabling switch has been released and
-pressed again with the arm at rest. If the arm rests past a monitored bound then, that joint is
-in *recovery* until it is back inside: its bound is where the arm rested (never relaxed further
-by a later stop: a stubborn operator cannot ratchet the arm outwards stop by stop), it may be
-guided back in, and any push outwards above ``RECOVERY_PUSH`` of what its servo holds stops it
-again at once.
+pressed again with the arm at rest. If the arm rests past a *setpoint* bound then (where the
+servo would hold it from, so that the next push would add its whole give), that bound is in
+*recovery* until the arm is back inside: its limit is where the arm rested (never moved out by
+a later stop: a stubborn operator cannot ratchet the arm outwards stop by stop), the arm may be
+guided back in, and any push outwards above ``RECOVERY_PUSH`` of what the servo holds, or any
+motion out past that limit, stops it again at once.
 """
 
 from __future__ import annotations
