@@ -19,7 +19,9 @@ REST = (0.0, 0.0)
 def mon() -> SafetyMonitor:
     robot = load_robot()
     lim = safety_limits(robot, load_gains())
-    return SafetyMonitor(lim, (0.325, 0.275), (60.0, 30.0), robot.force_sensor.range)
+    m = SafetyMonitor(lim, (0.325, 0.275), (60.0, 30.0), robot.force_sensor.range)
+    assert not m.step((0.3, 1.2), REST, REST, False, GO).stopped  # the run's first reading: well inside
+    return m
 
 
 def _force_for(mon: SafetyMonitor, q: tuple[float, float], joint: int, torque: float) -> tuple[float, float]:
@@ -50,7 +52,10 @@ def test_a_push_beyond_the_servo_stops_and_holds_until_a_fresh_press(mon: Safety
     assert mon.step(q, REST, (0.0, 0.0), True, GO).stopped
     assert mon.step(q, REST, (0.0, 0.0), False, GO).stopped
     v = mon.step(q, REST, (0.0, 0.0), True, GO)
-    assert not v.stopped and v.act is GO and "fresh press" in v.event
+    assert not v.stopped and v.act.brake and "fresh press" in v.event  # braked until the servo takes over
+    off = Actuation((0.0, 0.0), False, False)  # the servo's command still from the stop: motors off
+    assert mon.step(q, REST, REST, True, off).act.brake
+    assert mon.step(q, REST, REST, True, GO).act is GO  # the servo has the motors on: armed
     assert mon.stops == 1
 
 
@@ -101,6 +106,7 @@ def test_recovery_lets_the_arm_back_in_only(mon: SafetyMonitor) -> None:
     mon.step(q, REST, REST, False, GO)
     v = mon.step(q, REST, REST, True, GO)
     assert not v.stopped and "recovery" in v.event
+    mon.step(q, REST, REST, True, GO)  # the handover: the servo's command has the motors on
     rec = mon.recovery[2]
     assert rec is not None and rec == pytest.approx(q[1] + 0.002)
     # a light outward push: stopped again
@@ -111,10 +117,12 @@ def test_recovery_lets_the_arm_back_in_only(mon: SafetyMonitor) -> None:
     q_out = (0.3, q[1] + 0.004)
     mon.step(q_out, REST, REST, False, GO)
     assert not mon.step(q_out, REST, REST, True, GO).stopped
+    mon.step(q_out, REST, REST, True, GO)
     assert mon.recovery[2] == rec
     # moving out from there stops; moving in is free and ends the recovery inside the setpoint bound
     assert mon.step(q_out, (0.0, 0.05), REST, True, GO).stopped
     mon.step(q_out, REST, REST, False, GO)
+    mon.step(q_out, REST, REST, True, GO)
     mon.step(q_out, REST, REST, True, GO)
     inward = _force_for(mon, q_out, 1, -0.5 * mon.capacity[1])
     for a in (q[1], lim.setpoint[1][1] - 0.001):
@@ -127,3 +135,46 @@ def test_the_elbow_floor_counts_only_while_guiding(mon: SafetyMonitor) -> None:
     q = (0.2, 0.5 * mon.limits.monitored_floor)
     assert not mon.step(q, REST, REST, False, GO).stopped
     assert mon.step(q, REST, REST, True, GO).stopped
+
+
+def test_a_power_off_stands_the_hold_is_the_brake_alone(mon: SafetyMonitor) -> None:
+    """With the motors turned off by the plant (a stale command, the pendant's stop) the monitor
+    adds the brake and never turns them on."""
+    q = (0.5, 1.0)
+    v = mon.step(q, REST, _force_for(mon, q, 0, 1.2 * mon.capacity[0]), True, GO, power=False)
+    assert v.stopped and v.act == Actuation((0.0, 0.0), False, True)
+
+
+def test_a_garbage_pose_is_never_a_hold_target(mon: SafetyMonitor) -> None:
+    v = mon.step((3000.0, 1.0), REST, REST, True, GO)  # an encoder glitch
+    assert v.stopped and v.act == Actuation((0.0, 0.0), False, True)
+    assert v.value is None or abs(v.value) <= 1e12
+    v = mon.step((0.5, 1.0), REST, (1e300, 0.0), True, GO)
+    assert v.value is None or abs(v.value) <= 1e12
+
+
+def test_the_hold_never_drives_the_arm_far(mon: SafetyMonitor) -> None:
+    q = (0.5, 1.0)
+    mon.step(q, REST, _force_for(mon, q, 1, 1.2 * mon.capacity[1]), True, GO)
+    far = (0.5, 1.2)  # the brake slipped 11 deg: the motors do not chase the old pose
+    assert mon.step(far, REST, REST, True, GO).act.torque[1] == 0.0
+
+
+def test_the_release_is_refused_while_still_pushed(mon: SafetyMonitor) -> None:
+    q = (0.5, 1.0)
+    hard = _force_for(mon, q, 1, 1.2 * mon.capacity[1])
+    mon.step(q, REST, hard, True, GO)
+    mon.step(q, REST, hard, False, GO)
+    v = mon.step(q, REST, hard, True, GO)
+    assert v.stopped and "not released" in v.event
+
+
+def test_a_restarted_plant_resting_past_a_setpoint_bound_starts_in_recovery() -> None:
+    robot = load_robot()
+    lim = safety_limits(robot, load_gains())
+    mon = SafetyMonitor(lim, (0.325, 0.275), (60.0, 30.0), robot.force_sensor.range)
+    q = (0.3, lim.setpoint[1][1] + 0.01)
+    assert not mon.step(q, REST, REST, True, GO).stopped
+    assert mon.recovery[2] is not None
+    push = _force_for(mon, q, 1, 2 * RECOVERY_PUSH * mon.capacity[1])
+    assert mon.step(q, REST, push, True, GO).stopped

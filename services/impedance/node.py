@@ -44,6 +44,9 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     d = node.deploy.deploy
     cfg = law = node.gains("impedance", ImpedanceConfig)
     keep = d.keeps_layer(False)  # a baseline on a real robot keeps the hard layer
+    if keep and not cfg.safety.enabled:  # nor can the gains file turn it off there
+        node.log("warning: impedance.safety.enabled is false: ignored on a real robot (unsafe_baseline: false)")
+        cfg = law = cfg.model_copy(update={"safety": cfg.safety.model_copy(update={"enabled": True})})
     if not opts.supervisor:  # the baseline: conventional impedance control
         cfg = cfg.baseline(keep_layer=keep)
         if keep:

@@ -169,14 +169,20 @@ def draw_epoch(state_dir: Path, robot: str) -> int:
 
 
 def make_monitor(node: Node, opts: ServiceOptions) -> SafetyMonitor | None:
-    """The safety monitor for this run, or None in a baseline that turns it off (the simulated
-    baseline, or ``unsafe_baseline`` on a board plant, which says so)."""
+    """The safety monitor for this run, or None where it is off: the simulated baseline, the
+    gains file's ``impedance.safety.enabled: false`` on the simulated plant, or a baseline with
+    ``unsafe_baseline`` on a board plant (which says so)."""
     d = node.deploy.deploy
+    safety = node.gains("impedance", SafetySectionView).safety
     if not d.keeps_layer(opts.supervisor):
         if d.plant == "board":
             node.log("WARNING: unsafe_baseline: the hard layer and the safety monitor are OFF on a real robot")
         return None
-    safety = node.gains("impedance", SafetySectionView).safety
+    if not safety.enabled:  # the gains file's switch: honoured on the simulated plant only
+        if d.plant == "fmu":
+            node.log("impedance.safety.enabled is false: the safety monitor is off (simulated plant)")
+            return None
+        node.log("warning: impedance.safety.enabled is false: ignored on a real robot (unsafe_baseline: false)")
     limits = limits_for(node.robot, node.gains("position", ServoGainsView).joints, d.rates.plant, safety)
     arm = node.robot
     return SafetyMonitor(
@@ -333,8 +339,14 @@ def _loop(
             node.event("watchdog", seq=seq, t=reading.t, detail=f"motor commands {what}")
             was_stale = stale
         if monitor is not None:  # the measured arm, after everything else decided: it only adds braking
+            power = not (stale or wd.stopped or reading.estop or reading.fault)
             verdict = monitor.step(
-                (reading.q[0], reading.q[1]), (reading.qd[0], reading.qd[1]), reading.force_raw, reading.enabling, act
+                (reading.q[0], reading.q[1]),
+                (reading.qd[0], reading.qd[1]),
+                reading.force_raw,
+                reading.enabling,
+                act,
+                power,
             )
             act = verdict.act
             if verdict.event:

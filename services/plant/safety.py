@@ -37,7 +37,7 @@ REST_SPEED = 0.02
 #: Fraction of the servo's capacity an outward push on a joint in recovery may reach.
 RECOVERY_PUSH = 0.1
 
-Phase = Literal["armed", "stopped", "released"]
+Phase = Literal["armed", "stopped", "released", "handover"]
 
 
 @dataclass(slots=True)
@@ -73,6 +73,11 @@ class Bound:
         return -1.0 if q[1] >= 0 else 1.0
 
 
+def _finite(v: float | None) -> float | None:
+    """An Event's figure: None for a value no message can carry (NaN, inf, beyond 1e12)."""
+    return v if v is not None and math.isfinite(v) and abs(v) <= 1e12 else None
+
+
 class SafetyMonitor:
     """The monitor of a 2-joint planar arm; ``lengths`` [m], ``torque_max`` [N*m] per joint,
     ``force_range`` [N] per sensor axis."""
@@ -100,19 +105,15 @@ class SafetyMonitor:
         self.recovery: list[float | None] = [None] * len(bounds)  # per bound: where the arm rested (+ tolerance)
         self.phase: Phase = "armed"
         self.cause = ""
-        self.q_hold = (0.0, 0.0)
+        self.q_hold: tuple[float, float] | None = None  # where the motors hold the arm (None: brake only)
         self.stops = 0  # safety stops so far
         self._enabling_prev = False
+        self._first = True  # no reading yet
 
     @property
     def stopped(self) -> bool:
         """The monitor holds the arm (a safety stop, not yet released by a fresh press)."""
-        return self.phase != "armed"
-
-    def reset(self) -> None:
-        """A new run (the plant restarted): nothing latched, no recovery."""
-        self.recovery = [None] * len(self.bounds)
-        self.phase, self.cause = "armed", ""
+        return self.phase in ("stopped", "released")
 
     def check(
         self,
@@ -127,6 +128,8 @@ class SafetyMonitor:
         motion such as a replay, which may pass through the stretched arm."""
         if not all(math.isfinite(a) for a in (*q, *qd, *force_raw)):
             return "measurement not finite", None
+        if not self._plausible(q):
+            return f"joint angles {q} rad: not a plausible reading (beyond the ranges and end stops)", None
         fx, fy = force_raw
         tau = self.push_torque(q, force_raw)
         for b, rec in zip(self.bounds, self.recovery, strict=True):
@@ -177,41 +180,69 @@ class SafetyMonitor:
         force_raw: tuple[float, float],
         enabling: bool,
         act: Actuation,
+        power: bool = True,
     ) -> Verdict:
         """The actuation for this cycle: ``act`` (what the command watchdog decided) while armed,
-        else brake on and the motors holding the pose the arm stopped at."""
+        else brake on and the motors holding the pose the arm stopped at; the motors only with
+        ``power`` (False: the plant turned them off, a stale command or the pendant's stop, and
+        that stands)."""
         pressed = enabling and not self._enabling_prev
         self._enabling_prev = enabling
+        if self._first and self._plausible(q):  # a (re)started plant may find the arm
+            self._first = False  # resting past a bound: it starts in recovery there, as after a stop
+            self._relax(q)
         event, value = "", None
+        if self.phase == "handover":  # released: braked until the servo's command has the motors on
+            if not act.enable:
+                return Verdict(Actuation(act.torque, False, True), False)
+            self.phase = "armed"
         if self.phase == "armed":
             why, value = self.check(q, force_raw, qd, enabling)
             if not why:
                 self._tighten(q)
                 return Verdict(act, False)
             self.phase, self.cause, self.stops = "stopped", why, self.stops + 1
-            self.q_hold = (q[0], q[1]) if all(math.isfinite(a) for a in q) else self.q_hold
+            self.q_hold = (q[0], q[1]) if self._plausible(q) else None
             event = f"safety stop: {why}: brake on, motors hold; release and press the enabling switch to guide again"
         elif self.phase == "stopped" and not enabling:
             self.phase = "released"
         elif self.phase == "released" and pressed:
             at_rest = all(math.isfinite(v) and abs(v) < REST_SPEED for v in qd)
-            if at_rest and all(math.isfinite(a) for a in q):
+            if at_rest and self._plausible(q):
                 recovering = self._relax(q)
-                self.phase, self.cause = "armed", ""
+                why, value = self.check(q, force_raw, qd, enabling)
+                if why:  # still pushed too hard, or past a bound: a new press is needed
+                    self.phase = "stopped"
+                    return Verdict(self._hold(q, qd, power), True, f"safety stop not released: {why}", _finite(value))
+                self.phase, self.cause = "handover", ""
                 note = "safety stop released by a fresh press of the enabling switch"
                 if recovering:
                     note += f" (recovery, {', '.join(recovering)}: only back in)"
-                return Verdict(act, False, note, None)
-        return Verdict(self._hold(q, qd), True, event, value)
+                return Verdict(Actuation(act.torque, act.enable, True), False, note, None)
+        return Verdict(self._hold(q, qd, power), True, event, _finite(value))
 
-    def _hold(self, q: tuple[float, float], qd: tuple[float, float]) -> Actuation:
+    def _plausible(self, q: tuple[float, float]) -> bool:
+        """A measured pose the hold may aim at: finite and within the ranges plus a few degrees."""
+        slack = math.radians(5.0)
+        return all(
+            math.isfinite(a) and lo - slack <= a <= hi + slack
+            for a, (lo, hi) in zip(q, self.limits.protected, strict=True)
+        )
+
+    def _hold(self, q: tuple[float, float], qd: tuple[float, float], power: bool) -> Actuation:
+        """Brake on; the motors hold ``q_hold`` with ``power``, the hold pose known and the arm
+        within a few hold deflections of it (else the brake alone: never a drive)."""
+        if not power or self.q_hold is None:
+            return Actuation((0.0, 0.0), False, True)
         torque = []
         for i in range(2):
             kp, kd = self.hold_gains[i]
-            u = kp * (self.q_hold[i] - q[i]) - kd * qd[i]
-            u = u if math.isfinite(u) else 0.0
+            err = self.q_hold[i] - q[i]
+            u = kp * err - kd * qd[i]
+            if not (math.isfinite(u) and abs(err) * kp <= 4.0 * self.tmax[i]):
+                u = 0.0
             torque.append(min(max(u, -self.tmax[i]), self.tmax[i]))
-        return Actuation(tuple(torque), True, True)
+        return Actuation((torque[0], torque[1]), True, True)
 
     def _relax(self, q: tuple[float, float]) -> list[str]:
         """Start a recovery for each bound the arm rests past the setpoint bound of: its limit is

@@ -79,6 +79,7 @@ class PositionLoop:
         self.waiting = True  # lockstep: wait for due setpoints (False after a wait timed out, until one comes)
         self.holding = False
         self.safety_stop = False  # the plant's safety monitor holds the arm (status.safety_stop)
+        self.replay_stopped = False  # a safety stop came during the replay that drives: it drives no more
         self.stale_cycles = self.guiding_cycles = 0
         self.runs = node.new_runs
 
@@ -95,6 +96,7 @@ class PositionLoop:
         node, setpoints, arbiter, ref = self.node, self.setpoints, self.arbiter, self.ref
         if node.new_runs != self.runs:  # the plant restarted: nothing of the old run drives the arm
             self.runs, self.current, self.waiting, self.holding = node.new_runs, None, True, False
+            self.replay_stopped = False
             ref.reset()
             self.ctrl.reset()
             arbiter.reset()
@@ -135,7 +137,15 @@ class PositionLoop:
         )
         if gate.event:
             node.event("watchdog", seq=st.seq, t=t, detail=gate.event, value=gate.value)
-        if not gate.follow:
+        replaying = c is not None and MODE_RANK[c.mode] == MODE_RANK["replay"]
+        if st.status.safety_stop and replaying and not self.replay_stopped:
+            # the replay streams on in plant time while the arm is held: following it after the
+            # release would drive the arm at full torque to where the replay has got to
+            self.replay_stopped = True
+            node.event("watchdog", seq=st.seq, t=t, detail="safety stop during a replay: the replay is stopped")
+        elif not replaying:
+            self.replay_stopped = False  # that replay is over: a new one may drive
+        if not gate.follow or self.replay_stopped:
             ref.reset()
         drive = c is not None and c.mode != "idle" and ref.active
         if drive and c is not None:
