@@ -52,6 +52,17 @@ def _figures(args: argparse.Namespace, code: int) -> int:
     return code
 
 
+def _force(text: str) -> float:
+    """A push [N] for ``--max-force``: finite and in (0, 1000]."""
+    try:
+        f = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 < f <= 1000.0:
+        raise argparse.ArgumentTypeError(f"{text} N: give a force in (0, 1000] N")
+    return f
+
+
 def _experiment(args: argparse.Namespace) -> int:
     from leadthrough.experiments.harness import cli
 
@@ -259,6 +270,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["fmu", "board"],
         default=None,
         help="board: the board gateway against the emulator it starts",
+    )
+    ex.add_argument(
+        "--max-force",
+        type=_force,
+        default=None,
+        metavar="N",
+        help="the simulated operator pushes at most N newtons (default: the scenario's)",
     )
     _run_flags(ex)
     ex.set_defaults(func=_experiment)

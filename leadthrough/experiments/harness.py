@@ -27,13 +27,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from leadthrough.experiments import analysis
 from leadthrough.gains import load_gains
 from leadthrough.sandbox import Mode, PlantKind, isolated_deploy
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 from services.common.robot import load_robot
 from services.launcher import Child, Launcher, service_argv
-from services.operator.core import load_scenario, resolve_scenario
+from services.operator.core import Scenario, load_scenario, resolve_scenario
 from services.replay.core import TRACKING_START_DEG, tracking_trajectory
 from services.runtime.options import ServiceOptions
 
@@ -186,8 +188,10 @@ def plan_experiment(
     deploy: Path | str = DEFAULT_DEPLOY,
     isolate: bool = False,
     plant: PlantKind | None = None,
+    max_force: float | None = None,
 ) -> Planned:
-    """Everything experiment ``name`` needs to run, with its files in ``out``."""
+    """Everything experiment ``name`` needs to run, with its files in ``out`` (``max_force``
+    [N]: the operator pushes at most this, in a copy of the scenario)."""
     if name not in EXPERIMENTS:
         raise KeyError(f"unknown experiment {name!r}; experiments are {', '.join(EXPERIMENTS)}")
     exp = EXPERIMENTS[name]
@@ -198,6 +202,11 @@ def plan_experiment(
     loaded = load_deploy(deploy_copy)
     sc_path = resolve_scenario(exp.scenario)
     sc = load_scenario(sc_path)
+    if max_force is not None:
+        sc = sc.model_copy(update={"max_force": max_force})
+        Scenario.model_validate(sc.model_dump())  # the same bounds as the file's
+        sc_path = work / f"{stem}-scenario.yaml"
+        sc_path.write_text(yaml.safe_dump(sc.model_dump(mode="json", exclude_defaults=True), sort_keys=False))
     extra: list[tuple[str, list[str]]] = []
     q0 = _q0_rad(sc.q0_deg)
     duration = sc.duration or 10.0
@@ -234,12 +243,13 @@ def run_experiment(
     progress: Progress | None = None,
     verbose: bool = False,
     plant: PlantKind | None = None,
+    max_force: float | None = None,
 ) -> tuple[dict[str, Any], RunResult]:
     """Run experiment ``name``, merge its section into ``out/summary.json``; return (section, run).
 
     ``plant``: override the deploy file's plant (``"board"``: the board gateway against the
     FMU-backed board emulator)."""
-    p = plan_experiment(name, out, supervisor, mode, deploy, isolate, plant)
+    p = plan_experiment(name, out, supervisor, mode, deploy, isolate, plant, max_force)
     res = run_planned(p, progress, verbose)
     section = analyse(name, res.mcap, p.deploy, supervisor)
     section["wall_s"] = round(res.wall, 1)
@@ -340,6 +350,7 @@ def cli(args: Any) -> int:
             isolate=args.isolate,
             verbose=args.verbose,
             plant=getattr(args, "plant", None),
+            max_force=getattr(args, "max_force", None),
         )
     except RunError as exc:
         print(f"experiment {args.name}: {exc}", file=sys.stderr)
