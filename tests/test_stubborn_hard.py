@@ -22,12 +22,14 @@ from leadthrough.experiments.harness import run_experiment
 from leadthrough.gains import load_gains
 
 pytestmark = pytest.mark.slow
+#: N: below this the pushes of the scenario stay under the servo's capacity on their levers
+#: (joint 1 at 0.44 m: 36.3 N*m is ~83 N; joint 2 at 0.275 m: 23.5 N*m is ~85 N)
+CAPACITY_N = 80.0
 
 
-@pytest.mark.parametrize(
-    "mode, force", [("lockstep", 100.0), ("lockstep", 150.0), ("lockstep", 250.0), ("realtime", 250.0)]
-)
-def test_pushes_beyond_capacity_stop_hold_and_come_back(mode: str, force: float, tmp_path: Path) -> None:
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+@pytest.mark.parametrize("force", [60.0, 100.0, 150.0, 250.0])
+def test_stubborn_pushes_keep_the_arm_inside(mode: str, force: float, tmp_path: Path) -> None:
     section, res = run_experiment("stubborn_hard", tmp_path, mode=mode, isolate=True, max_force=force)  # type: ignore[arg-type]
     run = analysis.load_recording(res.mcap)
     kmin = load_gains().impedance.safety.kappa_min
@@ -37,6 +39,10 @@ def test_pushes_beyond_capacity_stop_hold_and_come_back(mode: str, force: float,
     assert section["max_contact_force_n"] > 0.8 * force, section  # leaned on well past the capacity
     stops = [e for e in run.events if e.get("kind") == "safety" and e["detail"].startswith("safety stop:")]
     released = [e for e in run.events if e.get("kind") == "safety" and "fresh press" in e["detail"]]
+    print(f"{mode} {force:.0f} N: {len(stops)} safety stops, {section['to_range_end_deg']} deg inside")
+    if force < CAPACITY_N:  # below what the servo holds on these levers: the hard layer alone, no stop
+        assert not stops, [e["detail"] for e in stops]
+        return
     assert stops and len(released) >= len(stops) - 1, [e["detail"] for e in stops + released]
     if mode == "lockstep":  # each boundary's push stopped the arm (in realtime a heartbeat brake of
         # the busy machine can make the operator give up a push before it reaches the capacity);
