@@ -65,8 +65,5 @@ def test_stubborn_pushes_keep_the_arm_inside(mode: str, force: float, tmp_path: 
         assert math.dist(end, (70.0, 85.0)) < 5.0, end
     t_last = stops[-1]["time"]
     assert any("guiding again" in e["detail"] and e["time"] > t_last for e in run.events), "no guiding after the stop"
-    print(
-        f"{mode}: {len(stops)} safety stops, stale {section['stale_setpoint_fraction']}, {section['to_range_end_deg']}"
-    )
     if mode == "lockstep":
         assert section["stale_setpoint_fraction"] <= 0.01, section
