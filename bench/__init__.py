@@ -1,1 +1,1 @@
-"""Benchmarks: each script prints its figures and writes them into README.md."""
+"""Benchmarks: each script prints its figures and writes them into docs/benchmarks.md."""

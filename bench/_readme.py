@@ -1,4 +1,4 @@
-"""Write a benchmark's figures into README.md between ``<!-- bench:NAME -->`` markers."""
+"""Write a benchmark's figures into docs/benchmarks.md between ``<!-- bench:NAME -->`` markers."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+README = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
 
 
 def machine_line() -> str:

@@ -2,7 +2,7 @@
 link + the emulator (lockstep, real UDP on 127.0.0.1, separate process) beside the FMU plant's
 in-process step.
 
-Prints median and p99 [us] and writes them into README.md. Run: ``python -m bench.board``.
+Prints median and p99 [us] and writes them into docs/benchmarks.md. Run: ``python -m bench.board``.
 """
 
 from __future__ import annotations

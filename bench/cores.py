@@ -1,6 +1,6 @@
 """Cost per call of each control core and of all four in one 1 kHz cycle.
 
-Prints median and p99 [us] and writes them into README.md. Run: ``python -m bench.cores``.
+Prints median and p99 [us] and writes them into docs/benchmarks.md. Run: ``python -m bench.cores``.
 """
 
 from __future__ import annotations

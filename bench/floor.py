@@ -19,7 +19,7 @@ Figures: (r) realtime, 1 kHz plant, the deploy file's priorities: whole-system C
 /proc and the plant's deadline misses; (l) lockstep real-time factor. Each for ``servo:
 in_plant`` and ``servo: process``.
 
-Run: ``python -m bench.floor`` (prints; ``bench.loop`` puts its figures in the README).
+Run: ``python -m bench.floor`` (prints; ``bench.loop`` puts its figures in docs/benchmarks.md).
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ own instance of build/ScaraPlant.fmu, hand engaged, torques changing every step)
 - fmpy high level: ``FMU3Slave.setFloat64/.../getBoolean`` with Python lists.
 
 Plus the C model alone: one doStep(1 s) divided by 1000. Prints median and p99 [us] and writes
-them into README.md. Run: ``python -m bench.fmu_step``.
+them into docs/benchmarks.md. Run: ``python -m bench.fmu_step``.
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@
     browser on the teaching PC would not compete, and at normal niceness on this host),
     alternated, ``--page-rounds`` rounds (``bench/pendant.py`` has every variant).
 
-Run: ``python -m bench.loop`` (writes the figures into README.md; ``--no-readme`` to print only).
+Run: ``python -m bench.loop`` (writes the figures into docs/benchmarks.md; ``--no-readme`` to print only).
 """
 
 from __future__ import annotations
@@ -356,7 +356,7 @@ PAGE_VARIANTS = ("without", "pendant + page, browser at nice +19", "pendant + pa
 
 def page_cost(seconds: float, rounds: int, tmp: Path) -> str:
     """(h): realtime guiding without and with a connected pendant page, alternated; the
-    README paragraph (per run, and the median of each variant)."""
+    docs/benchmarks.md paragraph (per run, and the median of each variant)."""
     if rounds <= 0:
         return "(h) left out (`--page-rounds 0`)."
     if not Path(bench_pendant.CHROMIUM).is_file():

@@ -9,7 +9,7 @@ chain's lag (age of the measurement behind the reference, p50/p99) and stale set
 the guiding cycles (from the recording), the pendant's own CPU (its LoopStats), the machine's
 busy CPU (/proc/stat, both cores, everything on the machine), the page's redraw rate.
 
-Run: ``python -m bench.pendant`` (writes its figures into README.md; ``--no-readme`` to print only).
+Run: ``python -m bench.pendant`` (writes its figures into docs/benchmarks.md; ``--no-readme`` to print only).
 """
 
 from __future__ import annotations

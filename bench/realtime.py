@@ -11,7 +11,7 @@ plant (the gateway against the emulator on its own 1 kHz clock), single host wit
 busy-loop processes beside it (one per core, normal priority), and single host without
 SCHED_FIFO.
 
-Run: ``python -m bench.realtime`` (writes the table into README.md; ``--no-readme`` to print only;
+Run: ``python -m bench.realtime`` (writes the table into docs/benchmarks.md; ``--no-readme`` to print only;
 ``--rows single,busy`` for some rows).
 """
 

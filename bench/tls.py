@@ -7,7 +7,7 @@ message on ``plant/state``; a child process plays the position controller (certi
 passes the router (and, secured, its TLS links and ACL). The two setups take turns in
 ``--rounds`` blocks, so drift of the machine's load hits both alike.
 
-Run: ``python -m bench.tls`` (prints; ``--readme`` also writes the figures into README.md).
+Run: ``python -m bench.tls`` (prints; ``--readme`` also writes the figures into docs/benchmarks.md).
 Target (issue 13): TLS costs at most 1.2 x the plain round trip.
 """
 
@@ -139,7 +139,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-n", type=int, default=2000, help="round trips per block")
     ap.add_argument("--rounds", type=int, default=3, help="blocks per setup, alternating")
-    ap.add_argument("--readme", action="store_true", help="also write the figures into README.md")
+    ap.add_argument("--readme", action="store_true", help="also write the figures into docs/benchmarks.md")
     args = ap.parse_args()
     samples = measure(args.n, args.rounds)
     med = {k: percentiles_us(v) for k, v in samples.items()}
