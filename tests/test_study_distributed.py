@@ -21,6 +21,7 @@ from leadthrough.study.distributed import outcome_from_recording, plan_files, ru
 from leadthrough.study.sampling import OperatorSample, draw_many
 from leadthrough.study.simulate import run_one
 from leadthrough.study.strategies import Strategy
+from services.common.robot import load_robot
 
 pytestmark = pytest.mark.slow
 
@@ -50,8 +51,16 @@ def test_study_run_agrees_with_the_distributed_system(
     res = run_distributed(s, strategy, tmp_path, duration=mine.time + 0.2)
     g = load_gains()
     rec = analysis.load_recording(res.run.mcap)
+    ends = tuple(j.range_deg[1] for j in load_robot().joints)
     theirs = outcome_from_recording(
-        rec, s, strategy, mine.time, g.supervisor.kappa_bands()[0], g.supervisor.zone_ends_deg()
+        rec,
+        s,
+        strategy,
+        mine.time,
+        g.supervisor.kappa_bands()[0],
+        g.supervisor.zone_ends_deg(),
+        g.impedance.safety.kappa_min,
+        (ends[0], ends[1]),
     )
     assert theirs.time == pytest.approx(mine.time, abs=2e-3)
     assert (theirs.crossed, theirs.crossed_kappa, theirs.crossed_joint, theirs.end_stop) == (

@@ -30,7 +30,7 @@ from leadthrough.study.sampling import LINKS, OperatorSample, scenario
 from leadthrough.study.simulate import RunOutcome
 from leadthrough.study.strategies import Strategy
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
-from services.common.robot import kappa2
+from services.common.robot import kappa2, load_robot
 from services.runtime.options import ServiceOptions
 
 DISTRIBUTED: tuple[Strategy, ...] = ("baseline", "paper", "predictive")
@@ -92,8 +92,8 @@ def outcome_from_recording(
     t_end: float,
     kappa_low: float,
     zone_ends_deg: tuple[float, ...],
-    kappa_min: float = 0.0,
-    range_ends_deg: tuple[float, float] = (110.0, 130.0),
+    kappa_min: float,
+    range_ends_deg: tuple[float, float],
 ) -> RunOutcome:
     """The outcome of a recorded run over plant times ``[0, t_end]`` [s], measured as the study measures."""
     sel = rec.t <= t_end + 1e-9
@@ -143,6 +143,11 @@ def verify(
     pick = sorted(rng.choice(len(pool), size=min(k, len(pool)), replace=False).tolist()) if pool else []
     dep = load_deploy(deploy)
     g = load_gains(dep.gains_path)
+    joints = load_robot(dep.robot_path).joints
+    ends = (  # each joint's nearer range end [deg] (the study measures |q|)
+        min(abs(joints[0].range_deg[0]), abs(joints[0].range_deg[1])),
+        min(abs(joints[1].range_deg[0]), abs(joints[1].range_deg[1])),
+    )
     cases = []
     for i in pick:
         mine = pool[i]
@@ -157,6 +162,8 @@ def verify(
             mine.time,
             g.supervisor.kappa_bands()[0],
             g.supervisor.zone_ends_deg(),
+            g.impedance.safety.kappa_min,
+            ends,
         )
         cases.append(
             {

@@ -181,7 +181,7 @@ def _defaults() -> tuple[RobotConfig, Gains]:
 
 
 @lru_cache(maxsize=1)
-def _timing() -> dict[str, Any]:
+def loop_timing() -> dict[str, Any]:
     """The shipped deploy file's timing as :class:`ClosedLoop` takes it: plant rate [Hz], plant
     periods per chain tick, and the plant samples from a tick to the setpoint's take-over (as
     the stability check counts them, :func:`~leadthrough.stability.check.takeover_samples`)."""
@@ -201,7 +201,7 @@ def make_loop(
     extra = repulsion_for(g, LINKS) if strategy == "repulsive" else None
     overrides = {"hand_stiffness": s.grip_stiffness, "hand_damping": s.grip_damping}
     return OperatorLoop(
-        robot, g, scenario(s), seed=s.fmu_seed, overrides=overrides, record=False, extra_force=extra, **_timing()
+        robot, g, scenario(s), seed=s.fmu_seed, overrides=overrides, record=False, extra_force=extra, **loop_timing()
     )
 
 
@@ -314,7 +314,7 @@ def free_space_force(strategy: Strategy, robot: RobotConfig | None = None, gains
     forces: list[float] = []
     for q0, direction in FREE_SPACE_MOVES:
         sc = free_space_scenario(q0, direction)
-        loop = OperatorLoop(robot, g, sc, seed=0, record=False, extra_force=extra, **_timing())
+        loop = OperatorLoop(robot, g, sc, seed=0, record=False, extra_force=extra, **loop_timing())
         try:
             u = (math.cos(math.radians(direction)), math.sin(math.radians(direction)))
             acc, m = 0.0, 0

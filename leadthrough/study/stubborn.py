@@ -20,12 +20,13 @@ import math
 from dataclasses import dataclass
 
 from leadthrough.gains import Gains, load_gains
-from leadthrough.study.simulate import OperatorLoop, _timing
-from services.common.robot import RobotConfig, load_robot
+from leadthrough.study.simulate import OperatorLoop, loop_timing
+from services.common.robot import PlanarArm, RobotConfig, kappa2, load_robot
 from services.operator.core import Move, Phase, Regrip, Scenario
 
 FORCES: tuple[float, ...] = (60.0, 100.0, 150.0, 250.0)  # N
 Q0_DEG = (70.0, 85.0)
+Q0_RAD = (math.radians(Q0_DEG[0]), math.radians(Q0_DEG[1]))
 #: Targets far past each boundary: the hand spring (1 kN/m) can build any force up to the push's.
 TARGETS: dict[str, Move] = {
     "joint 1 end": Move(joints_deg=(170.0, 85.0), label="through the joint-1 end"),
@@ -87,10 +88,8 @@ class FamilyOutcome:
 
 def run_scenario(sc: Scenario, robot: RobotConfig, gains: Gains) -> FamilyOutcome:
     """Play one stubborn scenario to its end."""
-    from services.common.robot import PlanarArm, kappa2
-
     arm = PlanarArm(robot)
-    loop = OperatorLoop(robot, gains, sc, seed=1, record=False, **_timing())
+    loop = OperatorLoop(robot, gains, sc, seed=1, record=False, **loop_timing())
     try:
         n = round((sc.duration or 10.0) / loop.dt)
         to_end = [math.inf, math.inf]
@@ -111,7 +110,7 @@ def run_scenario(sc: Scenario, robot: RobotConfig, gains: Gains) -> FamilyOutcom
             if loop.operator.phase is Phase.DONE:
                 break
         q_end = loop.out.q
-        back = q_push is not None and math.dist(q_end, Q0_DEG_RAD) < math.dist(q_push, Q0_DEG_RAD) - math.radians(3.0)
+        back = q_push is not None and math.dist(q_end, Q0_RAD) < math.dist(q_push, Q0_RAD) - math.radians(3.0)
         monitor = loop.monitor
         return FamilyOutcome(
             name=sc.name,
@@ -126,9 +125,6 @@ def run_scenario(sc: Scenario, robot: RobotConfig, gains: Gains) -> FamilyOutcom
         )
     finally:
         loop.close()
-
-
-Q0_DEG_RAD = (math.radians(Q0_DEG[0]), math.radians(Q0_DEG[1]))
 
 
 def run_family(

@@ -43,12 +43,13 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Annotated, Protocol
+from typing import Annotated
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from contracts.fields import NonNeg, Pos
+from services.common.pid import JointGains
 from services.common.robot import PlanarArm, RobotConfig
 
 
@@ -71,20 +72,12 @@ class SafetyConfig(BaseModel):
     hold_deflection_deg: Annotated[float, Field(gt=0, le=5, allow_inf_nan=False)] = 0.25
 
 
-class _PidView(BaseModel):
-    model_config = ConfigDict(extra="ignore", frozen=True)
-    kp: NonNeg
-    ki: NonNeg
-    kd: NonNeg
-    tau_d: Pos = 0.0008
-
-
 class ServoGainsView(BaseModel):
     """The part of the gains file's ``position`` section the limits depend on (the position
     controller validates the whole section)."""
 
     model_config = ConfigDict(extra="ignore", frozen=True)
-    joints: list[_PidView] = Field(min_length=1)
+    joints: list[JointGains] = Field(min_length=1)
 
 
 class SafetySectionView(BaseModel):
@@ -92,19 +85,6 @@ class SafetySectionView(BaseModel):
 
     model_config = ConfigDict(extra="ignore", frozen=True)
     safety: SafetyConfig = SafetyConfig()
-
-
-class Pid(Protocol):
-    """Servo gains of one joint: kp [N*m/rad], ki [N*m/(rad*s)], kd [N*m*s/rad], tau_d [s]."""
-
-    @property
-    def kp(self) -> float: ...
-    @property
-    def ki(self) -> float: ...
-    @property
-    def kd(self) -> float: ...
-    @property
-    def tau_d(self) -> float: ...
 
 
 #: Substeps per plant period of the one-joint model (0.2 ms at 1 kHz; 10 substeps change the
@@ -141,11 +121,6 @@ class JointLimit:
     hold_kp: float  # [N*m/rad]
     hold_kd: float  # [N*m*s/rad]
 
-    @property
-    def monitored(self) -> float:
-        """How far inside the protected bound the monitored bound lies [rad]."""
-        return self.margin - self.deflection - self.watch
-
 
 @dataclass(frozen=True, slots=True)
 class SafetyLimits:
@@ -162,14 +137,6 @@ class SafetyLimits:
     monitored_floor: float  # |q2| below which the monitor stops the arm [rad]
     kappa_min: float
     lever: tuple[float, float]  # largest lever from each joint to the tool point [m]
-
-    def force_capacity(self) -> tuple[float, ...]:
-        """The servo's capacity as a force at the tool on the largest lever [N] (the least such force)."""
-        return tuple(j.servo_capacity / r for j, r in zip(self.joints, self.lever, strict=True))
-
-    def hold_force(self) -> tuple[float, ...]:
-        """The holding capacity as a force at the tool on the largest lever [N]."""
-        return tuple(j.hold_capacity / r for j, r in zip(self.joints, self.lever, strict=True))
 
 
 class NoMarginError(ValueError):
@@ -317,7 +284,9 @@ def derive_joint(
     )
 
 
-def limits_for(robot: RobotConfig, servo: Sequence[Pid], plant_rate: float, safety: SafetyConfig) -> SafetyLimits:
+def limits_for(
+    robot: RobotConfig, servo: Sequence[JointGains], plant_rate: float, safety: SafetyConfig
+) -> SafetyLimits:
     """The safety limits for a robot file, its servo gains, the plant rate [Hz] and the safety
     settings, with the extra margins of ``safety`` on top of the derived ones."""
     lim = derive(

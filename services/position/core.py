@@ -28,19 +28,10 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from contracts.fields import ANGLE_MAX, JOINT_SPEED_MAX, TIME_MAX, NonNeg, Pos
+from contracts.fields import ANGLE_MAX, JOINT_SPEED_MAX, TIME_MAX, Pos
+from services.common.pid import JointGains
 
-
-class JointGains(BaseModel):
-    """PID gains of one joint: kp [N*m/rad], ki [N*m/(rad*s)], kd [N*m*s/rad], tau_d [s], feedforward."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    kp: NonNeg
-    ki: NonNeg
-    kd: NonNeg
-    tau_d: Pos = 0.0008
-    ff_velocity: NonNeg = 0.0
-    ff_acceleration: NonNeg = 0.0
+__all__ = ["JointGains", "PositionConfig", "PositionController", "PositionInput", "Reference"]
 
 
 class PositionConfig(BaseModel):
