@@ -97,12 +97,7 @@ class ClosedLoop:
         self.impedance = Impedance.for_arm(gains.impedance, self.arm, self.limits)
         self.monitor: SafetyMonitor | None = None  # the plant's safety monitor, as the plant node runs it
         if gains.impedance.safety.enabled:
-            self.monitor = SafetyMonitor(
-                self.limits,
-                (self.arm.lengths[0], self.arm.lengths[1]),
-                (robot.joints[0].motor.torque_max, robot.joints[1].motor.torque_max),
-                robot.force_sensor.range,
-            )
+            self.monitor = SafetyMonitor.for_robot(self.limits, robot)
         self.safety_events: list[tuple[float, str]] = []  # (plant time [s], the monitor's Event line)
         self.position = PositionController(gains.position, tuple(j.motor.torque_max for j in robot.joints))
         self.reference = Reference(2, blend=self.t_c, horizon=4 * self.t_c)

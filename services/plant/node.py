@@ -184,13 +184,7 @@ def make_monitor(node: Node, opts: ServiceOptions) -> SafetyMonitor | None:
             return None
         node.log("warning: impedance.safety.enabled is false: ignored on a real robot (unsafe_baseline: false)")
     limits = limits_for(node.robot, node.gains("position", ServoGainsView).joints, d.rates.plant, safety)
-    arm = node.robot
-    return SafetyMonitor(
-        limits,
-        (arm.links[0].length, arm.links[1].length),
-        (arm.joints[0].motor.torque_max, arm.joints[1].motor.torque_max),
-        arm.force_sensor.range,
-    )
+    return SafetyMonitor.for_robot(limits, node.robot)
 
 
 def serve(

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from services.common.limits import RECOVERY_TOLERANCE, SafetyLimits
+from services.common.robot import RobotConfig
 from services.plant.watchdog import Actuation
 
 #: rad/s: the arm counts as at rest below this joint speed (a re-press lets go only then).
@@ -81,6 +82,16 @@ def _finite(v: float | None) -> float | None:
 class SafetyMonitor:
     """The monitor of a 2-joint planar arm; ``lengths`` [m], ``torque_max`` [N*m] per joint,
     ``force_range`` [N] per sensor axis."""
+
+    @classmethod
+    def for_robot(cls, limits: SafetyLimits, robot: RobotConfig) -> SafetyMonitor:
+        """The monitor of ``robot`` (its link lengths, torque limits and force-sensor range)."""
+        return cls(
+            limits,
+            (robot.links[0].length, robot.links[1].length),
+            (robot.joints[0].motor.torque_max, robot.joints[1].motor.torque_max),
+            robot.force_sensor.range,
+        )
 
     def __init__(
         self,
