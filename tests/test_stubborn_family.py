@@ -86,6 +86,10 @@ class _NoMonitor:
         self.stopped = False
         self.stops = 0
 
+    @classmethod
+    def for_robot(cls, *a: object) -> _NoMonitor:
+        return cls()
+
     def step(self, q: object, qd: object, f: object, enabling: object, act: Any) -> Any:
         from services.plant.safety import Verdict
 
