@@ -9,7 +9,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from contracts.graph import topic
+from contracts.graph import SERVICES, TOPICS, topic
 
 _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
 
@@ -38,6 +38,19 @@ class Keys:
     def topic_of(self, full_key: str) -> str:
         """The topic key (below the root) of a full key expression."""
         return full_key[len(self.root) + 1 :] if full_key.startswith(self.root + "/") else full_key
+
+    def sender_of(self, full_key: str) -> str | None:
+        """The service whose own stream ``full_key`` is (``.../events/plant`` -> ``plant``), or
+        None if it is no per-service topic of a declared service. The ACL lets only that
+        service's certificate put on it: this, not a payload's field, says who sent a message."""
+        rel = self.topic_of(full_key)
+        if rel == full_key:
+            return None
+        head, _, name = rel.rpartition("/")
+        for t in TOPICS:
+            if t.per_service and t.key == f"{head}/{{service}}" and name in SERVICES and name in t.publishers:
+                return name
+        return None
 
     @property
     def plant_state(self) -> str:

@@ -228,6 +228,7 @@ class Event(Message):
         "safety",
         "fault",
         "invalid_input",
+        "access_refused",
         "deadline_miss",
         "started",
         "stopped",

@@ -96,7 +96,41 @@ def _replay(args: argparse.Namespace) -> int:
 def _pendant(args: argparse.Namespace) -> int:
     from leadthrough.pendant.server import serve
 
-    return serve(args.deploy, args.host, args.bind, args.port, Path(args.work))
+    return serve(
+        args.deploy,
+        args.host,
+        args.bind,
+        args.port,
+        Path(args.work),
+        taught=Path(args.taught),
+        token_role=args.token_role,
+        users_file=Path(args.users) if args.users else None,
+        token=not args.no_token,
+    )
+
+
+def _pendant_user(args: argparse.Namespace) -> int:
+    import getpass
+
+    from leadthrough.pendant.auth import write_user
+
+    if args.password_stdin:
+        password = sys.stdin.readline().rstrip("\n")
+    else:
+        password = getpass.getpass(f"password for {args.name}: ")
+        if getpass.getpass("again: ") != password:
+            print("pendant-user: the passwords differ", file=sys.stderr)
+            return 2
+    if len(password) < 8:
+        print("pendant-user: a password needs at least 8 characters", file=sys.stderr)
+        return 2
+    try:
+        write_user(Path(args.file), args.name, args.role, password)
+    except (OSError, ValueError) as exc:
+        print(f"pendant-user: {exc}", file=sys.stderr)
+        return 2
+    print(f"pendant-user: {args.name} ({args.role}) in {args.file}", file=sys.stderr)
+    return 0
 
 
 def _foxglove(args: argparse.Namespace) -> int:
@@ -336,7 +370,28 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--bind", default="127.0.0.1", help="address to listen on (default: this machine only)")
     pe.add_argument("--host", default=None, help="deploy host whose router to join (default: the recorder's)")
     pe.add_argument("--work", default="out/pendant", help="folder for replay trajectories and the replay log")
+    pe.add_argument(
+        "--taught",
+        default="out/runs/taught",
+        help="the recorder's folder of taught paths, the 'taught' folder beside `up --record` "
+        "(default out/runs/taught); only files in it are replayed",
+    )
+    pe.add_argument(
+        "--token-role",
+        choices=["viewer", "operator", "engineer"],
+        default="engineer",
+        help="role the printed sign-in URL gives (default engineer: whoever started the pendant)",
+    )
+    pe.add_argument("--users", default=None, help="password file of accounts (leadthrough pendant-user)")
+    pe.add_argument("--no-token", action="store_true", help="no sign-in token: accounts of --users only")
     pe.set_defaults(func=_pendant)
+
+    pu = sub.add_parser("pendant-user", help="add or change an account of a pendant password file")
+    pu.add_argument("file", help="password file (made 0600 if new)")
+    pu.add_argument("name", help="user name")
+    pu.add_argument("--role", choices=["viewer", "operator", "engineer"], required=True)
+    pu.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
+    pu.set_defaults(func=_pendant_user)
 
     fx = sub.add_parser("foxglove", help="a Foxglove live bridge of a running system (ws://127.0.0.1:8765)")
     fx.add_argument("deploy", help="deploy YAML of the running system")

@@ -162,10 +162,21 @@ def _playwright() -> Any:
 class Pendant:
     """``leadthrough pendant`` as a child process, its stderr collected."""
 
-    def __init__(self, deploy: Path, port: int, work: Path) -> None:
+    def __init__(self, deploy: Path, port: int, work: Path, taught: Path, *extra: str) -> None:
         exe = Path(sys.executable).with_name("leadthrough")
         self.proc = subprocess.Popen(
-            [str(exe), "pendant", str(deploy), "--port", str(port), "--work", str(work)],
+            [
+                str(exe),
+                "pendant",
+                str(deploy),
+                "--port",
+                str(port),
+                "--work",
+                str(work),
+                "--taught",
+                str(taught),
+                *extra,
+            ],
             cwd=ROOT,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
@@ -179,6 +190,17 @@ class Pendant:
         assert self.proc.stderr is not None
         for line in self.proc.stderr:
             self.lines.append(line.rstrip())
+
+    @property
+    def sign_in_url(self) -> str:
+        """The URL carrying the start's token, as printed (after ``[pendant] http://`` came)."""
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            for line in self.lines:
+                if "?token=" in line:
+                    return line.split(": ", 1)[1].strip()
+            time.sleep(0.05)
+        raise AssertionError(f"no sign-in URL printed: {self.lines}")
 
     def stop(self) -> None:
         if self.proc.poll() is None:
@@ -255,7 +277,7 @@ def _check_pendant_page(tmp_path: Path) -> None:
     pendant: Pendant | None = None
     try:
         assert run.wait_for("started local/plant", 30), run.text
-        pendant = Pendant(deploy, port, tmp_path / "pendant")
+        pendant = Pendant(deploy, port, tmp_path / "pendant", tmp_path / "taught")
         assert wait_for_line(pendant.lines, pendant.proc, "[pendant] http://", 30), pendant.lines
         with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
             ctx = p.chromium.launch_persistent_context(
@@ -270,7 +292,7 @@ def _check_pendant_page(tmp_path: Path) -> None:
             page = ctx.new_page()
             errors: list[str] = []
             page.on("pageerror", lambda e: errors.append(str(e)))
-            page.goto(f"http://127.0.0.1:{port}/")
+            page.goto(pendant.sign_in_url)
             _nice_browser(BROWSER_NICE)  # the page's renderer, started by new_page
             page.wait_for_function(
                 "() => window.pendant.state && window.pendant.state.force && !window.pendant.state.force.taring",

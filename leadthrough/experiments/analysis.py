@@ -129,7 +129,7 @@ def load_recording(path: Path | str) -> Recording:
         elif tail == "operator/hand":
             hnd.append((m["time"], m["anchor"][0], m["anchor"][1], m["engaged"]))
         elif tail.startswith("events/"):
-            events.append(m)
+            events.append({**m, "service": tail[len("events/") :]})  # the sender is the key, not a field
     sps = sorted(sp_at.values(), key=lambda r: (r[1], r[0]))
     st.sort(key=lambda r: r[1])
     dmp.sort(key=lambda r: r[0])

@@ -130,10 +130,14 @@ class Teaching:
 class PendantBus:
     """The pendant's Zenoh client; run :meth:`run` in the main thread."""
 
-    def __init__(self, deploy: LoadedDeploy, host: str, work: Path) -> None:
+    def __init__(self, deploy: LoadedDeploy, host: str, work: Path, taught: Path) -> None:
         self.deploy = deploy
         self.host = host
         self.work = work
+        self.taught_dir = taught.resolve()  # the recorder's folder of taught paths: replay only what is in it
+        self.board = deploy.deploy.plant == "board"
+        self.notes: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()  # (kind, detail) from the server
+        self.access_refusals = 0  # requests and sign-ins the server refused (for want of a session or role)
         self.requests: queue.SimpleQueue[tuple[Request, float]] = queue.SimpleQueue()  # and when it came [s]
         self.snapshot: dict[str, Any] = {"t": None, "connected": False}
         self.config: dict[str, Any] = {}
@@ -150,6 +154,26 @@ class PendantBus:
     def submit(self, req: Request) -> None:
         """Hand a validated request to the bus loop (thread-safe)."""
         self.requests.put((req, time.monotonic()))
+
+    def access_refused(self, detail: str) -> None:
+        """Report a refusal of the server's (no session, a role short, a wrong sign-in) as an
+        Event of kind ``access_refused`` (thread-safe; a flood is counted, not all published)."""
+        self.access_refusals += 1
+        self.notes.put(("access_refused", detail[:900]))
+
+    def note(self, detail: str) -> None:
+        """A line for the log (thread-safe): who signed in."""
+        self.notes.put(("log", detail[:900]))
+
+    def plant_refusal(self, req: Request) -> str | None:
+        """Why the plant this pendant serves does not take ``req``, or None.
+
+        On a board plant the page cannot see the cell: it has no enabling device of its own
+        that the board reads, so nothing that moves the arm is taken from it (mouse guiding has
+        no simulated operator to drive there, and a replay is run at the cell)."""
+        if self.board and isinstance(req, (HandReq, ReplayReq)):
+            return f"{req.type} from the pendant needs a simulated plant: this is a real robot (plant: board)"
+        return None
 
     # ------------------------------------------------------------------ the loop
     def run(self) -> None:
@@ -168,8 +192,8 @@ class PendantBus:
         setpoint = Newest(node, "setpoint", JointSetpoint)
         hand = Newest(node, "operator/hand", HandCommand)
         replay_sp: JointSetpoint | None = None  # the newest setpoint of a replay (its payloads are looked at)
-        events = node.input("events/*", keep=64)
-        stats = node.input("stats/*", keep=32)
+        events = node.raw_input("events/*")  # raw: the sender is the key each came on, not a field
+        stats = node.raw_input("stats/*")
         ev_log: collections.deque[dict[str, Any]] = collections.deque(maxlen=EVENTS_KEPT)
         health: dict[str, tuple[float, LoopStats]] = {}
         ev_id = 0
@@ -192,12 +216,21 @@ class PendantBus:
                 if any(m in payload for m in _REPLAY_MODES):
                     got = node.decode_as(JointSetpoint, key, payload)
                     replay_sp = got if got is not None and got.mode in ("replay", "hold") else replay_sp
-            while (e := events.take(latest=False)) is not None:
-                ev_id += 1
-                ev_log.append(self._event_row(ev_id, e))
-                self._note_event(e)
-            while (s := stats.take(latest=False)) is not None:
-                health[s.service] = (now, s)
+            while events.items:
+                key, payload = events.items.popleft()
+                sender = node.keys.sender_of(key)
+                e = node.decode_as(Event, key, payload) if sender is not None else None
+                if sender is not None and e is not None:
+                    ev_id += 1
+                    ev_log.append(self._event_row(ev_id, sender, e))
+                    self._note_event(sender, e)
+            while stats.items:
+                key, payload = stats.items.popleft()
+                sender = node.keys.sender_of(key)
+                s = node.decode_as(LoopStats, key, payload) if sender is not None else None
+                if sender is not None and s is not None:
+                    health[sender] = (now, s)
+            self._drain_notes(node)
             while True:
                 try:
                     req, came = self.requests.get_nowait()
@@ -289,6 +322,8 @@ class PendantBus:
         if st is None or st.status.estop or st.status.enabling:
             self._refuse("replay needs a live plant, not stopped, with nobody guiding")
             return
+        if self.taught_file(f"taught path {path}") is None:  # checked again: the file may have changed
+            return
         try:
             taught = self._taught.get(req.name) or load_taught(Path(path))
             traj = replay_trajectory(taught, (st.q[0], st.q[1]), st.time, req.speed)
@@ -328,12 +363,38 @@ class PendantBus:
         print(f"[pendant] refused: {why}", file=sys.stderr, flush=True)
 
     # ------------------------------------------------------------------ what came in
-    def _note_event(self, e: Event) -> None:
-        """Taught paths as the recorder reports them (``taught path FILE``)."""
-        if e.service == "recorder" and e.detail.startswith("taught path "):
-            p = Path(e.detail[len("taught path ") :])
-            if p.suffix != ".mcap":
+    def _drain_notes(self, node: Node) -> None:
+        """Publish what the server reported (refusals as Events, the first ones and then every
+        hundredth: a flood is counted in :attr:`access_refusals`, not amplified)."""
+        while True:
+            try:
+                kind, detail = self.notes.get_nowait()
+            except queue.Empty:
                 return
+            if kind == "log":
+                node.log(detail)
+                continue
+            n = self.access_refusals
+            if n <= 20 or n % 100 == 0:
+                node.log(f"refused: {detail} ({n} refused)")
+                node.event("access_refused", detail=f"{detail} ({n} refused)")
+
+    def taught_file(self, detail: str) -> Path | None:
+        """The taught path an Event's ``detail`` names (``taught path FILE``), if it is an MCAP
+        file inside :attr:`taught_dir` once every link is resolved; else None (and said)."""
+        if not detail.startswith("taught path "):
+            return None
+        raw = Path(detail[len("taught path ") :])
+        p = raw.resolve()
+        if p.suffix != ".mcap" or not p.is_relative_to(self.taught_dir) or p.parent != self.taught_dir:
+            self._refuse(f"taught path {str(raw)[:200]!r} is outside {self.taught_dir}: not offered")
+            return None
+        return p
+
+    def _note_event(self, sender: str, e: Event) -> None:
+        """Taught paths as the recorder reports them (``taught path FILE``), taken only from
+        the recorder's own key and only inside :attr:`taught_dir`."""
+        if sender == "recorder" and (p := self.taught_file(e.detail)) is not None:
             if e.kind == "started":
                 self.teaching.active = p.stem
             elif e.kind == "stopped":
@@ -349,11 +410,11 @@ class PendantBus:
             print(f"[pendant] taught path {path}: {exc}", file=sys.stderr, flush=True)
 
     @staticmethod
-    def _event_row(i: int, e: Event) -> dict[str, Any]:
+    def _event_row(i: int, sender: str, e: Event) -> dict[str, Any]:
         return {
             "id": i,
             "t": _r(e.time, 3),
-            "service": e.service,
+            "service": sender,
             "kind": e.kind,
             "zone": e.zone,
             "value": None if e.value is None else _r(e.value, 4),
@@ -440,4 +501,5 @@ class PendantBus:
         out["teaching"] = {"active": self.teaching.active, "paths": sorted(self.teaching.paths)}
         out["clients"] = self.clients
         out["refused"] = self.refused
+        out["access_refused"] = self.access_refusals
         return out

@@ -5,11 +5,15 @@ JSON (for scripts), ``/api/config`` what the page draws the workspace from, ``/w
 websocket: the server pushes the state every :data:`PUSH_PERIOD` and takes the page's requests
 (:mod:`leadthrough.pendant.controls`: validated, bounded, rate-limited per connection).
 
-Hardening: it listens on 127.0.0.1 unless told otherwise; the Host header must name this
-server (no DNS rebinding) and a websocket's Origin must be the page's own (no other site's
-page can drive it); at most :data:`MAX_CLIENTS` websockets; uvicorn refuses websocket frames
-over 4 KiB. uvicorn runs in a second thread, the bus (:class:`~leadthrough.pendant.bus.PendantBus`)
-in the main thread, where SIGINT/SIGTERM stop both.
+Sign-in (:mod:`leadthrough.pendant.auth`): every route but the sign-in form needs a session
+cookie, got for the start's token (the printed URL carries it) or a password file's account;
+each request of a page is checked against its role, and each refusal is counted and reported
+as an Event. Hardening beyond that: it listens on 127.0.0.1 unless told otherwise; the Host
+header must name this server (no DNS rebinding) and a websocket's Origin must be the page's own
+(no other site's page can drive it); the cookie is ``HttpOnly`` and ``SameSite=Strict``; at most
+:data:`MAX_CLIENTS` websockets; uvicorn refuses websocket frames over 4 KiB. uvicorn runs in
+a second thread, the bus (:class:`~leadthrough.pendant.bus.PendantBus`) in the main thread,
+where SIGINT/SIGTERM stop both.
 """
 
 from __future__ import annotations
@@ -18,31 +22,101 @@ import asyncio
 import contextlib
 import sys
 import threading
+from collections.abc import Awaitable, Callable
+from html import escape
 from pathlib import Path
 from typing import Any
+from urllib.parse import parse_qs
 
 from starlette.applications import Starlette
 from starlette.middleware import Middleware
 from starlette.middleware.trustedhost import TrustedHostMiddleware
+from starlette.requests import HTTPConnection as HttpConnection
 from starlette.requests import Request as HttpRequest
-from starlette.responses import FileResponse, JSONResponse, Response
-from starlette.routing import Mount, Route, WebSocketRoute
+from starlette.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, Response
+from starlette.routing import Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
+from leadthrough.pendant.auth import COOKIE, ROLES, SESSION_MAX, Auth, Role, Session, load_users, refusal
 from leadthrough.pendant.bus import PendantBus
-from leadthrough.pendant.controls import MAX_REFUSED, HandReq, RateLimit, ReleaseReq, ReplayReq, parse
+from leadthrough.pendant.controls import MAX_REFUSED, HandReq, RateLimit, ReleaseReq, ReplayReq, StopReq, parse
 
 STATIC = Path(__file__).resolve().parent / "static"
 PUSH_PERIOD = 0.02  # s between two state pushes to a page (50 Hz)
 MAX_CLIENTS = 8
+MAX_FORM_BYTES = 4096  # longest sign-in form body accepted [bytes]
+SIGN_IN = (STATIC / "signin.html").read_text(encoding="utf-8")
 
 
-def build_app(bus: PendantBus, allowed_hosts: list[str]) -> Starlette:
-    """The ASGI app serving ``bus``'s state; ``allowed_hosts``: Host header names accepted."""
+def _client(conn: HttpConnection) -> str:
+    """The peer address of a request (what sign-in failures are counted by)."""
+    return conn.client.host if conn.client is not None else "?"
+
+
+def build_app(bus: PendantBus, allowed_hosts: list[str], auth: Auth) -> Starlette:
+    """The ASGI app serving ``bus``'s state to pages signed in with ``auth``; ``allowed_hosts``:
+    Host header names accepted."""
+
+    def signed_in(conn: HttpConnection) -> Session | None:
+        return auth.session(conn.cookies.get(COOKIE))
+
+    def refuse(conn: HttpConnection, why: str) -> None:
+        auth.refused += 1
+        bus.access_refused(f"{_client(conn)} {conn.url.path}: {why}")
+
+    def sign_in_form(error: str = "", status: int = 200) -> Response:
+        html = SIGN_IN.replace("{error}", escape(error)).replace("{users}", "" if auth.users else "hidden")
+        return HTMLResponse(html, status_code=status, headers={"Cache-Control": "no-store"})
+
+    def with_session(sid: str) -> Response:
+        r = RedirectResponse("/", status_code=303)
+        r.set_cookie(COOKIE, sid, httponly=True, samesite="strict", path="/", max_age=int(SESSION_MAX))
+        return r
+
+    def attempt(conn: HttpConnection, **creds: str) -> Response:
+        sid, why = auth.sign_in(_client(conn), **creds)
+        if sid is None:
+            bus.access_refused(f"{_client(conn)}: sign-in refused: {why}")
+            return sign_in_form(why, 401)
+        s = auth.sessions[sid]
+        bus.note(f"{_client(conn)} signed in as {s.user} ({s.role})")
+        return with_session(sid)
 
     async def index(request: HttpRequest) -> Response:
+        token = request.query_params.get("token")
+        if token is not None:  # the printed URL: exchange the token for a session, drop it from the address
+            return attempt(request, token=token[:256])
+        if signed_in(request) is None:
+            return sign_in_form()
         return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
+
+    async def login(request: HttpRequest) -> Response:
+        body = b""
+        async for chunk in request.stream():
+            body += chunk
+            if len(body) > MAX_FORM_BYTES:
+                return sign_in_form("sign-in form too long", 413)
+        form = {k: v[0] for k, v in parse_qs(body.decode("utf-8", "replace"), max_num_fields=8).items()}
+        token, user, password = form.get("token", ""), form.get("user", ""), form.get("password", "")
+        if not (token or user or password):
+            return sign_in_form("give the token, or a user and password", 401)
+        return attempt(request, token=token[:256], user=user[:64], password=password[:1024])
+
+    async def logout(request: HttpRequest) -> Response:
+        auth.sign_out(request.cookies.get(COOKIE))
+        r = RedirectResponse("/", status_code=303)
+        r.delete_cookie(COOKIE, path="/")
+        return r
+
+    def guarded(handler: Callable[[HttpRequest], Awaitable[Response]]) -> Callable[[HttpRequest], Awaitable[Response]]:
+        async def inner(request: HttpRequest) -> Response:
+            if signed_in(request) is None:
+                refuse(request, "not signed in")
+                return JSONResponse({"error": "not signed in"}, status_code=401)
+            return await handler(request)
+
+        return inner
 
     async def api_state(request: HttpRequest) -> Response:
         return JSONResponse(bus.snapshot, headers={"Cache-Control": "no-store"})
@@ -54,7 +128,13 @@ def build_app(bus: PendantBus, allowed_hosts: list[str]) -> Starlette:
         origin = ws.headers.get("origin")
         host = ws.headers.get("host", "")
         if origin is not None and origin not in (f"http://{host}", f"https://{host}"):
+            refuse(ws, f"websocket from another origin {origin[:100]!r}")
             await ws.close(code=1008)  # another site's page: policy violation
+            return
+        session = signed_in(ws)
+        if session is None:
+            refuse(ws, "websocket without a session")
+            await ws.close(code=1008)
             return
         if bus.clients >= MAX_CLIENTS:
             await ws.close(code=1013)  # try again later
@@ -68,7 +148,7 @@ def build_app(bus: PendantBus, allowed_hosts: list[str]) -> Starlette:
 
         async def push() -> None:
             last: dict[str, Any] | None = None
-            await ws.send_json({"config": bus.config})
+            await ws.send_json({"config": bus.config, "role": session.role, "user": session.user})
             while True:
                 snap = bus.snapshot
                 if snap is not last:
@@ -80,12 +160,20 @@ def build_app(bus: PendantBus, allowed_hosts: list[str]) -> Starlette:
         try:
             while True:
                 text = await ws.receive_text()
-                req = parse(text) if limit.allow() else None
-                if req is None:
+                req = parse(text)
+                if isinstance(req, StopReq):  # never refused to a signed-in page, not even over the rate
+                    bus.submit(req)
+                    continue
+                if req is None or not limit.allow():
                     refused += 1
                     if refused >= MAX_REFUSED:
                         await ws.close(code=1008)
                         break
+                    continue
+                why = refusal(session.role, req) or bus.plant_refusal(req)
+                if why is not None:
+                    refuse(ws, f"{session.user}: {why}")
+                    await ws.send_json({"refused": why})
                     continue
                 if isinstance(req, HandReq):
                     engaged = engaged or req.engaged
@@ -109,19 +197,41 @@ def build_app(bus: PendantBus, allowed_hosts: list[str]) -> Starlette:
     async def favicon(request: HttpRequest) -> Response:
         return Response(status_code=204)
 
+    static = StaticFiles(directory=STATIC)
+
+    async def static_file(request: HttpRequest) -> Response:
+        return await static.get_response(request.path_params["path"], request.scope)
+
     routes = [
         Route("/", index),
+        Route("/login", login, methods=["POST"]),
+        Route("/logout", logout, methods=["POST"]),
         Route("/favicon.ico", favicon),
-        Route("/api/state", api_state),
-        Route("/api/config", api_config),
+        Route("/api/state", guarded(api_state)),
+        Route("/api/config", guarded(api_config)),
         WebSocketRoute("/ws", ws_endpoint),
-        Mount("/static", StaticFiles(directory=STATIC), name="static"),
+        Route("/static/{path:path}", guarded(static_file)),
     ]
     return Starlette(routes=routes, middleware=[Middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts)])
 
 
-def serve(deploy_path: str, host: str | None, bind: str, port: int, work: Path) -> int:
-    """Run the pendant until SIGINT/SIGTERM; returns the exit code."""
+def serve(
+    deploy_path: str,
+    host: str | None,
+    bind: str,
+    port: int,
+    work: Path,
+    *,
+    taught: Path,
+    token_role: Role = "engineer",
+    users_file: Path | None = None,
+    token: bool = True,
+) -> int:
+    """Run the pendant until SIGINT/SIGTERM; returns the exit code.
+
+    ``taught``: the recorder's folder of taught paths (only files inside it are replayed);
+    ``token``: make a sign-in token and print the URL carrying it, giving ``token_role``;
+    ``users_file``: a password file (:func:`leadthrough.pendant.auth.load_users`)."""
     import uvicorn
 
     from services.common.deploy import load_deploy
@@ -133,25 +243,35 @@ def serve(deploy_path: str, host: str | None, bind: str, port: int, work: Path) 
     elif host not in d.hosts:
         print(f"pendant: {deploy_path}: no host {host!r}; hosts are {', '.join(d.hosts)}", file=sys.stderr)
         return 2
-    bus = PendantBus(deploy, host, work)
+    if token_role not in ROLES:
+        print(f"pendant: --token-role {token_role!r}: one of {', '.join(ROLES)}", file=sys.stderr)
+        return 2
+    try:
+        users = load_users(users_file) if users_file is not None else {}
+        auth = Auth(Auth.new_token() if token else None, token_role, users)
+    except (OSError, ValueError) as exc:
+        print(f"pendant: {exc}", file=sys.stderr)
+        return 2
+    bus = PendantBus(deploy, host, work, taught)
     allowed = ["localhost", "127.0.0.1", "[::1]", bind]
-    app = build_app(bus, allowed)
+    app = build_app(bus, allowed, auth)
     config = uvicorn.Config(app, host=bind, port=port, log_level="warning", ws_max_size=4096, lifespan="off")
     server = uvicorn.Server(config)
     web = threading.Thread(target=server.run, name="pendant-web", daemon=True)
     web.start()
     if bind not in ("127.0.0.1", "localhost", "::1"):
         print(
-            f"WARNING [pendant] listening on {bind}: anyone who reaches port {port} sees the robot and can stop it "
-            "(and, in simulation, guide it)",
+            f"WARNING [pendant] listening on {bind}: whoever reaches port {port} sees the sign-in form; "
+            "the token and the passwords cross the network in clear (plain HTTP)",
             file=sys.stderr,
             flush=True,
         )
-    print(
-        f"[pendant] http://{'127.0.0.1' if bind == '0.0.0.0' else bind}:{port}/ (host {host})",
-        file=sys.stderr,
-        flush=True,
-    )
+    url = f"http://{'127.0.0.1' if bind == '0.0.0.0' else bind}:{port}/"
+    print(f"[pendant] {url} (host {host})", file=sys.stderr, flush=True)
+    if auth.token is not None:
+        print(f"[pendant] sign in as {token_role}: {url}?token={auth.token}", file=sys.stderr, flush=True)
+    if users:
+        print(f"[pendant] {len(users)} account(s) from {users_file}", file=sys.stderr, flush=True)
     try:
         bus.run()
     finally:

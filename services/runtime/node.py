@@ -636,20 +636,29 @@ class Node:
             self.pump(left)
 
     def decode_as(self, model: type[M], key: str, payload: bytes) -> M | None:
-        """Validate ``payload``; on failure count it, publish an Event and return None."""
+        """Validate ``payload``; on failure count it, publish an Event and return None.
+
+        A message on a service's own stream (``events/<service>``, ``stats/<service>``) whose
+        ``service`` field names another is dropped too: the key, which the ACL binds to the
+        sender's certificate, says who sent it, and a payload may not claim otherwise."""
         try:
-            return decode(model, payload, dof=self.dof if model.joint_fields else None)
+            msg = decode(model, payload, dof=self.dof if model.joint_fields else None)
         except ValidationError as exc:
-            topic = self.keys.topic_of(key)
-            self.dropped[topic] += 1
             first = exc.errors()[0]
-            loc = ".".join(str(p) for p in first["loc"])
-            n = self.dropped[topic]
-            detail = f"{topic}: {model.__name__}: {loc}: {first['msg']} (dropped {n})"
-            if n <= 10 or n % 1000 == 0:  # a flood is reported, not amplified: the count says the rest
-                self.log(f"dropped an invalid message: {detail}")
-                self.event("invalid_input", detail=detail[:1000])
-            return None
+            why = f"{model.__name__}: {'.'.join(str(p) for p in first['loc'])}: {first['msg']}"
+        else:
+            claimed = getattr(msg, "service", None)
+            if claimed is None or claimed == self.keys.sender_of(key):
+                return msg
+            why = f"{model.__name__}: service {str(claimed)[:64]!r} on another service's key"
+        topic = self.keys.topic_of(key)
+        self.dropped[topic] += 1
+        n = self.dropped[topic]
+        detail = f"{topic}: {why} (dropped {n})"
+        if n <= 10 or n % 1000 == 0:  # a flood is reported, not amplified: the count says the rest
+            self.log(f"dropped an invalid message: {detail}")
+            self.event("invalid_input", detail=detail[:1000])
+        return None
 
     # ---------------------------------------------------------------- outputs
     def publisher(self, key: str) -> zenoh.Publisher:

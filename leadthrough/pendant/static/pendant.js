@@ -2,7 +2,7 @@
 // Plain JS, no build step. Every number shown comes from the bus (see leadthrough/pendant/bus.py).
 "use strict";
 
-const P = { config: null, state: null, frames: 0, fps: 0, draws: 0, updates: 0, ws: null, bg: null,
+const P = { config: null, role: null, user: null, refusedMsg: "", state: null, frames: 0, fps: 0, draws: 0, updates: 0, ws: null, bg: null,
             drag: null, replayTimer: null, lastEvent: 0 };
 window.pendant = P; // for scripts and tests: animation frames, redraws (while live), their fps, states received, newest state
 
@@ -25,8 +25,22 @@ function connect() {
   sock.onmessage = (ev) => {
     const msg = JSON.parse(ev.data);
     if (msg.config) { P.config = msg.config; P.bg = null; $("robot").textContent = msg.config.robot; }
+    if (msg.role) { P.role = msg.role; P.user = msg.user; applyRole(); }
+    if (msg.refused) { P.refusedMsg = msg.refused; $("refused").textContent = `refused: ${msg.refused}`; }
     if (msg.state) { P.state = msg.state; P.updates++; }
   };
+}
+
+// What this page's role may press (the server checks every request again; this only greys out
+// what it would refuse). STOP is never greyed out.
+const RANK = { viewer: 0, operator: 1, engineer: 2 };
+function may(needed) { return P.role !== null && RANK[P.role] >= RANK[needed]; }
+function applyRole() {
+  $("who").textContent = `${P.user} · ${P.role}`;
+  for (const id of ["teach-start", "teach-stop", "teach-name", "replay", "paths", "speed"]) $(id).disabled = !may("operator");
+  for (const id of ["sup-on", "sup-off"]) $(id).disabled = !may("engineer");
+  $("speed").max = may("engineer") ? "4" : "1";
+  $("hint").textContent = may("operator") ? $("hint").dataset.operator : "Signed in as a viewer: you can watch and press STOP.";
 }
 
 // ------------------------------------------------------------------ workspace geometry
@@ -252,7 +266,7 @@ function pointerWorld(ev) {
 }
 let heartbeat = null;
 ws.addEventListener("pointerdown", (ev) => {
-  if (!P.config || P.config.plant !== "fmu" || ev.button !== 0) return;
+  if (!P.config || P.config.plant !== "fmu" || ev.button !== 0 || !may("operator")) return;
   ws.setPointerCapture(ev.pointerId);
   const [x, y] = pointerWorld(ev); P.drag = { x, y };
   send({ type: "hand", x, y, engaged: true });
