@@ -6,14 +6,16 @@ Pure functions over ``bytes``. Every frame is one UDP datagram, little-endian::
 
 ``tag`` is HMAC-SHA256 (RFC 2104, the standard library's ``hmac``) of every byte before it,
 truncated to 16 bytes (128 bits; RFC 2104 section 5, NIST SP 800-107 allow truncation to no less
-than half the output). Frames of a session (STATE, COMMAND, HAND, TRUTH) are tagged with the
-session key :func:`session_key`; HELLO, WELCOME and ESTOP frames with the board's pre-shared
-key. :func:`decode` never raises anything but :class:`FrameError` (whose ``reason`` is one of
+than half the output). Frames of a session (STATE, COMMAND, HAND, TRUTH, ESTOP) are tagged with
+the session key :func:`session_key`; HELLO and WELCOME frames with the board's pre-shared key.
+:func:`decode` never raises anything but :class:`FrameError` (whose ``reason`` is one of
 :data:`REASONS`), whatever the bytes; a frame it accepts re-encodes to exactly the same bytes.
 
 Frame types: ``HELLO`` (PC -> board: open a session), ``WELCOME`` (board -> PC: the session),
 ``STATE`` (board -> PC, each board cycle), ``COMMAND`` (PC -> board), ``ESTOP`` (press or
-release the e-stop button; a press is honoured even untagged), and, simulation only, ``HAND``
+release the e-stop button; a press is honoured even untagged, see :func:`estop_press`; a release
+only if tagged with the bound session's key and newer than every e-stop frame the board took in
+that session, so a recorded release never acts again), and, simulation only, ``HAND``
 (the simulated operator's hand, PC -> emulator) and ``TRUTH`` (the FMU's ground truth for a
 state, emulator -> PC, sent just before that state frame).
 """
@@ -39,11 +41,11 @@ WELCOME: Final = 0x11
 HAND: Final = 0x48  # "H", simulation only
 ESTOP: Final = 0x45  # "E"
 TRUTH: Final = 0x54  # "T", simulation only (emulator -> PC)
-#: Frames tagged with the pre-shared key; all others with their session's key.
-PSK_TYPES: Final = frozenset({HELLO, WELCOME, ESTOP})
+#: Frames tagged with the pre-shared key; all others (ESTOP included) with their session's key.
+PSK_TYPES: Final = frozenset({HELLO, WELCOME})
 TYPES: Final = frozenset({STATE, COMMAND, HELLO, WELCOME, HAND, ESTOP, TRUTH})
 NO_ACK: Final = 0xFFFF_FFFF  # command.ack: acknowledges no state (a sync request); state.cmd_ack: no command yet
-NO_SESSION: Final = 0  # the session field of HELLO frames (and of ESTOP frames sent outside a session)
+NO_SESSION: Final = 0  # the session field of HELLO frames (and of ESTOP presses sent outside a session)
 SEQ_MOD: Final = 1 << 32
 #: A session carries at most this many frames per direction and kind: sequence numbers then never
 #: wrap within one key, so a recorded frame can never be new again (the gateway opens a new session first).
@@ -180,7 +182,11 @@ class HandFrame:
 @dataclass(frozen=True, slots=True)
 class EstopFrame:
     """Anyone -> board: press (True) or release (False) the e-stop button (the emulator's; a
-    real board's button is wired, this frame is a remote stop)."""
+    real board's button is wired, this frame is a remote stop).
+
+    seq: e-stop sequence of the session (u32, 0 first, +1 per e-stop frame sent). A press acts
+    whatever its tag and sequence; a release only tagged with the bound session's key and with a
+    sequence newer than every e-stop frame the board accepted in that session."""
 
     seq: int
     pressed: bool
@@ -266,9 +272,10 @@ def encode_hand(f: HandFrame, key: bytes, session: int) -> bytes:
     return _seal(_HAND.pack(MAGIC, VERSION, HAND, session, f.seq, f.for_state, int(f.engaged), *vals), key)
 
 
-def encode_estop(f: EstopFrame, psk: bytes, session: int = NO_SESSION) -> bytes:
-    """Bytes of an e-stop frame (tagged with the pre-shared key)."""
-    return _seal(_ESTOP.pack(MAGIC, VERSION, ESTOP, session, f.seq, int(f.pressed)), psk)
+def encode_estop(f: EstopFrame, key: bytes, session: int = NO_SESSION) -> bytes:
+    """Bytes of an e-stop frame tagged with ``key``, the key of session ``session`` (a press
+    outside a session carries :data:`NO_SESSION` and any tag: it is honoured unauthenticated)."""
+    return _seal(_ESTOP.pack(MAGIC, VERSION, ESTOP, session, f.seq, int(f.pressed)), key)
 
 
 def encode_truth(f: TruthFrame, key: bytes, session: int) -> bytes:
@@ -280,8 +287,8 @@ def encode_truth(f: TruthFrame, key: bytes, session: int) -> bytes:
 
 
 def encode(f: Frame, key: bytes, session: int = NO_SESSION) -> bytes:
-    """Bytes of any frame: ``key`` is the session key (STATE, COMMAND, HAND, TRUTH) or the
-    pre-shared key (HELLO, WELCOME, ESTOP); ``session`` the session number (WELCOME: its own)."""
+    """Bytes of any frame: ``key`` is the session key (STATE, COMMAND, HAND, TRUTH, ESTOP) or the
+    pre-shared key (HELLO, WELCOME); ``session`` the session number (WELCOME: its own)."""
     if isinstance(f, TruthFrame):
         return encode_truth(f, key, session)
     if isinstance(f, StateFrame):
@@ -425,17 +432,29 @@ def decode(data: bytes | bytearray | memoryview, key: bytes | None) -> Frame:
     return _BODY[ftype](data)
 
 
+def _unverified_estop(data: bytes | bytearray | memoryview) -> EstopFrame | None:
+    try:
+        ftype, _ = header(data)
+        return _estop(data) if ftype == ESTOP else None
+    except FrameError:
+        return None
+
+
 def estop_press(data: bytes | bytearray | memoryview) -> bool:
     """True if ``data`` is a well-formed ESTOP frame that presses the button, whatever its tag.
 
     Stopping is always allowed: a board honours an e-stop press from anyone (an attacker can
     only stop the robot, which anyone at the cell can do with the button); a release needs the
-    pre-shared key's tag, and a reset an authenticated command."""
-    try:
-        ftype, _ = header(data)
-        return ftype == ESTOP and _estop(data).pressed
-    except FrameError:
-        return False
+    bound session's tag and a fresh e-stop sequence, and a reset an authenticated command."""
+    f = _unverified_estop(data)
+    return f is not None and f.pressed
+
+
+def estop_release(data: bytes | bytearray | memoryview) -> bool:
+    """True if ``data`` is a well-formed ESTOP frame that releases the button, whatever its tag
+    (a board that cannot authenticate it counts it as a refused release, not as junk)."""
+    f = _unverified_estop(data)
+    return f is not None and not f.pressed
 
 
 # ---------------------------------------------------------------------- sequence numbers

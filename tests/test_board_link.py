@@ -190,9 +190,17 @@ def test_gateway_stops_realtime_watchdog_and_estop(key_file: Path) -> None:
             newest(False)
             s = newest(True)
             assert s.status & P.ST_ENABLED and not s.status & P.ST_ESTOP
-            # the ESTOP frame does the same over UDP
-            c.sock.send(P.encode(P.EstopFrame(0, True), c.psk))
+            # the ESTOP frame does the same over UDP: the gateway's press, then its fresh release
+            assert c.send_estop(True) == 0
             assert newest(True).status & P.ST_ESTOP
+            assert c.send_estop(False) == 1
+            deadline = time.monotonic() + 2.0
+            while sum("e-stop released" in ln for ln in emu.lines) < 2:  # the signal's, then the frame's
+                assert time.monotonic() < deadline, emu.lines[-5:]
+                time.sleep(0.01)
+            assert newest(True).status & P.ST_ESTOP  # released, still latched
+            newest(False)
+            assert newest(True).status & P.ST_ENABLED
         finally:
             c.close()
 

@@ -57,7 +57,7 @@ KEY = P.session_key(PSK, SID, b"g" * 16, b"b" * 16)
 
 
 def _key_of(f: P.Frame) -> bytes:
-    return PSK if isinstance(f, P.HelloFrame | P.WelcomeFrame | P.EstopFrame) else KEY
+    return PSK if isinstance(f, P.HelloFrame | P.WelcomeFrame) else KEY
 
 
 def _enc(f: P.Frame) -> bytes:
@@ -120,6 +120,24 @@ def test_an_estop_press_is_recognised_whatever_its_tag() -> None:
     assert P.estop_press(press) and P.estop_press(press[:-16] + bytes(16))
     assert not P.estop_press(P.encode_estop(P.EstopFrame(3, False), bytes(32)))
     assert not P.estop_press(_enc(P.CommandFrame(1, 0, 0, (0, 0)))) and not P.estop_press(b"LT")
+
+
+def test_an_estop_release_is_a_session_frame() -> None:
+    """A release is tagged with the session key: the pre-shared key's tag, another session's
+    key or number fail, and :func:`estop_release` still tells the board it was a release."""
+    assert P.ESTOP not in P.PSK_TYPES
+    release = P.encode_estop(P.EstopFrame(4, False), KEY, SID)
+    assert P.decode(release, KEY) == P.EstopFrame(4, False)
+    other = P.session_key(PSK, SID, b"g" * 16, b"c" * 16)
+    for data, key in ((P.encode_estop(P.EstopFrame(4, False), PSK, SID), KEY), (release, other), (release, PSK)):
+        with pytest.raises(P.FrameError) as e:
+            P.decode(data, key)
+        assert e.value.reason == "auth"
+    assert P.estop_release(release) and P.estop_release(release[:-16] + bytes(16))
+    assert not P.estop_release(P.encode_estop(P.EstopFrame(4, True), KEY, SID))
+    assert not P.estop_release(release[:-1]) and not P.estop_release(_enc(P.CommandFrame(1, 0, 0, (0, 0))))
+    bad_value = _reseal(release[:12] + b"\x02" + release[13:])
+    assert not P.estop_release(bad_value) and not P.estop_press(bad_value)
 
 
 @settings(max_examples=300)

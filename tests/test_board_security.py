@@ -8,18 +8,25 @@ gateway's commands, hand frames and sync requests, a replayed HELLO, old-session
 the gateway opened a new session, a forged e-stop release and reset. Nothing moves the arm (its
 encoders do not change by one count), the attacker gets no state frame, each refusal is counted
 by the emulator, and an e-stop press from the attacker is honoured (stopping is always allowed).
+
+Issue 24 (finding 5): the gateway's authenticated e-stop release, recorded off the wire and
+replayed after the e-stop was pressed again (in its own session, after a re-handshake, after the
+board restarted), is refused and counted (``estop_release_refused``); the e-stop stays latched
+through the gateway's enable-clear and full-torque commands, and the tool moves < 1 mm.
 """
 
 from __future__ import annotations
 
+import math
 import re
 import socket
+import time
 from pathlib import Path
 
 import pytest
 
 from contracts import board as P  # noqa: N812
-from leadthrough.board_emulator.emulator import running_emulator
+from leadthrough.board_emulator.emulator import EmulatorProcess, running_emulator
 from services.plant.board_link import BoardClient, board_key, parse_address
 
 FULL = (32767, 32767)  # full-scale DAC counts on both joints
@@ -145,8 +152,8 @@ def test_foreign_socket_cannot_move_reset_or_hijack(tmp_path: Path) -> None:
             f = _cycle(gw, f)
             f = _cycle(gw, f, enable=True)
             assert f.status & P.ST_ESTOP and not f.status & P.ST_ENABLED
-            # the authenticated release (the key's tag) and the gateway's reset do
-            gw.sock.send(P.encode_estop(P.EstopFrame(2, False), psk))
+            # the gateway's authenticated release (session key, fresh e-stop sequence) and its reset do
+            assert gw.send_estop(False) is not None
             assert emu.wait_for("e-stop released", 5.0)
             f = _cycle(gw, f, enable=False)  # reset
             f = _cycle(gw, f, enable=True)
@@ -156,7 +163,8 @@ def test_foreign_socket_cannot_move_reset_or_hijack(tmp_path: Path) -> None:
             evil.close()
             gw.close()
     counts = _rejected(emu.lines)
-    assert counts.get("auth", 0) == 6, counts  # forged commands (3), sync request, forged release and reset
+    assert counts.get("auth", 0) == 5, counts  # forged commands (3), sync request, forged reset
+    assert counts.get("estop_release_refused", 0) == 1, counts  # the forged release
     assert counts.get("session", 0) == 6, counts  # a command of no session, the old session's 5 replays
     assert counts.get("duplicate", 0) + counts.get("out_of_order", 0) + counts.get("hand_sequence", 0) >= 6, counts
     assert counts.get("estop_unauthenticated", 0) == 1, counts
@@ -192,3 +200,161 @@ def test_key_file_must_be_private(tmp_path: Path) -> None:
     path.write_text("abc\n")
     with pytest.raises(BoardKeyError, match="64 hex digits"):
         load_key(path)
+
+
+# ---------------------------------------------------------------------- issue 24, finding 5: a fresh e-stop release
+PUSH = (2000, -1000)  # DAC counts: 4 N*m and -1 N*m, what a controller asks once the arm is enabled again
+MAX_MOTION = 1e-3  # [m] of the tool point while the e-stop must hold
+
+
+def _lines_with(emu: EmulatorProcess, text: str) -> int:
+    return sum(text in ln for ln in emu.lines)
+
+
+def _wait_lines(emu: EmulatorProcess, text: str, n: int, timeout: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout
+    while _lines_with(emu, text) < n:
+        assert time.monotonic() < deadline, f"no {n}th line with {text!r}: {emu.lines[-10:]}"
+        time.sleep(0.01)
+
+
+def _refused_total(emu: EmulatorProcess) -> int:
+    """The emulator's running count of refused e-stop releases, from its newest refusal line."""
+    totals = [int(m.group(1)) for ln in emu.lines if (m := re.search(r"estop_release_refused (\d+)", ln))]
+    return max(totals, default=0)
+
+
+def _release(gw: BoardClient) -> None:
+    """The operator's authenticated e-stop release, sent by the gateway."""
+    gw.send_estop(False)
+
+
+def _ee(gw: BoardClient, f: P.StateFrame) -> tuple[float, float]:
+    """The FMU's tool point [m] in state ``f`` (the emulator's truth frame that went with it)."""
+    assert gw.truth is not None and gw.truth.seq == f.seq
+    return gw.truth.ee
+
+
+def _push(gw: BoardClient, f: P.StateFrame, n: int) -> P.StateFrame:
+    """As a gateway would: enable clear (which resets a released e-stop), then n cycles motors on, torque PUSH."""
+    f = _cycle(gw, f, enable=False)
+    for _ in range(n):
+        gw.send_hand(f.seq, False, (0.0, 0.0), (0.0, 0.0))
+        seq = gw.send_command(f.seq, PUSH, True, False)
+        for _ in range(50):
+            g = gw.receive(0.2)
+            if g is not None and g.cmd_ack == seq:
+                f = g
+                break
+        else:
+            raise AssertionError(f"no answer to the command for state {f.seq}")
+    return f
+
+
+def _assert_held(gw: BoardClient, f: P.StateFrame, ee0: tuple[float, float], what: str) -> None:
+    moved = math.dist(_ee(gw, f), ee0)
+    assert f.status & P.ST_ESTOP and not f.status & P.ST_ENABLED, (
+        f"{what}: the e-stop was released and reset (status 0x{f.status:02x}); the tool moved {moved * 1e3:.1f} mm"
+    )
+    assert moved < MAX_MOTION, f"{what}: the tool moved {moved * 1e3:.3f} mm under a latched e-stop"
+
+
+def test_a_replayed_estop_release_is_refused(tmp_path: Path) -> None:
+    """Captured off the wire, an authenticated release replays neither in its session nor after a re-handshake."""
+    key_file = tmp_path / "board.key"
+    psk = board_key(key_file, create=True)
+    with running_emulator(lockstep=True, lockstep_timeout=30.0, key_file=key_file) as emu:
+        board = parse_address(emu.address)
+        gw = RecordingClient(emu.address, 2, psk)
+        evil = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            _open(gw)
+            f = _sync(gw)
+            for _ in range(5):
+                f = _cycle(gw, f)
+            # the e-stop is pressed (by anyone: an untagged press), the operator releases it, the gateway resets
+            evil.sendto(P.encode_estop(P.EstopFrame(0, True), bytes(32)), board)
+            _wait_lines(emu, "e-stop pressed", 1)
+            f = _cycle(gw, f, enable=False)
+            assert f.status & P.ST_ESTOP
+            _release(gw)
+            _wait_lines(emu, "e-stop released", 1)
+            f = _cycle(gw, f, enable=False)
+            f = _cycle(gw, f, enable=True)
+            assert not f.status & P.ST_ESTOP and f.status & P.ST_ENABLED
+            captured = [d for d in gw.sent if d[3] == P.ESTOP][-1]  # what an eavesdropper recorded
+
+            # 1. pressed again (the wired button); the attacker replays the recorded release
+            emu.estop(True)
+            _wait_lines(emu, "e-stop pressed", 2)
+            f = _cycle(gw, f, enable=False)
+            ee0, before = _ee(gw, f), _refused_total(emu)
+            evil.sendto(captured, board)
+            f = _push(gw, f, 100)  # the gateway's enable-clear, then full work
+            _assert_held(gw, f, ee0, "a replayed release in its own session")
+            _wait_lines(emu, "e-stop release refused", 1)
+            assert _refused_total(emu) == before + 1
+            assert _lines_with(emu, "e-stop released") == 1
+
+            # 2. the gateway opens a new session: the old session's release is refused as well
+            gw.session = None
+            _open(gw)
+            f = _cycle(gw, f, enable=False)
+            ee0 = _ee(gw, f)
+            evil.sendto(captured, board)
+            f = _push(gw, f, 100)
+            _assert_held(gw, f, ee0, "a release of the previous session")
+            _wait_lines(emu, "e-stop release refused", 2)
+            assert _refused_total(emu) == before + 2
+
+            # a fresh release of the gateway still works (fail safe, not fail dead)
+            _release(gw)
+            _wait_lines(emu, "e-stop released", 2)
+            f = _cycle(gw, f, enable=False)
+            f = _cycle(gw, f, enable=True)
+            assert not f.status & P.ST_ESTOP and f.status & P.ST_ENABLED
+        finally:
+            evil.close()
+            gw.close()
+    counts = _rejected(emu.lines)
+    assert counts.get("estop_release_refused", 0) == 2, counts
+
+
+def test_an_estop_release_of_an_earlier_board_run_is_refused(tmp_path: Path) -> None:
+    """A release recorded before the board (emulator) restarted does not release the new run's e-stop."""
+    key_file = tmp_path / "board.key"
+    psk = board_key(key_file, create=True)
+    with running_emulator(lockstep=True, lockstep_timeout=30.0, key_file=key_file) as emu:
+        gw = RecordingClient(emu.address, 2, psk)
+        try:
+            _open(gw)
+            f = _sync(gw)
+            emu.estop(True)
+            _wait_lines(emu, "e-stop pressed", 1)
+            f = _cycle(gw, f, enable=False)
+            _release(gw)
+            _wait_lines(emu, "e-stop released", 1)
+            captured = [d for d in gw.sent if d[3] == P.ESTOP][-1]
+        finally:
+            gw.close()
+    with running_emulator(lockstep=True, lockstep_timeout=30.0, key_file=key_file) as emu:
+        board = parse_address(emu.address)
+        gw = RecordingClient(emu.address, 2, psk)
+        evil = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            _open(gw)
+            f = _sync(gw)
+            f = _cycle(gw, f)
+            emu.estop(True)
+            _wait_lines(emu, "e-stop pressed", 1)
+            f = _cycle(gw, f, enable=False)
+            ee0 = _ee(gw, f)
+            evil.sendto(captured, board)
+            f = _push(gw, f, 100)
+            _assert_held(gw, f, ee0, "a release of the board's previous run")
+            _wait_lines(emu, "e-stop release refused", 1)
+            assert _refused_total(emu) == 1
+        finally:
+            evil.close()
+            gw.close()
+    assert _rejected(emu.lines).get("estop_release_refused", 0) == 1

@@ -17,10 +17,14 @@
 * **Watchdog** (board time): once armed by the first valid command, every cycle that starts
   10 ms or more after the newest valid command arrived runs with the motors disabled and the
   brake on, and the state frames carry ST_WATCHDOG; fresh commands clear it.
-* **E-stop**: an ESTOP frame on the board's port (a press from anyone, even untagged; a release
-  only tagged with the pre-shared key), or SIGUSR1 (press) and SIGUSR2 (release). While pressed,
-  and after release until an authenticated command with the enable bit clear arrives, the
-  motors are off, the brake on and ST_ESTOP set.
+* **E-stop**: an ESTOP frame on the board's port, or SIGUSR1 (press) and SIGUSR2 (release, the
+  wired button). A press is honoured from anyone, even untagged or replayed. A release needs a
+  fresh frame: tagged with the bound session's key, with an e-stop sequence newer than every
+  e-stop frame accepted in that session (the sequence restarts only when a new session binds).
+  Any other release (another or an earlier session or board run, a bad tag, a replay) is
+  refused, leaves the e-stop as it was, is counted as ``estop_release_refused`` and logged
+  with its running total. While pressed, and after release until an authenticated command with
+  the enable bit clear arrives, the motors are off, the brake on and ST_ESTOP set.
 * **Hand** (simulation only): HAND frames carry the simulated operator's hand for the FMU; a
   hand older than 10 ms of board time lets go.
 
@@ -57,6 +61,14 @@ READY = re.compile(r"listening on (\S+):(\d+)")
 
 
 PENDING_SESSIONS = 4  # sessions offered (WELCOME sent) but not yet bound, newest kept
+REFUSED_LOG_ALL = 16  # refused e-stop releases logged one by one; beyond, only at powers of two
+_REFUSAL_WHY = {
+    "session": "not of the bound session: recorded in an earlier session or board run",
+    "auth": "bad tag",
+    "duplicate": "replayed: its e-stop sequence was taken already",
+    "out_of_order": "replayed: older than the newest e-stop frame of the session",
+    "session_expired": "the session's sequence space is used up",
+}
 
 
 @dataclass(slots=True)
@@ -134,6 +146,7 @@ class BoardEmulator:
         self.hand: P.HandFrame | None = None
         self.hand_rx_us = 0
         self.hand_filter = P.SequenceFilter()
+        self.estop_filter = P.SequenceFilter()  # e-stop frames of the bound session
         self.estop_pressed = False
         self.estop_latched = False
         self.watchdog = False
@@ -239,6 +252,8 @@ class BoardEmulator:
                 key: bytes | None = self.psk
             elif self.session is not None and sid == self.session.sid:
                 key = self.session.key
+            elif ftype == P.ESTOP:
+                key = None  # e-stop frames only of the bound session (an offer binds at a command or hand frame)
             else:
                 key = next((p.key for p in self.pending.values() if p.sid == sid), None)
             f = P.decode(data, key)
@@ -247,13 +262,16 @@ class BoardEmulator:
                 self.rejected["estop_unauthenticated"] += 1
                 self.set_estop(True)
                 return
+            if P.estop_release(data):
+                self._refuse_release(exc.reason)
+                return
             self.rejected[exc.reason] += 1
             return
         if isinstance(f, P.HelloFrame):
             self._hello(f, addr)
             return
         if isinstance(f, P.EstopFrame):
-            self.set_estop(f.pressed)
+            self._estop(f)
             return
         if not isinstance(f, P.CommandFrame | P.HandFrame):
             self.rejected["type"] += 1  # a state, welcome or truth frame sent to the board
@@ -295,9 +313,31 @@ class BoardEmulator:
         self.sessions += 1
         self.cmd_filter = P.SequenceFilter()
         self.hand_filter = P.SequenceFilter()
+        self.estop_filter = P.SequenceFilter()
         self.hand = None
         self.log(f"session {self.sessions} (0x{sid:08x}) bound to the gateway at {addr[0]}:{addr[1]}")
         self._frame = self._state_frame()
+
+    def _estop(self, f: P.EstopFrame) -> None:
+        """An authenticated e-stop frame of the bound session: a press acts always, a release only if fresh."""
+        verdict = "session_expired" if f.seq >= P.SESSION_FRAMES else self.estop_filter.accept(f.seq)
+        if f.pressed:
+            self.set_estop(True)  # a replayed press only stops, as any press may
+        elif verdict == "ok":
+            self.set_estop(False)
+        else:
+            self._refuse_release(verdict)
+
+    def _refuse_release(self, reason: str) -> None:
+        """Count and log a release that may not act (the e-stop stays as it was)."""
+        self.rejected["estop_release_refused"] += 1
+        n = self.rejected["estop_release_refused"]
+        if n <= REFUSED_LOG_ALL or n & (n - 1) == 0:
+            held = "pressed" if self.estop_pressed else "latched" if self.estop_latched else "not pressed"
+            self.log(
+                f"e-stop release refused ({_REFUSAL_WHY.get(reason, reason)}) at board time {self.t_us * 1e-6:.6f} s: "
+                f"the e-stop stays {held}; estop_release_refused {n}"
+            )
 
     def set_estop(self, pressed: bool) -> None:
         """Press or release the e-stop button (takes effect at the next cycle)."""

@@ -9,7 +9,9 @@ counted as lost frames. It never raises, whatever the bytes.
 
 :class:`BoardClient` owns a UDP socket connected to the board (so datagrams from anyone else
 are dropped by the kernel), opens a session (HELLO -> WELCOME, docs/board-protocol.md) and
-sends command frames and, to the emulator, hand frames, tagged with the session key.
+sends command frames, e-stop frames and, to the emulator, hand frames, tagged with the session
+key. An e-stop release acts on the board only as a fresh frame of the bound session (its e-stop
+sequence newer than every one the board took), so a recorded release never releases again.
 """
 
 from __future__ import annotations
@@ -170,6 +172,7 @@ class BoardClient:
         self._view = memoryview(self._buf)
         self.cmd_seq = 0
         self.hand_seq = 0
+        self.estop_seq = 0
         self.truth: P.TruthFrame | None = None  # newest simulation truth frame (emulator only)
         self.send_errors = 0
 
@@ -188,7 +191,7 @@ class BoardClient:
     @property
     def rekey_due(self) -> bool:
         """The session has used half its sequence space: open the next one (docs/board-protocol.md)."""
-        return max(self.cmd_seq, self.hand_seq) >= P.SESSION_FRAMES // 2 and self._nonce is None
+        return max(self.cmd_seq, self.hand_seq, self.estop_seq) >= P.SESSION_FRAMES // 2 and self._nonce is None
 
     def _welcome(self, view: memoryview) -> None:
         try:
@@ -203,7 +206,7 @@ class BoardClient:
         self.session = w.session
         self.key = P.session_key(self.psk, w.session, w.gw_nonce, w.board_nonce)
         self.receiver.open(w.session, self.key)
-        self.cmd_seq = self.hand_seq = 0
+        self.cmd_seq = self.hand_seq = self.estop_seq = 0
         self.truth = None
         self.sessions += 1
 
@@ -219,6 +222,24 @@ class BoardClient:
         self.cmd_seq = (seq + 1) % P.SEQ_MOD
         flags = (P.CMD_ENABLE if enable else 0) | (P.CMD_BRAKE if brake else 0)
         self._send(P.encode_command(P.CommandFrame(seq, ack, flags, dac), self.key, self.session))
+        return seq
+
+    def send_estop(self, pressed: bool) -> int | None:
+        """Press (True) or release (False) the board's e-stop; return the frame's e-stop sequence.
+
+        Tagged with the session key and numbered in the session, so the board takes a release once
+        and never again. A release needs a session the board has bound (after the first command
+        of the session); without a session a release is not sent (None), a press goes without a
+        valid tag (None; the board honours a press from anyone)."""
+        if self.session is None:
+            if pressed:
+                self._send(P.encode_estop(P.EstopFrame(0, True), bytes(P.KEY_BYTES), P.NO_SESSION))
+            return None
+        if self.rekey_due:
+            self.hello()
+        seq = self.estop_seq
+        self.estop_seq = (seq + 1) % P.SEQ_MOD
+        self._send(P.encode_estop(P.EstopFrame(seq, pressed), self.key, self.session))
         return seq
 
     def send_hand(
