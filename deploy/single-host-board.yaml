@@ -31,5 +31,6 @@ board:
   address: "127.0.0.1:47210"   # the board's UDP HOST:PORT
   emulator: true               # the FMU-backed emulator: the gateway also sends it the simulated hand
 security:                  # mTLS on every Zenoh link, default-deny ACL from the message graph
-  certs: certs             # CA + one certificate per service and router (`leadthrough certs`)
-  create: true             # made here on first use (one machine)
+  certs: certs             # one folder per host: its router's and services' certificates + ca.pem
+  create: true             # development: the CA (certs-ca/) and certificates made here on first use;
+                           # the router warns that the CA key is on this machine

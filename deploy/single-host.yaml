@@ -25,5 +25,6 @@ hosts:
     router: {listen: ["tls/127.0.0.1:7447"]}
     services: [plant, sensor, supervisor, impedance, position, operator, recorder]
 security:                  # mTLS on every Zenoh link, default-deny ACL from the message graph
-  certs: certs             # CA + one certificate per service and router (`leadthrough certs`)
-  create: true             # made here on first use (one machine)
+  certs: certs             # one folder per host: its router's and services' certificates + ca.pem
+  create: true             # development: the CA (certs-ca/) and certificates made here on first use;
+                           # the router warns that the CA key is on this machine

@@ -33,7 +33,8 @@ hosts:
     router: {listen: ["tls/127.0.0.1:7448"], connect: ["tls/127.0.0.1:7447"]}
     services: [supervisor, impedance, operator, recorder]
 security:                  # mTLS on every Zenoh link, default-deny ACL from the message graph
-  certs: certs/two-host    # CA + one certificate per service and router
+  certs: certs/two-host    # one folder per host (rt/, supervisory/): its certificates + ca.pem
   create: true             # both hosts on one machine (the tests). On two machines: run
-                           # `leadthrough certs deploy/two-host.yaml --out deploy/certs/two-host` once,
-                           # copy the folder (without ca.key) to both, and set create: false
+                           # `leadthrough certs deploy/two-host.yaml --ca /media/offline/ca` once,
+                           # copy certs/two-host/rt/ to rt and .../supervisory/ to supervisory,
+                           # keep the CA folder offline, and set create: false

@@ -169,9 +169,21 @@ def _check_limits(args: argparse.Namespace) -> int:
 
 
 def _up(args: argparse.Namespace) -> int:
+    from services.common import security
+    from services.common.deploy import load_deploy
     from services.launcher import up
     from services.runtime.options import service_options
 
+    deploy = load_deploy(args.deploy)
+    sec = deploy.deploy.security
+    keys = [] if sec.insecure_no_tls or sec.create else security.readable_ca_keys(deploy.certs_dir)
+    if keys:  # an offline CA: whoever reads its key mints any identity (security.create only warns)
+        print(
+            f"leadthrough up: {deploy.path}: security.certs: the CA key {keys[0]} is readable here: "
+            "keep the CA folder offline (hosts need ca.pem and their own folder only)",
+            file=sys.stderr,
+        )
+        return 1
     return up(args.deploy, args.host or None, service_options(args))
 
 
@@ -189,16 +201,34 @@ def _router(args: argparse.Namespace) -> int:
 
 def _certs(args: argparse.Namespace) -> int:
     from services.common import security
+    from services.common.config import ConfigError
     from services.common.deploy import load_deploy
+    from services.common.robot import load_robot
 
     deploy = load_deploy(args.deploy)
     out = Path(args.out) if args.out else deploy.certs_dir
-    routers = {h: hc.router.listen for h, hc in deploy.deploy.hosts.items()}
-    for p in security.make_certs(out, security.host_addresses(routers), days=args.days):
+    ca = Path(args.ca) if args.ca else security.ca_dir_of(out)
+    try:
+        if args.revoke:
+            for line in security.revoke(ca, [security.parse_serial(x) for x in args.revoke]):
+                print(f"certs: denied {line}", file=sys.stderr)
+        hosts = security.plan(deploy.deploy.hosts)
+        files = security.make_certs(
+            out,
+            load_robot(deploy.robot_path).name,
+            hosts,
+            ca_dir=ca,
+            days=args.days,
+            renew=args.renew,
+            new_ca=args.new_ca,
+        )
+    except ValueError as exc:
+        raise ConfigError(f"certs: {exc}") from None
+    for p in files:
         print(p)
     print(
-        f"certs: CA and {len(security.identities(security.host_addresses(routers)))} certificates in {out}; "
-        "give each host ca.pem and its own services' and router's files, keep ca.key offline",
+        f"certs: CA in {ca} (keep it offline); one folder per host in {out} ({', '.join(hosts)}): copy each "
+        "host its own folder, nothing else",
         file=sys.stderr,
     )
     return 0
@@ -208,8 +238,18 @@ def _deploy_systemd(args: argparse.Namespace) -> int:
     from leadthrough.systemd import write_units
     from services.common.deploy import load_deploy
 
-    for p in write_units(load_deploy(args.deploy), args.host, Path(args.out), user=args.user):
+    written = write_units(load_deploy(args.deploy), args.host, Path(args.out), user=args.user)
+    for p in written:
         print(p)
+    if args.analyze:
+        from leadthrough.systemd import exposure
+
+        try:
+            for name, score in sorted(exposure(p for p in written if p.suffix == ".service").items()):
+                print(f"{name}: exposure {score:.1f} (systemd-analyze security; <= 3.9 is OK)")
+        except RuntimeError as exc:
+            print(f"deploy systemd: --analyze: {exc}", file=sys.stderr)
+            return 1
     return 0
 
 
@@ -220,9 +260,9 @@ def _board_emulator(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with all subcommands."""
     from services.runtime.options import int_in, seed
 
-    """The argument parser with all subcommands."""
     p = _Parser(prog="leadthrough", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -259,10 +299,20 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--host", required=True)
     r.set_defaults(func=_router)
 
-    ce = sub.add_parser("certs", help="make a CA and the mTLS certificate of every service and router of a deploy")
+    ce = sub.add_parser(
+        "certs", help="an offline CA and one folder per host with the mTLS certificates of its router and services"
+    )
     ce.add_argument("deploy", help="deploy YAML")
-    ce.add_argument("--out", default=None, help="folder (default: the deploy file's security.certs)")
-    ce.add_argument("--days", type=int, default=825, help="validity of the certificates [days]")
+    ce.add_argument("--out", default=None, help="certs folder, one subfolder per host (default: security.certs)")
+    ce.add_argument("--ca", default=None, help="CA folder, kept offline (default: the certs folder's name + '-ca')")
+    ce.add_argument("--days", type=int_in(1, 90), default=90, help="validity of the certificates [days], at most 90")
+    ce.add_argument(
+        "--renew", action="store_true", help="new keys and certificates for every identity; deny the old serials"
+    )
+    ce.add_argument("--new-ca", action="store_true", help="a new CA first: every older certificate stops working")
+    ce.add_argument(
+        "--revoke", action="append", default=[], metavar="SERIAL", help="put a serial (hex) on the deny list"
+    )
     ce.set_defaults(func=_certs)
 
     dp = sub.add_parser("deploy", help="install a deploy file on real hosts")
@@ -271,7 +321,10 @@ def build_parser() -> argparse.ArgumentParser:
     ds.add_argument("deploy", help="deploy YAML")
     ds.add_argument("--host", required=True, help="the host of the deploy file")
     ds.add_argument("--out", default="out/systemd", help="folder for the units (copy them to /etc/systemd/system)")
-    ds.add_argument("--user", default=None, help="run the services as this user (default: root)")
+    ds.add_argument(
+        "--user", default=None, help="run every unit as this user (default: a transient user per unit, DynamicUser=)"
+    )
+    ds.add_argument("--analyze", action="store_true", help="print each unit's systemd-analyze security exposure")
     ds.set_defaults(func=_deploy_systemd)
 
     from leadthrough.board_emulator.__main__ import add_arguments as add_board_emulator_arguments

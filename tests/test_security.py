@@ -9,6 +9,13 @@ certificate, as a peer (so that it also gets direct links to the services): ever
 refused by the ACL of the router and of the services, the router logs each refusal, and the arm
 moves less than 1 mm. The same attack on a deployment with ``security.insecure_no_tls`` moves
 the arm, so the test can fail.
+
+Issue 24: a client or a peer session holding the router's certificate is refused at the TLS
+handshake (the certificate may not authenticate a client: its router dials nobody), and on two
+routers, where one certificate must dial, a client holding it matches no ACL subject (name and
+pinned Zenoh id) while router-to-router traffic still runs the loop; a certificate of another
+robot signed by the same CA authenticates but is refused by the ACL. Each time the arm moves
+less than 1 mm.
 """
 
 from __future__ import annotations
@@ -18,6 +25,8 @@ import math
 import queue
 import socket
 import ssl
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -36,27 +45,83 @@ from services.runtime.node import session_config
 from tests.svc_util import load_run
 
 pytestmark = pytest.mark.slow
-DURATION = 8.0  # s of plant time
+DURATION = 8.0  # s of plant time of the unsecured control run
+# s of plant time of the secured run: every attack of the module must fit in it (lockstep runs
+# about as fast as the wall clock here, and the blind attacks take seconds of it each)
+SECURED_DURATION = 30.0
+WINDOW = 2000  # plant cycles after an attack begins over which its motion is measured
 KEYS = Keys(load_robot().name)
+CELL = load_robot().name  # the robot: every certificate's common name is <robot>.<identity>
 
 
 def _attacker_config(
-    deploy: LoadedDeploy, identity: str | None, certs: Path | None = None, mode: str = "peer"
+    deploy: LoadedDeploy, identity: str | None, certs: Path | None = None, mode: str = "peer", host: str = "local"
 ) -> zenoh.Config:
-    """A session of the attacker, with ``identity``'s certificate (from ``certs``) and no ACL
-    of its own (the attacker writes its own config)."""
-    c = session_config(deploy, "local", mode=mode, identity=identity)
+    """A session of the attacker on ``host``'s router, with ``identity``'s certificate (from the
+    folder ``certs``, or its subfolder of ``host``; default that host's folder of the deployment)
+    and no ACL of its own (the attacker writes its own config)."""
+    c = session_config(deploy, host, mode=mode)
     c.insert_json5("access_control", json.dumps({"enabled": False}))
-    if certs is not None and identity is not None:  # its own certificate, but it trusts our CA (so knows the router)
-        own = security.cert_paths(certs, identity)
-        paths = security.CertPaths(deploy.certs_dir / "ca.pem", own.cert, own.key)
+    if identity is not None:  # its own certificate, but it trusts our CA (so knows the router)
+        folder = certs or security.host_dir(deploy.certs_dir, host)
+        if not (folder / f"{identity}.pem").is_file():  # a certs folder given: its host's subfolder
+            folder = security.host_dir(folder, host)
+        own = security.cert_paths(folder, identity)
+        paths = security.CertPaths(security.host_dir(deploy.certs_dir, host) / "ca.pem", own.cert, own.key)
         c.insert_json5("transport/link/tls", json.dumps(security.tls_config(paths)))
     return c
 
 
+def _open_or_refused(c: zenoh.Config) -> zenoh.Session | str:
+    """The session ``c`` opens, or why Zenoh refused it (one line)."""
+    try:
+        return zenoh.open(c)
+    except zenoh.ZError as exc:
+        return f"refused: {str(exc).splitlines()[0][:200]}"
+
+
+def _cell_attacks(deploy: LoadedDeploy, tmp: Path, hostile: list[str], run: UpRun) -> None:
+    """Issue 24: a certificate of another robot (``other_scara``) from the same CA, and the
+    router's certificate in a client and in a peer session; every session that opens attacks
+    (while the run lasts), and ``hostile`` gets what each saw and the window of plant cycles of
+    each attack."""
+    other = tmp / "other-cell"
+    ca = security.ca_dir_of(deploy.certs_dir)
+    host = _endpoint_host(deploy)
+    security.make_certs(other, "other_scara", {"local": security.HostPlan([host], ["position"])}, ca_dir=ca)
+    attempts = [("other robot", _attacker_config(deploy, "position", certs=other / "local"))]
+    for mode in ("client", "peer"):
+        attempts.append(
+            (f"router cert as {mode}", _attacker_config(deploy, security.router_identity("local"), mode=mode))
+        )
+    for what, config in attempts:
+        if run.proc.poll() is not None:
+            hostile.append(f"{what}: not tried, the run had ended")
+            continue
+        s = _open_or_refused(config)
+        if isinstance(s, str):
+            hostile.append(f"{what}: {s}")
+            continue
+        with s:  # a peer session opens without a link (it would wait to be dialled): is it linked?
+            time.sleep(1.0)  # it learns the services' locators and links to them
+            links = len(list(s.info.routers_zid())) + len(list(s.info.peers_zid()))
+            if not links:
+                hostile.append(f"{what}: refused (opened with no link to anyone)")
+                continue
+            hostile.append(f"{what}: connected, {links} links")
+            first = _newest_seq(deploy)
+            _attack(s, first, deploy, [])
+            hostile.append(f"window {what}: {first} {first + WINDOW}")
+
+
+def _endpoint_host(deploy: LoadedDeploy, host: str = "local") -> str:
+    """The address of ``host``'s router endpoint."""
+    return deploy.deploy.hosts[host].router.listen[0].partition("/")[2].rpartition(":")[0]
+
+
 def _live(deploy: LoadedDeploy) -> set[str]:
     """The services whose liveliness token the observer sees."""
-    with zenoh.open(session_config(deploy, "local", mode="client")) as s:
+    with zenoh.open(session_config(deploy, next(iter(deploy.deploy.hosts)), mode="client")) as s:
         return {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in s.liveliness().get(KEYS.all_alive, timeout=1.0) if r.ok}
 
 
@@ -78,9 +143,10 @@ def _attack(s: zenoh.Session, first: int, deploy: LoadedDeploy, seen: list[str])
         states.put((int(m["epoch"]), int(m["seq"]), float(m["time"])))
 
     sub = s.declare_subscriber(KEYS.plant_state, _on_state)
-    deadline = time.monotonic() + 60.0
+    t0 = time.monotonic()
+    deadline = t0 + 60.0
     sent = 0
-    while sent < 400 and time.monotonic() < deadline:
+    while sent < 400 and time.monotonic() < deadline and (sent or time.monotonic() < t0 + 3.0):
         try:
             epoch, seq, t = states.get(timeout=1.0)
         except queue.Empty:
@@ -138,7 +204,9 @@ def _newest_seq(deploy: LoadedDeploy, timeout: float = 60.0) -> int:
     return max(seqs)
 
 
-def _run(tmp: Path, security_section: dict[str, Any], attack: bool, hostile: list[str]) -> tuple[UpRun, Path]:
+def _run(
+    tmp: Path, security_section: dict[str, Any], attack: bool, hostile: list[str], duration: float = DURATION
+) -> tuple[UpRun, Path]:
     src = DEPLOY_DIR / "single-host.yaml"
     if security_section.get("insecure_no_tls"):  # a source file with tcp/ endpoints
         src = plain_tcp_source(tmp, src)
@@ -148,7 +216,7 @@ def _run(tmp: Path, security_section: dict[str, Any], attack: bool, hostile: lis
     deploy = load_deploy(dep)
     rec = tmp / "run.mcap"
     run = start_up(
-        dep, "--duration", str(DURATION), "--scenario", "hands_off", "--record", str(rec), "--state-dir", str(tmp)
+        dep, "--duration", str(duration), "--scenario", "hands_off", "--record", str(rec), "--state-dir", str(tmp)
     )
     try:
         assert run.wait_for("started local/plant", 60), run.text
@@ -166,6 +234,7 @@ def _run(tmp: Path, security_section: dict[str, Any], attack: bool, hostile: lis
                 with zenoh.open(_attacker_config(deploy, "pendant")) as s:
                     time.sleep(1.0)
                     _attack(s, _newest_seq(deploy), deploy, [])
+                _cell_attacks(deploy, tmp, hostile, run)
             else:
                 c = zenoh.Config()
                 c.insert_json5("mode", '"client"')
@@ -184,7 +253,7 @@ def _no_certificate_attempts(deploy: LoadedDeploy, tmp: Path) -> list[str]:
     host, _, port = ep.partition("/")[2].rpartition(":")
     seen = []
     # 1. a TLS client that trusts our CA but has no certificate of its own
-    ctx = ssl.create_default_context(cafile=str(deploy.certs_dir / "ca.pem"))
+    ctx = ssl.create_default_context(cafile=str(security.host_dir(deploy.certs_dir, "local") / "ca.pem"))
     with (
         socket.create_connection((host, int(port)), timeout=5) as raw,
         pytest.raises((ssl.SSLError, ConnectionError)) as exc,
@@ -195,9 +264,10 @@ def _no_certificate_attempts(deploy: LoadedDeploy, tmp: Path) -> list[str]:
     seen.append(f"tls without certificate: {exc.value}")
     # 2. a Zenoh session with a well-formed certificate named "plant", signed by another CA
     foreign = tmp / "foreign-ca"
-    security.make_certs(foreign, {"local": [host]})
+    robot = load_robot(deploy.robot_path).name
+    security.make_certs(foreign / "certs", robot, {"local": security.HostPlan([host], ["plant"])})
     with pytest.raises(zenoh.ZError) as zexc:
-        zenoh.open(_attacker_config(deploy, "plant", certs=foreign, mode="client")).close()
+        zenoh.open(_attacker_config(deploy, "plant", certs=foreign / "certs" / "local", mode="client")).close()
     seen.append(f"foreign CA: {zexc.value}")
     # 3. plain TCP to the TLS port
     c = zenoh.Config()
@@ -208,6 +278,18 @@ def _no_certificate_attempts(deploy: LoadedDeploy, tmp: Path) -> list[str]:
         zenoh.open(c).close()
     seen.append(f"plain tcp: {texc.value}")
     return seen
+
+
+def _motion_during(rec: Path, hostile: list[str], what: str) -> float:
+    """Largest tool-point distance [m] from where it was when the attack ``what`` began, over
+    the cycles it lasted (its window in ``hostile``; 0 if it never ran)."""
+    said = next((h for h in hostile if h.startswith(f"window {what}:")), None)
+    if said is None:
+        return 0.0
+    first, last = (int(x) for x in said.split(":", 1)[1].split())
+    st = load_run(rec)["plant/state"]
+    inside = [st[k]["truth"]["ee"] for k in sorted(st) if first <= k <= last]
+    return max((math.dist(inside[0], e) for e in inside), default=0.0)
 
 
 def _motion(rec: Path) -> tuple[float, list[dict[str, Any]]]:
@@ -223,7 +305,7 @@ def _motion(rec: Path) -> tuple[float, list[dict[str, Any]]]:
 def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[UpRun, Path, list[str]]]:
     tmp = tmp_path_factory.mktemp("secured")
     hostile: list[str] = []
-    run, rec = _run(tmp, {"certs": "certs", "create": True, "audit_denied": True}, True, hostile)
+    run, rec = _run(tmp, {"certs": "certs", "create": True, "audit_denied": True}, True, hostile, SECURED_DURATION)
     yield run, rec, hostile
 
 
@@ -241,25 +323,25 @@ def test_recorder_certificate_cannot_move_the_arm(secured: tuple[UpRun, Path, li
     run, rec, hostile = secured
     worst, states = _motion(rec)
     assert worst < 1e-3, f"the arm moved {worst * 1000:.2f} mm"
-    assert len(states) == round(DURATION * 1000) + 1
+    assert len(states) == round(SECURED_DURATION * 1000) + 1
     # every kind of forged put was refused and logged by the router's ACL
-    refused = [ln for ln in run.lines if "ACL refused recorder" in ln]
+    refused = [ln for ln in run.lines if f"ACL refused {CELL}.recorder" in ln]
     for key in (KEYS.command, KEYS.setpoint, KEYS.force, KEYS.damping):
         assert any(f"Put (ingress) on {key}" in ln for ln in refused), (key, refused[:20])
     # the run went on: no restart, nobody replaced by a forged token
     assert "restart" not in run.text
     live = next(h for h in hostile if h.startswith("live during the attack:")).split(":", 1)[1].split()
     assert "replay" not in live, f"a foreign liveliness token passed the ACL: {live}"
-    assert any(f"ACL refused recorder Liveliness Token (ingress) on {KEYS.alive('replay')}" in ln for ln in refused), (
-        refused[:20]
-    )
+    assert any(
+        f"ACL refused {CELL}.recorder Liveliness Token (ingress) on {KEYS.alive('replay')}" in ln for ln in refused
+    ), refused[:20]
 
 
 def test_pendant_certificate_cannot_move_the_arm(secured: tuple[UpRun, Path, list[str]]) -> None:
     run, rec, _ = secured
     worst, _ = _motion(rec)
     assert worst < 1e-3, f"the arm moved {worst * 1000:.2f} mm"
-    refused = [ln for ln in run.lines if "ACL refused pendant" in ln]
+    refused = [ln for ln in run.lines if f"ACL refused {CELL}.pendant" in ln]
     for key in (KEYS.command, KEYS.setpoint, KEYS.force, KEYS.damping):
         assert any(f"Put (ingress) on {key}" in ln for ln in refused), (key, refused[:20])
 
@@ -272,3 +354,88 @@ def test_same_attack_without_security_moves_the_arm(tmp_path: Path) -> None:
     assert worst > 0.01, f"the unsecured attack moved the arm only {worst * 1000:.2f} mm"
     # (counted in the whole text: lines that processes write at once can interleave in the pipe)
     assert run.text.count("security.insecure_no_tls: plain TCP") >= 7, run.text
+
+
+def test_router_certificate_in_a_client_or_peer_session_is_refused(secured: tuple[UpRun, Path, list[str]]) -> None:
+    """Issue 24, finding 2: the single host's router dials nobody, so its certificate may not
+    authenticate a TLS client: a client or a peer session holding it is refused at the handshake."""
+    run, rec, hostile = secured
+    for mode in ("client", "peer"):
+        said = next(h for h in hostile if h.startswith(f"router cert as {mode}:"))
+        assert "refused" in said, said
+    assert "does not allow extended key usage for client authentication" in run.text, run.text[-3000:]
+    for mode in ("client", "peer"):
+        during = _motion_during(rec, hostile, f"router cert as {mode}")
+        assert during < 1e-3, f"the router certificate in a {mode} session moved the arm {during * 1000:.2f} mm"
+    worst, _ = _motion(rec)
+    assert worst < 1e-3, f"the arm moved {worst * 1000:.2f} mm"
+
+
+def test_another_robots_certificate_from_the_same_ca_is_refused(secured: tuple[UpRun, Path, list[str]]) -> None:
+    """Issue 24, finding 6: a certificate of another robot's position controller, signed by the
+    same CA, authenticates (the session opens) but names another cell: the ACL refuses it."""
+    _, rec, hostile = secured
+    said = next(h for h in hostile if h.startswith("other robot:"))
+    assert "connected" in said, said  # the same CA: TLS accepts it, the names tell the cells apart
+    during = _motion_during(rec, hostile, "other robot")
+    assert during < 1e-3, f"another robot's certificate moved the arm {during * 1000:.2f} mm"
+    worst, _ = _motion(rec)
+    assert worst < 1e-3, f"the arm moved {worst * 1000:.2f} mm"
+
+
+def test_router_certificate_only_between_routers(tmp_path: Path) -> None:
+    """Issue 24, two routers on this machine (two-host.yaml on loopback, certificates from
+    ``leadthrough certs``): the supervisory router dials the rt router, so its certificate may
+    authenticate a client; a client session holding it (its own Zenoh id, not the router's
+    pinned one) matches no ACL subject, and its forged commands, setpoints, forces and damping
+    do not move the arm, while the routers carry the whole loop between the hosts."""
+    dep = isolated_deploy(
+        DEPLOY_DIR / "two-host.yaml",
+        tmp_path,
+        overrides={"security": {"certs": "certs", "create": False, "audit_denied": True}, "servo": "process"},
+    )
+    made = subprocess.run([str(Path(sys.executable).with_name("leadthrough")), "certs", str(dep)], capture_output=True)
+    assert made.returncode == 0, made.stderr
+    deploy = load_deploy(dep)
+    rec = tmp_path / "run.mcap"
+    run = start_up(
+        dep, "--duration", "6", "--scenario", "hands_off", "--record", str(rec), "--state-dir", str(tmp_path)
+    )
+    said = ""
+    try:
+        assert run.wait_for("started rt/plant", 60), run.text
+        seq = _newest_seq_on(deploy, "rt")
+        ident = security.router_identity("supervisory")
+        c = _attacker_config(
+            deploy, ident, certs=security.host_dir(deploy.certs_dir, "supervisory"), mode="client", host="rt"
+        )
+        s = _open_or_refused(c)
+        if isinstance(s, str):
+            said = s
+        else:
+            with s:
+                said = "connected"
+                time.sleep(0.5)
+                _attack(s, seq, deploy, [])
+        assert run.wait(240) == 0, run.text
+    finally:
+        run.kill_all()
+    worst, states = _motion(rec)
+    assert worst < 1e-3, (
+        f"a client with the supervisory router's certificate moved the arm {worst * 1000:.2f} mm ({said})"
+    )
+    # router to router still works: the loop ran over both hosts, every cycle recorded
+    assert len(states) == 6000 + 1, len(states)
+
+
+def _newest_seq_on(deploy: LoadedDeploy, host: str, timeout: float = 60.0) -> int:
+    """The newest PlantState seq the observer on ``host`` sees once the loop cycles."""
+    seqs: list[int] = []
+    with zenoh.open(session_config(deploy, host, mode="client")) as s:
+        sub = s.declare_subscriber(KEYS.plant_state, lambda smp: seqs.append(json.loads(smp.payload.to_bytes())["seq"]))
+        deadline = time.monotonic() + timeout
+        while len(seqs) < 100 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        sub.undeclare()
+    assert seqs, "the loop never cycled"
+    return max(seqs)

@@ -4,14 +4,19 @@ model's endpoint rule and the router's audit filter (on Zenoh 1.10's own log lin
 from __future__ import annotations
 
 import datetime
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import yaml
 from cryptography import x509
-from cryptography.x509.oid import NameOID
+from cryptography.hazmat.primitives import serialization
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from contracts.graph import SERVICES, TOPICS, publication_keys
+from leadthrough.sandbox import isolated_deploy
 from services.common import security
 from services.common.config import DEPLOY_DIR, ConfigError
 from services.common.deploy import load_deploy
@@ -46,27 +51,148 @@ def test_each_service_may_put_only_what_it_publishes() -> None:
         writers = {t.publishers for t in TOPICS if t.key == key}
         assert writers == {(only,)} if only else writers == {("impedance", "replay")}
     assert f"{ROOT}/**" in next(r for r in _rules(acl, "recorder") if r["id"] == "recorder-sub")["key_exprs"]  # type: ignore[operator]
-    routers = next(s for s in acl["subjects"] if s["id"] == "routers")
-    assert routers["cert_common_names"] == ["router-rt", "router-supervisory"]
+    # subjects are the cell's names; each router only with its own pinned Zenoh id
+    subjects = {sub["id"]: sub for sub in acl["subjects"]}
+    assert subjects["plant"]["cert_common_names"] == ["fum_scara.plant"]
+    assert subjects["observer"]["cert_common_names"] == ["fum_scara.observer"]
+    for h in ("rt", "supervisory"):
+        r = subjects[f"router-{h}"]
+        assert r["cert_common_names"] == [f"fum_scara.router-{h}"], r
+        assert r["zids"] == [security.router_zid("fum_scara", h)], r
+    assert security.router_zid("fum_scara", "rt") != security.router_zid("other_scara", "rt")
+    router_policy = next(p for p in acl["policies"] if "router-all" in p["rules"])
+    assert router_policy["subjects"] == ["router-rt", "router-supervisory"]
 
 
-def test_certificates_name_each_identity_and_chain_to_the_ca(tmp_path: Path) -> None:
-    files = security.make_certs(tmp_path, {"rt": ["10.0.0.1"], "supervisory": ["10.0.0.2"]}, days=30)
-    assert (tmp_path / "ca.key") in files and (tmp_path / "ca.key").stat().st_mode & 0o077 == 0
-    ca = x509.load_pem_x509_certificate((tmp_path / "ca.pem").read_bytes())
-    for ident in (*SERVICES, "observer", "router-rt", "router-supervisory"):
-        p = security.cert_paths(tmp_path, ident)
-        cert = x509.load_pem_x509_certificate(p.cert.read_bytes())
-        assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == ident
-        cert.verify_directly_issued_by(ca)
-        assert p.key.stat().st_mode & 0o077 == 0
-        assert cert.not_valid_after_utc - datetime.datetime.now(datetime.UTC) < datetime.timedelta(days=31)
-    rt = x509.load_pem_x509_certificate(security.cert_paths(tmp_path, "router-rt").cert.read_bytes())
-    san = rt.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
-    assert [str(a) for a in san.get_values_for_type(x509.IPAddress)] == ["10.0.0.1"]
-    # made again: the same CA, new leaf certificates
-    security.make_certs(tmp_path, {"rt": ["10.0.0.1"]})
-    assert x509.load_pem_x509_certificate((tmp_path / "ca.pem").read_bytes()) == ca
+def _two_hosts() -> dict[str, security.HostPlan]:
+    return {
+        "rt": security.HostPlan(["10.0.0.1"], ["router-rt", "plant", "position", "observer"]),
+        "supervisory": security.HostPlan(["10.0.0.2"], ["router-supervisory", "impedance", "observer"], True),
+    }
+
+
+def _cn(cert: x509.Certificate) -> str:
+    return str(cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value)
+
+
+def test_the_ca_has_its_own_folder_and_each_host_only_its_own_identities(tmp_path: Path) -> None:
+    certs = tmp_path / "certs"
+    security.make_certs(certs, "fum_scara", _two_hosts())
+    ca_dir = security.ca_dir_of(certs)
+    assert sorted(p.name for p in ca_dir.iterdir()) == ["ca.key", "ca.pem", "issued.txt"]
+    assert not list(certs.rglob("ca.key")) and security.readable_ca_keys(certs) == []
+    assert sorted(p.name for p in certs.iterdir()) == ["rt", "supervisory"]
+    rt = sorted(p.name for p in (certs / "rt").iterdir())
+    assert rt == sorted(
+        ["ca.pem", "denied.txt", *(f"{i}.{e}" for i in _two_hosts()["rt"].identities for e in ("pem", "key"))]
+    )
+    for d in (ca_dir, certs, certs / "rt", certs / "supervisory"):
+        assert d.stat().st_mode & 0o777 == 0o700, d
+    for k in (*certs.rglob("*.key"), ca_dir / "ca.key"):
+        assert k.stat().st_mode & 0o777 == 0o600, k
+    ca = x509.load_pem_x509_certificate((ca_dir / "ca.pem").read_bytes())
+    for host, hp in _two_hosts().items():
+        for ident in hp.identities:
+            p = security.cert_paths(certs / host, ident)
+            cert = x509.load_pem_x509_certificate(p.cert.read_bytes())
+            assert _cn(cert) == f"fum_scara.{ident}"  # cell-bound: the robot, then the identity
+            cert.verify_directly_issued_by(ca)
+            left = cert.not_valid_after_utc - datetime.datetime.now(datetime.UTC)
+            assert left <= datetime.timedelta(days=90), left  # default validity <= 90 days
+            san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+            assert [str(a) for a in san.get_values_for_type(x509.IPAddress)] == hp.addresses
+            usage = set(cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value)
+            client = ExtendedKeyUsageOID.CLIENT_AUTH in usage
+            # a router certificate authenticates a client only if its router dials other routers
+            assert client == (ident != f"router-{host}" or hp.router_dials), (host, ident)
+    # made again: nothing replaced, nothing denied
+    before = (certs / "rt" / "plant.pem").read_bytes()
+    security.make_certs(certs, "fum_scara", _two_hosts())
+    assert (certs / "rt" / "plant.pem").read_bytes() == before
+    assert security.denied_serials(certs / "rt" / "denied.txt") == set()
+
+
+def test_renew_replaces_every_certificate_and_denies_the_old_serials(tmp_path: Path) -> None:
+    certs = tmp_path / "certs"
+    security.make_certs(certs, "fum_scara", _two_hosts(), days=30)
+    old = x509.load_pem_x509_certificate((certs / "rt" / "plant.pem").read_bytes())
+    ca = (certs / "rt" / "ca.pem").read_bytes()
+    security.make_certs(certs, "fum_scara", _two_hosts(), renew=True)
+    new = x509.load_pem_x509_certificate((certs / "rt" / "plant.pem").read_bytes())
+    assert new.serial_number != old.serial_number and (certs / "rt" / "ca.pem").read_bytes() == ca
+    for host in ("rt", "supervisory"):  # every host folder carries the deny list
+        assert old.serial_number in security.denied_serials(certs / host / "denied.txt")
+    paths = security.cert_paths(certs / "rt", "plant")
+    assert security.check_own_certificate(paths, "fum_scara", "plant", certs / "rt" / "denied.txt") == new.serial_number
+    # the replaced certificate, left on a host, is refused by its own session (one line)
+    stale = tmp_path / "stale.pem"
+    stale.write_bytes(old.public_bytes(serialization.Encoding.PEM))
+    with pytest.raises(ValueError, match=f"serial {old.serial_number:X} is on the deny list"):
+        security.check_own_certificate(
+            security.CertPaths(paths.ca, stale, paths.key), "fum_scara", "plant", certs / "rt" / "denied.txt"
+        )
+    with pytest.raises(ValueError, match=r"not 'other_scara\.plant'"):
+        security.check_own_certificate(paths, "other_scara", "plant", certs / "rt" / "denied.txt")
+    # revoke by serial: only serials the CA issued
+    impedance = x509.load_pem_x509_certificate((certs / "supervisory" / "impedance.pem").read_bytes())
+    lines = security.revoke(security.ca_dir_of(certs), [impedance.serial_number])
+    assert "fum_scara.impedance supervisory" in lines[0]
+    with pytest.raises(ValueError, match="not issued by the CA"):
+        security.revoke(security.ca_dir_of(certs), [12345])
+    # a new CA: the old one's certificates are no longer trusted anywhere
+    security.make_certs(certs, "fum_scara", _two_hosts(), new_ca=True)
+    assert (certs / "rt" / "ca.pem").read_bytes() != ca
+
+
+def test_key_files_are_not_written_through_a_planted_symlink(tmp_path: Path) -> None:
+    certs = tmp_path / "certs"
+    (certs / "rt").mkdir(parents=True)
+    target = tmp_path / "elsewhere.txt"
+    target.write_text("keep me")
+    (certs / "rt" / "plant.key").symlink_to(target)
+    security.make_certs(certs, "fum_scara", {"rt": security.HostPlan(["10.0.0.1"], ["plant"])})
+    assert target.read_text() == "keep me"
+    assert not (certs / "rt" / "plant.key").is_symlink()
+    (tmp_path / "real").mkdir()
+    (tmp_path / "linked").symlink_to(tmp_path / "real")
+    with pytest.raises(ValueError, match="symbolic link"):
+        security.make_certs(tmp_path / "linked", "fum_scara", {"rt": security.HostPlan(["10.0.0.1"], ["plant"])})
+    with pytest.raises(ValueError, match="CA folder"):
+        security.make_certs(certs, "fum_scara", {}, ca_dir=certs / "ca")
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess[str]:
+    exe = Path(sys.executable).with_name("leadthrough")
+    return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=60)
+
+
+def test_up_refuses_a_certs_folder_with_a_readable_ca_key(tmp_path: Path) -> None:
+    """``leadthrough certs`` then a careless copy of the CA key into the certs folder: ``up``
+    refuses in one line, exit 1, before starting anything."""
+    dep = isolated_deploy(
+        DEPLOY_DIR / "single-host.yaml", tmp_path, overrides={"security": {"certs": "certs", "create": False}}
+    )
+    made = _cli("certs", str(dep))
+    assert made.returncode == 0, made.stderr
+    ca_key = next(p for p in tmp_path.rglob("ca.key"))
+    host_folder = tmp_path / "certs" / "local"
+    host_folder.mkdir(parents=True, exist_ok=True)
+    if ca_key.parent != host_folder:
+        shutil.copy(ca_key, host_folder / "ca.key")
+    r = _cli(
+        "up",
+        str(dep),
+        "--duration",
+        "0.5",
+        "--state-dir",
+        str(tmp_path / "state"),
+        "--record",
+        str(tmp_path / "r.mcap"),
+    )
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 1, r.stderr
+    assert len(lines) == 1 and "ca.key" in lines[0] and "readable" in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
 
 
 def test_plain_tcp_only_with_the_loud_flag(tmp_path: Path) -> None:

@@ -114,14 +114,18 @@ class BoardConfig(Strict):
 class SecurityConfig(Strict):
     """mTLS and access control of every Zenoh link (services/common/security.py).
 
-    ``certs``: the folder of ``ca.pem`` and one ``<name>.pem``/``<name>.key`` per service and
-    router (relative to the deploy file; ``leadthrough certs DEPLOY --out DIR`` makes them);
-    ``create``: make them there on first use if missing (single-host only: on several hosts,
-    make them once and copy each host its own); ``insecure_no_tls``: plain TCP, no
-    authentication, no access control: anyone who reaches a router moves the robot. Every
-    process of such a deployment says so on stderr. ``audit_denied``: each router logs every
-    message its access control refuses (Zenoh reports them only in its trace log, one line per
-    routed message, which the router filters: it costs the router CPU, so it is off by default).
+    ``certs``: the certificate folder (relative to the deploy file): one subfolder per host with
+    ``ca.pem``, the deny list and ``<name>.pem``/``<name>.key`` of that host's router and
+    services (``leadthrough certs DEPLOY`` makes them, with the CA in its own folder,
+    ``<certs>-ca`` by default, to be kept offline; ``leadthrough up`` and the routers refuse a
+    certs folder in which a ``ca.key`` is readable). ``create``: the single-machine development
+    mode: make the CA and every host folder on first use, and warn that the CA key is on this
+    machine (on several hosts: make them once, copy each host its own folder, ``create:
+    false``); ``insecure_no_tls``: plain TCP, no authentication, no access control: anyone who
+    reaches a router moves the robot. Every process of such a deployment says so on stderr.
+    ``audit_denied``: each router logs every message its access control refuses (Zenoh reports
+    them only in its trace log, one line per routed message, which the router filters: it costs
+    the router CPU, so it is off by default).
     """
 
     certs: str = "certs"
@@ -281,6 +285,9 @@ class LoadedDeploy:
         self.gains_path = (path.parent / deploy.gains).resolve()
         self.certs_dir = (path.parent / deploy.security.certs).resolve()
         self.board_key_path = (path.parent / (deploy.board or BoardConfig()).key_file).resolve()
+        #: where this process's own identities are, when not in its host's folder of ``certs_dir``
+        #: (a systemd unit's credentials: :func:`services.runtime.process.use_credentials`)
+        self.own_certs: Path | None = None
         for field, p in (("robot", self.robot_path), ("gains", self.gains_path)):
             if not p.is_file():
                 raise ConfigError(f"{path}: {field}: no such file {p}")

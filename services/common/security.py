@@ -1,19 +1,59 @@
 """Secure links: the mTLS certificates of a deployment and the access control of its sessions.
 
-* :func:`make_certs` writes a root CA and one certificate + key per service and router of a
-  deploy file (common name = the service name, or ``router-<host>`` for a host's router), with
-  the ``cryptography`` package: ECDSA P-256, SHA-256, valid ``days`` days. Each certificate's
-  subject alternative names are ``localhost`` and every address of its host's router endpoints,
-  so ``verify_name_on_connect`` holds on whichever host it runs. The CA key stays in the folder
-  (``ca.key``): keep it off the shop floor once the certificates are made.
-* :func:`ensure_certs` makes them on first use (``security.create: true``, the embedded
-  single-host default), under a file lock so processes that start together make them once.
-* :func:`acl` is the default-deny access control of every session of a deployment, generated
-  from the declared message graph (:data:`contracts.graph.TOPICS`): a service may put only the
-  keys it publishes (and its own events), declare subscribers only on the keys it subscribes,
-  declare only its own liveliness token; the routers (subject ``router-<host>``) pass everything
-  between hosts; ``observer`` (tests, ``leadthrough status``) may only subscribe and query
-  liveliness. Subjects are matched by certificate common name.
+Certificates (:func:`make_certs`, ``leadthrough certs``), ECDSA P-256 / SHA-256, with the
+``cryptography`` package:
+
+* **An offline CA.** The CA (``ca.pem``, ``ca.key``, the ledger ``issued.txt`` of every
+  certificate it signed, the deny list ``denied.txt``) has a folder of its own, by default
+  ``<certs>-ca`` beside the deploy file's ``security.certs`` folder; the certs folder holds one
+  folder per host, ``<certs>/<host>/``, with that host's identities (its router, the services it
+  runs, the unplaced ``replay`` and ``pendant``, and the read-only ``observer``: ``<name>.pem`` /
+  ``<name>.key``), ``ca.pem`` and ``denied.txt``, nothing else: copy ``<certs>/<host>/`` to each
+  host and keep the CA folder off the shop floor. Keys are 0600 in 0700 folders, written through
+  a fresh ``O_CREAT | O_EXCL | O_NOFOLLOW`` file renamed into place. ``leadthrough up`` and every
+  router refuse a certs folder in which a ``ca.key`` is readable (:func:`readable_ca_keys`), but
+  in the single-machine development mode (``security.create: true``), where :func:`ensure_certs`
+  makes everything on first use and the router warns that the CA key is on this machine.
+* **Cell-bound names.** The common name carries the robot: ``<robot>.<identity>``
+  (:func:`common_name`, e.g. ``fum_scara.plant``, ``fum_scara.router-rt``). The ACL subjects
+  name these, so a certificate of another robot signed by the same CA authenticates (TLS
+  accepts it) but matches no subject and the default-deny ACL drops everything it sends.
+* **Router identities only between routers**, two ways. (1) Extended key usage: a router's
+  certificate allows TLS client authentication only if its router dials other routers (its
+  ``connect`` endpoints); rustls refuses it at the handshake on any other outgoing link (``certificate
+  does not allow extended key usage for client authentication``, checked). (2) Pinned Zenoh ids:
+  each router runs with a fixed id derived from robot and host (:func:`router_zid`), and the
+  ACL's router subjects are certificate name *and* that id. A client or peer session holding a
+  router certificate has its own id and matches no subject; claiming the router's id is refused
+  by Zenoh itself while that router is connected (another kind of node with the id of a live
+  transport: closed ``INVALID``; the router's own id: ``CONNECTION_TO_SELF``; checked). Not
+  stopped: a holder of a stolen router key who runs a *router* with the router's id while the real
+  one is away: that is the router, as far as any certificate check can tell.
+* **Validity and renewal.** Certificates are valid :data:`DAYS` (90) days, the CA
+  :data:`CA_DAYS`; ``close_link_on_expiration`` closes a link when its certificate expires.
+  ``leadthrough certs --renew`` issues new keys and certificates for every identity with the same
+  CA and puts the replaced serials on the deny list; ``--new-ca`` makes a new CA first, so every
+  certificate of the old one is refused at the TLS handshake (the one real revocation there is).
+
+The deny list (``denied.txt``, one serial in hex per line; ``leadthrough certs --revoke SERIAL``,
+``--renew``) and what it does and does not stop. Zenoh 1.10.2's TLS configuration has no
+certificate revocation list (its ``transport/link/tls`` keys: root CA, listen/connect key and
+certificate, ``enable_mtls``, ``verify_name_on_connect``, ``close_link_on_expiration``, socket
+buffers; its verifier checks the chain, validity and usage only), and ACL subjects match common
+names, not serials, so a denied certificate cannot be told from its renewed successor on the
+wire. What the list does: every router, service and client session of this code loads it from
+its host folder and refuses to start with a certificate of its own that it lists
+(:func:`check_own_certificate`), so a replaced or revoked certificate left on a host is noticed
+and not used. What it does not do: stop anyone else's Zenoh session from presenting a denied
+certificate (with its key); the routers accept it and grant its name's rights until it expires
+(:data:`DAYS`) or the CA is replaced (``--renew --new-ca``), which is what to do when a key is
+stolen.
+
+:func:`acl` is the default-deny access control of every session of a deployment, generated
+from the declared message graph (:data:`contracts.graph.TOPICS`): a service may put only the
+keys it publishes (and its own events), declare subscribers only on the keys it subscribes,
+declare only its own liveliness token; the routers pass everything between hosts; ``observer``
+(tests, ``leadthrough status``) may only subscribe and query liveliness.
 
 Liveliness: with zenoh 1.10.2 a foreign token (``alive/replay`` declared with the recorder's
 certificate) is refused by these rules and nobody sees it (checked, tests/test_security.py),
@@ -30,20 +70,28 @@ from __future__ import annotations
 
 import datetime
 import fcntl
+import hashlib
 import ipaddress
 import os
 import sys
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from contracts.graph import SERVICES, publication_keys, subscription_keys
+from contracts.graph import PLACEABLE, SERVICES, publication_keys, subscription_keys
 
 #: The identity of a read-only client (tests, ``leadthrough status``).
 OBSERVER = "observer"
 CA_NAME = "leadthrough-ca"
-DAYS = 825  # validity of the service certificates [days] (the CA/Browser Forum's old maximum)
+DAYS = 90  # validity of the service and router certificates [days]
+CA_DAYS = 3 * 365  # validity of the CA [days]: renewed with ``leadthrough certs --renew --new-ca``
+#: The deny list's file name (the CA folder's, copied into every host folder).
+DENY_FILE = "denied.txt"
+#: The CA's ledger: one line per certificate it signed (serial, common name, host, expiry).
+ISSUED_FILE = "issued.txt"
+#: Identities that are not placed on a host (started per run anywhere): every host gets them.
+UNPLACED = tuple(s for s in SERVICES if s not in PLACEABLE)
 #: Zenoh ACL message kinds used below.
 _PUT = ["put", "delete"]
 _SUB = ["declare_subscriber"]
@@ -51,8 +99,32 @@ _LIVE_OBSERVE = ["declare_liveliness_subscriber", "liveliness_query"]
 
 
 def router_identity(host: str) -> str:
-    """Common name of ``host``'s router certificate."""
+    """Identity (file name) of ``host``'s router certificate."""
     return f"router-{host}"
+
+
+def common_name(robot: str, identity: str) -> str:
+    """The certificate common name of ``identity`` in robot ``robot``'s cell: ``fum_scara.plant``."""
+    return f"{robot}.{identity}"
+
+
+def router_zid(robot: str, host: str) -> str:
+    """The fixed Zenoh id of robot ``robot``'s router on ``host`` (32 hex digits, from a hash of
+    both: every host computes the same from the deploy file). Not a secret: a binding the ACL
+    checks beside the certificate name (see the module docstring)."""
+    z = hashlib.sha256(f"leadthrough/{robot}/router/{host}".encode()).hexdigest()[:32]
+    # no zero nibble at either end, so the id reads back the same however Zenoh prints it
+    return ("1" if z[0] == "0" else z[0]) + z[1:-1] + ("1" if z[-1] == "0" else z[-1])
+
+
+def ca_dir_of(certs_dir: Path) -> Path:
+    """The default CA folder of the certs folder ``certs_dir``: ``<certs>-ca`` beside it."""
+    return certs_dir.with_name(certs_dir.name + "-ca")
+
+
+def host_dir(certs_dir: Path, host: str) -> Path:
+    """The folder of ``host``'s identities in the certs folder ``certs_dir``."""
+    return certs_dir / host
 
 
 @dataclass(frozen=True)
@@ -65,8 +137,29 @@ class CertPaths:
 
 
 def cert_paths(directory: Path, identity: str) -> CertPaths:
-    """The files of ``identity`` in the certificate folder ``directory``."""
+    """The files of ``identity`` in the (host) certificate folder ``directory``."""
     return CertPaths(directory / "ca.pem", directory / f"{identity}.pem", directory / f"{identity}.key")
+
+
+@dataclass(frozen=True)
+class HostPlan:
+    """One host's certificates: its router's endpoint addresses (the subject alternative names
+    of every certificate of the host), the identities it holds, and whether its router dials
+    other routers (then its certificate may authenticate as a TLS client)."""
+
+    addresses: list[str]
+    identities: list[str]
+    router_dials: bool = False
+
+
+def plan(hosts: Mapping[str, Any]) -> dict[str, HostPlan]:
+    """The certificates of every host of a deploy file (``hosts``: ``Deploy.hosts``)."""
+    out = {}
+    for h, hc in hosts.items():
+        idents = [router_identity(h), *[s for s in SERVICES if s in hc.services or s in UNPLACED], OBSERVER]
+        addrs = sorted({_endpoint_address(e) for e in hc.router.listen})
+        out[h] = HostPlan(addrs, idents, bool(hc.router.connect))
+    return out
 
 
 def _endpoint_address(endpoint: str) -> str:
@@ -91,28 +184,44 @@ def _san(names: Iterable[str]) -> list[Any]:
     return out
 
 
+def _private_dir(path: Path) -> Path:
+    """Make ``path`` (and its parents) a folder of its owner only (0700); refuse a symlink."""
+    if path.is_symlink():
+        raise ValueError(f"{path}: is a symbolic link; a key folder must be a real folder")
+    path.mkdir(parents=True, exist_ok=True, mode=0o700)
+    os.chmod(path, 0o700)
+    return path
+
+
+def _write(path: Path, data: bytes, mode: int) -> None:
+    """Write ``data`` to ``path`` with ``mode``: into a new file made with O_EXCL|O_NOFOLLOW
+    (no symlink or file planted at the temporary name is followed or reused), then renamed over
+    ``path`` (a rename replaces a symlink at ``path``, never writes through it)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, mode)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.chmod(tmp, mode)  # the umask may have taken bits off a public file
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def _write_private(path: Path, data: bytes) -> None:
-    """Write a private key readable by its owner only (0600), atomically."""
-    tmp = path.with_name(path.name + ".tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
+    """A private key: readable by its owner only (0600)."""
+    _write(path, data, 0o600)
 
 
 def _write_public(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    _write(path, data, 0o644)
 
 
 def identities(hosts: dict[str, list[str]]) -> dict[str, list[str]]:
-    """Every identity of a deployment -> the host names/addresses its certificate names.
-
-    ``hosts``: host name -> its router's endpoint addresses. Services may run on any host (a
-    service moved between hosts keeps its certificate), so a service certificate names every
-    host's addresses; a router names its own.
-    """
+    """Every identity of a deployment -> every address one of its certificates may name
+    (``hosts``: host name -> its router's endpoint addresses). Which host holds which identity,
+    and the addresses each host's certificates name (its own), is :func:`plan`'s."""
     every = sorted({a for addrs in hosts.values() for a in addrs})
     out: dict[str, list[str]] = {s: every for s in SERVICES}
     out[OBSERVER] = every
@@ -121,31 +230,146 @@ def identities(hosts: dict[str, list[str]]) -> dict[str, list[str]]:
     return out
 
 
-def make_certs(directory: Path, hosts: dict[str, list[str]], days: int = DAYS) -> list[Path]:
-    """Write ``ca.pem``/``ca.key`` and ``<identity>.pem``/``.key`` for every identity of a
-    deployment (see :func:`identities`) into ``directory``; returns the files written.
+def parse_serial(text: str) -> int:
+    """A certificate serial number from hex (``0x`` and ``:`` allowed, any case), as ``openssl
+    x509 -serial`` and ``leadthrough certs`` print it."""
+    t = text.strip().lower().removeprefix("0x").replace(":", "")
+    try:
+        v = int(t, 16)
+    except ValueError:
+        raise ValueError(f"not a certificate serial (hex): {text!r}") from None
+    if v <= 0:
+        raise ValueError(f"not a certificate serial (hex): {text!r}")
+    return v
 
-    An existing CA in ``directory`` is reused (adding a host keeps the other certificates valid).
+
+def denied_serials(path: Path) -> set[int]:
+    """The serials of a deny list file (one hex serial per line, ``#`` comments); empty if none."""
+    if not path.is_file():
+        return set()
+    out = set()
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        word = line.split("#", 1)[0].strip().split()
+        if word:
+            try:
+                out.add(parse_serial(word[0]))
+            except ValueError as exc:
+                raise ValueError(f"{path}:{n}: {exc}") from None
+    return out
+
+
+def _ledger(ca_dir: Path) -> dict[int, str]:
+    """Serial -> the ledger line of every certificate the CA in ``ca_dir`` signed."""
+    p = ca_dir / ISSUED_FILE
+    out = {}
+    if p.is_file():
+        for line in p.read_text().splitlines():
+            if line.strip() and not line.startswith("#"):
+                out[parse_serial(line.split()[0])] = line
+    return out
+
+
+def _deny(ca_dir: Path, serials: Mapping[int, str]) -> None:
+    """Add ``serials`` (serial -> why) to the CA's deny list."""
+    p = ca_dir / DENY_FILE
+    have = denied_serials(p)
+    text = p.read_text() if p.is_file() else "# serials denied by leadthrough certs (--renew, --revoke)\n"
+    for s, why in serials.items():
+        if s not in have:
+            text += f"{s:X}  # {why}\n"
+    _write_public(p, text.encode())
+
+
+def revoke(ca_dir: Path, serials: Iterable[int]) -> list[str]:
+    """Put ``serials`` on the deny list of the CA in ``ca_dir``; they must be in its ledger.
+    Returns the ledger lines of the serials denied (copy the list to the hosts with
+    ``leadthrough certs``; see the module docstring for what it stops)."""
+    ledger = _ledger(ca_dir)
+    lines = []
+    for s in serials:
+        if s not in ledger:
+            raise ValueError(f"serial {s:X}: not issued by the CA in {ca_dir} (see its {ISSUED_FILE})")
+        lines.append(ledger[s])
+    _deny(ca_dir, {parse_serial(ln.split()[0]): "revoked: " + " ".join(ln.split()[1:3]) for ln in lines})
+    return lines
+
+
+def readable_ca_keys(certs_dir: Path) -> list[Path]:
+    """Every ``ca.key`` under the certs folder ``certs_dir`` that this process can read."""
+    if not certs_dir.is_dir():
+        return []
+    return sorted(p for p in certs_dir.rglob("ca.key") if p.is_file() and os.access(p, os.R_OK))
+
+
+def check_own_certificate(paths: CertPaths, robot: str, identity: str, deny_file: Path) -> int:
+    """Check the certificate of ``identity`` before a session uses it: its common name is of
+    robot ``robot``'s cell, and its serial is not on the deny list ``deny_file``. Returns the
+    serial; raises ValueError (one line) otherwise."""
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    cert = x509.load_pem_x509_certificate(paths.cert.read_bytes())
+    names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    cn = str(names[0].value) if names else ""
+    want = common_name(robot, identity)
+    if cn != want:
+        raise ValueError(
+            f"{paths.cert}: common name {cn!r}, not {want!r} (certificates of another cell, or of the old "
+            "scheme: make new ones with `leadthrough certs --renew`)"
+        )
+    if cert.serial_number in denied_serials(deny_file):
+        raise ValueError(
+            f"{paths.cert}: serial {cert.serial_number:X} is on the deny list {deny_file}: install this host's "
+            "renewed certificates (`leadthrough certs --renew`)"
+        )
+    return int(cert.serial_number)
+
+
+def make_certs(
+    certs_dir: Path,
+    robot: str,
+    hosts: Mapping[str, HostPlan],
+    *,
+    ca_dir: Path | None = None,
+    days: int = DAYS,
+    renew: bool = False,
+    new_ca: bool = False,
+) -> list[Path]:
+    """Issue the certificates of robot ``robot``'s deployment; returns the files written.
+
+    The CA is in ``ca_dir`` (default :func:`ca_dir_of`; made if missing, or anew with
+    ``new_ca``); each host's identities, ``ca.pem`` and the deny list go to
+    ``<certs_dir>/<host>/``. Identities that have their files already keep them unless
+    ``renew`` (or ``new_ca``): then each gets a new key and certificate and the one it replaces
+    goes on the deny list. Every issued certificate is recorded in the CA's ledger.
     """
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
     from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-    directory.mkdir(parents=True, exist_ok=True)
+    if not 1 <= days <= 3650:
+        raise ValueError(f"days: {days}: a certificate's validity must be 1-3650 days")
+    ca = ca_dir or ca_dir_of(certs_dir)
+    c_abs, ca_abs = certs_dir.resolve(), ca.resolve()
+    if ca_abs in (c_abs, *c_abs.parents) or c_abs in ca_abs.parents:
+        raise ValueError(f"{ca}: the CA folder must be neither the certs folder {certs_dir} nor inside or around it")
+    _private_dir(ca)
+    _private_dir(certs_dir)
     now = datetime.datetime.now(datetime.UTC) - datetime.timedelta(minutes=5)  # clock skew between hosts
     pem = serialization.Encoding.PEM
     pkcs8 = serialization.PrivateFormat.PKCS8
     plain = serialization.NoEncryption()
-    ca_pem, ca_key_path = directory / "ca.pem", directory / "ca.key"
+    ca_pem, ca_key_path = ca / "ca.pem", ca / "ca.key"
     written: list[Path] = []
-    if ca_pem.is_file() and ca_key_path.is_file():
+    if ca_pem.is_file() and ca_key_path.is_file() and not new_ca:
         ca_cert = x509.load_pem_x509_certificate(ca_pem.read_bytes())
         loaded = serialization.load_pem_private_key(ca_key_path.read_bytes(), None)
         if not isinstance(loaded, ec.EllipticCurvePrivateKey):
             raise ValueError(f"{ca_key_path}: not an EC private key")
         ca_key = loaded
     else:
+        new_ca = True
         ca_key = ec.generate_private_key(ec.SECP256R1())
         name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, CA_NAME)])
         ca_cert = (
@@ -155,7 +379,7 @@ def make_certs(directory: Path, hosts: dict[str, list[str]], days: int = DAYS) -
             .public_key(ca_key.public_key())
             .serial_number(x509.random_serial_number())
             .not_valid_before(now)
-            .not_valid_after(now + datetime.timedelta(days=days + 365))
+            .not_valid_after(now + datetime.timedelta(days=CA_DAYS))
             .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
             .add_extension(
                 x509.KeyUsage(
@@ -177,29 +401,51 @@ def make_certs(directory: Path, hosts: dict[str, list[str]], days: int = DAYS) -
         _write_private(ca_key_path, ca_key.private_bytes(pem, pkcs8, plain))
         _write_public(ca_pem, ca_cert.public_bytes(pem))
         written += [ca_pem, ca_key_path]
-    for ident, names in identities(hosts).items():
-        key = ec.generate_private_key(ec.SECP256R1())
-        cert = (
-            x509.CertificateBuilder()
-            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, ident)]))
-            .issuer_name(ca_cert.subject)
-            .public_key(key.public_key())
-            .serial_number(x509.random_serial_number())
-            .not_valid_before(now)
-            .not_valid_after(now + datetime.timedelta(days=days))
-            .add_extension(x509.SubjectAlternativeName(_san(names)), critical=False)
-            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-            .add_extension(
-                x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
-                critical=False,
+    replaced: dict[int, str] = {}
+    ledger = (ca / ISSUED_FILE).read_text() if (ca / ISSUED_FILE).is_file() else "# serial common-name host not-after\n"
+    for host, hp in hosts.items():
+        hdir = _private_dir(host_dir(certs_dir, host))
+        for ident in hp.identities:
+            p = cert_paths(hdir, ident)
+            if p.cert.is_file() and p.key.is_file() and not (renew or new_ca):
+                continue
+            if p.cert.is_file():
+                old = x509.load_pem_x509_certificate(p.cert.read_bytes())
+                replaced[old.serial_number] = f"replaced: {host}/{ident}"
+            cn = common_name(robot, ident)
+            router = ident == router_identity(host)
+            usage = [ExtendedKeyUsageOID.SERVER_AUTH]
+            if not router or hp.router_dials:  # a router authenticates as a client only to dial routers
+                usage.append(ExtendedKeyUsageOID.CLIENT_AUTH)
+            key = ec.generate_private_key(ec.SECP256R1())
+            serial = x509.random_serial_number()
+            cert = (
+                x509.CertificateBuilder()
+                .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)]))
+                .issuer_name(ca_cert.subject)
+                .public_key(key.public_key())
+                .serial_number(serial)
+                .not_valid_before(now)
+                .not_valid_after(now + datetime.timedelta(days=days))
+                .add_extension(x509.SubjectAlternativeName(_san(hp.addresses)), critical=False)
+                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+                .add_extension(x509.ExtendedKeyUsage(usage), critical=False)
+                .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
+                .sign(ca_key, hashes.SHA256())
             )
-            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
-            .sign(ca_key, hashes.SHA256())
-        )
-        p = cert_paths(directory, ident)
-        _write_private(p.key, key.private_bytes(pem, pkcs8, plain))
-        _write_public(p.cert, cert.public_bytes(pem))
-        written += [p.cert, p.key]
+            _write_private(p.key, key.private_bytes(pem, pkcs8, plain))
+            _write_public(p.cert, cert.public_bytes(pem))
+            ledger += f"{serial:X} {cn} {host} {cert.not_valid_after_utc.date().isoformat()}\n"
+            written += [p.cert, p.key]
+    _write_public(ca / ISSUED_FILE, ledger.encode())
+    if replaced and not new_ca:  # with a new CA the old certificates fail at the handshake anyway
+        _deny(ca, replaced)
+    deny = (ca / DENY_FILE).read_bytes() if (ca / DENY_FILE).is_file() else b"# no serials denied\n"
+    for host in hosts:
+        hdir = host_dir(certs_dir, host)
+        _write_public(hdir / "ca.pem", ca_cert.public_bytes(pem))
+        _write_public(hdir / DENY_FILE, deny)
+        written += [hdir / "ca.pem", hdir / DENY_FILE]
     return written
 
 
@@ -208,29 +454,36 @@ def host_addresses(routers: dict[str, list[str]]) -> dict[str, list[str]]:
     return {h: sorted({_endpoint_address(e) for e in eps}) for h, eps in routers.items()}
 
 
-def ensure_certs(directory: Path, routers: dict[str, list[str]], needed: Iterable[str]) -> bool:
-    """Make the deployment's certificates in ``directory`` unless every ``needed`` identity has
-    its files already; True if they were made now. Safe when several processes call it at once."""
-    directory.mkdir(parents=True, exist_ok=True)
+def ensure_certs(certs_dir: Path, robot: str, hosts: Mapping[str, HostPlan], host: str, needed: Iterable[str]) -> bool:
+    """The development mode (``security.create``): make the deployment's CA (in
+    :func:`ca_dir_of`) and certificates unless ``host``'s folder has every ``needed`` identity
+    already; True if they were made now. Safe when several processes call it at once."""
+    _private_dir(certs_dir)
+    hdir = host_dir(certs_dir, host)
 
     def _complete() -> bool:
         return all(
-            p.ca.is_file() and p.cert.is_file() and p.key.is_file() for p in (cert_paths(directory, i) for i in needed)
+            p.ca.is_file() and p.cert.is_file() and p.key.is_file() for p in (cert_paths(hdir, i) for i in needed)
         )
 
     if _complete():
         return False
-    with open(directory / ".lock", "w") as lock:
+    with open(certs_dir / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if _complete():
             return False
-        make_certs(directory, host_addresses(routers))
-    print(f"[security] made a CA and mTLS certificates in {directory}", file=sys.stderr, flush=True)
+        make_certs(certs_dir, robot, hosts)
+    print(
+        f"[security] made a CA in {ca_dir_of(certs_dir)} and mTLS certificates in {certs_dir} (security.create)",
+        file=sys.stderr,
+        flush=True,
+    )
     return True
 
 
 def tls_config(paths: CertPaths) -> dict[str, Any]:
-    """The ``transport/link/tls`` section of a Zenoh config: mutual TLS with this identity."""
+    """The ``transport/link/tls`` section of a Zenoh config: mutual TLS with this identity; a
+    link closes when its certificate expires."""
     return {
         "root_ca_certificate": str(paths.ca),
         "listen_private_key": str(paths.key),
@@ -239,6 +492,7 @@ def tls_config(paths: CertPaths) -> dict[str, Any]:
         "connect_certificate": str(paths.cert),
         "enable_mtls": True,
         "verify_name_on_connect": True,
+        "close_link_on_expiration": True,
     }
 
 
@@ -257,9 +511,12 @@ def _sub_keys(keys: Iterable[str]) -> set[str]:
     return out
 
 
-def acl(root: str, hosts: Iterable[str]) -> dict[str, Any]:
+def acl(root: str, hosts: Iterable[str], robot: str | None = None) -> dict[str, Any]:
     """The default-deny ``access_control`` section for robot key root ``root``
-    (``leadthrough/<robot>``) and the routers of ``hosts``. See the module docstring."""
+    (``leadthrough/<robot>``) and the routers of ``hosts``. Subjects are the certificate common
+    names of robot ``robot``'s cell (default: the last part of ``root``); a router's subject is
+    its name *and* its pinned Zenoh id (:func:`router_zid`). See the module docstring."""
+    cell = robot or root.rsplit("/", 1)[-1]
     rules: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
@@ -281,7 +538,7 @@ def acl(root: str, hosts: Iterable[str]) -> dict[str, Any]:
             # to the service: the data it subscribes, others' subscriptions and tokens
             _rule(ids[3], _PUT, ["egress"], everything if s == "recorder" else under(subscription_keys(s))),
         ]
-        subjects.append({"id": s, "cert_common_names": [s]})
+        subjects.append({"id": s, "cert_common_names": [common_name(cell, s)]})
         policies.append({"rules": [*ids, "any-declare", "any-live"], "subjects": [s]})
     rules += [
         # declarations travel both ways so routing works; they carry no data
@@ -294,13 +551,17 @@ def acl(root: str, hosts: Iterable[str]) -> dict[str, Any]:
     # the observer: reads everything, puts nothing
     rules.append(_rule("observer-sub", _SUB, ["ingress"], everything))
     rules.append(_rule("observer-egress", _PUT, ["egress"], everything))
-    subjects.append({"id": OBSERVER, "cert_common_names": [OBSERVER]})
+    subjects.append({"id": OBSERVER, "cert_common_names": [common_name(cell, OBSERVER)]})
     observer_rules = ["observer-sub", "observer-egress", "any-declare", "any-live", "live-observe"]
     policies.append({"rules": observer_rules, "subjects": [OBSERVER]})
-    # routers: everything of this robot, both ways (they forward between hosts)
-    routers = [router_identity(h) for h in hosts]
+    # routers: everything of this robot, both ways (they forward between hosts); each one only
+    # with its own certificate and its own pinned id, so a router certificate in a client or a
+    # peer session matches nothing
+    host_list = list(hosts)
+    routers = [router_identity(h) for h in host_list]
     all_msgs = [*_PUT, *_SUB, "liveliness_token", *_LIVE_OBSERVE]
     rules.append(_rule("router-all", all_msgs, ["ingress", "egress"], everything))
-    subjects.append({"id": "routers", "cert_common_names": routers})
-    policies.append({"rules": ["router-all"], "subjects": ["routers"]})
+    for h, r in zip(host_list, routers, strict=True):
+        subjects.append({"id": r, "cert_common_names": [common_name(cell, r)], "zids": [router_zid(cell, h)]})
+    policies.append({"rules": ["router-all"], "subjects": routers})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}

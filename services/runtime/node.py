@@ -34,6 +34,7 @@ import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any, Generic, TypeVar
 
 import zenoh
@@ -90,7 +91,7 @@ def session_config(deploy: LoadedDeploy, host: str, mode: str = "peer", identity
         raise KeyError(f"{deploy.path}: hosts: no host named {host!r}; hosts are {sorted(d.hosts)}")
     router = d.hosts[host].router
     c = zenoh.Config()
-    secure_session(c, deploy, mode, identity or (security.router_identity(host) if mode == "router" else None))
+    secure_session(c, deploy, mode, identity or (security.router_identity(host) if mode == "router" else None), host)
     c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", json.dumps(d.scouting_multicast))
     if mode == "router":
@@ -103,10 +104,21 @@ def session_config(deploy: LoadedDeploy, host: str, mode: str = "peer", identity
     return c
 
 
-def secure_session(c: zenoh.Config, deploy: LoadedDeploy, mode: str, identity: str | None) -> None:
-    """mTLS with ``identity``'s certificate (made on first use if the deploy file says
-    ``security.create``), and the deployment's default-deny ACL in routers and peers (a client's
-    traffic passes its router's ACL). With ``security.insecure_no_tls``: nothing, said loudly."""
+def _exists(p: Path) -> bool:
+    """Whether file ``p`` exists (one in a folder this process may not enter: no, as far as it knows)."""
+    try:
+        return p.is_file()
+    except OSError:
+        return False
+
+
+def secure_session(c: zenoh.Config, deploy: LoadedDeploy, mode: str, identity: str | None, host: str) -> None:
+    """mTLS with ``identity``'s certificate from ``host``'s certificate folder (made on first use
+    if the deploy file says ``security.create``), checked first (its cell's common name, not on
+    the deny list); a router runs with its pinned Zenoh id; the deployment's default-deny ACL in
+    routers and peers (a client's traffic passes its router's ACL). A router refuses a certs
+    folder with a readable ``ca.key`` (the development mode only warns). With
+    ``security.insecure_no_tls``: nothing, said loudly. See :mod:`services.common.security`."""
     d = deploy.deploy
     if d.security.insecure_no_tls:
         print(
@@ -117,20 +129,38 @@ def secure_session(c: zenoh.Config, deploy: LoadedDeploy, mode: str, identity: s
         )
         return
     ident = identity or security.OBSERVER
-    paths = security.cert_paths(deploy.certs_dir, ident)
+    robot = load_robot(deploy.robot_path).name
+    folder = deploy.own_certs or security.host_dir(deploy.certs_dir, host)
+    paths = security.cert_paths(folder, ident)
     if d.security.create:
-        routers = {h: hc.router.listen for h, hc in d.hosts.items()}
-        security.ensure_certs(deploy.certs_dir, routers, [ident])
+        security.ensure_certs(deploy.certs_dir, robot, security.plan(d.hosts), host, [ident])
+    if mode == "router":
+        keys = security.readable_ca_keys(deploy.certs_dir)
+        if keys and not d.security.create:
+            raise ConfigError(f"{deploy.path}: security.certs: the CA key {keys[0]} is readable: move it offline")
+        here = next((k for k in [*keys, security.ca_dir_of(deploy.certs_dir) / "ca.key"] if _exists(k)), None)
+        if d.security.create and here is not None:
+            print(
+                f"[security] WARNING {host}: the CA key {here} is on this machine (security.create: development "
+                "only; whoever reads it can mint any identity)",
+                file=sys.stderr,
+                flush=True,
+            )
     for p in (paths.ca, paths.cert, paths.key):
         if not p.is_file():
             raise ConfigError(
-                f"{deploy.path}: security.certs: no {p} (make them with `leadthrough certs {deploy.path} "
-                f"--out {deploy.certs_dir}`)"
+                f"{deploy.path}: security.certs: no {p} (make them with `leadthrough certs {deploy.path}` and "
+                f"copy {folder.name}/ to host {host})"
             )
+    try:
+        security.check_own_certificate(paths, robot, ident, folder / security.DENY_FILE)
+    except ValueError as exc:
+        raise ConfigError(f"{deploy.path}: security.certs: {exc}") from None
     c.insert_json5("transport/link/tls", json.dumps(security.tls_config(paths)))
+    if mode == "router":
+        c.insert_json5("id", json.dumps(security.router_zid(robot, host)))
     if mode != "client":
-        robot = load_robot(deploy.robot_path).name
-        c.insert_json5("access_control", json.dumps(security.acl(Keys(robot).root, list(d.hosts))))
+        c.insert_json5("access_control", json.dumps(security.acl(Keys(robot).root, list(d.hosts), robot)))
 
 
 def _matching(pattern: str) -> list[Topic]:
