@@ -4,7 +4,18 @@ from __future__ import annotations
 
 import pytest
 
-from services.runtime.plausible import FLOW_GAP, NEW_RUN_SEQS, OFFSET_DECAY, STEP_AFTER, STEP_COUNT, Limits, RunClock
+from services.runtime.plausible import (
+    EPOCH_AHEAD,
+    FLOW_GAP,
+    NEW_RUN_SEQS,
+    OFFSET_DECAY,
+    STEP_AFTER,
+    STEP_COUNT,
+    VOTE_WINDOW,
+    VOTES_KEPT,
+    Limits,
+    RunClock,
+)
 
 RATE = 1000.0
 LIM = Limits(rate=RATE, window=20, pace=2.0, lead=0.002, lead_ahead=0.010)
@@ -162,3 +173,86 @@ def test_a_forged_stream_cannot_step_the_clock_while_the_plant_gets_through() ->
         assert c.judge(E1, 5 * k + 1, w + 1.0, False, wall=w + 0.001) == "time_ahead"
     # and a lone far-future message is dropped however long the silence before it
     assert c.judge(E1, 2010, 9.0, False, wall=5.0) == "time_ahead"
+
+
+# ---------------------------------------------------------------- epochs only from the plant
+NOW_US = E2 + 10_000_000  # the wall clock [µs since 1970] the epochs are judged by: E1 and E2 are past
+
+
+def _follower(quorum: frozenset[str] = frozenset()) -> RunClock:
+    """A node that follows run E1 to cycle 100, its epoch taken from the plant's state."""
+    c = RunClock(LIM, True, quorum=quorum, epoch_clock=lambda: NOW_US)
+    for k in range(101):
+        assert c.judge(E1, k, k / RATE, False, wall=k / RATE) == "ok"
+    return c
+
+
+def test_a_forged_epoch_on_another_key_is_never_adopted() -> None:
+    """2^53 on sensor/force (issue 24): adopted, it locked the impedance out of the real stream."""
+    c = _follower()
+    assert c.judge(2**53, 0, 0.0, False, wall=0.101, source="sensor/force") == "foreign_epoch"
+    assert c.judge(E1 - 1, 101, 0.101, False, wall=0.101, source="sensor/force") == "foreign_epoch"  # older
+    assert c.judge(0, 101, 0.101, False, wall=0.101, source="setpoint") == "foreign_epoch"
+    assert c.epoch == E1 and c.new_runs == 0
+    assert c.judge(E1, 101, 0.101, False, wall=0.101, source="sensor/force") == "ok"  # the real stream goes on
+
+
+def test_a_newer_epoch_on_another_key_waits_for_the_plant() -> None:
+    c = _follower()
+    assert c.judge(E2, 0, 0.0, True, wall=0.2, source="setpoint") == "pending"
+    assert c.judge(E2, NEW_RUN_SEQS + 1, 2.0, True, wall=0.2, source="setpoint") == "foreign_epoch"
+    assert c.epoch == E1  # still the old run: only the plant's state begins a new one
+    assert c.judge(E2, 0, 0.0, False, wall=0.21) == "new_run"
+    assert c.judge(E2, 0, 0.0, True, wall=0.2, source="setpoint") == "ok"  # the held one, judged again
+
+
+def test_the_plant_s_epoch_must_be_plausible_by_the_wall_clock() -> None:
+    """A forged PlantState epoch far in the future (a state key put by another path, a plant
+    with a broken clock) is not adopted; one within EPOCH_AHEAD of the wall clock is."""
+    c = _follower()
+    assert c.judge(2**53, 0, 0.0, False, wall=0.2) == "other_epoch"
+    assert c.judge(NOW_US + EPOCH_AHEAD + 1, 0, 0.0, False, wall=0.2) == "other_epoch"
+    assert c.judge(NOW_US + EPOCH_AHEAD, 0, 0.0, False, wall=0.2) == "new_run"
+    fresh = RunClock(LIM, True, epoch_clock=lambda: NOW_US)  # a node that follows no run yet
+    assert fresh.judge(2**53, 5000, 5.0, False, wall=1.0) == "other_epoch"
+    assert fresh.judge(E1, 5000, 5.0, False, wall=1.0) == "ok" and fresh.epoch == E1
+
+
+def test_a_node_without_the_plant_s_state_needs_its_whole_quorum() -> None:
+    """The impedance takes no PlantState: it follows a new run only when the force (the
+    sensor's key) and the damping (the supervisor's) both say it within VOTE_WINDOW, so one
+    stolen certificate cannot move it."""
+    q = frozenset({"sensor/force", "supervisor/damping"})
+    c = _follower(q)
+    for k in range(50):  # a forged, plausible epoch on the force key alone, for seconds
+        assert c.judge(E2, k, k * 0.005, False, wall=0.2 + 0.05 * k, source="sensor/force") == "pending"
+    assert c.epoch == E1
+    # the plant restarted: the supervisor says E2 too, but long after the forged force (votes age)
+    assert c.judge(E2 + 1, 0, 0.0, False, wall=5.0, source="supervisor/damping") == "pending"
+    assert c.judge(E2 + 1, 0, 0.0, False, wall=5.001, source="sensor/force") == "new_run"
+    assert (c.epoch, c.new_runs) == (E2 + 1, 1)
+    # a vote older than VOTE_WINDOW counts no more
+    c2 = _follower(q)
+    assert c2.judge(E2, 0, 0.0, False, wall=1.0, source="supervisor/damping") == "pending"
+    assert c2.judge(E2, 5, 0.005, False, wall=1.0 + VOTE_WINDOW + 0.01, source="sensor/force") == "pending"
+    assert c2.judge(E2, 10, 0.01, False, wall=1.0 + VOTE_WINDOW + 0.02, source="supervisor/damping") == "new_run"
+    # the first run of a node that follows none yet needs the quorum as well
+    c3 = RunClock(LIM, False, quorum=q, epoch_clock=lambda: NOW_US)
+    assert c3.judge(E1, 0, 0.0, False, wall=0.0, source="sensor/force") == "pending"
+    assert c3.judge(E1, 0, 0.0, False, wall=0.001, source="supervisor/damping") == "ok" and c3.epoch == E1
+    assert c3.judge(E1, 0, 0.0, False, wall=0.002, source="sensor/force") == "ok"
+
+
+def test_a_flood_of_forged_epochs_keeps_few_votes() -> None:
+    q = frozenset({"sensor/force", "supervisor/damping"})
+    c = _follower(q)
+    for k in range(1000):
+        assert c.judge(E2 + k, 0, 0.0, False, wall=0.2, source="sensor/force") == "pending"
+    assert len(c._votes) <= VOTES_KEPT
+
+
+def test_the_plant_drops_another_epoch_on_its_inputs_as_foreign() -> None:
+    c = RunClock(LIM, realtime=True, own_epoch=E1, epoch_clock=lambda: NOW_US)
+    c.tick(10, 0.010, wall=0.010)
+    assert c.judge(E2, 0, 0.0, False, wall=0.011, source="position/command") == "foreign_epoch"
+    assert c.judge(E1, 10, 0.010, False, wall=0.011, source="position/command") == "ok"

@@ -8,7 +8,16 @@ import re
 import pytest
 
 from leadthrough.gains import Gains
-from services.position.core import Gate, GuidingLatch, JointGains, PositionConfig, PositionController, PositionInput
+from services.position.core import (
+    JOINT_SPEED_LIMIT,
+    Gate,
+    GuidingLatch,
+    JointGains,
+    PositionConfig,
+    PositionController,
+    PositionInput,
+    ReplayBound,
+)
 
 DT = 0.001
 
@@ -272,3 +281,85 @@ def test_latch_rejects_nonsense_settings() -> None:
     for timeout, tol in ((0.0, TOL), (math.nan, TOL), (TIMEOUT, 0.0), (TIMEOUT, math.inf)):
         with pytest.raises(ValueError):
             GuidingLatch(timeout, tol)
+
+
+# ---------------------------------------------------------------- the replay's step bound
+V = (10.0, 10.0)  # rad/s
+BOUND_TOL = 0.01  # rad
+PERIOD = 0.005  # s, the chain period
+HORIZON = 0.020  # s, setpoint_timeout
+
+
+def _bound() -> ReplayBound:
+    return ReplayBound(V, BOUND_TOL, PERIOD, HORIZON)
+
+
+def test_replay_bound_takes_a_replay_that_starts_at_the_arm_and_follows_it() -> None:
+    b = _bound()
+    q = [0.3, 1.2]
+    assert b.check(1.0, q, q, [0.0, 0.0], 1.0) is None
+    for k in range(1, 200):  # a 5 rad/s sweep of joint 1, the arm 3 mrad behind it
+        t = 1.0 + k * PERIOD
+        want = [0.3 + 5.0 * k * PERIOD, 1.2]
+        assert b.check(t, [want[0] - 0.003, 1.2], want, [5.0, 0.0], t) is None
+
+
+def test_replay_bound_refuses_a_setpoint_far_from_the_measured_pose() -> None:
+    b = _bound()
+    q = (0.3, 1.2)
+    far = b.check(1.0, q, (0.3, 1.7), (0.0, 0.0), 1.0)
+    assert far is not None and far.joint == 1 and far.off == pytest.approx(0.5)
+    assert far.allowed == pytest.approx(V[1] * PERIOD + BOUND_TOL)  # a replay's first: one period
+    assert "refused" not in far.text() and "mrad from the measured pose on joint 2" in far.text()
+    # just inside and just outside the first step
+    step = V[0] * PERIOD + BOUND_TOL
+    assert b.check(1.0, q, (0.3 + 1.01 * step, 1.2), (0.0, 0.0), 1.0) is not None
+    assert b.check(1.0, q, (0.3 + 0.99 * step, 1.2), (0.0, 0.0), 1.0) is None
+
+
+def test_replay_bound_allows_no_longer_step_after_a_long_silence_or_refusals() -> None:
+    """The allowed step grows with the time since the last accepted setpoint, never past
+    ``horizon``; after a refusal it is a replay's first again (the arm was held meanwhile): a
+    forged stream cannot wait its way to a jump."""
+    b = _bound()
+    q = (0.0, 1.0)
+    assert b.check(0.0, q, q, (0.0, 0.0), 0.0) is None
+    why = b.check(10.0, q, (0.5, 1.0), (0.0, 0.0), 10.0)  # 10 s of silence
+    assert why is not None and why.allowed == pytest.approx(V[0] * HORIZON + BOUND_TOL) and why.dt == HORIZON
+    for k in range(1, 400):  # 2 s of forged setpoints 0.5 rad away, every one refused
+        t = 10.0 + k * PERIOD
+        why = b.check(t, q, (0.5, 1.0), (0.0, 0.0), t)
+        assert why is not None and why.dt == PERIOD
+    nearly = V[0] * HORIZON  # a step the horizon would have allowed
+    assert b.check(13.0, q, (nearly, 1.0), (0.0, 0.0), 13.0) is not None
+
+
+def test_replay_bound_refuses_a_speed_beyond_the_limit_and_nonsense() -> None:
+    """A setpoint at the arm with a huge velocity would have the reference run away between ticks."""
+    b = _bound()
+    q = (0.0, 1.0)
+    why = b.check(0.0, q, q, (0.0, 1e4), 0.0)
+    assert why is not None and why.speed and why.joint == 1 and "rad/s" in why.text()
+    assert b.check(0.0, q, (math.nan, 1.0), (0.0, 0.0), 0.0) is not None
+    assert b.check(0.0, q, q, (math.inf, 0.0), 0.0) is not None
+    assert b.check(math.nan, q, q, (0.0, 0.0), 0.0) is not None
+    assert b.check(0.0, q, (1e300, 1.0), (0.0, 0.0), 0.0) is not None
+    assert b.last is None  # nothing of it was accepted
+    # the reference it gives now counts, not where it was: 10 ms late at 2 rad/s is on the arm
+    assert b.check(0.010, (0.02, 1.0), (0.0, 1.0), (2.0, 0.0), 0.0) is None
+    with pytest.raises(ValueError):
+        b.check(0.0, (0.0,), q, (0.0, 0.0), 0.0)
+    for bad in ((), (0.0, 1.0), (math.inf, 1.0)):
+        with pytest.raises(ValueError):
+            ReplayBound(bad, BOUND_TOL, PERIOD, HORIZON)
+    with pytest.raises(ValueError):
+        ReplayBound(V, BOUND_TOL, HORIZON, PERIOD)  # a period longer than the horizon
+
+
+def test_joint_speed_limit_from_the_gains_or_the_default() -> None:
+    one = [JointGains(kp=1.0, ki=0.0, kd=0.0)] * 2
+    assert PositionConfig(joints=one).speed_limits() == (JOINT_SPEED_LIMIT, JOINT_SPEED_LIMIT)
+    assert PositionConfig(joints=one, joint_speed_max=[3.0, 4.0]).speed_limits() == (3.0, 4.0)
+    for bad in ([0.0, 1.0], [-1.0, 1.0], []):
+        with pytest.raises(ValueError):
+            PositionConfig(joints=one, joint_speed_max=bad)

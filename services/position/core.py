@@ -17,6 +17,8 @@ position at the moment it went stale, zero velocity"; a non-finite or out-of-ran
 ``enable`` off and ``fault`` set. :class:`GuidingLatch` decides when hand-guiding setpoints
 may drive at all: after the hand chain went silent (a cut link, a stalled or restarted
 service) the arm is braked until the enabling switch has been released and pressed again.
+:class:`ReplayBound` refuses a replay setpoint more than a joint-speed-limited step from the
+measured pose (whoever holds the replay's certificate cannot make the arm jump).
 Pure: no I/O, no clock.
 """
 
@@ -31,7 +33,12 @@ from pydantic import BaseModel, ConfigDict, Field
 from contracts.fields import ANGLE_MAX, JOINT_SPEED_MAX, TIME_MAX, Pos
 from services.common.pid import JointGains
 
-__all__ = ["JointGains", "PositionConfig", "PositionController", "PositionInput", "Reference"]
+__all__ = ["JointGains", "PositionConfig", "PositionController", "PositionInput", "Reference", "ReplayBound"]
+
+#: rad/s: the fastest a replay may move a joint unless the gains file's
+#: ``position.joint_speed_max`` says otherwise; above the tracking trajectory's peak (350 deg/s,
+#: 6.1 rad/s) with room for a taught path played faster.
+JOINT_SPEED_LIMIT = 10.0
 
 
 class PositionConfig(BaseModel):
@@ -44,6 +51,15 @@ class PositionConfig(BaseModel):
     link_timeout: Pos = 0.016  # s since the newest hand-chain setpoint came: lost, brake
     link_max_lag: Pos = 0.1  # s: a setpoint answering an older measurement is no heartbeat either
     resume_tolerance: Pos = 0.001  # rad: guiding starts only this close to the measured pose
+    # rad/s per joint: the fastest a replay setpoint may ask a joint to move (None: JOINT_SPEED_LIMIT)
+    joint_speed_max: list[Pos] | None = Field(default=None, min_length=1)
+    replay_tolerance: Pos = 0.01  # rad: a replay setpoint may be this much more than its step from the pose
+
+    def speed_limits(self) -> tuple[float, ...]:
+        """The joint speed limit of each joint [rad/s]."""
+        if self.joint_speed_max is not None:
+            return tuple(self.joint_speed_max)
+        return (JOINT_SPEED_LIMIT,) * len(self.joints)
 
 
 @dataclass(slots=True)
@@ -150,6 +166,89 @@ class SetpointArbiter:
     def prefer(new: str, old: str) -> bool:
         """Does a setpoint of mode ``new`` replace one of mode ``old`` for the same cycle?"""
         return MODE_RANK[new] >= MODE_RANK[old]
+
+
+@dataclass(frozen=True, slots=True)
+class Refusal:
+    """Why :class:`ReplayBound` refused a setpoint: on ``joint`` (0-based) it asks ``off``
+    [rad] from the measured pose (or a speed of ``off`` [rad/s] when ``speed``), ``allowed``
+    at most; ``dt`` [s] the time its step was allowed for."""
+
+    joint: int
+    off: float
+    allowed: float
+    dt: float
+    speed: bool = False
+
+    def text(self) -> str:
+        """One line for an Event."""
+        if self.speed:
+            return f"asks joint {self.joint + 1} for {self.off:.3g} rad/s, limit {self.allowed:.3g} rad/s"
+        return (
+            f"{self.off * 1e3:.1f} mrad from the measured pose on joint {self.joint + 1}, allowed "
+            f"{self.allowed * 1e3:.1f} mrad in {self.dt * 1e3:.1f} ms"
+        )
+
+
+class ReplayBound:
+    """A replay setpoint drives only a small step from the measured pose.
+
+    A replay (modes ``replay`` and ``hold``) wins over guiding and is followed unbraked, so a
+    setpoint far from the arm would drive it there at full torque. One is accepted only if on
+    every joint ``i`` its velocity ``|qd_des_i| <= v_i`` and the reference it gives now,
+    ``q_des_i + qd_des_i h`` (``h``: the time since the setpoint's own time, ``0..horizon``),
+    is within ``v_i dt + tolerance`` of the measured ``q_i``. ``v_i`` [rad/s] is the joint
+    speed limit, ``tolerance`` [rad] the servo's tracking error, ``dt`` [s] the plant time since
+    the last accepted setpoint's time, at most ``horizon`` (a longer silence allows no longer
+    step), and ``period`` for the first one of a replay (after :meth:`reset`, and after a
+    refusal: the arm was held meanwhile, so waiting never buys a longer step). Inputs are
+    checked before the arithmetic; a NaN is refused.
+    """
+
+    def __init__(self, speed_max: Sequence[float], tolerance: float, period: float, horizon: float) -> None:
+        vals = (*speed_max, tolerance, period, horizon)
+        if not speed_max or not all(x > 0 and math.isfinite(x) for x in vals) or period > horizon:
+            raise ValueError(f"speed limits, tolerance, period <= horizon must be finite and > 0: {vals}")
+        self.speed_max = tuple(speed_max)
+        self.tolerance = tolerance
+        self.period = period
+        self.horizon = horizon
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the last accepted setpoint: the next one is a replay's first."""
+        self.last: float | None = None  # time [s] of the last accepted setpoint
+
+    def check(
+        self, t: float, q: Sequence[float], q_des: Sequence[float], qd_des: Sequence[float], t_s: float
+    ) -> Refusal | None:
+        """None if the setpoint (``q_des`` [rad], ``qd_des`` [rad/s] for time ``t_s`` [s]) may
+        drive at plant time ``t`` [s] with the arm measured at ``q`` [rad] (it is then the last
+        accepted), else why not."""
+        n = len(self.speed_max)
+        if not (len(q) == len(q_des) == len(qd_des) == n):
+            raise ValueError(f"q, q_des and qd_des must have {n} entries")
+        why = self._why(t, q, q_des, qd_des, t_s)
+        self.last = t_s if why is None else None
+        return why
+
+    def _why(
+        self, t: float, q: Sequence[float], q_des: Sequence[float], qd_des: Sequence[float], t_s: float
+    ) -> Refusal | None:
+        if not (abs(t) <= TIME_MAX and abs(t_s) <= TIME_MAX):
+            return Refusal(0, math.nan, 0.0, 0.0)
+        dt = self.period if self.last is None else min(max(t_s - self.last, 0.0), self.horizon)
+        h = min(max(t - t_s, 0.0), self.horizon)
+        for i, v in enumerate(self.speed_max):
+            if not (abs(qd_des[i]) <= v):  # also NaN
+                return Refusal(i, abs(qd_des[i]), v, dt, speed=True)
+            if not (abs(q_des[i]) <= ANGLE_MAX and abs(q[i]) <= ANGLE_MAX):
+                return Refusal(i, math.nan, 0.0, dt)
+            off = abs(q_des[i] + qd_des[i] * h - q[i])
+            allowed = v * dt + self.tolerance
+            if not (off <= allowed):
+                return Refusal(i, off, allowed, dt)
+        return None
 
 
 @dataclass(slots=True)

@@ -21,9 +21,16 @@ command (``holding``, ``setpoint_age``) so the recording shows it. When the hand
 silent (a cut link, a stalled service) it brakes the arm instead, says why, and guiding resumes
 only after the enabling switch is released and pressed again
 (:class:`~services.position.core.GuidingLatch`).
+
+A replay setpoint more than a joint-speed-limited step from the measured pose
+(:class:`~services.position.core.ReplayBound`) is refused, not followed: the controller holds
+the arm where it is, counts it (``replay_refused`` in the LoopStats' extra) and says so in an
+``invalid_input`` Event (the first ten, then every thousandth).
 """
 
 from __future__ import annotations
+
+import math
 
 from contracts import JointSetpoint, MotorCommand, PlantState, built
 from services.position.core import (
@@ -33,12 +40,14 @@ from services.position.core import (
     PositionController,
     PositionInput,
     Reference,
+    ReplayBound,
     SetpointArbiter,
 )
 from services.runtime.node import Input, Node
 from services.runtime.options import ServiceOptions
 
 REPLAY_HOLDOFF = 0.05  # s of plant time a replay keeps the controller after its last setpoint
+REPLAY = MODE_RANK["replay"]
 
 
 class PositionLoop:
@@ -55,6 +64,13 @@ class PositionLoop:
         self.ctrl = PositionController(cfg, tuple(j.motor.torque_max for j in node.robot.joints))
         self.ref = Reference(node.dof, blend=rates.chain_period, horizon=cfg.setpoint_timeout)
         self.arbiter = arbiter = SetpointArbiter(REPLAY_HOLDOFF)
+        speeds = cfg.speed_limits()
+        node.require_joints("position.joint_speed_max", len(speeds))
+        # a step for one lost setpoint at most (the reference extrapolated along qd_des meanwhile)
+        span = min(2.0 * rates.chain_period, max(cfg.setpoint_timeout, rates.chain_period))
+        self.bound = ReplayBound(speeds, cfg.replay_tolerance, rates.chain_period, span)
+        self.replay_refused = 0  # replay setpoints refused by the bound, over the node's life
+        node.extra["replay_refused"] = 0.0
         self.latch = self._latch()
         # lockstep with a replay started for this run: two sources answer every chain tick (the
         # replay, which wins, and the impedance, which says idle); a cycle waits for both, so
@@ -91,6 +107,25 @@ class PositionLoop:
         sp = self.setpoints.get(seq)
         return sp if sp is not None and self.arbiter.admits(sp.mode, t) else None
 
+    def _bounded(self, st: PlantState, sp: JointSetpoint) -> bool:
+        """Whether replay setpoint ``sp`` is within its step of the measured pose of ``st``;
+        if not, count it and say so (rate-limited: a flood is counted, not amplified)."""
+        why = self.bound.check(st.time, st.q, sp.q_des, sp.qd_des, sp.time)
+        if why is None:
+            return True
+        self.replay_refused += 1
+        n = self.replay_refused
+        self.node.extra["replay_refused"] = float(n)
+        if n <= 10 or n % 1000 == 0:
+            detail = (
+                f"setpoint: {sp.mode} setpoint seq {sp.seq} {why.text()}: refused, holding the arm: "
+                f"replay_refused ({n})"
+            )
+            self.node.log(detail)
+            value = why.off if math.isfinite(why.off) else None
+            self.node.event("invalid_input", seq=st.seq, t=st.time, detail=detail[:1000], value=value)
+        return False
+
     def step(self, st: PlantState) -> MotorCommand:
         """The command answering state ``st`` (its ``seq`` and ``time``)."""
         node, setpoints, arbiter, ref = self.node, self.setpoints, self.arbiter, self.ref
@@ -100,6 +135,7 @@ class PositionLoop:
             ref.reset()
             self.ctrl.reset()
             arbiter.reset()
+            self.bound.reset()
             self.latch = self._latch()  # braked until re-pressed
         due = (st.seq // self.every - 1) * self.every  # the tick whose setpoint is due now (time <= t_k)
         t = st.time
@@ -123,8 +159,12 @@ class PositionLoop:
         cur = self.current
         if sp is not None and (cur is None or sp.seq != cur.seq or sp.mode != cur.mode):
             self.waiting = True
+            if MODE_RANK[sp.mode] != REPLAY:
+                self.bound.reset()  # the next replay setpoint is a replay's first
             if sp.mode == "idle":
                 ref.reset()
+            elif MODE_RANK[sp.mode] == REPLAY and not self._bounded(st, sp):
+                ref.reset()  # refused: hold the arm where it is
             else:
                 ref.take(st.time, tuple(sp.q_des), tuple(sp.qd_des), sp.time)
             self.current, self.seen = sp, t

@@ -16,6 +16,13 @@ where a malformed message is dropped, counted and reported as an ``invalid_input
 raised. Each :class:`Input` keeps the recent messages of its topic by ``seq``, so a node joins
 its inputs to a cycle with :meth:`Input.get` and :meth:`Node.wait` instead of buffers of its own.
 
+A decoded message is used only if plausible (:mod:`services.runtime.plausible`); its epoch
+must be the run's, and a new run is taken only from the plant's state (``plant/state/*``; a
+node without that input, the impedance, from all its judged inputs agreeing). A message on any
+other key of another epoch is dropped and counted as ``foreign_epoch`` (``extra`` of the
+LoopStats), or held (at most :data:`PENDING_LIMIT`, :data:`PENDING_AGE` s) if it may be of the
+plant's next run, and used once the plant's state brings that run.
+
 Every node publishes :class:`~contracts.LoopStats` about once a second (cycles, rate, each
 input's age on arrival, stale inputs, inbox depth, CPU). SIGTERM and SIGINT clear ``running``
 first (:mod:`services.runtime.shutdown`), so the ``with`` block always undeclares and closes
@@ -48,7 +55,7 @@ from services.common.config import ConfigError, load_section
 from services.common.deploy import LoadedDeploy
 from services.common.robot import RobotConfig, load_robot
 from services.runtime import shutdown
-from services.runtime.plausible import Limits, RunClock, Verdict
+from services.runtime.plausible import PLANT, Limits, RunClock, Verdict
 
 M = TypeVar("M", bound=Message)
 C = TypeVar("C", bound=BaseModel)
@@ -66,9 +73,16 @@ PLAUSIBLE_SLACK = 0.25
 #: Why an implausible message was dropped, for its Event.
 WHY: dict[Verdict, str] = {
     "other_epoch": "of another run (epoch)",
+    "foreign_epoch": "of another run (epoch) than the plant's: foreign_epoch",
     "seq_jump": "seq jumps ahead of the newest seen",
     "time_ahead": "time ahead of this node's clock",
 }
+#: The topics of the plant's own state: the only keys a new epoch is taken from.
+PLANT_STATE_TOPICS = frozenset(t.key for t in TOPICS if t.message == "PlantState" and t.publishers == ("plant",))
+#: Messages of a possible next run (``pending``) a node holds at most, and how long [s of wall
+#: time]: until the plant's state brings their epoch; then they are dropped as ``foreign_epoch``.
+PENDING_LIMIT = 256
+PENDING_AGE = 1.0
 #: Payload bytes an inbox holds at most (20 000 messages of ~400 bytes are 8 MB); more are dropped and counted.
 INBOX_BYTES = 32 * 1024 * 1024
 
@@ -411,7 +425,13 @@ class Node:
             self.realtime,
         )
         self.rejected: Counter[str] = Counter()  # implausible messages dropped, by topic and reason
+        # messages of a possible next run, held until the plant's state brings it: (input index,
+        # key, message, arrival wall time [s]); the topics judged by epoch, and whether one is the plant's
+        self._pending: deque[tuple[int, str, Message, float]] = deque()
+        self._judged: set[str] = set()
+        self._plant_input = False
         self.new_runs = 0  # new runs (a restarted plant) this node resynchronised to
+        self.foreign_epoch = 0  # messages dropped for an epoch not the plant's (not from the plant's key)
         self.cycles = 0
         self._gc = GcWatch()
         self._stats_wall = time.monotonic()
@@ -526,6 +546,12 @@ class Node:
         if len(names) != 1:
             raise ConfigError(f"{self.name}: {pattern!r} matches topics of different messages {sorted(names)}")
         inp: Input[Any] = Input(pattern, MESSAGES[names.pop()], keep, prefer, on_put)
+        if not inp.model.own_seq:
+            self._judged.update(t.key for t in topics)
+            self._plant_input |= any(t.key in PLANT_STATE_TOPICS for t in topics)
+            # a node that takes the plant's state follows it alone; one that does not (the
+            # impedance) needs every judged input, each another service's, to agree on a new run
+            self.run.quorum = frozenset() if self._plant_input else frozenset(self._judged)
         self._inputs.append(inp)
         self._subscribe(pattern, len(self._inputs) - 1)
         return inp
@@ -560,11 +586,14 @@ class Node:
 
     def own_epoch(self, epoch: int) -> None:
         """This node is the clock (the plant): its runs have ``epoch``; it never adopts another."""
-        self.run = RunClock(self.run.limits, self.realtime, own_epoch=epoch)
+        self.run = RunClock(self.run.limits, self.realtime, own_epoch=epoch, quorum=self.run.quorum)
 
     def _reject(self, key: str, msg: Message, verdict: Verdict) -> None:
         topic = self.keys.topic_of(key)
         self.rejected[f"{topic}: {verdict}"] += 1
+        if verdict == "foreign_epoch":
+            self.foreign_epoch += 1
+            self.extra["foreign_epoch"] = float(self.foreign_epoch)
         n = self.rejected[f"{topic}: {verdict}"]
         if n <= 10 or n % 1000 == 0:  # a flood is reported, not amplified
             detail = (
@@ -574,6 +603,42 @@ class Node:
             )
             self.log(f"dropped an implausible message: {detail}")
             self.event("invalid_input", detail=detail[:1000])
+
+    def _hold(self, index: int, key: str, msg: Message, wall: float) -> None:
+        """Keep a message of a possible next run until the plant's state brings its epoch."""
+        self._pending.append((index, key, msg, wall))
+        while len(self._pending) > PENDING_LIMIT:
+            _, k, m, _ = self._pending.popleft()
+            self._reject(k, m, "foreign_epoch")
+
+    def _expire(self, wall: float) -> None:
+        """Drop (as ``foreign_epoch``) held messages older than PENDING_AGE [s] or of an epoch
+        that cannot be the next run any more."""
+        while self._pending and (
+            wall - self._pending[0][3] > PENDING_AGE or not self.run.could_begin(self._pending[0][2].epoch, 0)
+        ):
+            _, k, m, _ = self._pending.popleft()
+            self._reject(k, m, "foreign_epoch")
+
+    def _release(self) -> None:
+        """A run was adopted: the held messages of its epoch are judged again and used, in the
+        order they came; the rest are ``foreign_epoch``."""
+        held, self._pending = self._pending, deque()
+        for index, key, msg, wall in held:
+            inp = self._inputs[index]
+            if msg.epoch != self.run.epoch or not isinstance(inp, Input):
+                self._reject(key, msg, "foreign_epoch")
+                continue
+            verdict = self.run.judge(msg.epoch, msg.seq, msg.time, msg.leads, wall, self._source(key))
+            if verdict in ("ok", "clock_step"):
+                inp._put(msg, max(0.0, self.run.now(time.monotonic()) - msg.time), wall)
+            else:
+                self._reject(key, msg, verdict)
+
+    def _source(self, key: str) -> str:
+        """Where a message on ``key`` comes from, for its epoch: PLANT or its topic key."""
+        topic = self.keys.topic_of(key)
+        return PLANT if topic in PLANT_STATE_TOPICS else topic
 
     def _new_run(self, key: str, msg: Message) -> None:
         self.new_runs += 1
@@ -613,8 +678,16 @@ class Node:
         msg = self.decode_as(inp.model, key, payload)
         if msg is None:
             return True
+        if self._pending:
+            self._expire(wall)
         # judged as of its arrival (wall): a backlog routed in a burst is not a stream from the future
-        verdict = "ok" if msg.own_seq else self.run.judge(msg.epoch, msg.seq, msg.time, msg.leads, wall)
+        before = self.run.epoch
+        verdict = (
+            "ok" if msg.own_seq else self.run.judge(msg.epoch, msg.seq, msg.time, msg.leads, wall, self._source(key))
+        )
+        if verdict == "pending":
+            self._hold(index, key, msg, wall)
+            return True
         if verdict == "new_run":
             self._new_run(key, msg)
         elif verdict == "clock_step":
@@ -627,6 +700,8 @@ class Node:
         elif verdict != "ok":
             self._reject(key, msg, verdict)
             return True
+        if self.run.epoch != before and self._pending:  # a run was adopted: what came of it first goes first
+            self._release()
         inp._put(msg, max(0.0, self.run.now(time.monotonic()) - msg.time), wall)
         return True
 

@@ -5,9 +5,20 @@ and so may reach a core. A message's own ``seq`` and ``time`` are a sender's cla
 trusted only as far as they fit what this node has seen and its own wall clock:
 
 * **epoch** — every message carries the epoch of the run it belongs to (the plant draws a new
-  one each time it starts). A message of another epoch is dropped, except a *newer* epoch at
-  the start of its run (``seq`` within :data:`NEW_RUN_SEQS` cycles): the plant restarted, so
-  the node adopts the new epoch, forgets the old run's inputs and resynchronises.
+  one each time it starts: microseconds since 1970). Only the plant's own state (``source``
+  :data:`PLANT`: a message on the plant's state keys, which only the plant's certificate may
+  put) brings a new epoch: a *newer* one at the start of its run (``seq`` within
+  :data:`NEW_RUN_SEQS` cycles; any seq for a node that follows no run yet), and no more than
+  :data:`EPOCH_AHEAD` [µs] ahead of this node's wall clock (2^53 is the year 2255): the plant
+  restarted, so the node adopts the new epoch, forgets the old run's inputs and
+  resynchronises. A message on any other key of an epoch not the adopted one is never
+  adopted: it is ``foreign_epoch`` (dropped and counted), or, if its epoch could be the
+  plant's next one (newer, plausible, at a run's start), ``pending``: the node holds it until
+  the plant's state brings that epoch (then it is used) or drops it as ``foreign_epoch``.
+  A node that takes no plant state (the impedance) follows the services that do: a new epoch
+  is adopted only when every key of its ``quorum`` (the inputs it judges, each put by another
+  service's certificate) has said it within :data:`VOTE_WINDOW` [s], so one forged key (one
+  stolen certificate) cannot move it to another run.
 * **seq** — a message may be at most ``window`` cycles ahead of the newest seq seen, plus what
   the plant can have advanced since on this node's wall clock (``rate`` x elapsed x ``pace``).
 * **time** — a message may be at most ``lead`` [s] ahead of this node's clock (the newest time
@@ -29,7 +40,10 @@ backlog at once) the remembered offset still has its credit and the backlog is o
 
 from __future__ import annotations
 
+import math
+import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -59,7 +73,18 @@ FLOW_GAP = 0.05
 STEP_AFTER = 1.0
 STEP_COUNT = 20
 
-Verdict = Literal["ok", "new_run", "other_epoch", "seq_jump", "time_ahead", "clock_step"]
+#: How far [µs] a new epoch may be ahead of this node's wall clock (``time.time``): the plant
+#: draws its epoch from its own wall clock, so one further ahead is forged (or the hosts' clocks
+#: disagree by more than a second, which the deployment must not allow).
+EPOCH_AHEAD = 1_000_000
+#: Wall time [s] within which every key of a quorum must say a new epoch for it to be adopted.
+VOTE_WINDOW = 1.0
+#: Epochs a quorum node keeps votes for at most (a flood of forged epochs is bounded).
+VOTES_KEPT = 8
+#: The ``source`` of a message on the plant's state keys: the one that brings a new epoch.
+PLANT = "plant"
+
+Verdict = Literal["ok", "new_run", "other_epoch", "foreign_epoch", "pending", "seq_jump", "time_ahead", "clock_step"]
 
 
 @dataclass(slots=True)
@@ -91,18 +116,36 @@ class Limits:
     lead_ahead: float
 
 
+def wall_us() -> int:
+    """This host's wall clock [µs since 1970]: what an epoch is compared with."""
+    return time.time_ns() // 1000
+
+
 class RunClock:
     """The epoch a node follows and the newest ``seq`` and ``time`` it has seen of it.
 
     ``own_epoch``: the node *is* the clock (the plant): it never adopts another epoch.
+    ``quorum``: the keys that must all say a new epoch before it is adopted, for a node that
+    takes no plant state (empty: only the plant's state brings one). ``epoch_clock``: the wall
+    clock [µs since 1970] epochs are judged by (injected in tests).
     """
 
-    def __init__(self, limits: Limits, realtime: bool, own_epoch: int = 0) -> None:
+    def __init__(
+        self,
+        limits: Limits,
+        realtime: bool,
+        own_epoch: int = 0,
+        quorum: frozenset[str] = frozenset(),
+        epoch_clock: Callable[[], int] = wall_us,
+    ) -> None:
         self.limits = limits
         self.realtime = realtime
         self.epoch = own_epoch
         self.authoritative = own_epoch != 0
+        self.quorum = quorum
+        self.epoch_clock = epoch_clock
         self.new_runs = 0  # epochs adopted after the first
+        self._votes: dict[int, dict[str, float]] = {}  # candidate epoch -> quorum key -> wall time [s] it said it
         self._forget()
 
     def _forget(self) -> None:
@@ -165,20 +208,49 @@ class RunClock:
             return True
         return False
 
-    def judge(self, epoch: int, seq: int, t: float, leads: bool, wall: float) -> Verdict:
+    def could_begin(self, epoch: int, seq: int) -> bool:
+        """Could ``epoch`` be the plant's next run, from a message of cycle ``seq``: newer than
+        the one followed, at its run's start (any seq while none is followed), and not ahead
+        of this node's wall clock by more than :data:`EPOCH_AHEAD` (range checked first)."""
+        if self.authoritative or not (0 < epoch <= self.epoch_clock() + EPOCH_AHEAD):
+            return False
+        return self.epoch == 0 or (epoch > self.epoch and 0 <= seq <= NEW_RUN_SEQS)
+
+    def _epoch(self, epoch: int, seq: int, wall: float, source: str) -> Verdict:
+        """The verdict on a message of an epoch not the one followed, from ``source``: adopt
+        it (``ok`` for the first run, ``new_run``), hold it (``pending``) or drop it."""
+        if not self.could_begin(epoch, seq):
+            return "other_epoch" if source == PLANT else "foreign_epoch"
+        if source != PLANT:
+            if source not in self.quorum:
+                return "pending"  # until the plant's state says it
+            said = self._votes.setdefault(epoch, {})
+            said[source] = wall
+            while len(self._votes) > VOTES_KEPT:  # the oldest-said candidate goes first
+                del self._votes[min(self._votes, key=lambda e: max(self._votes[e].values()))]
+            if not all(wall - said.get(k, -math.inf) <= VOTE_WINDOW for k in self.quorum):
+                return "pending"
+        self._votes.clear()
+        verdict: Verdict = "ok"
+        if self.epoch != 0:
+            verdict = "new_run"
+            self.new_runs += 1
+        self.epoch = epoch
+        self._forget()
+        return verdict
+
+    def judge(self, epoch: int, seq: int, t: float, leads: bool, wall: float, source: str = PLANT) -> Verdict:
         """Whether a message (``epoch``, cycle ``seq``, time ``t`` [s]) arriving at wall time
-        ``wall`` [s] may be used; ``"new_run"``: yes, and it begins a new run (resynchronise).
+        ``wall`` [s] on ``source`` (:data:`PLANT`: the plant's state; else its topic key) may be
+        used; ``"new_run"``: yes, and it begins a new run (resynchronise); ``"pending"``: not
+        yet, it may be of the plant's next run (hold it, judge it again once that is adopted).
         ``leads``: its time is ahead of its measurement by design (up to ``lead_ahead``)."""
         lim = self.limits
         verdict: Verdict = "ok"
         if epoch != self.epoch:
-            if self.authoritative or (self.epoch != 0 and not (epoch > self.epoch and 0 <= seq <= NEW_RUN_SEQS)):
-                return "other_epoch"
-            if self.epoch != 0:
-                verdict = "new_run"
-                self.new_runs += 1
-            self.epoch = epoch
-            self._forget()
+            verdict = self._epoch(epoch, seq, wall, source)
+            if verdict not in ("ok", "new_run"):
+                return verdict
         ahead = lim.lead_ahead if leads else 0.0
         # (a message that waited in the inbox arrived before the newest seq was seen, e.g. the
         # plant's own tick: no wall time passed for it, never a negative allowance)
