@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed-stamp
 FMU     := build/ScaraPlant.fmu
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: all demo test lint typecheck unit fmu venv bench stability clean prereqs chromium
+.PHONY: all demo test lint typecheck unit fmu venv bench stability clean prereqs chromium systemd-analyze
 
 all: test
 
@@ -45,7 +45,18 @@ chromium:
 	    echo "warning: could not install chromium: the pendant's browser test will be skipped"; \
 	  else echo "note: no chromium (apt-get install chromium as root): the pendant's browser test will be skipped"; fi; }
 
-unit: $(STAMP) fmu chromium
+# The systemd units' exposure test runs systemd-analyze --offline (systemd >= 250) on the
+# generated units: installed here where we may, else that test is skipped with its reason.
+systemd-analyze:
+	@command -v systemd-analyze >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing Debian's systemd for the units' exposure test"; \
+	    apt-get install -y -q systemd >/dev/null 2>&1 || \
+	    { apt-get update -q >/dev/null 2>&1 && apt-get install -y -q systemd >/dev/null 2>&1; } || \
+	    echo "warning: could not install systemd: the units' exposure test will be skipped"; \
+	  else echo "note: no systemd-analyze (apt-get install systemd as root): the exposure test will be skipped"; fi; }
+
+unit: $(STAMP) fmu chromium systemd-analyze
 	$(BIN)/python -m pytest -q
 
 test: lint typecheck unit

@@ -1,4 +1,4 @@
-"""``leadthrough deploy systemd DEPLOY --host H``: systemd units for one host of a deploy file.
+"""``leadthrough deploy systemd DEPLOY --host H``: hardened systemd units for one host of a deploy file.
 
 On a shop-floor PC the services run under systemd rather than ``leadthrough up`` (which stays
 the development launcher). Per host: one unit for its Zenoh router, one per service it runs,
@@ -12,19 +12,86 @@ The units run the same entry point as the launcher (``python -m services.runtime
 with the deploy file's restart policy (``Restart=on-failure``, ``RestartSec`` = the first
 backoff, ``StartLimitBurst`` = ``max_restarts`` + 1; a doubling backoff, ``RestartSteps``, needs
 systemd 254, newer than Debian 12's), services bound to their router (a router restart
-restarts them), and, for services the deploy file gives a real-time priority, the rights to
-take it (``LimitRTPRIO``, ``CAP_SYS_NICE``, locked memory). The services read their
-certificates from the deploy file's ``security.certs``; the units make sure nobody else can
-read the state directory.
+restarts them).
+
+Hardening (:data:`HARDENING`; ``systemd-analyze security`` rates each unit, :func:`exposure`):
+
+* **One user per unit, one key per user.** ``DynamicUser=yes``: each unit runs as a transient
+  user of its own, which cannot read the certificate folder (keys 0600 root). systemd reads the
+  unit's own files as root (``LoadCredential=``, each under its file name: the CA certificate,
+  the identity's certificate and key, the host's deny list; a board plant's ``board.key_file``
+  as ``board.key``) into a folder only that unit reads; the process finds them through
+  ``$CREDENTIALS_DIRECTORY`` (:func:`services.runtime.process.use_credentials`). So the
+  certificates must exist before the units start (``leadthrough certs``); ``security.create``
+  is ignored under systemd.
+* **Read-only system.** ``ProtectSystem=strict``, ``ProtectHome`` (``read-only`` when the
+  interpreter or the code lives under a home folder, else ``yes``), ``PrivateTmp``,
+  ``PrivateDevices``; a service writes only its ``StateDirectory``
+  (``/var/lib/leadthrough/<robot>/<service>``: the plant's epoch, the sensor's force bias; the
+  recorder works in its own, so its runs and taught paths land in ``.../recorder/out/runs``).
+* **No privileges.** ``NoNewPrivileges``, an empty ``CapabilityBoundingSet``, and for a
+  service with a real-time priority (realtime mode) only ``CAP_SYS_NICE`` (ambient) with
+  ``LimitRTPRIO`` at its priority; every other unit gets ``RestrictRealtime`` and
+  ``PrivateUsers``. Nothing locks memory, so no ``CAP_IPC_LOCK`` / ``LimitMEMLOCK``.
+* **Narrow kernel interface.** ``SystemCallFilter=@system-service`` minus ``@privileged``,
+  native architecture only, ``MemoryDenyWriteExecute`` (CPython, numpy, fmpy's FMU and zenoh
+  run under the kernel's equivalent, ``PR_SET_MDWE``), ``LockPersonality``, the kernel
+  tunables, modules, logs, clock, hostname and cgroups protected, no namespaces, no SUID/SGID
+  files, other processes hidden in ``/proc``. Sockets: ``AF_INET``, ``AF_INET6``, ``AF_UNIX``
+  and ``AF_NETLINK`` (zenoh lists the interfaces through a ``NETLINK_ROUTE`` socket at start).
+  Not set: ``ProcSubset=pid`` (the FMU plant reads ``/proc/mounts``), ``IPAddressDeny`` (peers
+  open direct links to each other's addresses, which the deploy file does not all name).
+
+``python -m leadthrough.systemd DEPLOY --host H`` writes the units and prints each service
+unit's exposure.
 """
 
 from __future__ import annotations
 
+import argparse
+import re
+import shutil
+import subprocess
 import sys
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-from services.common.deploy import LoadedDeploy
+from services.common import security
+from services.common.deploy import LoadedDeploy, load_deploy
 from services.common.robot import load_robot
+from services.runtime.process import BOARD_KEY_CREDENTIAL
+
+#: Directives of every unit (the per-unit ones, users, capabilities and files, are added in :func:`units`).
+HARDENING = (
+    "NoNewPrivileges=yes",
+    "ProtectSystem=strict",
+    "PrivateTmp=yes",
+    "PrivateDevices=yes",
+    "ProtectKernelTunables=yes",
+    "ProtectKernelModules=yes",
+    "ProtectKernelLogs=yes",
+    "ProtectControlGroups=yes",
+    "ProtectClock=yes",
+    "ProtectHostname=yes",
+    "ProtectProc=invisible",
+    "RestrictAddressFamilies=AF_INET AF_INET6 AF_UNIX AF_NETLINK",
+    "RestrictNamespaces=yes",
+    "RestrictSUIDSGID=yes",
+    "LockPersonality=yes",
+    "MemoryDenyWriteExecute=yes",
+    "RemoveIPC=yes",
+    "PrivateIPC=yes",
+    "PrivateMounts=yes",
+    "KeyringMode=private",
+    "UMask=0077",
+    "SystemCallArchitectures=native",
+    "SystemCallFilter=@system-service",
+    "SystemCallFilter=~@privileged",
+    "SystemCallErrorNumber=EPERM",
+)
+#: Where a home folder may hide the interpreter or the code (``ProtectHome=yes`` hides these).
+HOME_DIRS = (Path("/home"), Path("/root"), Path("/run/user"))
+_EXPOSURE = re.compile(r"Overall exposure level for (\S+): ([0-9.]+)")
 
 
 def _quote(arg: str) -> str:
@@ -34,28 +101,64 @@ def _quote(arg: str) -> str:
     return '"' + arg.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
+def _under_home(paths: Iterable[Path]) -> bool:
+    """True if any of ``paths`` lies under a home folder (:data:`HOME_DIRS`)."""
+    return any(p.is_relative_to(h) for p in paths for h in HOME_DIRS)
+
+
+def identity_of(name: str, host: str) -> str:
+    """The certificate identity of unit ``name`` (a service, or ``router``) on ``host``."""
+    return security.router_identity(host) if name == "router" else name
+
+
+def credentials(deploy: LoadedDeploy, host: str, name: str) -> list[str]:
+    """The ``LoadCredential=`` lines of unit ``name`` on ``host``: its own TLS files only.
+
+    Each file is handed over under its file name, which is what
+    :func:`services.runtime.process.use_credentials` looks for in the credentials folder.
+    """
+    d = deploy.deploy
+    files: list[tuple[str, Path]] = []
+    if not d.security.insecure_no_tls:
+        folder = security.host_dir(deploy.certs_dir, host)
+        p = security.cert_paths(folder, identity_of(name, host))
+        files += [(f.name, f) for f in (p.ca, p.cert, p.key, folder / security.DENY_FILE)]
+    if name == "plant" and d.plant == "board":
+        files.append((BOARD_KEY_CREDENTIAL, deploy.board_key_path))
+    return [f"LoadCredential={cred}:{path}" for cred, path in files]
+
+
 def units(
     deploy: LoadedDeploy, host: str, *, python: str | None = None, user: str | None = None, workdir: Path | None = None
 ) -> dict[str, str]:
-    """File name -> text of the systemd units of ``host``."""
+    """File name -> text of the systemd units of ``host``.
+
+    ``user``: run every unit as this existing user instead of a transient user per unit
+    (``DynamicUser``); the credentials still hold each unit's own key, but units of one user
+    can read each other's.
+    """
     d = deploy.deploy
     if host not in d.hosts:
         raise SystemExit(f"{deploy.path}: hosts: no host named {host!r}; hosts are {', '.join(d.hosts)}")
     robot = load_robot(deploy.robot_path).name
     py = python or sys.executable
     wd = workdir or Path(__file__).resolve().parents[1]
-    state = f"/var/lib/leadthrough/{robot}"
+    state = f"leadthrough/{robot}"
     pol = d.restart
     base = f"leadthrough-{robot}"
     router_unit = f"{base}-{host}-router.service"
     target = f"{base}-{host}.target"
+    code = [Path(py).absolute(), Path(py).resolve(), wd, deploy.path, deploy.robot_path]
+    if python is None:
+        code.append(Path(sys.base_prefix))
+    protect_home = "read-only" if _under_home(code) else "yes"
 
     def exec_start(name: str, extra: list[str]) -> str:
         argv = [py, "-m", "services.runtime.process", name, "--deploy", str(deploy.path), "--host", host, *extra]
         return " ".join(_quote(a) for a in argv)
 
     def common(description: str) -> list[str]:
-        lines = [
+        return [
             "[Unit]",
             f"Description={description}",
             "After=network-online.target",
@@ -64,48 +167,44 @@ def units(
             f"StartLimitIntervalSec={max(60, round(pol.backoff_max_s * (pol.max_restarts + 1)))}",
             f"StartLimitBurst={pol.max_restarts + 1}",
         ]
-        return lines
 
-    def service_section(extra: list[str]) -> list[str]:
+    def service_section(name: str, extra: list[str], cwd: Path | str = wd) -> list[str]:
+        prio = d.priority_of(name)
         lines = [
             "",
             "[Service]",
             "Type=simple",
-            f"WorkingDirectory={wd}",
-            "Environment=PYTHONUNBUFFERED=1",
+            f"WorkingDirectory={cwd}",
+            f"Environment=PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1 PYTHONPATH={wd}",
             "Restart=on-failure",
             f"RestartSec={pol.backoff_s:g}",
             "KillSignal=SIGTERM",
             "TimeoutStopSec=5",
-            f"StateDirectory=leadthrough/{robot}",
-            "StateDirectoryMode=0700",
-            "UMask=0077",
-            "NoNewPrivileges=yes",
-            "PrivateTmp=yes",
+            f"User={user}" if user else "DynamicUser=yes",
+            *HARDENING,
+            f"ProtectHome={protect_home}",
         ]
-        if user:
-            lines.append(f"User={user}")
-        return lines + extra
-
-    def realtime(name: str) -> list[str]:
-        """What a process needs to take SCHED_FIFO itself (services.runtime.process.set_priority)."""
-        prio = d.priority_of(name)
-        if prio <= 0:
-            return []
-        caps = ["AmbientCapabilities=CAP_SYS_NICE", "CapabilityBoundingSet=CAP_SYS_NICE"]
-        return [f"LimitRTPRIO={prio}", "LimitMEMLOCK=infinity", *caps]
+        if prio > 0:  # what a process needs to take SCHED_FIFO itself (services.runtime.process.set_priority)
+            lines += [f"LimitRTPRIO={prio}", "CapabilityBoundingSet=CAP_SYS_NICE", "AmbientCapabilities=CAP_SYS_NICE"]
+        else:
+            lines += ["CapabilityBoundingSet=", "RestrictRealtime=yes", "PrivateUsers=yes"]
+        return lines + credentials(deploy, host, name) + extra
 
     out: dict[str, str] = {}
     r = [*common(f"leadthrough {robot}: Zenoh router of host {host}")]
-    r += service_section([f"ExecStart={exec_start('router', [])}", *realtime("router")])
+    r += service_section("router", [f"ExecStart={exec_start('router', [])}"])
     r += ["", "[Install]", f"WantedBy={target}", ""]
     out[router_unit] = "\n".join(r)
     wanted = [router_unit]
     for name in d.processes_on(host):  # with servo: in_plant, no unit of its own for position
-        extra = [f"ExecStart={exec_start(name, ['--state-dir', state])}", *realtime(name)]
+        own = f"{state}/{name}"
+        extra = [f"StateDirectory={own}", "StateDirectoryMode=0700"]
+        extra.append(f"ExecStart={exec_start(name, ['--state-dir', f'/var/lib/{own}'])}")
+        # the recorder writes out/runs/... (and taught/ beside it) below its working folder
+        cwd = f"/var/lib/{own}" if name == "recorder" else wd
         u = common(f"leadthrough {robot}: {name} service on host {host}")
         u += [f"BindsTo={router_unit}", f"After={router_unit}"]
-        u += service_section(extra)
+        u += service_section(name, extra, cwd)
         u += ["", "[Install]", f"WantedBy={target}", ""]
         unit = f"{base}-{name}.service"
         out[unit] = "\n".join(u)
@@ -135,3 +234,44 @@ def write_units(
         p.write_text(text)
         written.append(p)
     return written
+
+
+def exposure(unit_files: Iterable[Path]) -> dict[str, float]:
+    """Unit name -> the exposure ``systemd-analyze security --offline=yes`` gives each service
+    unit file (0 = fully confined .. 10 = not at all; <= 3.9 is "OK"). Raises RuntimeError
+    without systemd-analyze (systemd >= 250, for ``--offline``)."""
+    exe = shutil.which("systemd-analyze")
+    if exe is None:
+        raise RuntimeError("no systemd-analyze (apt-get install systemd)")
+    files = sorted(str(p) for p in unit_files if str(p).endswith(".service"))
+    if not files:
+        return {}
+    r = subprocess.run([exe, "security", "--offline=yes", "--no-pager", *files], capture_output=True, text=True)
+    found = {m.group(1): float(m.group(2)) for m in _EXPOSURE.finditer(r.stdout + r.stderr)}
+    missing = [f for f in files if Path(f).name not in found]
+    if missing:
+        raise RuntimeError(f"systemd-analyze security rated no {', '.join(missing)}:\n{r.stdout}{r.stderr}")
+    return found
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Write the units of one host and print the exposure of each service unit."""
+    p = argparse.ArgumentParser(prog="python -m leadthrough.systemd", description=main.__doc__)
+    p.add_argument("deploy", help="deploy YAML")
+    p.add_argument("--host", required=True, help="the host of the deploy file")
+    p.add_argument("--out", default="out/systemd", help="folder for the units")
+    p.add_argument("--user", default=None, help="one existing user for every unit (default: one transient user each)")
+    a = p.parse_args(argv)
+    written = write_units(load_deploy(a.deploy), a.host, Path(a.out), user=a.user)
+    try:
+        rated = exposure(written)
+    except RuntimeError as exc:
+        print(f"systemd: {exc}", file=sys.stderr)
+        return 1
+    for unit, level in sorted(rated.items()):
+        print(f"{level:4.1f}  {unit}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -90,6 +90,8 @@ def build_fmu(force: bool = False) -> Path:
     """Build ``build/ScaraPlant.fmu`` if the sources changed (or ``force``); return its path."""
     from fmpy.build import build_platform_binary
 
+    if not force and is_up_to_date(FMU_PATH):  # no lock needed to read: a service user may not write build/
+        return FMU_PATH
     with _build_lock():
         digest = source_hash()
         if not force and is_up_to_date(FMU_PATH):

@@ -15,12 +15,13 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import zenoh
 
 from contracts.graph import SERVICES
 from services.common.config import ConfigError
-from services.common.deploy import load_deploy
+from services.common.deploy import LoadedDeploy, load_deploy
 from services.runtime import shutdown
 from services.runtime.acl_log import audit_stderr
 from services.runtime.node import Node, session_config
@@ -34,6 +35,10 @@ Runner = Callable[[Node, ServiceOptions], None]
 PARENT_ENV = "LEADTHROUGH_PARENT"
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 _RUST_LOCATION = re.compile(r"\s*\bat \S+\.rs:\d+\.?")
+#: Set by systemd for a unit with ``LoadCredential=`` (systemd.exec(5)): the folder of its credentials.
+CREDENTIALS_ENV = "CREDENTIALS_DIRECTORY"
+#: Credential name of the board link's pre-shared key (``board.key_file``) in a plant unit.
+BOARD_KEY_CREDENTIAL = "board.key"
 
 
 #: Services that must shut down cleanly when the launcher dies (the recorder finishes its file,
@@ -61,6 +66,36 @@ def die_with_parent(clean: bool = True) -> None:
         os.kill(os.getpid(), sig)
 
 
+def use_credentials(deploy: LoadedDeploy, host: str) -> bool:
+    """Read this process's secrets from systemd's credentials folder, if it has one.
+
+    The hardened units (:mod:`leadthrough.systemd`) run every service as its own transient user
+    that cannot read the certificate folder. systemd, as root, reads the unit's own files
+    (``LoadCredential=``: its CA certificate, certificate, key and the host's deny list, each under
+    its file name; a plant's board key as ``board.key``) into a folder only that unit can read,
+    named by ``$CREDENTIALS_DIRECTORY``. With that variable set, for the life of the process:
+
+    * ``deploy.own_certs``, the folder of this process's identity and deny list (whose files
+      ``security.cert_paths`` names): the credentials folder;
+    * ``deploy.board_key_path``: the ``board.key`` credential, when there;
+    * ``security.create``: off (the folder is read-only; the certificates are made beforehand).
+
+    Without the variable (``leadthrough up``, the tests) nothing changes. Returns True if the
+    credentials folder is used.
+    """
+    folder = os.environ.get(CREDENTIALS_ENV, "")
+    if not folder:
+        return False
+    creds = Path(folder)
+    deploy.own_certs = creds
+    if (creds / BOARD_KEY_CREDENTIAL).is_file():
+        deploy.board_key_path = creds / BOARD_KEY_CREDENTIAL
+    sec = deploy.deploy.security
+    if sec.create:
+        deploy.deploy = deploy.deploy.model_copy(update={"security": sec.model_copy(update={"create": False})})
+    return True
+
+
 def error_line(exc: BaseException) -> str:
     """One line for the user from an exception: no traceback, no Rust source location."""
     text = _RUST_LOCATION.sub("", str(exc)).strip()
@@ -74,6 +109,7 @@ def run_router(deploy_path: str, host: str) -> int:
     ``security.audit_denied`` so do the access-control refusals (see :mod:`services.runtime.acl_log`).
     """
     deploy = load_deploy(deploy_path)
+    use_credentials(deploy, host)
     shutdown.install()
     set_priority("router", deploy.deploy.priority_of("router"))  # before the session: its threads inherit it
     sec = deploy.deploy.security
@@ -119,6 +155,7 @@ def run_service(name: str, deploy_path: str, host: str, opts: ServiceOptions) ->
         raise SystemExit(f"unknown service {name!r}; services are {', '.join(SERVICES)}")
     serve = importlib.import_module(f"services.{name}.node").serve
     deploy = load_deploy(deploy_path)
+    use_credentials(deploy, host)
     runner: Runner = serve
     if name == "plant" and deploy.deploy.servo == "in_plant":  # the servo loop beside the plant
         runner = functools.partial(serve, servo=importlib.import_module("services.position.loop").PositionLoop)
