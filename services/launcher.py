@@ -385,11 +385,13 @@ def status(deploy_path: str, host: str | None, watch: float = 0.0) -> int:
     latest: dict[str, LoopStats] = {}
 
     def _on_stats(sample: zenoh.Sample) -> None:
+        sender = keys.sender_of(str(sample.key_expr))  # the key says who sent it, not the payload
         try:
             st = decode(LoopStats, sample.payload.to_bytes())
         except ValueError:
             return  # not ours to report: the services count what they reject
-        latest[st.service] = st
+        if sender is not None and st.service == sender:
+            latest[sender] = st
 
     shutdown.install()
     code = 1

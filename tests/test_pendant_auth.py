@@ -27,7 +27,7 @@ from typing import Any
 
 import pytest
 import zenoh
-from websockets.exceptions import InvalidStatus
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from contracts import Event, Keys
@@ -35,6 +35,7 @@ from leadthrough.pendant.auth import (
     Auth,
     FailureLimit,
     Role,
+    User,
     check_password,
     hash_password,
     load_users,
@@ -118,10 +119,15 @@ def test_token_sign_in_and_the_limit() -> None:
     s = auth.session(sid)
     assert s is not None and s.role == "operator"
     assert auth.session(sid + "x") is None and auth.session("") is None and auth.session(None) is None
+    auth.users = {"vera": User("vera", "viewer", hash_password(PASSWORD))}
     for _ in range(5):
-        auth.sign_in("5.6.7.8", token="guess")
-    sid, why = auth.sign_in("5.6.7.8", token="s3cret-token")  # right, but over the limit: not even checked
+        assert auth.sign_in("5.6.7.8", user="vera", password="guess")[1] == "wrong user or password"
+    sid, why = auth.sign_in("5.6.7.8", user="vera", password=PASSWORD)  # right, but over the limit: not even checked
     assert sid is None and "too many" in why
+    assert auth.sign_in("9.9.9.9", user="vera", password=PASSWORD)[0] is not None  # another address may
+    for _ in range(50):  # wrong tokens lock nobody out: the console's URL still signs in
+        assert auth.sign_in("5.6.7.8", token="guess")[0] is None
+    assert auth.sign_in("5.6.7.8", token="s3cret-token")[0] is not None
     auth.sign_out(auth.sign_in("1.2.3.4", token="s3cret-token")[0])
     with pytest.raises(ValueError, match="no way to sign in"):
         Auth(None, "viewer")
@@ -300,6 +306,25 @@ def test_forged_taught_paths_are_not_offered(cell: Cell) -> None:
     assert "outside" in st["replay"]["note"], st["replay"]  # the recorder's key, a file outside its folder
     pendant = next(r for r in st["health"] if r["service"] == "pendant")
     assert pendant["dropped"] >= 5, pendant  # the sensor's key, claiming to be the recorder
+
+
+def test_signing_out_closes_the_page_s_websocket(cell: Cell) -> None:
+    """A session that ends (signed out, or past its time) takes its connected pages with it:
+    they do not go on as if STOP still worked with nobody signed in."""
+    otto = Client(cell.base)
+    assert otto.post("/login", {"user": "otto", "password": PASSWORD})[0] == 200
+    cookie = otto.cookie()
+    with _ws(cell, cookie) as ws:
+        assert json.loads(ws.recv(timeout=10))["role"] == "operator"
+        assert otto.post("/logout", {})[0] == 200  # back to the sign-in form
+        t0 = time.monotonic()
+        with pytest.raises(ConnectionClosed) as closed:
+            while time.monotonic() - t0 < 5:
+                ws.recv(timeout=5)
+        assert closed.value.rcvd is not None and closed.value.rcvd.code == 1008
+        assert time.monotonic() - t0 < 3.0
+    with pytest.raises(InvalidStatus):
+        _ws(cell, cookie)
 
 
 def test_viewer_may_only_stop(cell: Cell) -> None:

@@ -15,9 +15,12 @@ Roles, each one able to do what the one before it can:
 STOP is never refused to a signed-in page: it only makes the robot safer.
 
 Secrets are compared in constant time (:func:`hmac.compare_digest`); passwords are stored as
-scrypt hashes (:func:`hashlib.scrypt`, the standard library's memory-hard KDF); sign-in
-failures are rate-limited per client address and in total (:class:`FailureLimit`). Sessions live
-in this process only: a restart signs every page out.
+scrypt hashes (:func:`hashlib.scrypt`, the standard library's memory-hard KDF); password
+failures are rate-limited per client address and in total (:class:`FailureLimit`); the token, 256
+random bits, is not (nobody can lock the console's URL out by failing on purpose). A session
+stays alive while a page of it is connected and ends after :data:`SESSION_IDLE` without one, or
+:data:`SESSION_MAX` after sign-in; its pages' websockets are closed then. Sessions live in this
+process only: a restart signs every page out.
 """
 
 from __future__ import annotations
@@ -43,9 +46,9 @@ _RANK: dict[Role, int] = {r: i for i, r in enumerate(ROLES)}
 
 COOKIE = "leadthrough_pendant"
 SESSION_IDLE = 8 * 3600.0  # s without a request after which a session ends
-SESSION_MAX = 24 * 3600.0  # s after sign-in after which a session ends in any case
+SESSION_MAX = 7 * 24 * 3600.0  # s after sign-in after which a session ends in any case
 MAX_SESSIONS = 64  # the oldest goes when another signs in
-#: sign-in failures allowed per client address within :data:`FAIL_WINDOW` [s], and in total
+#: password failures allowed per client address within :data:`FAIL_WINDOW` [s], and in total
 FAIL_PER_CLIENT = 5
 FAIL_TOTAL = 30
 FAIL_WINDOW = 60.0
@@ -234,13 +237,16 @@ class Auth:
     def sign_in(self, client: str, *, token: str = "", user: str = "", password: str = "") -> tuple[str | None, str]:
         """(session id, "") for good credentials, else (None, why). ``client``: the address."""
         now = time.monotonic()
-        if self.limit.blocked(client, now):
-            self.failures += 1
-            return None, "too many failed sign-ins: wait a minute"
         who: tuple[str, Role] | None = None
-        if token:
+        if token:  # 256 random bits: no guessing to slow down, and no lock-out for others to provoke
             if self.token is not None and hmac.compare_digest(token.encode(), self.token.encode()):
                 who = ("token", self.token_role)
+            else:
+                self.failures += 1
+                return None, "wrong token"
+        elif self.limit.blocked(client, now):
+            self.failures += 1
+            return None, "too many failed sign-ins: wait a minute"
         elif user or password:
             u = self.users.get(user)
             ok = check_password(password, u.hashed if u is not None else self._dummy)
@@ -249,7 +255,7 @@ class Auth:
         if who is None:
             self.limit.failed(client, now)
             self.failures += 1
-            return None, "wrong token" if token else "wrong user or password"
+            return None, "wrong user or password"
         while len(self.sessions) >= MAX_SESSIONS:
             del self.sessions[min(self.sessions, key=lambda s: self.sessions[s].seen)]
         sid = secrets.token_urlsafe(32)

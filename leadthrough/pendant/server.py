@@ -22,6 +22,7 @@ import asyncio
 import contextlib
 import sys
 import threading
+import time
 from collections.abc import Awaitable, Callable
 from html import escape
 from pathlib import Path
@@ -46,6 +47,7 @@ STATIC = Path(__file__).resolve().parent / "static"
 PUSH_PERIOD = 0.02  # s between two state pushes to a page (50 Hz)
 MAX_CLIENTS = 8
 MAX_FORM_BYTES = 4096  # longest sign-in form body accepted [bytes]
+SESSION_CHECK = 1.0  # s between two checks that a connected page's session still holds
 SIGN_IN = (STATIC / "signin.html").read_text(encoding="utf-8")
 
 
@@ -131,7 +133,8 @@ def build_app(bus: PendantBus, allowed_hosts: list[str], auth: Auth) -> Starlett
             refuse(ws, f"websocket from another origin {origin[:100]!r}")
             await ws.close(code=1008)  # another site's page: policy violation
             return
-        session = signed_in(ws)
+        sid = ws.cookies.get(COOKIE)
+        session = auth.session(sid)
         if session is None:
             refuse(ws, "websocket without a session")
             await ws.close(code=1008)
@@ -149,12 +152,19 @@ def build_app(bus: PendantBus, allowed_hosts: list[str], auth: Auth) -> Starlett
         async def push() -> None:
             last: dict[str, Any] | None = None
             await ws.send_json({"config": bus.config, "role": session.role, "user": session.user})
+            checked = time.monotonic()
             while True:
                 snap = bus.snapshot
                 if snap is not last:
                     await ws.send_json({"state": snap})
                     last = snap
                 await asyncio.sleep(PUSH_PERIOD)
+                if time.monotonic() - checked >= SESSION_CHECK:  # a connected page keeps its session alive
+                    checked = time.monotonic()
+                    if auth.session(sid) is None:  # signed out, or past its time: the page signs in again
+                        bus.note(f"{session.user}: session ended, its page disconnected")
+                        await ws.close(code=1008)
+                        return
 
         sender = asyncio.create_task(push())
         try:

@@ -62,7 +62,7 @@ def serve(node: Node, opts: ServiceOptions) -> None:
     def teach(cmd: TeachCommand) -> None:
         finish_taught(cmd.time)
         if cmd.action == "start":
-            target = taught_file(base.parent / "taught", cmd.name)
+            target = taught_file(base.parent / "taught", cmd.name).resolve()  # its readers may run elsewhere
             taught.append(RecordingWriter(target))
             node.log(f"taught path: recording to {target}")
             node.event("started", t=cmd.time, detail=f"taught path {target}")

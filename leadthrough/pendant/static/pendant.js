@@ -17,10 +17,19 @@ function send(obj) {
 function connect() {
   const sock = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`);
   P.ws = sock;
-  sock.onopen = () => { $("conn").textContent = "connected"; $("conn").className = "badge ok"; };
-  sock.onclose = () => {
+  sock.onopen = () => {
+    $("conn").textContent = "connected"; $("conn").className = "badge ok";
+    $("stop").disabled = false; $("stop").textContent = "STOP · brake";
+  };
+  sock.onclose = (ev) => {
     $("conn").textContent = "disconnected"; $("conn").className = "badge off";
-    setTimeout(connect, 1000);
+    // a STOP that cannot reach the robot must not look as if it could
+    $("stop").disabled = true; $("stop").textContent = "not connected: use the cell's e-stop";
+    if (ev.code === 1008) { location.reload(); return; } // the session ended: the sign-in form
+    // refused at the handshake (the pendant restarted: every session ended) or the pendant is away
+    fetch("/api/config", { cache: "no-store" })
+      .then((r) => { if (r.status === 401) location.reload(); else setTimeout(connect, 1000); })
+      .catch(() => setTimeout(connect, 1000));
   };
   sock.onmessage = (ev) => {
     const msg = JSON.parse(ev.data);
