@@ -33,8 +33,11 @@ hosts:
     router: {listen: ["tls/127.0.0.1:7448"], connect: ["tls/127.0.0.1:7447"]}
     services: [supervisor, impedance, operator, recorder]
 security:                  # mTLS on every Zenoh link, default-deny ACL from the message graph
-  certs: certs/two-host    # one folder per host (rt/, supervisory/): its certificates + ca.pem
+  certs: certs-two-host    # one folder per host (rt/, supervisory/): its certificates + ca.pem;
+                           # the CA by default in certs-two-host-ca/ beside it (not in certs/,
+                           # the single-host folder)
   create: true             # both hosts on one machine (the tests). On two machines: run
                            # `leadthrough certs deploy/two-host.yaml --ca /media/offline/ca` once,
-                           # copy certs/two-host/rt/ to rt and .../supervisory/ to supervisory,
-                           # keep the CA folder offline, and set create: false
+                           # copy certs-two-host/rt/ to rt and certs-two-host/supervisory/ to
+                           # supervisory, keep the CA folder offline, and set create: false
+                           # (`up` and the routers refuse a readable certs-two-host-ca/ca.key)

@@ -127,6 +127,12 @@ def _deploy(tmp: Path, **overrides: Any) -> Path:
     return path
 
 
+def _certs_cmd(exe: Path, deploy: Path, tmp: Path) -> list[str]:
+    """``leadthrough certs`` for ``deploy`` with the CA put elsewhere (``offline-ca``), as an
+    operator moves it offline: ``up`` refuses a readable CA key in ``<certs>-ca`` beside the certs."""
+    return [str(exe), "certs", str(deploy), "--out", str(tmp / "certs"), "--ca", str(tmp / "offline-ca")]
+
+
 def _up_in(ns: str, deploy: Path, host: str, *args: str) -> UpRun:
     exe = Path(sys.executable).with_name("leadthrough")
     proc = subprocess.Popen(
@@ -145,7 +151,7 @@ def _up_in(ns: str, deploy: Path, host: str, *args: str) -> UpRun:
 def test_two_hosts_over_mtls_agree_with_one_host(namespaces: dict[str, str], tmp_path: Path) -> None:
     deploy = _deploy(tmp_path)
     exe = Path(sys.executable).with_name("leadthrough")
-    made = subprocess.run([str(exe), "certs", str(deploy), "--out", str(tmp_path / "certs")], capture_output=True)
+    made = subprocess.run(_certs_cmd(exe, deploy, tmp_path), capture_output=True)
     assert made.returncode == 0, made.stderr
     rec = tmp_path / "two.mcap"
     common = ("--duration", str(DURATION), "--state-dir", str(tmp_path / "state"))
@@ -269,7 +275,7 @@ def _check_link_cut(namespaces: dict[str, str], tmp_path: Path) -> None:
     tmp_path.mkdir(parents=True)
     deploy = _deploy(tmp_path, mode="realtime", services=CUT_PLACEMENT, priority=CUT_PRIORITY)
     exe = Path(sys.executable).with_name("leadthrough")
-    made = subprocess.run([str(exe), "certs", str(deploy), "--out", str(tmp_path / "certs")], capture_output=True)
+    made = subprocess.run(_certs_cmd(exe, deploy, tmp_path), capture_output=True)
     assert made.returncode == 0, made.stderr
     rec = tmp_path / "cut.mcap"
     state = ("--state-dir", str(tmp_path / "state"))

@@ -394,7 +394,9 @@ def test_router_certificate_only_between_routers(tmp_path: Path) -> None:
         tmp_path,
         overrides={"security": {"certs": "certs", "create": False, "audit_denied": True}, "servo": "process"},
     )
-    made = subprocess.run([str(Path(sys.executable).with_name("leadthrough")), "certs", str(dep)], capture_output=True)
+    exe = str(Path(sys.executable).with_name("leadthrough"))
+    # the CA elsewhere, as an operator moves it offline (`up` refuses a readable <certs>-ca/ca.key)
+    made = subprocess.run([exe, "certs", str(dep), "--ca", str(tmp_path / "offline-ca")], capture_output=True)
     assert made.returncode == 0, made.stderr
     deploy = load_deploy(dep)
     rec = tmp_path / "run.mcap"

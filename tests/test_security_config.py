@@ -80,7 +80,9 @@ def test_the_ca_has_its_own_folder_and_each_host_only_its_own_identities(tmp_pat
     security.make_certs(certs, "fum_scara", _two_hosts())
     ca_dir = security.ca_dir_of(certs)
     assert sorted(p.name for p in ca_dir.iterdir()) == ["ca.key", "ca.pem", "issued.txt"]
-    assert not list(certs.rglob("ca.key")) and security.readable_ca_keys(certs) == []
+    assert not list(certs.rglob("ca.key"))
+    # the CA in its default folder beside the certs is on this machine: `up` and routers see it
+    assert security.readable_ca_keys(certs) == [ca_dir / "ca.key"]
     assert sorted(p.name for p in certs.iterdir()) == ["rt", "supervisory"]
     rt = sorted(p.name for p in (certs / "rt").iterdir())
     assert rt == sorted(
@@ -161,38 +163,90 @@ def test_key_files_are_not_written_through_a_planted_symlink(tmp_path: Path) -> 
         security.make_certs(certs, "fum_scara", {}, ca_dir=certs / "ca")
 
 
+def test_a_ca_folder_this_process_cannot_enter_holds_no_readable_key(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A folder that cannot be entered (``PermissionError`` on ``stat``; the tests run as root, so
+    simulated) holds no key this process can read: no exception, nothing found."""
+    certs = tmp_path / "certs"
+    security.make_certs(certs, "fum_scara", _two_hosts())
+    is_file = Path.is_file
+
+    def refused(p: Path) -> bool:
+        if p.parent == security.ca_dir_of(certs):
+            raise PermissionError(13, "Permission denied", str(p))
+        return is_file(p)
+
+    monkeypatch.setattr(Path, "is_file", refused)
+    assert security.readable_ca_keys(certs) == []
+
+
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
     exe = Path(sys.executable).with_name("leadthrough")
     return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=60)
 
 
-def test_up_refuses_a_certs_folder_with_a_readable_ca_key(tmp_path: Path) -> None:
-    """``leadthrough certs`` then a careless copy of the CA key into the certs folder: ``up``
-    refuses in one line, exit 1, before starting anything."""
-    dep = isolated_deploy(
-        DEPLOY_DIR / "single-host.yaml", tmp_path, overrides={"security": {"certs": "certs", "create": False}}
-    )
-    made = _cli("certs", str(dep))
-    assert made.returncode == 0, made.stderr
-    ca_key = next(p for p in tmp_path.rglob("ca.key"))
-    host_folder = tmp_path / "certs" / "local"
-    host_folder.mkdir(parents=True, exist_ok=True)
-    if ca_key.parent != host_folder:
-        shutil.copy(ca_key, host_folder / "ca.key")
-    r = _cli(
+def _up_once(dep: Path, tmp_path: Path, tag: str) -> subprocess.CompletedProcess[str]:
+    return _cli(
         "up",
         str(dep),
         "--duration",
         "0.5",
         "--state-dir",
-        str(tmp_path / "state"),
+        str(tmp_path / f"state-{tag}"),
         "--record",
-        str(tmp_path / "r.mcap"),
+        str(tmp_path / f"{tag}.mcap"),
     )
+
+
+def _refused_for(r: subprocess.CompletedProcess[str], ca_key: Path) -> None:
+    """``up`` refused in one line naming ``ca_key``, exit 1, before starting anything."""
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 1, r.stderr
-    assert len(lines) == 1 and "ca.key" in lines[0] and "readable" in lines[0], r.stderr
+    assert len(lines) == 1 and f"the CA key {ca_key} is readable" in lines[0], r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_up_refuses_a_certs_folder_with_a_readable_ca_key(tmp_path: Path) -> None:
+    """``leadthrough certs`` with the CA elsewhere, then a careless copy of the CA key into the
+    certs folder: ``up`` refuses in one line, exit 1, before starting anything."""
+    dep = isolated_deploy(
+        DEPLOY_DIR / "single-host.yaml", tmp_path, overrides={"security": {"certs": "certs", "create": False}}
+    )
+    offline = tmp_path / "offline-ca"
+    made = _cli("certs", str(dep), "--ca", str(offline))
+    assert made.returncode == 0, made.stderr
+    certs = load_deploy(dep).certs_dir
+    assert not security.ca_dir_of(certs).exists() and security.readable_ca_keys(certs) == []
+    host_folder = security.host_dir(certs, "local")
+    shutil.copy(offline / "ca.key", host_folder / "ca.key")
+    assert security.readable_ca_keys(certs) == [host_folder / "ca.key"]
+    _refused_for(_up_once(dep, tmp_path, "copied"), host_folder / "ca.key")
+
+
+def test_up_refuses_the_ca_in_its_default_folder_beside_the_certs(tmp_path: Path) -> None:
+    """``leadthrough certs DEPLOY`` on the robot PC (the CA in ``<certs>-ca``, beside the certs
+    folder), ``create: false``: ``up`` refuses in one line naming ``<certs>-ca/ca.key``; with
+    the CA made elsewhere (``--ca``, as moved offline) ``up`` is not refused for a CA key."""
+    dep = isolated_deploy(
+        DEPLOY_DIR / "single-host.yaml", tmp_path, overrides={"security": {"certs": "certs", "create": False}}
+    )
+    made = _cli("certs", str(dep))
+    assert made.returncode == 0, made.stderr
+    certs = load_deploy(dep).certs_dir
+    default_key = security.ca_dir_of(certs) / "ca.key"
+    assert default_key.is_file() and not list(certs.rglob("ca.key"))
+    assert security.readable_ca_keys(certs) == [default_key]
+    _refused_for(_up_once(dep, tmp_path, "default"), default_key)
+
+    shutil.rmtree(certs)
+    shutil.rmtree(security.ca_dir_of(certs))
+    made = _cli("certs", str(dep), "--ca", str(tmp_path / "offline-ca"))
+    assert made.returncode == 0, made.stderr
+    assert security.readable_ca_keys(certs) == []
+    r = _up_once(dep, tmp_path, "offline")
+    assert "ca.key" not in r.stderr and "readable" not in r.stderr, r.stderr
+    assert r.returncode == 0, r.stderr
 
 
 def test_plain_tcp_only_with_the_loud_flag(tmp_path: Path) -> None:

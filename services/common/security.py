@@ -11,9 +11,11 @@ Certificates (:func:`make_certs`, ``leadthrough certs``), ECDSA P-256 / SHA-256,
   ``<name>.key``), ``ca.pem`` and ``denied.txt``, nothing else: copy ``<certs>/<host>/`` to each
   host and keep the CA folder off the shop floor. Keys are 0600 in 0700 folders, written through
   a fresh ``O_CREAT | O_EXCL | O_NOFOLLOW`` file renamed into place. ``leadthrough up`` and every
-  router refuse a certs folder in which a ``ca.key`` is readable (:func:`readable_ca_keys`), but
-  in the single-machine development mode (``security.create: true``), where :func:`ensure_certs`
-  makes everything on first use and the router warns that the CA key is on this machine.
+  router refuse a certs folder in which, or in whose default CA folder ``<certs>-ca`` beside it,
+  a ``ca.key`` is readable (:func:`readable_ca_keys`; so ``leadthrough certs`` run on a host
+  needs ``--ca`` elsewhere, or the CA folder moved off it), but in the single-machine
+  development mode (``security.create: true``), where :func:`ensure_certs` makes everything on
+  first use and the router warns that the CA key is on this machine.
 * **Cell-bound names.** The common name carries the robot: ``<robot>.<identity>``
   (:func:`common_name`, e.g. ``fum_scara.plant``, ``fum_scara.router-rt``). The ACL subjects
   name these, so a certificate of another robot signed by the same CA authenticates (TLS
@@ -294,11 +296,30 @@ def revoke(ca_dir: Path, serials: Iterable[int]) -> list[str]:
     return lines
 
 
+def _readable_file(p: Path) -> bool:
+    """Whether ``p`` is a file this process can read (one in a folder it may not enter: no)."""
+    try:
+        return p.is_file() and os.access(p, os.R_OK)
+    except OSError:
+        return False
+
+
 def readable_ca_keys(certs_dir: Path) -> list[Path]:
-    """Every ``ca.key`` under the certs folder ``certs_dir`` that this process can read."""
-    if not certs_dir.is_dir():
-        return []
-    return sorted(p for p in certs_dir.rglob("ca.key") if p.is_file() and os.access(p, os.R_OK))
+    """Every ``ca.key`` this process can read in the two places a CA key of the certs folder
+    ``certs_dir`` lands: anywhere under ``certs_dir`` (a careless copy into a host's folder), and
+    the default CA folder beside it, ``ca_dir_of(certs_dir) / "ca.key"`` (where ``leadthrough
+    certs`` puts it without ``--ca``). A folder this process cannot enter holds nothing it can
+    read. A CA made elsewhere (``--ca``) and moved offline is not looked for."""
+    found: set[Path] = set()
+    try:
+        if certs_dir.is_dir():
+            found.update(p for p in certs_dir.rglob("ca.key") if _readable_file(p))
+    except OSError:
+        pass
+    default = ca_dir_of(certs_dir) / "ca.key"
+    if _readable_file(default):
+        found.add(default)
+    return sorted(found)
 
 
 def check_own_certificate(paths: CertPaths, robot: str, identity: str, deny_file: Path) -> int:
