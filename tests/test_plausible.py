@@ -9,6 +9,7 @@ from services.runtime.plausible import (
     FLOW_GAP,
     NEW_RUN_SEQS,
     OFFSET_DECAY,
+    SILENT_AFTER,
     STEP_AFTER,
     STEP_COUNT,
     VOTE_WINDOW,
@@ -218,29 +219,90 @@ def test_the_plant_s_epoch_must_be_plausible_by_the_wall_clock() -> None:
     assert fresh.judge(E1, 5000, 5.0, False, wall=1.0) == "ok" and fresh.epoch == E1
 
 
-def test_a_node_without_the_plant_s_state_needs_its_whole_quorum() -> None:
+Q = frozenset({"sensor/force", "supervisor/damping"})  # the impedance's judged inputs
+FORCE, DAMPING = "sensor/force", "supervisor/damping"
+
+
+def _impedance(upto: int = 100) -> RunClock:
+    """A node that takes no plant state (the impedance): it has followed run E1 to cycle
+    ``upto`` (walls 0 .. upto / RATE), on the force and the damping, both live."""
+    c = RunClock(LIM, True, quorum=Q, epoch_clock=lambda: NOW_US)
+    assert c.judge(E1, 0, 0.0, False, wall=0.0, source=FORCE) == "pending"  # the damping may be starting
+    for k in range(upto + 1):
+        assert c.judge(E1, k, k / RATE, False, wall=k / RATE + 1e-4, source=DAMPING) == "ok"
+        assert c.judge(E1, k, k / RATE, False, wall=k / RATE + 2e-4, source=FORCE) == "ok"
+    return c
+
+
+def test_a_node_without_the_plant_s_state_needs_its_live_quorum() -> None:
     """The impedance takes no PlantState: it follows a new run only when the force (the
-    sensor's key) and the damping (the supervisor's) both say it within VOTE_WINDOW, so one
-    stolen certificate cannot move it."""
-    q = frozenset({"sensor/force", "supervisor/damping"})
-    c = _follower(q)
-    for k in range(50):  # a forged, plausible epoch on the force key alone, for seconds
-        assert c.judge(E2, k, k * 0.005, False, wall=0.2 + 0.05 * k, source="sensor/force") == "pending"
-    assert c.epoch == E1
-    # the plant restarted: the supervisor says E2 too, but long after the forged force (votes age)
-    assert c.judge(E2 + 1, 0, 0.0, False, wall=5.0, source="supervisor/damping") == "pending"
-    assert c.judge(E2 + 1, 0, 0.0, False, wall=5.001, source="sensor/force") == "new_run"
+    sensor's key) and the damping (the supervisor's), while both are heard, say it within
+    VOTE_WINDOW, so one stolen certificate cannot move it."""
+    c = _impedance()
+    for k in range(500):  # a forged, plausible epoch on the force key alone, for 2.5 s ...
+        w = 0.105 + 0.005 * k
+        assert c.judge(E2, k, k * 0.005, False, wall=w, source=FORCE) == "pending"
+        # ... while the supervisor is live on the real run
+        assert c.judge(E1, 105 + 5 * k, w, False, wall=w + 1e-4, source=DAMPING) == "ok"
+    assert (c.epoch, c.new_runs) == (E1, 0)
+    # the plant restarted (0.3 s later): sensor and supervisor both take E2 + 1 from its state
+    assert c.judge(E2 + 1, 0, 0.0, False, wall=2.9, source=DAMPING) == "pending"
+    assert c.judge(E2 + 1, 0, 0.0, False, wall=2.9001, source=FORCE) == "new_run"
     assert (c.epoch, c.new_runs) == (E2 + 1, 1)
     # a vote older than VOTE_WINDOW counts no more
-    c2 = _follower(q)
-    assert c2.judge(E2, 0, 0.0, False, wall=1.0, source="supervisor/damping") == "pending"
-    assert c2.judge(E2, 5, 0.005, False, wall=1.0 + VOTE_WINDOW + 0.01, source="sensor/force") == "pending"
-    assert c2.judge(E2, 10, 0.01, False, wall=1.0 + VOTE_WINDOW + 0.02, source="supervisor/damping") == "new_run"
+    c2 = _impedance()
+    assert c2.judge(E2, 0, 0.0, False, wall=1.0, source=DAMPING) == "pending"
+    assert c2.judge(E1, 1500, 1.5, False, wall=1.5, source=DAMPING) == "ok"  # (both keys still heard)
+    assert c2.judge(E1, 1500, 1.5, False, wall=1.5, source=FORCE) == "ok"
+    assert c2.judge(E2, 5, 0.005, False, wall=1.0 + VOTE_WINDOW + 0.01, source=FORCE) == "pending"
+    assert c2.judge(E2, 10, 0.01, False, wall=1.0 + VOTE_WINDOW + 0.02, source=DAMPING) == "new_run"
     # the first run of a node that follows none yet needs the quorum as well
-    c3 = RunClock(LIM, False, quorum=q, epoch_clock=lambda: NOW_US)
-    assert c3.judge(E1, 0, 0.0, False, wall=0.0, source="sensor/force") == "pending"
-    assert c3.judge(E1, 0, 0.0, False, wall=0.001, source="supervisor/damping") == "ok" and c3.epoch == E1
-    assert c3.judge(E1, 0, 0.0, False, wall=0.002, source="sensor/force") == "ok"
+    c3 = RunClock(LIM, False, quorum=Q, epoch_clock=lambda: NOW_US)
+    assert c3.judge(E1, 0, 0.0, False, wall=0.0, source=FORCE) == "pending"
+    assert c3.judge(E1, 0, 0.0, False, wall=0.001, source=DAMPING) == "ok" and c3.epoch == E1
+    assert c3.judge(E1, 0, 0.0, False, wall=0.002, source=FORCE) == "ok"
+
+
+def test_a_silent_quorum_key_has_no_vote() -> None:
+    """The supervisor down or restarting when the plant restarts: the impedance follows the
+    new run on the force alone once the damping has been silent for SILENT_AFTER (it runs on
+    its fallback damping), and the supervisor's late damping, long after the run's start, is
+    of that run. Never an implausible epoch, though, nor one the sensor says late and alone."""
+    c = _impedance()  # the damping last heard at 0.1
+    t0 = 0.3  # the plant restarted with E2; the sensor follows at once
+    k = 0
+    while t0 + 0.005 * k - 0.1 <= SILENT_AFTER:
+        w = t0 + 0.005 * k
+        assert c.judge(2**53, 5 * k, 0.005 * k, False, wall=w, source=FORCE) == "foreign_epoch"
+        assert c.judge(NOW_US + EPOCH_AHEAD + 1, 5 * k, 0.005 * k, False, wall=w, source=FORCE) == "foreign_epoch"
+        assert c.judge(E2, 5 * k, 0.005 * k, False, wall=w, source=FORCE) == "pending"
+        k += 1
+    w = t0 + 0.005 * k
+    assert c.judge(NOW_US + EPOCH_AHEAD + 1, 5 * k, 0.005 * k, False, wall=w, source=FORCE) == "foreign_epoch"
+    assert c.judge(E2, 5 * k, 0.005 * k, False, wall=w, source=FORCE) == "new_run"
+    assert (c.epoch, c.new_runs) == (E2, 1) and 5 * k <= NEW_RUN_SEQS
+    # the supervisor back 3 s later: its first damping (cycle 3000 of E2) is of the run followed
+    assert c.judge(E2, 3000, 3.0, False, wall=t0 + 3.0, source=DAMPING) == "ok"
+    assert c.judge(E2, 3000, 3.0, False, wall=t0 + 3.0001, source=FORCE) == "ok"
+    # a fresh impedance with no supervisor running at all takes the sensor's run after a second
+    fresh = RunClock(LIM, True, quorum=Q, epoch_clock=lambda: NOW_US)
+    assert fresh.judge(E1, 9000, 9.0, False, wall=50.0, source=FORCE) == "pending"
+    assert fresh.judge(E1, 9500, 9.5, False, wall=50.0 + SILENT_AFTER / 2, source=FORCE) == "pending"
+    assert fresh.judge(E1, 10001, 10.001, False, wall=51.001, source=FORCE) == "ok" and fresh.epoch == E1
+
+
+def test_a_candidate_s_later_messages_still_vote() -> None:
+    """A plant that ran past NEW_RUN_SEQS while a silent supervisor still had its vote (a
+    lockstep plant runs faster than the wall clock): the sensor's later messages of the run it
+    said at the start still vote, so the impedance is not left in the dead run. A new epoch
+    first said late is no candidate: still foreign."""
+    c = _impedance()
+    for k in range(3001):  # the new run's first 3000 cycles in 0.3 s of wall time
+        verdict = c.judge(E2, k, k / RATE, False, wall=0.2 + k * 1e-4, source=FORCE)
+        assert verdict == "pending", k
+    assert c.judge(E2 + 7, 5000, 5.0, False, wall=1.2, source=FORCE) == "foreign_epoch"
+    assert c.epoch == E1
+    assert c.judge(E2, 5000, 5.0, False, wall=1.2, source=FORCE) == "new_run" and c.epoch == E2
 
 
 def test_a_flood_of_forged_epochs_keeps_few_votes() -> None:

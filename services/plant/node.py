@@ -46,6 +46,7 @@ from services.plant.watchdog import CommandWatchdog
 from services.runtime import shutdown
 from services.runtime.node import Input, Node, wait_alive
 from services.runtime.options import ServiceOptions
+from services.runtime.plausible import EPOCH_AHEAD
 
 STARTUP_TIMEOUT = 60.0  # s to wait for the other services' liveliness tokens
 GUARD = 0.0002  # s before a realtime deadline reserved for stepping the plant
@@ -151,15 +152,24 @@ def _brake_out(
 
 def draw_epoch(state_dir: Path, robot: str) -> int:
     """A new run's epoch: microseconds since 1970, and above the last one this state folder
-    saw (a clock stepped back must not make a restarted plant's run look older)."""
+    saw (a clock stepped back must not make a restarted plant's run look older). A
+    :class:`ConfigError` if that is more than EPOCH_AHEAD ahead of the wall clock: every node
+    would refuse the run as implausible until the clock caught up, so the plant does not start."""
     path = state_dir / f"{robot}-epoch.json"
     try:
         last = int(json.loads(path.read_text())["epoch"])
     except (OSError, ValueError, KeyError, TypeError):
         last = 0
-    epoch = max(time.time_ns() // 1000, last + 1)
+    now = time.time_ns() // 1000
+    epoch = max(now, last + 1)
     if not 0 < epoch < 2**53:
         raise ConfigError(f"{path}: last epoch {last} is out of range; delete the file")
+    if epoch > now + EPOCH_AHEAD:  # every node would refuse it until the clock caught up: fail safe, say why
+        raise ConfigError(
+            f"the host's clock is {(epoch - now) / 1e6:.1f} s behind the last run's epoch (in {path}), the "
+            f"services would refuse the new run as implausible: set the clock (NTP), or delete {path} and "
+            "restart every service"
+        )
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({"epoch": epoch}))

@@ -18,7 +18,8 @@ its inputs to a cycle with :meth:`Input.get` and :meth:`Node.wait` instead of bu
 
 A decoded message is used only if plausible (:mod:`services.runtime.plausible`); its epoch
 must be the run's, and a new run is taken only from the plant's state (``plant/state/*``; a
-node without that input, the impedance, from all its judged inputs agreeing). A message on any
+node without that input, the impedance, from all its live judged inputs agreeing: one silent
+for a second, its service down or restarting, has no vote). A message on any
 other key of another epoch is dropped and counted as ``foreign_epoch`` (``extra`` of the
 LoopStats), or held (at most :data:`PENDING_LIMIT`, :data:`PENDING_AGE` s) if it may be of the
 plant's next run, and used once the plant's state brings that run.
@@ -131,7 +132,8 @@ def secure_session(c: zenoh.Config, deploy: LoadedDeploy, mode: str, identity: s
     if the deploy file says ``security.create``), checked first (its cell's common name, not on
     the deny list); a router runs with its pinned Zenoh id; the deployment's default-deny ACL in
     routers and peers (a client's traffic passes its router's ACL). A router refuses a certs
-    folder with a readable ``ca.key`` (the development mode only warns). With
+    folder with a readable ``ca.key`` in it or in its default CA folder ``<certs>-ca`` beside it
+    (:func:`~services.common.security.readable_ca_keys`; the development mode only warns). With
     ``security.insecure_no_tls``: nothing, said loudly. See :mod:`services.common.security`."""
     d = deploy.deploy
     if d.security.insecure_no_tls:
@@ -550,7 +552,7 @@ class Node:
             self._judged.update(t.key for t in topics)
             self._plant_input |= any(t.key in PLANT_STATE_TOPICS for t in topics)
             # a node that takes the plant's state follows it alone; one that does not (the
-            # impedance) needs every judged input, each another service's, to agree on a new run
+            # impedance) needs every live judged input, each another service's, to agree on a new run
             self.run.quorum = frozenset() if self._plant_input else frozenset(self._judged)
         self._inputs.append(inp)
         self._subscribe(pattern, len(self._inputs) - 1)

@@ -16,9 +16,14 @@ trusted only as far as they fit what this node has seen and its own wall clock:
   plant's next one (newer, plausible, at a run's start), ``pending``: the node holds it until
   the plant's state brings that epoch (then it is used) or drops it as ``foreign_epoch``.
   A node that takes no plant state (the impedance) follows the services that do: a new epoch
-  is adopted only when every key of its ``quorum`` (the inputs it judges, each put by another
-  service's certificate) has said it within :data:`VOTE_WINDOW` [s], so one forged key (one
-  stolen certificate) cannot move it to another run.
+  is adopted only when every *live* key of its ``quorum`` (the inputs it judges, each put by
+  another service's certificate) has said it within :data:`VOTE_WINDOW` [s], so one forged key
+  (one stolen certificate) cannot move it to another run while the others are heard on theirs.
+  A key silent for :data:`SILENT_AFTER` [s] (its service down or restarting; never heard once
+  this node has listened that long) has no vote: it does not hold the node in a dead run (the
+  impedance then runs on its fallback damping). Once an epoch has a vote (said at its run's
+  start), a quorum key's later messages of it vote too, whatever their seq: a service that
+  comes back late still brings it (a forger picks its seq anyway, so this opens nothing).
 * **seq** — a message may be at most ``window`` cycles ahead of the newest seq seen, plus what
   the plant can have advanced since on this node's wall clock (``rate`` x elapsed x ``pace``).
 * **time** — a message may be at most ``lead`` [s] ahead of this node's clock (the newest time
@@ -77,8 +82,12 @@ STEP_COUNT = 20
 #: draws its epoch from its own wall clock, so one further ahead is forged (or the hosts' clocks
 #: disagree by more than a second, which the deployment must not allow).
 EPOCH_AHEAD = 1_000_000
-#: Wall time [s] within which every key of a quorum must say a new epoch for it to be adopted.
+#: Wall time [s] within which every live key of a quorum must say a new epoch for it to be adopted.
 VOTE_WINDOW = 1.0
+#: Wall time [s] a quorum key may be silent (no message of any epoch) and still have a vote: its
+#: service sends at the chain rate while the plant runs, so a second of silence is one down or
+#: restarting, which must not hold the node in a dead run.
+SILENT_AFTER = 1.0
 #: Epochs a quorum node keeps votes for at most (a flood of forged epochs is bounded).
 VOTES_KEPT = 8
 #: The ``source`` of a message on the plant's state keys: the one that brings a new epoch.
@@ -125,9 +134,10 @@ class RunClock:
     """The epoch a node follows and the newest ``seq`` and ``time`` it has seen of it.
 
     ``own_epoch``: the node *is* the clock (the plant): it never adopts another epoch.
-    ``quorum``: the keys that must all say a new epoch before it is adopted, for a node that
-    takes no plant state (empty: only the plant's state brings one). ``epoch_clock``: the wall
-    clock [µs since 1970] epochs are judged by (injected in tests).
+    ``quorum``: the keys that must all say a new epoch before it is adopted (those silent for
+    :data:`SILENT_AFTER` excepted), for a node that takes no plant state (empty: only the
+    plant's state brings one). ``epoch_clock``: the wall clock [µs since 1970] epochs are
+    judged by (injected in tests).
     """
 
     def __init__(
@@ -146,6 +156,8 @@ class RunClock:
         self.epoch_clock = epoch_clock
         self.new_runs = 0  # epochs adopted after the first
         self._votes: dict[int, dict[str, float]] = {}  # candidate epoch -> quorum key -> wall time [s] it said it
+        self._heard: dict[str, float] = {}  # quorum key -> wall time [s] of its newest message, any epoch
+        self._since: float | None = None  # wall time [s] of the first message judged: listening since
         self._forget()
 
     def _forget(self) -> None:
@@ -216,19 +228,30 @@ class RunClock:
             return False
         return self.epoch == 0 or (epoch > self.epoch and 0 <= seq <= NEW_RUN_SEQS)
 
+    def live(self, key: str, wall: float) -> bool:
+        """Whether quorum key ``key`` has a vote at wall time ``wall`` [s]: a message of any
+        epoch came on it within :data:`SILENT_AFTER`, or it was never heard and this node has
+        listened for less than that (its service may be starting)."""
+        heard = self._heard.get(key, wall if self._since is None else self._since)
+        return wall - heard <= SILENT_AFTER
+
     def _epoch(self, epoch: int, seq: int, wall: float, source: str) -> Verdict:
         """The verdict on a message of an epoch not the one followed, from ``source``: adopt
         it (``ok`` for the first run, ``new_run``), hold it (``pending``) or drop it."""
-        if not self.could_begin(epoch, seq):
+        voter = source != PLANT and source in self.quorum
+        # a candidate's later messages vote whatever their seq (a late service still brings it)
+        late = voter and epoch in self._votes and self.could_begin(epoch, 0)
+        if not (late or self.could_begin(epoch, seq)):
             return "other_epoch" if source == PLANT else "foreign_epoch"
         if source != PLANT:
-            if source not in self.quorum:
+            if not voter:
                 return "pending"  # until the plant's state says it
             said = self._votes.setdefault(epoch, {})
             said[source] = wall
             while len(self._votes) > VOTES_KEPT:  # the oldest-said candidate goes first
                 del self._votes[min(self._votes, key=lambda e: max(self._votes[e].values()))]
-            if not all(wall - said.get(k, -math.inf) <= VOTE_WINDOW for k in self.quorum):
+            # every live key must have said it (a silent one, down or restarting, has no vote)
+            if not all(wall - said.get(k, -math.inf) <= VOTE_WINDOW for k in self.quorum if self.live(k, wall)):
                 return "pending"
         self._votes.clear()
         verdict: Verdict = "ok"
@@ -247,6 +270,10 @@ class RunClock:
         ``leads``: its time is ahead of its measurement by design (up to ``lead_ahead``)."""
         lim = self.limits
         verdict: Verdict = "ok"
+        if self._since is None:
+            self._since = wall
+        if source in self.quorum and wall > self._heard.get(source, -math.inf):
+            self._heard[source] = wall  # heard, whatever its epoch: the key's service is live
         if epoch != self.epoch:
             verdict = self._epoch(epoch, seq, wall, source)
             if verdict not in ("ok", "new_run"):
