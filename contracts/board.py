@@ -1,8 +1,8 @@
-"""Wire protocol of the robot's board (docs/board-protocol.md, version 2): frames, tags, encode and decode.
+"""Wire protocol of the robot's board (docs/board-protocol.md, version 3): frames, tags, encode and decode.
 
 Pure functions over ``bytes``. Every frame is one UDP datagram, little-endian::
 
-    magic u16 = 0x544C ("LT")  version u8 = 2  type u8  session u32  ...body...  tag[16]
+    magic u16 = 0x544C ("LT")  version u8 = 3  type u8  session u32  ...body...  tag[16]
 
 ``tag`` is HMAC-SHA256 (RFC 2104, the standard library's ``hmac``) of every byte before it,
 truncated to 16 bytes (128 bits; RFC 2104 section 5, NIST SP 800-107 allow truncation to no less
@@ -33,7 +33,9 @@ from functools import lru_cache
 from typing import Final, Literal
 
 MAGIC: Final = 0x544C  # b"LT" on the wire
-VERSION: Final = 2
+#: 3: ESTOP frames are tagged with the session key and a release is taken only fresh in the bound
+#: session (2 tagged them with the pre-shared key: a captured release replayed forever); 2 and 1 are refused.
+VERSION: Final = 3
 STATE: Final = 0x01
 COMMAND: Final = 0x02
 HELLO: Final = 0x10

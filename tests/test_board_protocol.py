@@ -82,7 +82,7 @@ def test_hmac_sha256_tag_is_the_standard_one() -> None:
 
 def test_frame_sizes() -> None:
     s = _enc(P.StateFrame(1, 1000, 0, P.ST_ENABLED, (1, 2), (3, 4)))
-    assert len(s) == 60 == P.state_size(2, 2) and s[:4] == b"LT\x02\x01"
+    assert len(s) == 60 == P.state_size(2, 2) and s[:4] == b"LT\x03\x01"
     assert len(_enc(P.CommandFrame(1, 0, P.CMD_ENABLE, (5, -5)))) == 40 == P.command_size(2)
     assert len(_enc(P.HandFrame(0, 0, True, (0.1, 0.2), (0.0, 0.0)))) == 66
     assert len(_enc(P.EstopFrame(0, True))) == 29
@@ -192,6 +192,9 @@ def test_rejection_reasons() -> None:
     assert rx.feed(b"XY" + good[2:]) is None and rx.rejected["magic"] == 1
     assert rx.feed(good[:-1] + bytes([good[-1] ^ 1])) is None and rx.rejected["auth"] == 1
     assert rx.feed(_reseal(good[:2] + b"\x01" + good[3:])) is None and rx.rejected["version"] == 1
+    # version 2 ESTOP frames had the PSK's tag and no freshness: a board or gateway of it is refused
+    assert P.VERSION == 3 and good[2] == 3
+    assert rx.feed(_reseal(good[:2] + b"\x02" + good[3:])) is None and rx.rejected["version"] == 2
     assert rx.feed(_enc(P.CommandFrame(1, 2, 0, (0, 0)))) is None and rx.rejected["type"] == 1
     assert rx.feed(P.encode(P.StateFrame(7, 7000, 6, 0, (1, 2), (3, 4)), KEY, SID + 1)) is None
     assert rx.rejected["session"] == 1  # another session's frame

@@ -2,7 +2,7 @@
 
 ``leadthrough board-emulator --listen 127.0.0.1:PORT [--lockstep | --realtime]``
 
-* **Sessions** (protocol version 2): a HELLO tagged with the board's pre-shared key gets a
+* **Sessions** (protocol version 3): a HELLO tagged with the board's pre-shared key gets a
   WELCOME with a fresh session; the board binds to it (and to the sender's address) at the first
   frame tagged with that session's key. Until then the current session goes on, so a replayed
   HELLO opens nothing an attacker can use. State frames go only to the bound gateway.

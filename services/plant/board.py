@@ -10,7 +10,7 @@ the board's state frames into :class:`PlantReading` (SI units, through the robot
 * **realtime**: ``step`` sends the command and takes the newest state frame the board sent (the
   board runs on its own 1 kHz clock), waiting up to ``REALTIME_WAIT`` for one.
 
-The link is authenticated (protocol version 2): the gateway opens a session with the board's
+The link is authenticated (protocol version 3): the gateway opens a session with the board's
 pre-shared key (``board.key_file``) and every frame carries an HMAC tag of the session key.
 Frames of another session, bad tags, wrong version, length or shape, duplicate and out-of-order frames are rejected and
 counted, sequence gaps are counted as lost frames, and each kind is reported as an Event
@@ -187,7 +187,7 @@ class BoardPlant:
             f"{self.deploy_path}: board: no "
             + ("state frame" if self.client.session is not None else "session (WELCOME)")
             + f" from {host}:{port} within {timeout:g} s (is the board on, or `leadthrough board-emulator` "
-            "running, with the same board.key_file?)"
+            f"running, with the same board.key_file and protocol version {P.VERSION}?)"
         )
 
     # ---------------------------------------------------------------- Plant interface
