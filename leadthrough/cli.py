@@ -235,12 +235,21 @@ def _certs(args: argparse.Namespace) -> int:
 
 
 def _deploy_systemd(args: argparse.Namespace) -> int:
-    from leadthrough.systemd import write_units
+    from leadthrough.systemd import closed_to_others, write_units
     from services.common.deploy import load_deploy
 
-    written = write_units(load_deploy(args.deploy), args.host, Path(args.out), user=args.user)
+    deploy = load_deploy(args.deploy)
+    written = write_units(deploy, args.host, Path(args.out), user=args.user)
     for p in written:
         print(p)
+    closed = closed_to_others([Path(sys.executable).resolve(), Path(__file__).resolve(), deploy.path])
+    if closed is not None and args.user is None:
+        print(
+            f"WARNING deploy systemd: {closed} is closed to other users, and the interpreter, the code or the "
+            "deploy file lies behind it: the units' transient users cannot start them; install them under "
+            "/opt or /usr, or give --user",
+            file=sys.stderr,
+        )
     if args.analyze:
         from leadthrough.systemd import exposure
 

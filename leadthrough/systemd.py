@@ -106,6 +106,20 @@ def _under_home(paths: Iterable[Path]) -> bool:
     return any(p.is_relative_to(h) for p in paths for h in HOME_DIRS)
 
 
+def closed_to_others(paths: Iterable[Path]) -> Path | None:
+    """The first folder on the way to one of ``paths`` that users other than its owner cannot
+    enter (no ``o+x``), or None. A unit's transient user has no groups and no capabilities: an
+    interpreter or code behind such a folder (``/root/.pyenv`` in a 0700 ``/root``) cannot start."""
+    for p in paths:
+        for folder in reversed(Path(p).absolute().parents):
+            try:
+                if not folder.stat().st_mode & 0o001:
+                    return folder
+            except OSError:
+                return folder
+    return None
+
+
 def identity_of(name: str, host: str) -> str:
     """The certificate identity of unit ``name`` (a service, or ``router``) on ``host``."""
     return security.router_identity(host) if name == "router" else name
