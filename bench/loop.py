@@ -55,6 +55,7 @@ from services.common.config import DEPLOY_DIR as DEPLOY
 from services.common.deploy import load_deploy
 from services.common.robot import load_robot
 from services.recorder.mcap_file import read_messages
+from services.runtime.liveliness import live_on
 from services.runtime.node import session_config
 from services.runtime.process import set_priority
 
@@ -153,11 +154,7 @@ def service_round_trips(deploy_path: Path, n: int) -> tuple[list[float], list[fl
             ]
             deadline = time.monotonic() + 60
             while time.monotonic() < deadline:  # wait for the services' liveliness tokens
-                live = {
-                    str(r.ok.key_expr).rsplit("/", 1)[-1]
-                    for r in s.liveliness().get(keys.all_alive, timeout=1.0)
-                    if r.ok
-                }
+                live = live_on(s, keys)
                 if {"position", "sensor", "supervisor", "impedance"} <= live:
                     break
                 time.sleep(0.2)

@@ -104,6 +104,12 @@ class Keys:
         """Liveliness token of one service."""
         return f"{self.root}/alive/{service}"
 
+    def alive_of(self, full_key: str) -> str | None:
+        """The service whose liveliness token ``full_key`` is (``.../alive/plant`` -> ``plant``),
+        or None if it is none of a declared service of this robot."""
+        head, _, name = full_key.rpartition("/")
+        return name if head == f"{self.root}/alive" and name in SERVICES else None
+
     @property
     def all_alive(self) -> str:
         """Every service's liveliness token."""

@@ -35,6 +35,7 @@ import zenoh
 from contracts import LoopStats
 from services.common.deploy import LoadedDeploy, load_deploy
 from services.runtime import shutdown
+from services.runtime.liveliness import live_on
 from services.runtime.node import RESTART_ENV, session_config
 from services.runtime.options import ServiceOptions
 from services.runtime.process import PARENT_ENV, error_line
@@ -120,11 +121,7 @@ def live_services(deploy: LoadedDeploy, host: str, timeout: float = 1.0) -> list
 
     keys = Keys(load_robot(deploy.robot_path).name)
     with zenoh.open(session_config(deploy, host, mode="client")) as s:
-        return sorted(
-            str(r.ok.key_expr).rsplit("/", 1)[-1]
-            for r in s.liveliness().get(keys.all_alive, timeout=timeout)
-            if r.ok is not None
-        )
+        return sorted(live_on(s, keys, timeout))
 
 
 def service_argv(name: str, deploy_path: Path | str, host: str) -> list[str]:
@@ -401,11 +398,7 @@ def status(deploy_path: str, host: str | None, watch: float = 0.0) -> int:
             try:
                 while True:
                     time.sleep(max(watch, 1.2))  # LoopStats come about once a second
-                    live = {
-                        str(r.ok.key_expr).rsplit("/", 1)[-1]
-                        for r in s.liveliness().get(keys.all_alive, timeout=1.0)
-                        if r.ok is not None
-                    }
+                    live = live_on(s, keys)
                     print(
                         f"{'service':11s} {'state':5s} {'rate/Hz':>7} {'cpu%':>5} {'age ms p50':>10} {'p99':>6} "
                         f"{'max':>6} {'stale':>5} {'droppd':>6} {'inbox':>5}"

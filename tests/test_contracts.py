@@ -108,3 +108,14 @@ def test_built_equals_the_validated_message() -> None:
         built(MotorCommand, seq=1)
     with pytest.raises(TypeError, match=r"unknown fields \['torques'\]"):
         built(MotorCommand, **cmd, torques=[0.0, 0.0])
+
+
+def test_senders_and_tokens_are_named_by_their_keys() -> None:
+    k = Keys("fum_scara")
+    assert k.alive_of("leadthrough/fum_scara/alive/plant") == "plant"
+    assert k.alive_of("leadthrough/other/alive/plant") is None  # another robot's
+    assert k.alive_of("leadthrough/fum_scara/alive/evil") is None  # no such service
+    assert k.sender_of("leadthrough/fum_scara/events/sensor") == "sensor"
+    assert k.sender_of("leadthrough/fum_scara/stats/recorder") == "recorder"
+    assert k.sender_of("leadthrough/fum_scara/sensor/force") is None  # no per-service stream
+    assert k.sender_of("leadthrough/other/events/sensor") is None

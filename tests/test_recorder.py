@@ -29,6 +29,7 @@ from leadthrough.sandbox import isolated_deploy
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 from services.common.robot import load_robot
 from services.recorder.mcap_file import CHUNK_SIZE, NotFinishedError, RecordingWriter, read_messages
+from services.runtime.liveliness import live_on
 from services.runtime.node import session_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,7 +62,7 @@ def _wait_port(deploy: Path, timeout: float = 10.0) -> None:
 def _wait_alive(s: zenoh.Session, keys: Keys, name: str, timeout: float = 20.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        live = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in s.liveliness().get(keys.all_alive) if r.ok is not None}
+        live = live_on(s, keys)
         if name in live:
             return
         time.sleep(0.1)

@@ -41,6 +41,7 @@ from services.common import security
 from services.common.config import DEPLOY_DIR
 from services.common.deploy import LoadedDeploy, load_deploy
 from services.common.robot import load_robot
+from services.runtime.liveliness import live_on
 from services.runtime.node import session_config
 from tests.svc_util import load_run
 
@@ -122,7 +123,7 @@ def _endpoint_host(deploy: LoadedDeploy, host: str = "local") -> str:
 def _live(deploy: LoadedDeploy) -> set[str]:
     """The services whose liveliness token the observer sees."""
     with zenoh.open(session_config(deploy, next(iter(deploy.deploy.hosts)), mode="client")) as s:
-        return {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in s.liveliness().get(KEYS.all_alive, timeout=1.0) if r.ok}
+        return live_on(s, KEYS)
 
 
 def _attack(s: zenoh.Session, first: int, deploy: LoadedDeploy, seen: list[str]) -> None:

@@ -151,7 +151,7 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
                 # the next victim only once this one is back on the bus (a restart takes seconds)
                 def live() -> set[str]:
                     replies = s.liveliness().get(keys.all_alive, timeout=1.0)
-                    return {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok}
+                    return {n for r in replies if r.ok and (n := keys.alive_of(str(r.ok.key_expr)))}
 
                 while time.monotonic() < deadline and name not in live():
                     time.sleep(0.1)

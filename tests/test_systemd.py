@@ -27,6 +27,7 @@ from services.common import security
 from services.common.config import DEPLOY_DIR
 from services.common.deploy import LoadedDeploy, load_deploy
 from services.common.robot import load_robot
+from services.runtime.liveliness import live_on
 from services.runtime.node import session_config
 
 #: The highest ``systemd-analyze security`` exposure a generated service unit may have. Measured:
@@ -333,16 +334,14 @@ def _wait_alive(deploy: LoadedDeploy, name: str, procs: list[subprocess.Popen[by
     """The services whose liveliness token an observer session (the ``observer`` identity of the
     certs folder, as ``leadthrough status``) sees through the router, once ``name`` is among them
     (or the time is up, or a process ended)."""
-    alive = Keys(load_robot(deploy.robot_path).name).all_alive
+    keys = Keys(load_robot(deploy.robot_path).name)
     seen: set[str] = set()
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and all(p.poll() is None for p in procs):
         try:
             with zenoh.open(session_config(deploy, "local", mode="client")) as s:
                 while time.monotonic() < deadline and all(p.poll() is None for p in procs):
-                    seen = {
-                        str(r.ok.key_expr).rsplit("/", 1)[-1] for r in s.liveliness().get(alive, timeout=1.0) if r.ok
-                    }
+                    seen = live_on(s, keys)
                     if name in seen:
                         return seen
                     time.sleep(0.3)

@@ -56,6 +56,7 @@ from services.common.config import ConfigError, load_section
 from services.common.deploy import LoadedDeploy
 from services.common.robot import RobotConfig, load_robot
 from services.runtime import shutdown
+from services.runtime.liveliness import live_on
 from services.runtime.plausible import PLANT, Limits, RunClock, Verdict
 
 M = TypeVar("M", bound=Message)
@@ -856,10 +857,7 @@ def wait_alive(node: Node, services: Sequence[str], timeout: float) -> list[str]
     deadline = time.monotonic() + timeout
     missing = list(services)
     while missing and time.monotonic() < deadline and node.running:
-        live = set()
-        for reply in node.session.liveliness().get(node.keys.all_alive, timeout=0.5):
-            if reply.ok is not None:
-                live.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+        live = live_on(node.session, node.keys, 0.5)
         missing = [s for s in services if s not in live]
         if missing:
             time.sleep(0.05)
