@@ -14,7 +14,7 @@ The models reproduce the cores' difference equations exactly:
 
 * position PID (``services/position/core.py``): ``I_k = I_{k-1} + ki dt e_k``,
   ``D_k = (tau_d D_{k-1} + kd (e_k - e_{k-1})) / (tau_d + dt)``, ``u_k = kp e_k + I_k + D_k``
-  plus the feedforward ``ff_v qd_des + ff_a (qd_des_k - qd_des_{k-1}) / dt``;
+  (the core's velocity and acceleration feedforward act outside the loop broken here);
 * force filter (``services/sensor/core.py``): two stages ``s += a (u - s)``,
   ``a = 1 - exp(-2 pi f_c dt)``;
 * admittance (``services/impedance/core.py``): ``(M/dt + B) v_k = M/dt v_{k-1} + F_k``,
@@ -118,17 +118,6 @@ def pid(kp: float, ki: float, kd: float, tau_d: float, dt: float) -> ct.StateSpa
     return ct.ss(c)
 
 
-def feedforward(ff_velocity: float, ff_acceleration: float, dt: float) -> ct.StateSpace:
-    """Setpoint feedforward from ``q_des`` [rad] to torque [N*m], with ``qd_des`` the setpoint difference.
-
-    The impedance core sends ``qd_des_k = (q_des_k - q_des_{k-1}) / dt``; the position core adds
-    ``ff_v qd_des_k + ff_a (qd_des_k - qd_des_{k-1}) / dt``.
-    """
-    z = ct.tf([1.0, 0.0], [1.0], dt)
-    diff = (z - 1) / (dt * z)
-    return ct.ss(ff_velocity * diff + ff_acceleration * diff * diff)
-
-
 def servo_loop(
     inertia: float, viscous: float, kp: float, ki: float, kd: float, tau_d: float, dt: float, delay: float
 ) -> ct.StateSpace:
@@ -139,46 +128,6 @@ def servo_loop(
     """
     plant = joint_plant(inertia, viscous, dt, delay)
     return ct.series(pid(kp, ki, kd, tau_d, dt), plant[0, 0])
-
-
-def servo_closed(
-    inertia: float,
-    viscous: float,
-    kp: float,
-    ki: float,
-    kd: float,
-    tau_d: float,
-    ff_velocity: float,
-    ff_acceleration: float,
-    dt: float,
-    delay: float,
-) -> ct.StateSpace:
-    """Closed servo loop from setpoint ``q_des`` [rad] to ``(q, qd)`` [rad, rad/s], shape (2, 1).
-
-    ``u = C (q_des - q) + F q_des`` on the plant of :func:`joint_plant`.
-    """
-    plant = joint_plant(inertia, viscous, dt, delay)
-    c = pid(kp, ki, kd, tau_d, dt)
-    f = feedforward(ff_velocity, ff_acceleration, dt)
-    feedback_part = ct.series(_gain(np.array([[1.0, -1.0]]), dt), c)  # (q_des, q) -> C (q_des - q)
-    forward_part = ct.series(_gain(np.array([[1.0, 0.0]]), dt), f)  # (q_des, q) -> F q_des
-    open_ = ct.series(ct.parallel(feedback_part, forward_part), plant)  # (q_des, q) -> (q, qd)
-    return _close_q(open_, dt)
-
-
-def _gain(k: FloatArray, dt: float) -> ct.StateSpace:
-    """A static gain matrix ``k`` (p, m) as a discrete system."""
-    p, m = k.shape
-    return _ss(np.zeros((0, 0)), np.zeros((0, m)), np.zeros((p, 0)), k, dt)
-
-
-def _close_q(open_: ct.StateSpace, dt: float) -> ct.StateSpace:
-    """Close output 0 onto input 1 (unit positive feedback) and keep input 0: (q_des) -> (q, qd)."""
-    a, b, c, d = (np.asarray(m) for m in (open_.A, open_.B, open_.C, open_.D))
-    if np.any(d[:, 1] != 0):
-        raise ValueError("the plant must be strictly proper")
-    acl = a + b[:, 1:2] @ c[0:1, :]
-    return _ss(acl, b[:, 0:1], c, d[:, 0:1], dt)
 
 
 def force_filter(cutoff_hz: float, dt: float) -> ct.StateSpace:
@@ -221,22 +170,3 @@ def fractional_delay(samples: float, dt: float) -> ct.StateSpace:
     a = (1.0 - d) / (1.0 + d)
     thiran = ct.ss(ct.tf([a, 1.0], [1.0, a], dt))
     return ct.series(delay_chain(n, dt), thiran) if n else thiran
-
-
-def hand_loop(
-    servo: ct.StateSpace,
-    filt: ct.StateSpace,
-    adm: ct.StateSpace,
-    chain_delay: ct.StateSpace,
-    hand_stiffness: float,
-    hand_damping: float,
-) -> ct.StateSpace:
-    """Hand-guiding loop broken at the measured force, SISO, from force [N] to force [N].
-
-    ``F = -(K_h x + B_h xdot)`` (hand anchor fixed), measured through ``filt``, integrated by
-    the admittance ``adm`` into ``x_d``, delayed by ``chain_delay`` (transport plus pipeline),
-    followed by the closed servo ``servo`` giving ``(x, xdot)``. Returned as ``L`` with the
-    negative-feedback convention ``F_meas = -L F_meas``.
-    """
-    hand = _gain(np.array([[hand_stiffness, hand_damping]]), float(servo.dt))
-    return ct.series(filt, adm, chain_delay, servo, hand)
