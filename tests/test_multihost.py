@@ -265,9 +265,9 @@ def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_pre
 ) -> None:
     """Two attempts, as the realtime test: in this VM's CPU-steal phases the 16 ms heartbeat can
     trip on its own just before the cut while the watcher's view of the plant lags it by a few
-    hundred milliseconds, and then the run cannot show the cut's brake (CI, 2026-12-20: a trip
-    at 9.616 s, the operator re-pressing the switch as the link went down, the cut's own brake at
-    9.652 s). Each failed attempt is printed."""
+    hundred milliseconds, and then the run cannot show the cut's brake (a trip, the operator
+    re-pressing the switch as the link goes down, the cut's own brake tens of milliseconds
+    later). Each failed attempt is printed."""
     two_attempts("link-cut", lambda tmp: _check_link_cut(namespaces, tmp), tmp_path)
 
 

@@ -255,10 +255,9 @@ def _nice_browser(nice: int) -> None:
 def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
     """The page in headless Chromium: live values change while the mouse guides; teach and
     replay through the buttons (an MCAP appears, the arm moves); the stop button brakes the
-    arm within 20 ms of plant time. Two attempts, as the realtime tests: in a CPU-steal phase of
-    this VM the page's view lags the arm, and on CI (2026-12-20) the stop came when the arm
-    had slowed to 0.014 rad/s, below what the test counts as moving; each failed attempt is
-    printed."""
+    arm within 20 ms of plant time. Two attempts, as the realtime tests: in a CPU-steal phase
+    the page's view lags the arm, and the stop can come when the arm has slowed below what the
+    test counts as moving; each failed attempt is printed."""
     two_attempts("pendant", _check_pendant_page, tmp_path)
 
 
