@@ -23,6 +23,7 @@ import math
 import queue
 import time
 from collections import defaultdict
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal
 
@@ -92,10 +93,21 @@ def _extra(run: dict[str, dict[int, dict[str, Any]]], service: str, name: str) -
     return max((s["extra"].get(name, 0.0) for s in run.get(f"stats/{service}", {}).values()), default=0.0)
 
 
-def _watch(s: zenoh.Session, key: str) -> queue.SimpleQueue[dict[str, Any]]:
+def _chain_states(s: zenoh.Session, after: int, n: int) -> Iterator[dict[str, Any]]:
+    """The plant's chain states from seq ``after`` on, as the attacker sees them, until the
+    caller has taken ``n`` or 120 s have passed."""
     states: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
-    s.declare_subscriber(key, lambda smp: states.put(json.loads(smp.payload.to_bytes())))
-    return states
+    s.declare_subscriber(KEYS.plant_state_chain, lambda smp: states.put(json.loads(smp.payload.to_bytes())))
+    deadline = time.monotonic() + 120.0
+    taken = 0
+    while taken < n and time.monotonic() < deadline:
+        try:
+            m = states.get(timeout=1.0)
+        except queue.Empty:
+            continue
+        if m["seq"] >= after:
+            taken += 1
+            yield m
 
 
 def _forge_epoch(deploy: LoadedDeploy, after: int, n: int) -> tuple[int, int]:
@@ -105,15 +117,7 @@ def _forge_epoch(deploy: LoadedDeploy, after: int, n: int) -> tuple[int, int]:
     every = deploy.deploy.rates.chain_every
     sent, first = 0, -1
     with zenoh.open(_attacker(deploy, "sensor")) as s:
-        states = _watch(s, KEYS.plant_state_chain)
-        deadline = time.monotonic() + 120.0
-        while sent < n and time.monotonic() < deadline:
-            try:
-                m = states.get(timeout=1.0)
-            except queue.Empty:
-                continue
-            if m["seq"] < after:
-                continue
+        for m in _chain_states(s, after, n):
             first = m["seq"] if first < 0 else first
             k = sent * every
             forged = ForceSample(
@@ -174,15 +178,7 @@ def _forge_replay(deploy: LoadedDeploy, after: int, n: int, offset: float) -> in
     period = deploy.deploy.rates.chain_period
     sent = 0
     with zenoh.open(_attacker(deploy, "replay")) as s:
-        states = _watch(s, KEYS.plant_state_chain)
-        deadline = time.monotonic() + 120.0
-        while sent < n and time.monotonic() < deadline:
-            try:
-                m = states.get(timeout=1.0)
-            except queue.Empty:
-                continue
-            if m["seq"] < after:
-                continue
+        for m in _chain_states(s, after, n):
             q_des = [m["q"][0] + offset, m["q"][1] - offset]
             sp = JointSetpoint(
                 epoch=m["epoch"],

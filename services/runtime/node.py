@@ -42,7 +42,6 @@ import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import Any, Generic, TypeVar
 
 import zenoh
@@ -120,14 +119,6 @@ def session_config(deploy: LoadedDeploy, host: str, mode: str = "peer", identity
     return c
 
 
-def _exists(p: Path) -> bool:
-    """Whether file ``p`` exists (one in a folder this process may not enter: no, as far as it knows)."""
-    try:
-        return p.is_file()
-    except OSError:
-        return False
-
-
 def secure_session(c: zenoh.Config, deploy: LoadedDeploy, mode: str, identity: str | None, host: str) -> None:
     """mTLS with ``identity``'s certificate from ``host``'s certificate folder (made on first use
     if the deploy file says ``security.create``), checked first (its cell's common name, not on
@@ -155,10 +146,9 @@ def secure_session(c: zenoh.Config, deploy: LoadedDeploy, mode: str, identity: s
         keys = security.readable_ca_keys(deploy.certs_dir)
         if keys and not d.security.create:
             raise ConfigError(f"{deploy.path}: security.certs: the CA key {keys[0]} is readable: move it offline")
-        here = next((k for k in [*keys, security.ca_dir_of(deploy.certs_dir) / "ca.key"] if _exists(k)), None)
-        if d.security.create and here is not None:
+        if d.security.create and keys:
             print(
-                f"[security] WARNING {host}: the CA key {here} is on this machine (security.create: development "
+                f"[security] WARNING {host}: the CA key {keys[0]} is on this machine (security.create: development "
                 "only; whoever reads it can mint any identity)",
                 file=sys.stderr,
                 flush=True,
