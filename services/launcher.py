@@ -170,6 +170,10 @@ class Launcher:
         if not self.quiet:
             print(f"[up] {text}", file=sys.stderr, flush=True)
 
+    def warn(self, text: str) -> None:
+        """A line on stderr even when quiet: something went wrong (a run's log must say it)."""
+        print(f"[up] WARNING {text}", file=sys.stderr, flush=True)
+
     def _spawn(self, c: Child) -> None:
         env = {**os.environ, RESTART_ENV: str(c.restarts), PARENT_ENV: str(os.getpid())}
         c.proc = subprocess.Popen(
@@ -270,12 +274,12 @@ class Launcher:
             try:
                 c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                self.say(f"{c.label} did not stop within {grace} s of SIGTERM: killing it")
+                self.warn(f"{c.label} did not stop within {grace} s of SIGTERM: killing it")
                 c.proc.kill()
                 try:  # a SIGKILLed process is gone at once unless stuck in the kernel (state D)
                     c.proc.wait(timeout=KILL_WAIT)
                 except subprocess.TimeoutExpired:
-                    self.say(f"{c.label} still there {KILL_WAIT:g} s after SIGKILL (stuck in the kernel?): leaving it")
+                    self.warn(f"{c.label} still there {KILL_WAIT:g} s after SIGKILL (stuck in the kernel?): leaving it")
 
     def stop(self) -> None:
         """SIGTERM every child (services first, the recorder after them, so it keeps their last
