@@ -105,7 +105,16 @@ def verdict(r: dict[str, dict[str, Any]]) -> list[str]:
         ("joint-limit baseline reaches an end stop", jb["end_stop_contacts"] >= 1),
     ]
     checks += [(f"{k}: stale setpoints <= 1 %", r[k]["stale_setpoint_fraction"] <= STALE_MAX) for k in r]
+    checks += [(f"{k}: no brake of the link watchdog", r[k].get("brakes", 0) == 0) for k in r]
     return [what for what, ok in checks if not ok]
+
+
+def _watchdog(r: dict[str, dict[str, Any]]) -> str:
+    """Holds (time held) and brakes of the link watchdog, summed over the row's runs."""
+    holds = sum(int(x.get("holds", 0)) for x in r.values())
+    held = sum(float(x.get("hold_s", 0.0)) for x in r.values())
+    brakes = sum(int(x.get("brakes", 0)) for x in r.values())
+    return f"{holds} ({held * 1e3:.0f} ms), {brakes}"
 
 
 def _fmt(r: dict[str, dict[str, Any]]) -> str:
@@ -119,7 +128,8 @@ def _fmt(r: dict[str, dict[str, Any]]) -> str:
         f"{j['chain_lag_ms']} | "
         f"{sb['min_kappa']:.4f}{' CROSSED' if sb['crossed_kappa_low'] else ''}, "
         f"{100 * sb['stale_setpoint_fraction']:.2f} % / {jb['end_stop_contacts']}, "
-        f"{100 * jb['stale_setpoint_fraction']:.2f} % | " + ("yes" if not miss else "**no**: " + "; ".join(miss))
+        f"{100 * jb['stale_setpoint_fraction']:.2f} % | {_watchdog(r)} | "
+        + ("yes" if not miss else "**no**: " + "; ".join(miss))
     )
 
 
@@ -138,8 +148,9 @@ def main() -> None:
     lines = [
         "| setup | singularity: events, min κ, stale, chain lag p50/p99 [ms] "
         "| joint limits: events, end-stop contacts, stale, chain lag [ms] "
-        "| baselines: singularity min κ, stale / joint-limit end-stop contacts, stale | meets the target |",
-        "| --- | --- | --- | --- | --- |",
+        "| baselines: singularity min κ, stale / joint-limit end-stop contacts, stale "
+        "| link watchdog: holds (held), brakes | meets the target |",
+        "| --- | --- | --- | --- | --- | --- |",
     ]
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="leadthrough-rt-") as tmp:
@@ -152,7 +163,8 @@ def main() -> None:
     body = "\n".join(lines) + (
         "\n\nTarget (issue 11): singularity 4 events and κ never below the lower band; joint limits [1, 1] "
         "events and no end-stop contact; the baselines (supervisor off) still cross: κ below the lower band, "
-        "an end-stop contact; stale ≤ 1 % in every run. "
+        "an end-stop contact; stale ≤ 1 % and no brake of the link watchdog in every run (holds: the arm held "
+        "at the measured pose on late setpoints, guiding resumed by itself; brakes: guiding needed a fresh press). "
         f"Load average before the run {load0:.1f}, after {os.getloadavg()[0]:.1f} (2 cores); "
         f"{time.monotonic() - t0:.0f} s."
     )

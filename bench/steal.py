@@ -11,10 +11,11 @@ Each row runs the singularity experiment in realtime (``leadthrough experiment s
 --mode realtime --isolate``, the real distributed system with the FMU) at one duty, rounds
 alternated so drift of the machine hits every duty alike, and reports what the operator feels:
 
-* **brakes**: the position controller's watchdog Events "link or hand chain lost" / "hand chain
-  too late" (the arm braked under the hand; guiding needs release and a fresh press), per minute;
-* **holds**: rising edges of ``holding`` in the plant's states (the controller held the arm on
-  stale setpoints), per minute, and the time held;
+* **brakes**: the link watchdog's brakes (the arm braked under the hand; guiding needs release
+  and a fresh press), per minute;
+* **holds**: its holds (the arm held at the measured pose on late setpoints; guiding resumes by
+  itself), per minute, and the time held (both from the recording:
+  :func:`leadthrough.experiments.analysis.link_watchdog`);
 * the stale fraction of guiding cycles, the chain lag, the plant's overruns (cycles finished
   past their deadline, from its closing Event);
 * the tool speed: its largest value while guiding against the reduced-speed limit
@@ -43,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from bench._readme import update_readme
-from leadthrough.experiments.analysis import load_recording, rising_edges
+from leadthrough.experiments.analysis import link_watchdog, load_recording
 from leadthrough.experiments.harness import run_experiment
 from leadthrough.gains import load_gains
 from leadthrough.sandbox import isolated_deploy
@@ -52,8 +53,6 @@ from services.common.deploy import load_deploy
 
 PERIOD = 0.020  # s: one burst of the thief and its pause
 _OVERRUNS = re.compile(r"\boverruns (\d+)")
-#: the Events that mean the arm braked under the hand (the position controller's watchdog)
-BRAKE_WORDS = ("link or hand chain lost", "hand chain too late")
 
 # The thief: a loop the bench starts per core. Written out here (not a module of the project:
 # nothing the user runs imports it); it checks its arguments, pins itself, takes SCHED_FIFO if
@@ -122,12 +121,8 @@ def measure(mcap: Path, section: dict[str, Any], max_speed: float) -> dict[str, 
     """The figures of one run from its recording and its analysed section."""
     run = load_recording(mcap)
     minutes = max(run.duration, 1e-9) / 60.0
-    brakes = [
-        e for e in run.events if e.get("kind") == "watchdog" and any(w in str(e.get("detail", "")) for w in BRAKE_WORDS)
-    ]
-    holding = run.holding.astype(bool)
+    wd = link_watchdog(run)
     dt = np.diff(run.t)
-    held_s = float(np.sum(dt[holding[1:]])) if len(dt) else 0.0
     guiding = run.enabling.astype(bool)
     speed = np.zeros(0)
     if len(run.t) > 1:
@@ -135,9 +130,10 @@ def measure(mcap: Path, section: dict[str, Any], max_speed: float) -> dict[str, 
         ok = dt > 0
         speed = np.where(ok, step / np.where(ok, dt, 1.0), 0.0)[guiding[1:]]
     return {
-        "brakes_per_min": len(brakes) / minutes,
-        "holds_per_min": rising_edges(holding) / minutes,
-        "held_s": held_s,
+        "brakes_per_min": wd["brakes"] / minutes,
+        "holds_per_min": wd["holds"] / minutes,
+        "held_s": wd["hold_s"],
+        "braked_s": wd["brake_s"],
         "stale": float(section["stale_setpoint_fraction"]),
         "lag": section["chain_lag_ms"],
         "overruns": overruns(run.events),
@@ -213,7 +209,8 @@ def main() -> None:
         f"\n\nThe singularity experiment in realtime (single host, FMU plant, SCHED_FIFO services), "
         f"{args.rounds} round(s) alternating the duties; the thief spins on every core in bursts of "
         f"{PERIOD * 1e3:.0f} ms periods above the services' priority. Brakes: the arm braked under the hand "
-        "(release and press again); holds: the controller held the arm on stale setpoints. Reduced-speed "
+        "(release and press again); holds: the arm held at the measured pose on late setpoints, guiding "
+        "resumed by itself. Reduced-speed "
         f"limit {max_speed:.2f} m/s. Load average before {load0:.1f}, after {os.getloadavg()[0]:.1f} (2 cores); "
         f"{time.monotonic() - t0:.0f} s."
     )

@@ -145,7 +145,8 @@ class ForceSample(Message):
     """Operator force [N] in the base frame, tared and filtered; invalid samples carry zero force.
 
     It carries what its consumers need of the state it was computed from (``seq``, ``time``):
-    the joint angles q [rad], the enabling switch, and ``engaged`` (motors on, brake off).
+    the joint angles q [rad], the enabling switch, and ``engaged`` (motors on, brake off, and
+    the position controller following its setpoints rather than holding the arm).
     ``taring``: the bias is still being collected (the enabling switch is not honoured yet).
     """
 

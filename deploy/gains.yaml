@@ -120,22 +120,39 @@ position:
     - {kp: 3600.0, ki: 10000.0, kd: 108.0, tau_d: 0.0008, ff_velocity: 1.0, ff_acceleration: 0.0}
     - {kp: 540.0,  ki: 1500.0,  kd: 16.2,  tau_d: 0.0008, ff_velocity: 0.5, ff_acceleration: 0.0}
   velocity_filter_tau: 0.002       # s
-  setpoint_timeout: 0.020          # s: an older setpoint -> hold the measured position
-  # The hand chain's heartbeat: a setpoint every 5 ms (200 Hz). No new one for link_timeout (a
-  # cut link, a stalled service): brake, until the enabling switch is released and pressed
-  # again. 16 ms + the cycle or two that apply the brake: braked within 20 ms of the last
-  # setpoint that came through, i.e. of the cut. The chain's lag may grow by up to 11 ms (16 ms
-  # less the 5 ms period) from one setpoint to the next before it trips; a setpoint answering a
-  # measurement older than link_max_lag brakes as well (a chain too late to guide by).
-  link_timeout: 0.016              # s
+  # The hand chain's setpoints are the servo side's heartbeat. The link watchdog has two tiers
+  # (services/position/core.py GuidingLatch and LinkTiers; docs/operations.md "Fail safe"):
+  # - late (hold): no new setpoint came for hold_after, or the newest is more than
+  #   setpoint_timeout past its own time. The controller holds the measured pose (stiffer, never
+  #   easier to move), its command and so the plant's state say so, the impedance re-anchors on
+  #   the measured pose, and guiding resumes by itself on the first fresh setpoint computed
+  #   during the hold that lies within resume_tolerance of the pose: no jump. hold_after is three
+  #   chain periods at 100 Hz (two setpoints missing): one late setpoint only extrapolates the
+  #   reference. setpoint_timeout bounds that extrapolation (0.5 a t^2 <= 1.3 mm at the hand's
+  #   ~1 m/s^2) and lets a steadily slow chain (two hosts, a board) guide.
+  # - lost (brake): no new setpoint for brake_after, a hold not resumed within brake_after, more
+  #   than holds_max holds within holds_window, or a setpoint answering a measurement older than
+  #   link_max_lag. Brake on; guiding again only after the enabling switch is released and
+  #   pressed again. A cut link is held within hold_after and braked within brake_after (plus
+  #   the cycle that applies each) of the last setpoint that came through; the operator feels a
+  #   catch, and the arm is stiff all the while. More than three catches in two seconds is a
+  #   link nobody can guide by: a clear stop instead of a stutter.
+  setpoint_timeout: 0.050          # s past the setpoint's own time
+  hold_after: 0.030                # s since the newest setpoint came
+  brake_after: 0.100               # s
+  holds_max: 3
+  holds_window: 2.0                # s
   link_max_lag: 0.1                # s
   resume_tolerance: 0.001          # rad: guiding resumes only from the measured pose (<= 0.9 mm at the tool)
 
 sensor:
-  # [assumption] corner of each of two first-order stages, run at the chain rate (200 Hz). Hand
-  # motion is < 5 Hz; 30 Hz cost the hand loop 2.5 deg more than 50 Hz (group delay 10.6 vs
-  # 6.4 ms at its ~7 rad/s crossover), which it cannot spare. At 50 Hz the filtered noise is
-  # ~0.13 N rms for the 0.2 N sensor, still below a quarter of the 0.5 N force deadband.
-  cutoff_hz: 50.0
+  # [assumption] corner of each of two first-order stages, run at the chain rate (100 Hz) and
+  # discretised exactly (pole exp(-2 pi f_c T)), so any corner is stable; a lower one filters
+  # more and delays more. Hand motion is < 5 Hz; the hand loop's phase margin sets the floor
+  # (check-stability at 100 Hz: 40 Hz 26.1 deg, 35 Hz 25.6, 30 Hz 25.0, 25 Hz 24.0 < the 25
+  # required). 40 Hz keeps the margin the loop had at 200 Hz with 50 Hz (25.9 deg); the
+  # filtered noise is 0.17 N rms for the 0.2 N sensor (a sample every 10 ms), the 0.5 N force
+  # deadband ~3 of it.
+  cutoff_hz: 40.0
   tare_time: 0.2                   # s averaged at start-up as the bias (a time: the same at any chain rate)
 

@@ -9,29 +9,13 @@ from __future__ import annotations
 
 import json
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from mcap.reader import make_reader
 
 from services.recorder.mcap_file import read_messages
-
-
-def two_attempts(what: str, check: Callable[[Path], None], tmp_path: Path) -> None:
-    """Run ``check`` in ``tmp_path/attempt0``, and once more in ``attempt1`` if an assertion
-    fails: a realtime run on this shared VM is timing-sensitive (its CPU-steal phases trip the
-    heartbeat, lag a watcher's view of the plant). Each failed attempt is printed; both failing
-    fails the test with both messages."""
-    failures = []
-    for attempt in range(2):
-        try:
-            check(tmp_path / f"attempt{attempt}")
-            return
-        except AssertionError as exc:
-            failures.append(str(exc))
-            print(f"{what} attempt {attempt + 1} failed: {exc}")
-    raise AssertionError(f"both {what} attempts failed:\n" + "\n".join(failures))
 
 
 def back_and_forth(pairs: int) -> str:

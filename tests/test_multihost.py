@@ -40,7 +40,8 @@ from leadthrough.sandbox import ROOT, UpRun, isolated_deploy, start_up
 from services.common.config import DEPLOY_DIR
 from services.common.deploy import load_deploy
 from services.common.robot import fk2, load_robot
-from tests.svc_util import events, load_run, two_attempts
+from services.position.core import BRAKE, HOLD
+from tests.svc_util import events, load_run
 
 pytestmark = pytest.mark.slow
 DURATION = 4.0
@@ -260,15 +261,13 @@ def _watch(ns: str, deploy: Path) -> tuple[subprocess.Popen[str], list[tuple[flo
     return proc, seen
 
 
-def test_link_cut_brakes_within_20_ms_and_guiding_resumes_only_after_a_fresh_press(
+def test_link_cut_holds_then_brakes_and_guiding_resumes_only_after_a_fresh_press(
     namespaces: dict[str, str], tmp_path: Path
 ) -> None:
-    """Two attempts, as the realtime test: in this VM's CPU-steal phases the 16 ms heartbeat can
-    trip on its own just before the cut while the watcher's view of the plant lags it by a few
-    hundred milliseconds, and then the run cannot show the cut's brake (a trip, the operator
-    re-pressing the switch as the link goes down, the cut's own brake tens of milliseconds
-    later). Each failed attempt is printed."""
-    two_attempts("link-cut", lambda tmp: _check_link_cut(namespaces, tmp), tmp_path)
+    """The veth between the hosts goes down for 0.5 s while the operator guides: the arm is held
+    within ``hold_after`` and braked within ``brake_after`` of the newest setpoint that came
+    through, and guiding resumes only after the switch is released and pressed again."""
+    _check_link_cut(namespaces, tmp_path / "run")
 
 
 def _check_link_cut(namespaces: dict[str, str], tmp_path: Path) -> None:
@@ -336,16 +335,21 @@ def _check_link_cut(namespaces: dict[str, str], tmp_path: Path) -> None:
     st, sp, hand = run["plant/state"], run["setpoint"], run["operator/hand"]
     robot = load_robot()
     l1, l2 = robot.links[0].length, robot.links[1].length
-    timeout = load_gains().position.link_timeout
+    tiers = load_gains().position.tiers()
     by_time = [st[c] for c in sorted(st)]
     assert by_time[-1]["time"] > t_up + 3.0, "the run ended too soon after the cut"
     guiding = [s for s in by_time if t_cut - 0.05 <= s["time"] <= t_cut]
     assert guiding and guiding[-1]["status"]["enabling"] and not guiding[-1]["status"]["brake"], "not guiding"
-    # braked within 20 ms of the newest setpoint that came through to the rt host (the link was
-    # cut after it came), and the position controller said why, with how long ago it came
+    # held within hold_after and braked within brake_after of the newest setpoint that came
+    # through to the rt host (the link was cut after it came), and the position controller said
+    # why, with how long ago it came
     said = [e for e in events(run) if e["service"] in ("position", "plant") and e["kind"] == "watchdog"]
     lost = next(e for e in said if "link or hand chain lost" in e["detail"] and e["time"] >= guiding[-1]["time"])
+    assert lost["detail"].startswith(BRAKE), lost
     assert "brake on" in lost["detail"] and "enabling switch" in lost["detail"], lost
+    late = [e for e in said if e["detail"].startswith(HOLD) and guiding[-1]["time"] <= e["time"] <= lost["time"]]
+    assert late and late[-1]["value"] <= tiers.hold_after + 0.0011, late  # the first cycle it is late
+    assert lost["time"] - late[-1]["time"] == pytest.approx(tiers.brake_after - tiers.hold_after, abs=0.0015)
     t_seen = lost["time"] - lost["value"]  # the plant time the newest setpoint came to the position controller
 
     # the recording agrees: each state echoes the command the plant applied (its seq: the state it
@@ -373,8 +377,12 @@ def _check_link_cut(namespaces: dict[str, str], tmp_path: Path) -> None:
         f"at {braked['time']:.3f} s, {delay * 1e3:.1f} ms after it came ({(braked['time'] - t_sp) * 1e3:.1f} ms "
         f"after its measurement, {(braked['time'] - t_cut) * 1e3:.0f} ms after the cut); link up at t~{t_up:.3f} s"
     )
-    assert lost["value"] <= timeout + 0.0011  # the first cycle the setpoint is too old
-    assert delay <= 0.020, delay  # the cycle the command is sent in, the state that shows it, one late
+    assert lost["value"] <= tiers.brake_after + 0.0011  # the first cycle the setpoint is lost
+    # the cycle the command is sent in, the state that shows it, one late
+    assert delay <= tiers.brake_after + 0.004, delay
+    # held, not braked, from the hold until the brake: stiff at the measured pose
+    between = [s for s in by_time if late[-1]["time"] + 0.0015 < s["time"] < lost["time"]]
+    assert between and all(s["applied"]["holding"] and not s["status"]["brake"] for s in between)
     assert not braked["status"]["enabled"]
     # braked all the while the link is down
     assert all(s["status"]["brake"] for s in by_time if braked["time"] <= s["time"] <= t_up)

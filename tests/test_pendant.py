@@ -29,7 +29,7 @@ from services.common import security
 from services.common.config import DEPLOY_DIR
 from services.operator.core import PendantHand
 from services.plant.watchdog import CommandWatchdog
-from tests.svc_util import read_standard, two_attempts
+from tests.svc_util import read_standard
 
 CHROMIUM = Path("/usr/bin/chromium")
 FLAGS = [
@@ -255,14 +255,7 @@ def _nice_browser(nice: int) -> None:
 def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
     """The page in headless Chromium: live values change while the mouse guides; teach and
     replay through the buttons (an MCAP appears, the arm moves); the stop button brakes the
-    arm within 20 ms of plant time. Two attempts, as the realtime tests: in a CPU-steal phase
-    the page's view lags the arm, and the stop can come when the arm has slowed below what the
-    test counts as moving; each failed attempt is printed."""
-    two_attempts("pendant", _check_pendant_page, tmp_path)
-
-
-def _check_pendant_page(tmp_path: Path) -> None:
-    tmp_path.mkdir(parents=True)
+    arm within 20 ms of plant time."""
     sync_playwright = _playwright()
     # servo: process: the round trip paces the lockstep run near real time; with the servo in
     # the plant's process lockstep runs flat out (~1.6x real time) and takes both cores from
@@ -409,6 +402,10 @@ def _check_pendant_page(tmp_path: Path) -> None:
                 i += 1
                 page.mouse.move(*px(x3 - 0.002 * i * ux, y3 - 0.002 * i * uy))
                 time.sleep(0.05)
+            # the cursor leads the arm by 6 cm more: the hand spring keeps the arm moving for a
+            # few tenths of a second of plant time, however late the page's view of it is
+            i += 30
+            page.mouse.move(*px(x3 - 0.002 * i * ux, y3 - 0.002 * i * uy))
             sb = page.locator("#stop").bounding_box()
             page.touchscreen.tap(sb["x"] + sb["width"] / 2, sb["y"] + sb["height"] / 2)
             page.wait_for_function("() => window.pendant.state.status.estop", timeout=5_000)

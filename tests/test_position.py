@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 
 import pytest
 
@@ -13,6 +14,7 @@ from services.position.core import (
     Gate,
     GuidingLatch,
     JointGains,
+    LinkTiers,
     PositionConfig,
     PositionController,
     PositionInput,
@@ -111,8 +113,8 @@ def test_anti_windup_limits_overshoot() -> None:
 
 def test_stale_setpoint_holds_measured_position() -> None:
     ctrl = _one()
-    qs, _ = _sim(ctrl, 0.5, 1500, t_sp_stale_after=0.05)
-    q_at_stale = qs[int((0.05 + 0.02) / DT)]
+    qs, _ = _sim(ctrl, 0.5, 1500, t_sp_stale_after=0.01)
+    q_at_stale = qs[int((0.01 + ctrl.cfg.setpoint_timeout) / DT)]
     assert qs[-1] == pytest.approx(q_at_stale, abs=0.02)
     assert abs(qs[-1] - 0.5) > 0.1  # it did not go on to the old target
 
@@ -144,58 +146,127 @@ def test_wrong_length_rejected(gains: Gains) -> None:
 
 
 # --------------------------------------------------------------------------- guiding latch
-TIMEOUT, TOL = 0.016, 0.001
+TIERS = LinkTiers(hold_after=0.030, brake_after=0.100, horizon=0.050, max_lag=0.1, holds_max=3, holds_window=2.0)
+TOL = 0.001
 Q = (0.3, 1.2)
 
 
 def _latch_running() -> GuidingLatch:
     """A latch that has seen the switch released, then guiding: following guiding setpoints."""
-    latch = GuidingLatch(TIMEOUT, TOL)
+    latch = GuidingLatch(TIERS, TOL)
     assert latch.step(0.0, Q, None, -1.0, Q) == Gate(False, True)  # no setpoint yet: braked, silently
     assert latch.step(0.010, Q, "idle", 0.005, Q) == Gate(False, False)  # switch released: brake off, silently
     assert latch.step(0.015, Q, "guiding", 0.015, Q) == Gate(True, False)  # pressed: guiding, silently
     return latch
 
 
-def test_latch_brakes_when_setpoints_stop_and_says_why() -> None:
+def _first(gates: list[tuple[int, Gate]], pred: Callable[[Gate], bool]) -> int:
+    return next(k for k, g in gates if pred(g))
+
+
+def test_latch_holds_when_setpoints_are_late_then_brakes_when_they_stay_away() -> None:
     latch = _latch_running()
     t_last = 0.100  # the newest guiding setpoint's time; none comes after it
     assert latch.step(t_last, Q, "guiding", t_last, Q).follow
-    gates = [(k, latch.step(t_last + k * DT, Q, "guiding", t_last, Q)) for k in range(1, 40)]
-    first = next(k for k, g in gates if g.brake)
-    assert TIMEOUT - 1e-9 <= first * DT <= TIMEOUT + DT + 1e-9  # the first cycle it is more than the timeout old
-    assert all(g.follow and not g.event for k, g in gates if k < first)
-    g = gates[first - 1][1]
-    assert not g.follow and "brake on" in g.event and g.value == pytest.approx(first * DT)
-    assert re.search(r"newest setpoint came 1[67] ms ago \(limit 16 ms\)", g.event), g.event
-    assert all(g.brake and not g.follow and not g.event for k, g in gates if k > first)  # said once
+    gates = [(k, latch.step(t_last + k * DT, Q, "guiding", t_last, Q)) for k in range(1, 140)]
+    hold = _first(gates, lambda g: g.hold)
+    assert TIERS.hold_after - 1e-9 <= hold * DT <= TIERS.hold_after + DT + 1e-9
+    assert all(g == Gate(True, False) for k, g in gates if k < hold)  # extrapolated, silently
+    g = gates[hold - 1][1]
+    assert not g.follow and not g.brake and "holding the arm" in g.event and g.value == pytest.approx(hold * DT)
+    assert re.search(r"newest came 3[01] ms ago", g.event), g.event
+    brake = _first(gates, lambda g: g.brake)
+    assert TIERS.brake_after - 1e-9 <= brake * DT <= TIERS.brake_after + DT + 1e-9  # lost: from the last arrival
+    assert all(g == Gate(False, False, hold=True) for k, g in gates if hold < k < brake)  # held, said once
+    g = gates[brake - 1][1]
+    assert "link or hand chain lost" in g.event and "(limit 100 ms)" in g.event and "brake on" in g.event
+    assert all(g == Gate(False, True) for k, g in gates if k > brake)  # said once
+    assert (latch.holds, latch.brakes) == (1, 1)
+    assert latch.hold_s == pytest.approx((brake - hold) * DT, abs=2 * DT)
+    assert latch.brake_s == pytest.approx((139 - brake) * DT, abs=2 * DT)
+
+
+def test_latch_resumes_after_a_hold_only_from_a_setpoint_of_the_held_pose() -> None:
+    """Late setpoints hold the arm; the ones computed before the hold showed (the impedance had
+    not re-anchored yet) or off the pose are passed over; the first computed during the hold
+    from the measured pose resumes guiding, without a fresh press."""
+    latch = _latch_running()
+    latch.step(0.100, Q, "guiding", 0.095, Q, 0.100)
+    t_hold = 0.131
+    g = latch.step(t_hold, Q, "guiding", 0.095, Q, 0.100)
+    assert g.hold and not g.brake and latch.phase == "holding"
+    ahead = (Q[0] + 0.01, Q[1])  # where the impedance had got to under the hand meanwhile
+    g = latch.step(0.140, Q, "guiding", 0.125, ahead, 0.140)  # came now, computed before the hold
+    assert g == Gate(False, False, hold=True)
+    g = latch.step(0.150, Q, "guiding", 0.145, (Q[0] + 2 * TOL, Q[1]), 0.150)  # after, but 2 mrad off
+    assert g == Gate(False, False, hold=True)
+    g = latch.step(0.160, Q, "guiding", 0.155, (Q[0] + 0.0004, Q[1]), 0.160)  # re-anchored: resumes
+    assert g.follow and not g.brake and not g.hold and "guiding again after a hold of 29 ms" in g.event
+    assert g.value == pytest.approx(0.029)
+    assert latch.step(0.161, Q, "guiding", 0.155, Q, 0.160) == Gate(True, False)
+    assert (latch.holds, latch.brakes) == (1, 0) and latch.hold_s == pytest.approx(0.029)
+
+
+def test_latch_brakes_a_hold_that_does_not_resume() -> None:
+    latch = _latch_running()
+    latch.step(0.100, Q, "guiding", 0.095, Q, 0.100)
+    assert latch.step(0.131, Q, "guiding", 0.095, Q, 0.100).hold
+    off = (Q[0] + 0.005, Q[1])  # fresh setpoints keep coming, never from the held pose
+    gates = [(k, latch.step(0.131 + k * DT, Q, "guiding", 0.131 + k * DT, off, 0.131 + k * DT)) for k in range(1, 120)]
+    brake = _first(gates, lambda g: g.brake)
+    assert brake * DT == pytest.approx(TIERS.brake_after + DT, abs=1.5 * DT)
+    assert "hold not resumed within 100 ms" in gates[brake - 1][1].event
+    assert latch.brakes == 1
+
+
+def test_latch_brakes_when_holds_come_too_often_and_not_when_they_are_rare() -> None:
+    def hold_and_resume(latch: GuidingLatch, t: float) -> Gate:
+        latch.step(t, Q, "guiding", t - 0.005, Q, t)
+        g = latch.step(t + 0.031, Q, "guiding", t - 0.005, Q, t)
+        if g.hold:
+            assert latch.step(t + 0.040, Q, "guiding", t + 0.035, Q, t + 0.040).follow
+        return g
+
+    latch = _latch_running()
+    gates = [hold_and_resume(latch, 0.1 + 0.5 * k) for k in range(4)]  # four within 2 s
+    assert [g.hold for g in gates] == [True, True, True, False]
+    assert gates[3].brake and "link unreliable: 4 holds within 2 s (limit 3)" in gates[3].event
+    assert (latch.holds, latch.brakes) == (3, 1)
+    latch = _latch_running()
+    gates = [hold_and_resume(latch, 0.1 + 0.7 * k) for k in range(10)]  # three within any 2 s
+    assert all(g.hold and not g.brake for g in gates) and latch.brakes == 0 and latch.holds == 10
 
 
 def test_latch_times_the_heartbeat_by_arrival_so_a_slow_live_chain_guides_on() -> None:
-    """Setpoints every 5 ms that answer measurements 14 ms old (two hosts, a board plant): the
-    lag is above the 11 ms that timing by the measurement allowed, and still guiding goes on;
-    when they stop, the brake comes ``timeout`` after the last one came, whatever its lag."""
+    """Setpoints every 10 ms that answer measurements 25 ms old (two hosts, a board plant, a
+    busy machine): guiding goes on; when they stop, the hold comes ``hold_after`` after the
+    last one came, whatever its lag."""
     latch = _latch_running()
-    period, lag = 0.005, 0.014
+    period, lag = 0.010, 0.025
     seen = 0.1
     for k in range(1, 2000):  # 2 s at 1 kHz
         t = 0.1 + k * DT
-        if k % 5 == 0:
+        if k % 10 == 0:
             seen = t  # a new setpoint came
-        g = latch.step(t, Q, "guiding", seen - lag, Q, seen)
+        g = latch.step(t, Q, "guiding", seen - lag, Q, seen, seen - lag + period)
         assert g == Gate(True, False), (k, g)
     t_last = seen
     gates = [(k, latch.step(t_last + k * DT, Q, "guiding", t_last - lag, Q, t_last)) for k in range(1, 40)]
-    first = next(k for k, g in gates if g.brake)
-    assert TIMEOUT - 1e-9 <= first * DT <= TIMEOUT + DT + 1e-9  # from the last arrival, not its measurement
-    g = gates[first - 1][1]
-    assert "came 1" in g.event and f"measurement {round((first * DT + lag) * 1e3)} ms old" in g.event, g.event
-    assert g.value == pytest.approx(first * DT)
-    assert period < TIMEOUT
+    hold = _first(gates, lambda g: g.hold)
+    assert hold * DT == pytest.approx(TIERS.hold_after + DT, abs=1.5 * DT)  # from the last arrival
+    assert f"measurement {round((hold * DT + lag) * 1e3)} ms old" in gates[hold - 1][1].event
+
+
+def test_latch_holds_a_setpoint_extrapolated_past_the_horizon() -> None:
+    latch = _latch_running()
+    t = 0.2
+    assert latch.step(t, Q, "guiding", t - 0.06, Q, t, t - 0.05).follow  # 50 ms past its time: still
+    g = latch.step(t + DT, Q, "guiding", t - 0.06, Q, t, t - 0.05)
+    assert g.hold and "holding the arm" in g.event
 
 
 def test_latch_brakes_for_a_chain_too_late_to_guide_by() -> None:
-    latch = GuidingLatch(TIMEOUT, TOL, max_lag=0.1)
+    latch = GuidingLatch(TIERS, TOL)
     latch.step(0.0, Q, "idle", 0.0, Q)
     assert latch.step(0.2, Q, "guiding", 0.15, Q, 0.2).follow  # 50 ms late: guides
     g = latch.step(0.205, Q, "guiding", 0.09, Q, 0.205)  # came just now, answers 115 ms ago
@@ -206,7 +277,7 @@ def test_latch_brakes_for_a_chain_too_late_to_guide_by() -> None:
 def test_latch_stays_braked_until_the_switch_is_released_and_pressed_again() -> None:
     latch = _latch_running()
     t = 0.2
-    assert latch.step(t, Q, "guiding", t - 0.03, Q).brake  # stale: braked
+    assert latch.step(t, Q, "guiding", t - 0.11, Q).brake  # lost: braked
     # the link returns while the operator still holds the switch: guiding setpoints from the
     # measured pose are refused, the arm stays braked, nothing more is said
     for k in range(50):
@@ -221,6 +292,15 @@ def test_latch_stays_braked_until_the_switch_is_released_and_pressed_again() -> 
     assert g.follow and not g.brake and "guiding again" in g.event and "0.40 mrad" in g.event
     assert g.value == pytest.approx(0.0004)
     assert latch.step(t + 0.005, Q, "guiding", t + 0.005, Q) == Gate(True, False)
+
+
+def test_latch_released_during_a_hold_is_ready() -> None:
+    latch = _latch_running()
+    latch.step(0.100, Q, "guiding", 0.095, Q, 0.100)
+    assert latch.step(0.131, Q, "guiding", 0.095, Q, 0.100).hold
+    g = latch.step(0.140, Q, "idle", 0.135, Q, 0.140)
+    assert not g.brake and not g.follow and "released during a hold" in g.event and latch.phase == "ready"
+    assert latch.step(0.150, Q, "guiding", 0.150, Q).follow  # pressed again: guiding, no brake
 
 
 def test_latch_refuses_guiding_that_does_not_start_at_the_arm() -> None:
@@ -239,7 +319,7 @@ def test_latch_refuses_guiding_that_does_not_start_at_the_arm() -> None:
 
 def test_latch_restarted_controller_refuses_guiding_until_released() -> None:
     """A (re)started controller finds the operator guiding: refused and braked, said once."""
-    latch = GuidingLatch(TIMEOUT, TOL)
+    latch = GuidingLatch(TIERS, TOL)
     g = latch.step(0.5, Q, "guiding", 0.5, Q)
     assert g.brake and "without a fresh press" in g.event
     assert latch.step(0.505, Q, "guiding", 0.505, Q) == Gate(False, True)
@@ -247,16 +327,17 @@ def test_latch_restarted_controller_refuses_guiding_until_released() -> None:
     assert latch.step(0.7, Q, "guiding", 0.7, Q).follow
 
 
-def test_latch_brakes_when_the_chain_goes_silent_with_the_switch_released() -> None:
+def test_latch_idle_arm_is_held_while_late_and_braked_when_lost() -> None:
     latch = _latch_running()
     latch.step(0.4, Q, "idle", 0.4, Q)
-    assert latch.step(0.416, Q, "idle", 0.4, Q) == Gate(False, False)  # 16 ms: not yet
-    g = latch.step(0.417, Q, "idle", 0.4, Q)
+    assert latch.step(0.45, Q, "idle", 0.4, Q) == Gate(False, False)  # late, but the arm is held anyway
+    assert latch.step(0.5, Q, "idle", 0.4, Q) == Gate(False, False)  # 100 ms: not yet
+    g = latch.step(0.501, Q, "idle", 0.4, Q)
     assert g.brake and "link or hand chain lost" in g.event
 
 
 def test_latch_replay_drives_unbraked_and_guiding_then_needs_a_fresh_press() -> None:
-    latch = GuidingLatch(TIMEOUT, TOL)  # held since the start: a replay still drives, no brake
+    latch = GuidingLatch(TIERS, TOL)  # held since the start: a replay still drives, no brake
     assert latch.step(0.1, Q, "hold", 0.1, Q) == Gate(True, False)
     assert latch.step(0.2, Q, "replay", 0.2, Q) == Gate(True, False)
     assert latch.step(0.3, Q, "hold", 0.2, Q) == Gate(True, False)  # its end, stale: the controller holds
@@ -278,9 +359,21 @@ def test_latch_takes_a_setpoint_due_within_rounding_as_fresh() -> None:
 
 
 def test_latch_rejects_nonsense_settings() -> None:
-    for timeout, tol in ((0.0, TOL), (math.nan, TOL), (TIMEOUT, 0.0), (TIMEOUT, math.inf)):
+    with pytest.raises(ValueError):
+        GuidingLatch(TIERS, 0.0)
+    with pytest.raises(ValueError):
+        GuidingLatch(TIERS, math.inf)
+    bad = (
+        {"hold_after": 0.0},
+        {"hold_after": math.nan},
+        {"brake_after": 0.02},  # not above hold_after
+        {"horizon": -1.0},
+        {"holds_max": 0},
+        {"holds_window": math.inf},
+    )
+    for kw in bad:
         with pytest.raises(ValueError):
-            GuidingLatch(timeout, tol)
+            LinkTiers(**kw)
 
 
 # ---------------------------------------------------------------- the replay's step bound

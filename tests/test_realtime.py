@@ -16,19 +16,16 @@ from leadthrough.experiments import analysis
 from leadthrough.experiments.harness import run_experiment
 from leadthrough.gains import load_gains
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
-from tests.svc_util import two_attempts
 
 pytestmark = pytest.mark.slow
 
+#: holds of the link watchdog a 15.5 s run may show on a machine that runs nothing else: one a
+#: minute is the busy machine's bound (bench/steal.py at 40 % of the CPU taken); a quiet one
+#: shows none, and these few allow for the test's own neighbours (pytest, the recorder's flush)
+MAX_HOLDS = 2
+
 
 def test_realtime_guiding_follows_the_hand(tmp_path: Path) -> None:
-    """Two attempts: a realtime run on a shared machine is timing-sensitive (a heartbeat trip
-    makes the scripted operator grip again mid-push); each failed attempt is printed, and one
-    crossing of the lower kappa band seen on CI is an open finding of issue 11."""
-    two_attempts("realtime", _check_realtime_run, tmp_path)
-
-
-def _check_realtime_run(tmp_path: Path) -> None:
     section, res = run_experiment("singularity", tmp_path, mode="realtime", isolate=True)
     run = analysis.load_recording(res.mcap)
     # the arm follows the hand: the tool travels, and stays near the anchor while gripped
@@ -38,15 +35,18 @@ def _check_realtime_run(tmp_path: Path) -> None:
     travel = float(np.hypot(*(run.ee.max(axis=0) - run.ee.min(axis=0))))
     assert travel > 0.05, f"the tool moved only {travel * 1e3:.0f} mm"
     assert np.percentile(gap, 95) < 0.03, f"tool lags the hand by {np.percentile(gap, 95) * 1e3:.0f} mm (p95)"
-    # the chain keeps up, and the supervisor warns and protects. Stale here counts the cycles
-    # the heartbeat latch braked too: each trip of the 16 ms heartbeat costs ~2-3 % until the
-    # operator has pressed again, and one also changes the operator's pushes (so the number of
-    # warnings). On this shared 2-core VM trips come with CPU steal (a CI run: 5.4 % and 11.6 %
-    # stale, 3 and 2 warnings), so this guards "the chain keeps up" at 20 % stale and at least
-    # one warning; the issue's figures (4 warnings, <= 1 % stale) are measured by bench/realtime.py
-    print(f"stale {section['stale_setpoint_fraction']:.2%}, warnings {section['cartesian_damping_events']}")
-    assert section["stale_setpoint_fraction"] <= 0.20, section
-    assert section["cartesian_damping_events"] >= 1, section
+    # the chain keeps up, and the supervisor warns and protects as in lockstep. What the operator
+    # feels of a late chain is counted: the link watchdog's holds (the arm held at the measured
+    # pose for a few tens of milliseconds, guiding resumes by itself) and brakes (guiding needs a
+    # fresh press); bench/realtime.py and bench/steal.py measure them over longer runs
+    print(
+        f"stale {section['stale_setpoint_fraction']:.2%}, holds {section['holds']} ({section['hold_s']:.3f} s), "
+        f"brakes {section['brakes']}, warnings {section['cartesian_damping_events']}"
+    )
+    assert section["brakes"] == 0, section
+    assert section["holds"] <= MAX_HOLDS, section
+    assert section["stale_setpoint_fraction"] <= 0.01, section
+    assert section["cartesian_damping_events"] == 4, section
     assert not section["crossed_kappa_low"], section
     # and its setpoints answer recent measurements: p99 below half the lag at which the position
     # controller refuses them (position.link_max_lag)

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.common.robot import RobotConfig
+from services.position.core import BRAKE, HOLD
 from services.recorder.mcap_file import read_messages
 from services.supervisor.core import SupervisorConfig
 
@@ -33,7 +34,8 @@ class Recording:
     """One recorded run as arrays, by topic; times are plant times [s].
 
     state: t, seq, q [rad], ee [m] (ground truth), contact [N] (hand on tool), end_stop, enabling,
-    sp_age [s] (age of the measurement behind the reference, NaN: none), holding (stale setpoints);
+    sp_age [s] (age of the measurement behind the reference, NaN: none), holding (stale setpoints
+    or the link watchdog holding or braking the arm), brake (engaged);
     damping: kappa [-], b_c [N*s/m], b_j [N*m*s/rad]; setpoint (ordered by time): seq, time,
     q_des [rad], qd_des [rad/s], replay (mode 'replay' or 'hold'; one per seq, the one the
     position controller takes); force: the sensor
@@ -67,6 +69,7 @@ class Recording:
     engaged: BoolArray
     events: list[dict[str, Any]] = field(default_factory=list)
     safety_stop: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # the monitor holds the arm
+    brake: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # the plant's brake engaged
     deadline_misses: int = 0  # the plant's count at the last recorded state (realtime runs)
 
     @property
@@ -81,7 +84,7 @@ class Recording:
 
 def load_recording(path: Path | str) -> Recording:
     """Read every message of a run's MCAP (a truncated file is read up to its last chunk)."""
-    st: list[tuple[float, int, float, float, float, float, float, float, bool, bool, float, bool, bool]] = []
+    st: list[tuple[float, int, float, float, float, float, float, float, bool, bool, float, bool, bool, bool]] = []
     dmp: list[tuple[float, float, float, float, float]] = []
     sp_at: dict[int, tuple[int, float, float, float, float, float, bool]] = {}
     frc: list[tuple[float, float, float]] = []
@@ -114,6 +117,7 @@ def load_recording(path: Path | str) -> Recording:
                     math.nan if age is None else float(age),
                     bool(ap.get("holding", False)),
                     bool(s.get("safety_stop", False)),
+                    bool(s.get("brake", True)),
                 )
             )
         elif tail == "supervisor/damping":
@@ -153,6 +157,7 @@ def load_recording(path: Path | str) -> Recording:
         sp_age=np.asarray([r[10] for r in st], dtype=np.float64),
         holding=np.asarray([r[11] for r in st], dtype=bool),
         safety_stop=np.asarray([r[12] for r in st], dtype=bool),
+        brake=np.asarray([r[13] for r in st], dtype=bool),
         td=da[:, 0],
         kappa=da[:, 1],
         b_c=da[:, 2],
@@ -282,22 +287,52 @@ def tracking_errors(run: Recording) -> tuple[FloatArray, FloatArray]:
     return run.t[replay], r[replay] - run.q[replay]
 
 
+def link_watchdog(run: Recording) -> dict[str, Any]:
+    """What the operator felt of the position controller's link watchdog
+    (:class:`services.position.core.GuidingLatch`): ``holds`` and ``brakes`` (its Events that
+    begin with ``hold:`` and ``brake:``) and the plant time [s] spent in each while the enabling
+    switch was held: ``hold_s`` (held at the measured pose, brake off) and ``brake_s`` (braked,
+    not by the safety monitor)."""
+    said = [str(e.get("detail", "")) for e in run.events if e.get("kind") == "watchdog"]
+    n = len(run.t)
+    ok = n > 1 and len(run.brake) == n and len(run.safety_stop) == n
+    hold_s = brake_s = 0.0
+    if ok:
+        dt = np.diff(run.t)
+        on = run.enabling[1:] & ~run.safety_stop[1:]
+        hold_s = float(np.sum(dt[on & run.holding[1:] & ~run.brake[1:]]))
+        brake_s = float(np.sum(dt[on & run.brake[1:]]))
+    return {
+        "holds": sum(d.startswith(HOLD) for d in said),
+        "hold_s": _r(hold_s, 3),
+        "brakes": sum(d.startswith(BRAKE) for d in said),
+        "brake_s": _r(brake_s, 3),
+    }
+
+
 def chain_figures(run: Recording) -> dict[str, Any]:
     """The hand chain seen from the servo loop, over the guiding cycles (enabling switch held):
     ``chain_lag_ms`` p50/p99 (age of the measurement behind the reference at each cycle) and
-    ``stale_setpoint_fraction`` (cycles the position controller held on stale setpoints).
+    ``stale_setpoint_fraction`` (cycles the position controller held on stale setpoints) and
+    the link watchdog's holds and brakes (:func:`link_watchdog`).
     Cycles in a safety stop are not guiding (the monitor holds the arm; they are counted as
     safety stops)."""
     guiding = run.enabling & ~run.safety_stop if len(run.safety_stop) == len(run.enabling) else run.enabling
     g = guiding & np.isfinite(run.sp_age)
     if not g.any():
-        return {"chain_lag_ms": [math.nan, math.nan], "stale_setpoint_fraction": 0.0, "guiding_cycles": 0}
+        return {
+            "chain_lag_ms": [math.nan, math.nan],
+            "stale_setpoint_fraction": 0.0,
+            "guiding_cycles": 0,
+            **link_watchdog(run),
+        }
     age = run.sp_age[g] * 1e3
     stale = float(run.holding[guiding].mean())
     return {
         "chain_lag_ms": [_r(float(np.percentile(age, 50)), 2), _r(float(np.percentile(age, 99)), 2)],
         "stale_setpoint_fraction": _r(stale, 5),
         "guiding_cycles": int(guiding.sum()),
+        **link_watchdog(run),
     }
 
 

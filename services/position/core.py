@@ -15,8 +15,10 @@ Fail safe: a setpoint older than ``setpoint_timeout`` [s] is replaced by "hold t
 position at the moment it went stale, zero velocity"; a non-finite or out-of-range input
 (``dt`` outside (0, 1] s, |q| beyond ANGLE_MAX) or a non-finite output gives zero torque with
 ``enable`` off and ``fault`` set. :class:`GuidingLatch` decides when hand-guiding setpoints
-may drive at all: after the hand chain went silent (a cut link, a stalled or restarted
-service) the arm is braked until the enabling switch has been released and pressed again.
+may drive at all (the tiered link watchdog, :class:`LinkTiers`): late setpoints hold the arm
+and guiding resumes by itself without a jump; after the hand chain is lost (a cut link, a
+stalled or restarted service) the arm is braked until the enabling switch has been released
+and pressed again.
 :class:`ReplayBound` refuses a replay setpoint more than a joint-speed-limited step from the
 measured pose (whoever holds the replay's certificate cannot make the arm jump).
 Pure: no I/O, no clock.
@@ -33,7 +35,17 @@ from pydantic import BaseModel, ConfigDict, Field
 from contracts.fields import ANGLE_MAX, JOINT_SPEED_MAX, TIME_MAX, Pos
 from services.common.pid import JointGains
 
-__all__ = ["JointGains", "PositionConfig", "PositionController", "PositionInput", "Reference", "ReplayBound"]
+__all__ = [
+    "Gate",
+    "GuidingLatch",
+    "JointGains",
+    "LinkTiers",
+    "PositionConfig",
+    "PositionController",
+    "PositionInput",
+    "Reference",
+    "ReplayBound",
+]
 
 #: rad/s: the fastest a replay may move a joint unless the gains file's
 #: ``position.joint_speed_max`` says otherwise; above the tracking trajectory's peak (350 deg/s,
@@ -47,13 +59,28 @@ class PositionConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     joints: list[JointGains] = Field(min_length=1)
     velocity_filter_tau: Pos = 0.002
-    setpoint_timeout: Pos = 0.020
-    link_timeout: Pos = 0.016  # s since the newest hand-chain setpoint came: lost, brake
+    setpoint_timeout: Pos = 0.050  # s past a setpoint's own time: the reference extrapolates no further
+    # the link watchdog's tiers (LinkTiers; deploy/gains.yaml says why each time)
+    hold_after: Pos = 0.030  # s since the newest hand-chain setpoint came: late, hold the arm
+    brake_after: Pos = 0.100  # s since it came, or of a hold: lost, brake
+    holds_max: int = Field(default=3, ge=1, le=1000)  # holds within holds_window: lost, brake
+    holds_window: Pos = 2.0  # s
     link_max_lag: Pos = 0.1  # s: a setpoint answering an older measurement is no heartbeat either
     resume_tolerance: Pos = 0.001  # rad: guiding starts only this close to the measured pose
     # rad/s per joint: the fastest a replay setpoint may ask a joint to move (None: JOINT_SPEED_LIMIT)
     joint_speed_max: list[Pos] | None = Field(default=None, min_length=1)
     replay_tolerance: Pos = 0.01  # rad: a replay setpoint may be this much more than its step from the pose
+
+    def tiers(self) -> LinkTiers:
+        """The link watchdog's tiers of these settings."""
+        return LinkTiers(
+            hold_after=self.hold_after,
+            brake_after=self.brake_after,
+            horizon=self.setpoint_timeout,
+            max_lag=self.link_max_lag,
+            holds_max=self.holds_max,
+            holds_window=self.holds_window,
+        )
 
     def speed_limits(self) -> tuple[float, ...]:
         """The joint speed limit of each joint [rad/s]."""
@@ -251,62 +278,107 @@ class ReplayBound:
         return None
 
 
+#: How the link watchdog's Event lines begin, so a recording's holds and brakes can be counted:
+#: the arm held at the measured pose (late setpoints), a hold ended, the arm braked (lost).
+HOLD, RESUMED, BRAKE = "hold: ", "resumed: ", "brake: "
+
+
+@dataclass(frozen=True, slots=True)
+class LinkTiers:
+    """The link watchdog's tiers [s] (``deploy/gains.yaml`` ``position:`` says why each time).
+
+    *Late* (the arm is held at the measured pose, guiding resumes by itself): no new hand-chain
+    setpoint for ``hold_after``, or the newest more than ``horizon`` past its own time (the
+    reference would extrapolate it too far). *Lost* (brake, guiding again only after a fresh
+    press of the enabling switch): no new setpoint for ``brake_after``, a hold not resumed
+    within ``brake_after``, more than ``holds_max`` holds within ``holds_window``, or a
+    setpoint answering a measurement more than ``max_lag`` old.
+    """
+
+    hold_after: float = 0.030
+    brake_after: float = 0.100
+    horizon: float = 0.050
+    max_lag: float = 0.1
+    holds_max: int = 3
+    holds_window: float = 2.0
+
+    def __post_init__(self) -> None:
+        times = (self.hold_after, self.brake_after, self.horizon, self.max_lag, self.holds_window)
+        if not all(math.isfinite(x) and x > 0 for x in times) or self.holds_max < 1:
+            raise ValueError(f"link tiers must be finite and > 0 (holds_max >= 1): {self}")
+        if not self.hold_after < self.brake_after:
+            raise ValueError(f"hold_after ({self.hold_after} s) must be less than brake_after ({self.brake_after} s)")
+
+
 @dataclass(slots=True)
 class Gate:
     """What :class:`GuidingLatch` allows for one cycle: may the setpoint drive (``follow``), is
-    the arm to be braked (torque off, brake on), and the Event line to publish ("" for none)
-    with its figure ``value``: the newest setpoint's age [s] when the chain is lost, how far a
-    guiding setpoint starts from the measured pose [rad] when it is refused or resumes."""
+    the arm to be braked (torque off, brake on), is it held at the measured pose (``hold``: the
+    late tier), and the Event line to publish ("" for none) with its figure ``value``: the
+    newest setpoint's age [s] when the chain is late or lost, how far a guiding setpoint
+    starts from the measured pose [rad] when it is refused or resumes, a hold's length [s]."""
 
     follow: bool
     brake: bool
     event: str = ""
     value: float | None = None
+    hold: bool = False
 
 
 class GuidingLatch:
-    """Hand-guiding setpoints drive the arm only from a fresh press of the enabling switch.
+    """Hand-guiding setpoints drive the arm only from a fresh press of the enabling switch, and
+    a late or lost hand chain holds or brakes the arm (the tiered link watchdog).
 
     Phases, by the newest due setpoint (its mode, ``seen`` [s], the plant time it came to this
-    controller, and ``sp_time`` [s], the time of the measurement it was computed from; *fresh*:
-    it came at most ``timeout`` [s] before plant time ``t`` and answers a measurement at most
-    ``max_lag`` [s] old):
+    controller, ``sp_time`` [s], the time of the measurement it was computed from, and ``due``
+    [s], its own time; *late*: it came more than ``hold_after`` before plant time ``t`` or is
+    more than ``horizon`` past ``due``; *fresh*: not late and answering a measurement at most
+    ``max_lag`` old; see :class:`LinkTiers`):
 
     * ``held``: guiding setpoints are refused and the arm is braked. The controller starts here
       (the plant starts braked: a (re)started controller does not take over an arm that an
-      operator may be pulling), and comes here when the hand chain goes silent. A fresh
-      ``idle`` setpoint (the enabling switch released, the arm at rest) makes it ``ready``.
+      operator may be pulling), and comes here when the hand chain is lost. A fresh ``idle``
+      setpoint (the enabling switch released, the arm at rest) makes it ``ready``.
     * ``ready``: brake off, the controller holds the arm (idle). The next fresh ``guiding``
       setpoint drives if it starts within ``tolerance`` [rad] of the measured pose on every
       joint (then ``guiding``); one that does not is refused and the arm is braked (``held``).
-    * ``guiding``: fresh guiding setpoints drive; a fresh idle one makes it ``ready``.
+    * ``guiding``: fresh guiding setpoints drive; a fresh idle one makes it ``ready``; a late
+      one makes it ``holding``.
+    * ``holding``: the controller holds the arm at the measured pose (stiffer, never easier to
+      move) and says so in its command, so the impedance re-anchors on the measured pose. The
+      first fresh guiding setpoint computed from a measurement taken during the hold
+      (``sp_time`` after the hold began) within ``tolerance`` of the measured pose resumes
+      guiding: no jump. A fresh idle one makes it ``ready``.
 
-    From ``ready`` or ``guiding``, a stale setpoint of the hand chain (guiding or idle: the link
-    is cut or a service stalled) brakes the arm (``held``) and says why. The chain-rate setpoint
-    stream is the heartbeat, timed by when each setpoint came here: a cut link or a silent
-    service brakes the arm ``timeout`` (plus the cycle that applies it) after the last setpoint
-    that came through, so within that of the cut, long before the transport's own lease (10 s)
-    notices a dead link. A chain that is alive but slow does not trip it: two hosts or a board
-    plant add a few milliseconds of lag, and only a jump in lag of ``timeout`` less one period
-    between two setpoints looks like silence. (Timing the heartbeat by the setpoint's
-    measurement instead tripped whenever the lag exceeded ``timeout`` less one period, 11 ms:
-    eight times in 15 s of guiding across two hosts.) A chain too late to guide by
-    (``max_lag``) brakes too; a merely stale one makes the controller hold (``setpoint_timeout``).
+    The chain-rate setpoint stream is the heartbeat, timed by when each setpoint came here, so
+    a chain that is alive but a few milliseconds slower (two hosts, a board plant) does not
+    trip it. From ``ready``, ``guiding`` or ``holding`` a lost chain brakes the arm (``held``)
+    and says why: a cut link is braked ``brake_after`` (plus the cycle that applies it) after
+    the last setpoint that came through, long before the transport's own lease (10 s) notices
+    a dead link, and held from ``hold_after``. Each transition is an Event line.
 
     A replay (modes ``replay`` and ``hold``) drives whenever it comes, never braked, and
     afterwards guiding needs a fresh press too: the replay moved the arm away from where the
     hand left it.
+
+    Counts over the latch's life: :attr:`holds` and :attr:`brakes` (how often each tier
+    tripped under a hand), :attr:`hold_s` and :attr:`brake_s` (plant time [s] spent in each).
     """
 
-    def __init__(self, timeout: float, tolerance: float, max_lag: float = 0.1) -> None:
-        if not all(x > 0 and math.isfinite(x) for x in (timeout, tolerance, max_lag)):
-            raise ValueError(f"timeout, tolerance, max_lag must be finite and > 0: {timeout}, {tolerance}, {max_lag}")
-        self.timeout = timeout
+    def __init__(self, tiers: LinkTiers, tolerance: float) -> None:
+        if not (tolerance > 0 and math.isfinite(tolerance)):
+            raise ValueError(f"tolerance must be finite and > 0 rad, got {tolerance}")
+        self.tiers = tiers
         self.tolerance = tolerance
-        self.max_lag = max_lag
         self.phase = "held"
         self.cause = ""  # why the arm is braked ("": at start, said by nobody)
         self._resumed = False  # the last brake had a cause: say so when guiding starts again
+        self._hold_start = -math.inf  # plant time [s] the current hold began
+        self._recent: list[float] = []  # start times [s] of the holds within holds_window
+        self._t_prev: float | None = None
+        self._link_brake = False  # braked by this latch (not by the safety monitor, not at start)
+        self.holds = self.brakes = 0
+        self.hold_s = self.brake_s = 0.0
 
     def step(
         self,
@@ -316,64 +388,140 @@ class GuidingLatch:
         sp_time: float,
         q_des: Sequence[float],
         seen: float | None = None,
+        due: float | None = None,
     ) -> Gate:
         """The gate for plant time ``t`` [s], measured joints ``q`` [rad] and the newest due
         setpoint: ``mode`` (None: none yet), ``sp_time`` [s] the time of the measurement it
-        answers, ``q_des`` [rad], ``seen`` [s] the plant time it came (None: ``sp_time``)."""
+        answers, ``q_des`` [rad], ``seen`` [s] the plant time it came (None: ``sp_time``),
+        ``due`` [s] its own time (None: not checked against ``horizon``)."""
+        self._account(t)
+        tiers = self.tiers
         since = t - (sp_time if seen is None else seen)
         age = t - sp_time
-        # NaN: not fresh; < 0: due within rounding
-        fresh = mode is not None and since <= self.timeout and age <= self.max_lag
+        # NaN: late (the comparisons are False); < 0: due within rounding
+        on_time = since <= tiers.hold_after and (due is None or t - due <= tiers.horizon)
+        fresh = mode is not None and on_time and age <= tiers.max_lag
         if mode in ("replay", "hold"):
-            self.phase, self.cause = "held", ""
+            self.phase, self.cause, self._link_brake = "held", "", False
             return Gate(True, False)
         if fresh and mode == "idle":
-            if self.phase != "held":
-                self.phase = "ready"
-                return Gate(False, False)
-            self.phase = "ready"
-            said, self.cause = self.cause, ""
-            self._resumed = bool(said)
-            return Gate(False, False, "enabling switch released: brake off, holding the arm" if said else "")
+            return self._idle()
         if fresh and mode == "guiding":
-            if self.phase == "guiding":
-                return Gate(True, False)
-            if self.phase == "ready":
-                gaps = [abs(a - b) for a, b in zip(q_des, q, strict=True)]
-                off = max(gaps) if all(math.isfinite(d) for d in gaps) else math.nan
-                if off <= self.tolerance:  # False for NaN
-                    self.phase = "guiding"
-                    resumed, self._resumed = self._resumed, False
-                    note = f"guiding again, from {off * 1e3:.2f} mrad of the measured pose" if resumed else ""
-                    return Gate(True, False, note, off if note else None)
-                return self._brake(f"guiding setpoint {off * 1e3:.1f} mrad from the measured pose: refused", off)
-            if not self.cause:  # held since the start or a replay, and someone guides
-                return self._brake("guiding without a fresh press of the enabling switch: refused")
-            return Gate(False, True)
-        # stale, or no setpoint yet
+            return self._guiding(t, q, q_des, sp_time)
+        # late, lost, or no setpoint yet
         if self.phase == "held":
             return Gate(False, True)
         if mode is None or not math.isfinite(since):
             return self._brake("link or hand chain lost: no setpoint")
-        if since > self.timeout:
+        if since > tiers.brake_after:
             why = (
                 f"link or hand chain lost: newest setpoint came {since * 1e3:.0f} ms ago "
-                f"(limit {self.timeout * 1e3:.0f} ms), answering a measurement {age * 1e3:.0f} ms old"
+                f"(limit {tiers.brake_after * 1e3:.0f} ms), answering a measurement {age * 1e3:.0f} ms old"
             )
             return self._brake(why, since)
-        why = f"hand chain too late: newest setpoint answers a measurement {age * 1e3:.0f} ms old"
-        return self._brake(f"{why} (limit {self.max_lag * 1e3:.0f} ms)", age)
+        if since <= tiers.hold_after and not age <= tiers.max_lag:  # alive, but answering old measurements
+            why = f"hand chain too late: newest setpoint answers a measurement {age * 1e3:.0f} ms old"
+            return self._brake(f"{why} (limit {tiers.max_lag * 1e3:.0f} ms)", age)
+        if self.phase == "ready":  # idle: the controller holds the arm already
+            return Gate(False, False)
+        if self.phase == "guiding":
+            return self._begin_hold(t, since, age)
+        return self._holding(t)
+
+    def _idle(self) -> Gate:
+        """A fresh idle setpoint: the enabling switch is released, the arm at rest."""
+        was, self.phase = self.phase, "ready"
+        if was == "holding":
+            return Gate(False, False, f"{RESUMED}enabling switch released during a hold: holding the arm")
+        if was != "held":
+            return Gate(False, False)
+        said, self.cause, self._link_brake = self.cause, "", False
+        self._resumed = bool(said)
+        return Gate(False, False, "enabling switch released: brake off, holding the arm" if said else "")
+
+    def _guiding(self, t: float, q: Sequence[float], q_des: Sequence[float], sp_time: float) -> Gate:
+        """A fresh guiding setpoint."""
+        if self.phase == "guiding":
+            return Gate(True, False)
+        if self.phase == "holding":
+            if not sp_time > self._hold_start:  # computed before the hold showed: not re-anchored
+                return self._holding(t)
+            off = self._offset(q, q_des)
+            if not off <= self.tolerance:  # also NaN: keep holding, the next one may fit
+                return self._holding(t)
+            held = t - self._hold_start
+            self.phase = "guiding"
+            return Gate(True, False, f"{RESUMED}guiding again after a hold of {held * 1e3:.0f} ms", held)
+        if self.phase == "ready":
+            off = self._offset(q, q_des)
+            if off <= self.tolerance:  # False for NaN
+                self.phase = "guiding"
+                resumed, self._resumed = self._resumed, False
+                note = f"guiding again, from {off * 1e3:.2f} mrad of the measured pose" if resumed else ""
+                return Gate(True, False, note, off if note else None)
+            return self._brake(f"guiding setpoint {off * 1e3:.1f} mrad from the measured pose: refused", off)
+        if not self.cause:  # held since the start or a replay, and someone guides
+            return self._brake("guiding without a fresh press of the enabling switch: refused")
+        return Gate(False, True)
+
+    def _begin_hold(self, t: float, since: float, age: float) -> Gate:
+        """Guiding, and the newest setpoint is late: hold the arm (or brake if that happens too often)."""
+        tiers = self.tiers
+        self._recent = [s for s in self._recent if t - s <= tiers.holds_window]
+        self._recent.append(t)
+        if len(self._recent) > tiers.holds_max:
+            why = (
+                f"link unreliable: {len(self._recent)} holds within {tiers.holds_window:g} s (limit {tiers.holds_max})"
+            )
+            return self._brake(why, float(len(self._recent)))
+        self.phase = "holding"
+        self._hold_start = t
+        self.holds += 1
+        why = (
+            f"{HOLD}setpoints late: newest came {since * 1e3:.0f} ms ago, answering a measurement "
+            f"{age * 1e3:.0f} ms old (hold after {tiers.hold_after * 1e3:.0f} ms): holding the arm"
+        )
+        return Gate(False, False, why, since, hold=True)
+
+    def _holding(self, t: float) -> Gate:
+        """Holding, no setpoint to resume from yet: go on holding, or brake once the hold is too long."""
+        held = t - self._hold_start
+        if held > self.tiers.brake_after:
+            return self._brake(
+                f"hold not resumed within {self.tiers.brake_after * 1e3:.0f} ms: no fresh setpoint from the held pose",
+                held,
+            )
+        return Gate(False, False, hold=True)
+
+    def _account(self, t: float) -> None:
+        """Add the plant time since the last step to the time held or braked."""
+        if self._t_prev is not None and 0.0 < t - self._t_prev <= self.tiers.brake_after:
+            dt = t - self._t_prev
+            if self.phase == "holding":
+                self.hold_s += dt
+            elif self.phase == "held" and self._link_brake:
+                self.brake_s += dt
+        self._t_prev = t
+
+    @staticmethod
+    def _offset(q: Sequence[float], q_des: Sequence[float]) -> float:
+        """The largest |q_des - q| over the joints [rad] (NaN if any is not finite)."""
+        gaps = [abs(a - b) for a, b in zip(q_des, q, strict=True)]
+        return max(gaps) if all(math.isfinite(d) for d in gaps) else math.nan
 
     def hold(self, why: str) -> None:
         """Something outside the hand chain stopped the arm (the plant's safety monitor): guiding
         needs a fresh press of the enabling switch, as after a lost chain."""
-        self.phase, self.cause = "held", why
+        self.phase, self.cause, self._link_brake = "held", why, False
 
     def _brake(self, why: str, value: float | None = None) -> Gate:
+        if self.phase != "held":
+            self.brakes += 1
+            self._link_brake = True
         self.phase = "held"
         self.cause = why
         v = value if value is not None and math.isfinite(value) else None
-        return Gate(False, True, f"{why}: brake on; release and press the enabling switch to guide again", v)
+        return Gate(False, True, f"{BRAKE}{why}: brake on; release and press the enabling switch to guide again", v)
 
 
 @dataclass(slots=True)

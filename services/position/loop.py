@@ -15,12 +15,14 @@ guiding, ``idle`` holds), and follows the smooth 1 kHz reference
 half the plant's lockstep wait of wall time) for exactly the setpoint due at this cycle, so
 runs are deterministic; in realtime it uses what has arrived.
 
-A setpoint older than ``setpoint_timeout`` makes the controller hold the arm; the loop says so
-with an Event when holding starts and ends, counts the cycles, and tells the plant in each
-command (``holding``, ``setpoint_age``) so the recording shows it. When the hand chain goes
-silent (a cut link, a stalled service) it brakes the arm instead, says why, and guiding resumes
-only after the enabling switch is released and pressed again
-(:class:`~services.position.core.GuidingLatch`).
+The hand chain's setpoints are the heartbeat of a tiered link watchdog
+(:class:`~services.position.core.GuidingLatch`, its times in :class:`~services.position.core.LinkTiers`):
+late setpoints make the controller hold the arm at the measured pose, and guiding resumes by
+itself from a setpoint of the held pose; a lost chain brakes the arm, and guiding resumes only
+after the enabling switch is released and pressed again. Each transition is an Event; each
+command says whether the arm is held (``holding``, ``setpoint_age``), so the recording shows it
+and the impedance re-anchors; the LoopStats' extra counts ``holds``, ``brakes`` and the time in
+each (``hold_s``, ``brake_s``) beside ``stale_setpoint_fraction``.
 
 A replay setpoint more than a joint-speed-limited step from the measured pose
 (:class:`~services.position.core.ReplayBound`) is refused, not followed: the controller holds
@@ -71,6 +73,9 @@ class PositionLoop:
         self.bound = ReplayBound(speeds, cfg.replay_tolerance, rates.chain_period, span)
         self.replay_refused = 0  # replay setpoints refused by the bound, over the node's life
         node.extra["replay_refused"] = 0.0
+        # the link watchdog's counts over the node's life (LoopStats extra): holds, brakes, time in each
+        self.holds_before = self.brakes_before = 0
+        self.hold_s_before = self.brake_s_before = 0.0
         self.latch = self._latch()
         # lockstep with a replay started for this run: two sources answer every chain tick (the
         # replay, which wins, and the impedance, which says idle); a cycle waits for both, so
@@ -99,8 +104,16 @@ class PositionLoop:
         self.stale_cycles = self.guiding_cycles = 0
         self.runs = node.new_runs
 
+    def _keep_counts(self) -> None:
+        """Carry the latch's hold and brake counts over to its successor (a new run)."""
+        latch = self.latch
+        self.holds_before += latch.holds
+        self.hold_s_before += latch.hold_s
+        self.brakes_before += latch.brakes
+        self.brake_s_before += latch.brake_s
+
     def _latch(self) -> GuidingLatch:
-        return GuidingLatch(self.cfg.link_timeout, self.cfg.resume_tolerance, self.cfg.link_max_lag)
+        return GuidingLatch(self.cfg.tiers(), self.cfg.resume_tolerance)
 
     def _due(self, seq: int, t: float) -> JointSetpoint | None:
         """The setpoint of tick ``seq`` if it has come from the source that drives at time ``t`` [s]."""
@@ -136,6 +149,7 @@ class PositionLoop:
             self.ctrl.reset()
             arbiter.reset()
             self.bound.reset()
+            self._keep_counts()
             self.latch = self._latch()  # braked until re-pressed
         due = (st.seq // self.every - 1) * self.every  # the tick whose setpoint is due now (time <= t_k)
         t = st.time
@@ -173,7 +187,13 @@ class PositionLoop:
             self.latch.hold("safety stop")
         self.safety_stop = st.status.safety_stop
         gate = self.latch.step(
-            t, st.q, c.mode if c else None, c.source_time if c else -1.0, c.q_des if c else st.q, self.seen
+            t,
+            st.q,
+            c.mode if c else None,
+            c.source_time if c else -1.0,
+            c.q_des if c else st.q,
+            self.seen,
+            c.time if c else None,
         )
         if gate.event:
             node.event("watchdog", seq=st.seq, t=t, detail=gate.event, value=gate.value)
@@ -198,16 +218,22 @@ class PositionLoop:
             PositionInput(t=st.time, q=tuple(st.q), q_des=q_des, qd_des=qd_des, setpoint_time=sp_time, enable=enable),
             self.dt,
         )
-        stale = drive and out.holding
-        setpoints.stale += stale
+        stale = drive and out.holding  # a replay's setpoints stale (the latch holds guiding itself)
         if stale != self.holding:
             self.holding = stale
             age = st.time - c.time if c is not None else 0.0
             what = f"setpoints stale (newest {age * 1e3:.0f} ms old): holding the arm" if stale else "setpoints back"
             node.event("watchdog", seq=st.seq, t=st.time, detail=what)
+        stale = stale or gate.hold
+        setpoints.stale += stale
         if st.status.enabling and not st.status.safety_stop:  # a safety stop is counted as such
             self.guiding_cycles += 1
             self.stale_cycles += stale
+        latch = self.latch
+        node.extra["holds"] = float(self.holds_before + latch.holds)
+        node.extra["hold_s"] = self.hold_s_before + latch.hold_s
+        node.extra["brakes"] = float(self.brakes_before + latch.brakes)
+        node.extra["brake_s"] = self.brake_s_before + latch.brake_s
         age_s = st.time - c.source_time if c is not None and c.mode != "idle" else None
         node.extra["stale_setpoint_fraction"] = self.stale_cycles / self.guiding_cycles if self.guiding_cycles else 0.0
         node.extra["setpoint_age_ms"] = (age_s or 0.0) * 1e3

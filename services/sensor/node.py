@@ -56,7 +56,10 @@ def serve(node: Node, opts: ServiceOptions) -> None:
                 taring=out.taring,
                 q=list(st.q),
                 enabling=held,
-                engaged=st.status.enabled and not st.status.brake,
+                # the position controller holding the arm (late setpoints) counts as not
+                # engaged: the impedance re-anchors on the measured pose, so guiding resumes
+                # from where the arm is held, without a jump
+                engaged=st.status.enabled and not st.status.brake and not st.applied.holding,
             ),
         )
         if not out.valid and not out.taring:
