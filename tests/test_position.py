@@ -232,6 +232,11 @@ def test_latch_brakes_when_holds_come_too_often_and_not_when_they_are_rare() -> 
     assert [g.hold for g in gates] == [True, True, True, False]
     assert gates[3].brake and "link unreliable: 4 holds within 2 s (limit 3)" in gates[3].event
     assert (latch.holds, latch.brakes) == (3, 1)
+    # released and pressed again: the count starts over, the next late setpoint holds
+    latch.step(2.0, Q, "idle", 2.0, Q)
+    assert latch.step(2.01, Q, "guiding", 2.01, Q).follow
+    g = hold_and_resume(latch, 2.1)
+    assert g.hold and not g.brake and (latch.holds, latch.brakes) == (4, 1)
     latch = _latch_running()
     gates = [hold_and_resume(latch, 0.1 + 0.7 * k) for k in range(10)]  # three within any 2 s
     assert all(g.hold and not g.brake for g in gates) and latch.brakes == 0 and latch.holds == 10

@@ -519,6 +519,7 @@ class GuidingLatch:
             self.brakes += 1
             self._link_brake = True
         self.phase = "held"
+        self._recent.clear()  # a fresh press starts the count of holds again
         self.cause = why
         v = value if value is not None and math.isfinite(value) else None
         return Gate(False, True, f"{BRAKE}{why}: brake on; release and press the enabling switch to guide again", v)
