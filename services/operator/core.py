@@ -55,6 +55,7 @@ SCENARIO_DIR = DEPLOY_DIR / "scenarios"
 DEFAULT_SCENARIO = SCENARIO_DIR / "guide.yaml"
 ARC_STEP = math.radians(1.0)  # rad of the larger joint travel per polyline vertex of an arc
 MIN_SPEED = 0.01  # m/s: below this intended speed the lag criterion does not apply
+REPEAT_MAX = 1_000_000  # loops a scenario may ask for (0 in the file: endless)
 
 
 class Reaction(Strict):
@@ -110,6 +111,9 @@ class Scenario(Strict):
     ``waypoints`` (offsets [m]) is the short form of ``moves`` with only ``to``. ``q0_deg`` and
     ``duration`` [s] are the start pose and run length the experiment runner uses with it;
     ``engage`` False is an operator who never touches the handle (replay and tracking runs).
+    ``repeat``: how many times the operator plays the moves (0: over and over until the run
+    ends); a loop starts where the last one's final move left the hand, and ``hold`` comes only
+    after the last loop.
     """
 
     name: str
@@ -124,6 +128,7 @@ class Scenario(Strict):
     hold: NonNeg = 0.5
     waypoints: list[tuple[Finite, Finite]] = []
     moves: list[Move] = []
+    repeat: Annotated[int, Field(ge=0, le=REPEAT_MAX)] = 1
     reaction: Reaction = Reaction()
     regrip: Regrip = Regrip()
     q0_deg: tuple[Finite, Finite] | None = None
@@ -257,6 +262,7 @@ class Operator:
         self.phase = Phase.WAIT
         self.reactions: list[Reacted] = []
         self.move_index = -1
+        self.loop = 0  # loops of the moves completed
         self._path: _Path | None = None
         self._s = 0.0  # arc length along the path [m]
         self._v = 0.0  # planned speed [m/s]
@@ -296,6 +302,8 @@ class Operator:
         return pts
 
     def _start_move(self, i: int, t: float) -> None:
+        if i >= len(self.moves) and (self.sc.repeat == 0 or self.loop + 1 < self.sc.repeat):
+            self.loop, i = self.loop + 1, 0  # the moves again, from where the hand is
         self.move_index = i
         if i >= len(self.moves):
             self.phase, self._hold_end = Phase.HOLD, t + self.sc.hold
