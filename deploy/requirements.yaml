@@ -33,3 +33,21 @@ operator:                    # the operator's arm at the handle [assumption], fr
 configurations: 5            # elbow angles per loop family (servo: 2 x this - 1)
 directions: 6                # loop-at-a-time directions of the hand loop (30 deg apart)
 frequency_points: 1500       # hand loop response samples, 0.01 rad/s to the chain's Nyquist frequency
+
+hold_resume:                 # the link watchdog's hold and resume under the operator's hand
+  # Closed-loop runs of the real cores against the FMU (docs/stability.md, section 5): the hand
+  # (the operator stiffnesses above but zero, at the lowest damping) guides at each speed, the
+  # hand chain stalls (process: the impedance process stops; link: its setpoints are lost), the
+  # controller holds the arm and guiding resumes by itself.
+  speeds: [0.01, 0.05, 0.2]  # m/s: fine positioning (a setpoint from before the hold still lies
+                             # within resume_tolerance of the held pose), moderate, near the limit
+  stalls: [0.04, 0.06, 0.09] # s: each past hold_after, the longest within brake_after
+  kinds: [process, link]
+  jump_max: 0.001            # m at the tool: the reference starts where the arm is
+  speed_max: 0.25            # m/s at the tool: the reduced hand-guiding speed (ISO 10218-1)
+  settle: 0.3                # s after the resume the speed is watched
+  # Reported against its bound, not enforced: impedance.max_speed bounds the admittance's
+  # velocity, not the tool's. Catching up with a hand that moved on during the hold, the
+  # admittance saturates; the reference's take-over blend (a * T_c) and the servo's tracking
+  # carry the tool a few per cent past it.
+  advisory: [speed]

@@ -86,12 +86,13 @@ def test_shipped_gains_pass(name: str, capsys: pytest.CaptureFixture[str]) -> No
 
 @pytest.mark.parametrize("name", ["single-host.yaml", "two-host.yaml"])
 def test_pre_issue_14_gains_fail_in_the_hand_loop(name: str, capsys: pytest.CaptureFixture[str]) -> None:
-    """The gains shipped before issue 14 (kept as a fixture) fail the hand loop, and only it."""
+    """The gains shipped before issue 14 (kept as a fixture) fail the hand loop, and only it
+    and what follows from it: its transient after a hold (the hold and resume runs)."""
     assert main(["check-stability", "--deploy", str(FIXTURE / name), "--json"]) == 1
     data = json.loads(capsys.readouterr().out)
     failing = {(r["loop"], r["metric"]) for r in data["rows"] if not r["passed"]}
     assert ("hand guiding", "phase margin") in failing
-    assert all(loop == "hand guiding" for loop, _ in failing)
+    assert all(loop in ("hand guiding", "hold and resume") for loop, _ in failing), failing
 
 
 def test_json_and_plots(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -121,7 +122,7 @@ def test_derivative_gain_too_high_fails_servo_loop(tmp_path: Path, capsys: pytes
 def test_low_virtual_mass_against_stiff_hand_fails_hand_loop(tmp_path: Path) -> None:
     low = _failing(_write_variant(tmp_path, {"impedance.mass": [5.0, 5.0]}))
     assert ("hand guiding", "gain margin") in low or ("hand guiding", "closed-loop |pole| max") in low
-    assert all(loop == "hand guiding" for loop, _ in low)
+    assert all(loop in ("hand guiding", "hold and resume") for loop, _ in low), low
     unstable = _failing(_write_variant(tmp_path, {"impedance.mass": [1.0, 1.0]}))
     assert ("hand guiding", "closed-loop |pole| max") in unstable
 

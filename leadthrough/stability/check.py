@@ -19,6 +19,12 @@ derivations in ``docs/stability.md``):
   ranges.
 
 Every closed loop must have all poles inside the unit circle and meet ``deploy/requirements.yaml``.
+
+* **hold and resume** (``hold_resume`` in the requirements) -- not a linear model: closed-loop
+  runs of the real cores against the FMU (``leadthrough/stability/closed_loop.py``) with the
+  link watchdog, the operator's hand guiding steadily while the hand chain stalls; graded on
+  the tiers' outcome, the setpoint guiding resumes from, the reference's jump and the tool's
+  speed after the resume (:func:`hold_resume`).
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ import numpy as np
 
 from leadthrough.gains import Gains, check_compatible, safety_limits
 from leadthrough.stability import coupled
+from leadthrough.stability.closed_loop import HoldRun, HoldScenario, hold_resume_runs
 from leadthrough.stability.margins import (
     Margins,
     loop_at_a_time,
@@ -43,11 +50,19 @@ from leadthrough.stability.margins import (
 )
 from leadthrough.stability.requirements import Requirements
 from services.common.deploy import Deploy
-from services.common.robot import PlanarArm, RobotConfig
+from services.common.robot import PlanarArm, RobotConfig, ik2
 from services.impedance.core import Impedance
+from services.position.core import LinkTiers
 from services.supervisor.core import Supervisor
 
 HAND = "hand guiding"
+HOLD = "hold and resume"
+#: The hold/resume runs: the tool starts here [m] (mid-workspace, elbow ~86 deg, no supervisor
+#: damping anywhere on the way) and the hand moves along +y [rad] (both joints turn), reaching
+#: its speed over a raised-cosine ramp [s] and keeping it [s] before the stall.
+HOLD_START = (0.42, -0.13)
+HOLD_HEADING = math.pi / 2
+HOLD_RAMP, HOLD_CRUISE = 0.8, 0.5
 
 
 @dataclass(frozen=True)
@@ -79,6 +94,9 @@ class Row:
     passed: bool
     worst_case: str
     case: dict[str, float]
+    bound: str = "≥"  # how value compares with required ("≤", "=": at most, exactly)
+    advisory: bool = False  # reported against its bound, does not fail the check
+    info: bool = False  # a figure without a bound
 
 
 @dataclass
@@ -89,11 +107,12 @@ class Report:
     cases: list[LoopCase]
     elapsed: float
     inputs: dict[str, str]
+    hold_runs: list[HoldRun] = field(default_factory=list)
 
     @property
     def passed(self) -> bool:
-        """Every requirement met."""
-        return all(r.passed for r in self.rows)
+        """Every requirement met (advisory rows and figures without a bound aside)."""
+        return all(r.passed or r.advisory for r in self.rows)
 
 
 # ---------------------------------------------------------------------- timing and parameters
@@ -340,7 +359,8 @@ def run_check(
     cases = servo_cases(robot, gains, deploy, req)
     cases += hand_cases(robot, gains, deploy, req)
     rows = grade(cases, req)
-    return Report(rows, cases, time.perf_counter() - t0, dict(names))
+    hold_rows, runs = hold_resume(robot, gains, deploy, req)
+    return Report(rows + hold_rows, cases, time.perf_counter() - t0, dict(names), runs)
 
 
 def worst_cases(report: Report) -> dict[str, LoopCase]:
@@ -352,3 +372,114 @@ def worst_cases(report: Report) -> dict[str, LoopCase]:
         if cur is None or key < (cur.margins.stable, cur.margins.phase_margin_deg):
             out[c.loop] = c
     return out
+
+
+# ---------------------------------------------------------------------- hold and resume
+
+
+def stall_outcomes(stall: float, kind: str, deploy: Deploy, tiers: LinkTiers) -> set[str]:
+    """What the link watchdog's tiers make of a hand-chain stall of ``stall`` [s]: ``{"ride"}``
+    (no hold), ``{"resume"}`` (held, guiding resumes by itself) or, past the lost tier, ``{"resume",
+    "brake"}`` (the latch may brake; the figures are then not graded).
+
+    The stall covers ``n`` chain ticks; the position side then goes ``(n + 1)`` chain periods
+    without a new setpoint (``n`` for a ``process`` stall, whose held setpoint arrives when it
+    ends), so its newest setpoint gets one plant period less old than that, and at most that
+    plus the transport beyond a chain period past its own time.
+    """
+    t_c, dt = deploy.rates.chain_period, 1.0 / deploy.rates.plant
+    n = math.ceil(stall / t_c - 1e-9)
+    age = (n + (0 if kind == "process" else 1)) * t_c - dt
+    past_due = age + takeover_samples(deploy) * dt - t_c
+    if age > tiers.brake_after:
+        return {"resume", "brake"}
+    if age > tiers.hold_after + 1e-9 or past_due > tiers.horizon + 1e-9:
+        return {"resume"}
+    return {"ride"}
+
+
+def _outcome(run: HoldRun) -> str:
+    """What a run did: ``ride`` (no hold), ``resume``, ``brake`` (the latch) or ``safety stop``."""
+    if run.safety_stop:
+        return "safety stop"
+    if run.braked:
+        return "brake"
+    if run.resumed:
+        return "resume"
+    return "hold" if run.hold > 0 else "ride"
+
+
+def _hold_case(run: HoldRun) -> tuple[str, dict[str, float]]:
+    what = (
+        f"{run.kind} stall {run.stall * 1e3:.0f} ms at {run.speed:g} m/s, K_h={run.stiffness:.0f} N/m, "
+        f"B_h={run.damping:g} N·s/m"
+    )
+    case = {
+        "stall_s": run.stall,
+        "speed": run.speed,
+        "hand_stiffness": run.stiffness,
+        "hand_damping": run.damping,
+        "process": 1.0 if run.kind == "process" else 0.0,
+    }
+    return what, case
+
+
+def hold_resume(robot: RobotConfig, gains: Gains, deploy: Deploy, req: Requirements) -> tuple[list[Row], list[HoldRun]]:
+    """The hold/resume runs (``req.hold_resume``; none without it) at the deploy file's chain
+    timing, and their rows: the tiers' outcome and the resume's source (counts of runs that
+    break the rule), the reference's jump and the tool's speed after the resume (worst run),
+    and as figures the hold's length, the servo target's step and the hand force's overshoot."""
+    hr = req.hold_resume
+    if hr is None:
+        return [], []
+    op = req.operator
+    stiffness = [k for k in np.unique(np.linspace(op.stiffness.low, op.stiffness.high, op.stiffness_points)) if k > 0]
+    l1, l2 = robot.links[0].length, robot.links[1].length
+    sc = HoldScenario(
+        q0=ik2(HOLD_START[0], HOLD_START[1], l1, l2, 1.0),
+        heading=HOLD_HEADING,
+        speeds=tuple(hr.speeds),
+        stalls=tuple(hr.stalls),
+        kinds=tuple(hr.kinds),
+        hands=tuple((float(k), op.damping.low) for k in stiffness),
+        ramp=HOLD_RAMP,
+        cruise=HOLD_CRUISE,
+        settle=hr.settle,
+    )
+    rates, take = deploy.rates, takeover_samples(deploy)
+    runs = hold_resume_runs(robot, gains, sc, rate=rates.plant, every=rates.chain_every, takeover=take)
+    tiers = gains.position.tiers()
+    graded = [r for r in runs if r.resumed]
+    rows: list[Row] = []
+
+    def due(run: HoldRun) -> str:
+        return "/".join(sorted(stall_outcomes(run.stall, run.kind, deploy, tiers)))
+
+    def count(metric: str, key: str, bad: list[HoldRun], rule: str, tiered: bool = False) -> None:
+        what, case = _hold_case(bad[0]) if bad else (rule, {})
+        if bad and tiered:
+            what += f": {_outcome(bad[0])} ({due(bad[0])} due)"
+        ok = not bad
+        rows.append(Row(HOLD, metric, float(len(bad)), 0.0, "runs", ok, what, case, "=", key in hr.advisory))
+
+    def worst(metric: str, key: str, value: str, required: float, unit: str) -> None:
+        info, advisory = key == "", key in hr.advisory
+        if not graded:  # nothing to grade: fine unless some stall should have resumed (the outcome row says which)
+            ok = info or all(stall_outcomes(r.stall, r.kind, deploy, tiers) != {"resume"} for r in runs)
+            rows.append(Row(HOLD, metric, math.nan, required, unit, ok, "no run resumed", {}, "≤", advisory, info))
+            return
+        w = max(graded, key=lambda r: float(getattr(r, value)))
+        v = float(getattr(w, value))
+        what, case = _hold_case(w)
+        rows.append(Row(HOLD, metric, v, required, unit, info or v <= required, what, case, "≤", advisory, info))
+
+    wrong = [r for r in runs if _outcome(r) not in stall_outcomes(r.stall, r.kind, deploy, tiers)]
+    count("stall outcome", "outcome", wrong, f"{len(runs)} stalls as the tiers say: no brake, no safety stop", True)
+    unheld = [r for r in runs if r.resumed and not r.held_source]
+    count("resumed from the held pose", "source", unheld, "every resume answered a sample of the held arm")
+    worst("reference jump at resume", "jump", "jump", hr.jump_max, "m")
+    worst("tool speed after resume", "speed", "speed_max", hr.speed_max, "m/s")
+    worst("hold duration", "", "hold", math.nan, "s")
+    worst("servo target step at resume", "", "target_step", math.nan, "m")
+    worst("hand force overshoot", "", "overshoot", math.nan, "%")
+    return rows, runs

@@ -16,6 +16,14 @@ def _fmt(value: float, unit: str) -> str:
         return "nan"
     if unit == "s":
         return f"{value * 1e3:.2f} ms"
+    if unit == "m":
+        return f"{value * 1e3:.2f} mm"
+    if unit == "m/s":
+        return f"{value:.3f} m/s"
+    if unit == "%":
+        return f"{value * 100:.0f} %"
+    if unit == "runs":
+        return f"{value:.0f} runs"
     if unit == "dB":
         return f"{value:.1f} dB"
     if unit == "deg":
@@ -24,9 +32,19 @@ def _fmt(value: float, unit: str) -> str:
 
 
 def _required(row: Row) -> str:
+    if row.info:
+        return "—"
     if row.metric.startswith("closed-loop"):
         return "< 1"
-    return "≥ " + _fmt(row.required, row.unit)
+    return f"{row.bound} " + _fmt(row.required, row.unit)
+
+
+def _verdict(row: Row) -> str:
+    if row.info:
+        return "info"
+    if row.passed:
+        return "pass"
+    return "warn" if row.advisory else "FAIL"
 
 
 def _value(row: Row) -> str:
@@ -38,9 +56,7 @@ def _value(row: Row) -> str:
 def table(report: Report) -> str:
     """The human-readable table: loop, metric, worst case, margin, required, pass."""
     head = ("loop", "metric", "worst case", "margin", "required", "pass")
-    lines = [
-        (r.loop, r.metric, r.worst_case, _value(r), _required(r), "pass" if r.passed else "FAIL") for r in report.rows
-    ]
+    lines = [(r.loop, r.metric, r.worst_case, _value(r), _required(r), _verdict(r)) for r in report.rows]
     widths = [max(len(str(x[i])) for x in [head, *lines]) for i in range(len(head))]
     out = ["  ".join(str(c).ljust(w) for c, w in zip(row, widths, strict=True)).rstrip() for row in [head, *lines]]
     out.insert(1, "  ".join("-" * w for w in widths))
@@ -48,10 +64,15 @@ def table(report: Report) -> str:
     verdict = (
         "all loops pass"
         if report.passed
-        else "FAIL: " + "; ".join(f"{r.loop} {r.metric} ({r.worst_case})" for r in report.rows if not r.passed)
+        else "FAIL: "
+        + "; ".join(f"{r.loop} {r.metric} ({r.worst_case})" for r in report.rows if not (r.passed or r.advisory))
     )
+    warned = [f"{r.loop} {r.metric} ({r.worst_case})" for r in report.rows if r.advisory and not r.passed]
+    if warned:
+        verdict += "; advisory, beyond the bound: " + "; ".join(warned)
+    runs = f" and {len(report.hold_runs)} hold/resume runs" if report.hold_runs else ""
     out.append("")
-    out.append(f"{n_loops} loops analysed in {report.elapsed:.1f} s: {verdict}")
+    out.append(f"{n_loops} loops analysed{runs} in {report.elapsed:.1f} s: {verdict}")
     return "\n".join(out)
 
 
@@ -66,6 +87,7 @@ def as_dict(report: Report) -> dict[str, Any]:
         "inputs": report.inputs,
         "elapsed_s": report.elapsed,
         "loops_analysed": len(report.cases),
+        "hold_resume_runs": len(report.hold_runs),
         "rows": [
             {
                 "loop": r.loop,
@@ -74,6 +96,9 @@ def as_dict(report: Report) -> dict[str, Any]:
                 "required": _num(r.required),
                 "unit": r.unit,
                 "passed": r.passed,
+                "bound": r.bound,
+                "advisory": r.advisory,
+                "info": r.info,
                 "worst_case": r.worst_case,
                 "case": {k: _num(v) for k, v in r.case.items()},
             }
