@@ -26,6 +26,9 @@
     alternated, ``--page-rounds`` rounds (``bench/pendant.py`` has every variant).
 
 Run: ``python -m bench.loop`` (writes the figures into docs/benchmarks.md; ``--no-readme`` to print only).
+``--only e`` runs only (e)'s acceptance row (servo: in_plant, SCHED_FIFO), ``--rounds`` times, and
+prints each run's whole-system CPU with its CPU by service and the median over the rounds
+(nothing is written into docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -347,6 +350,34 @@ def _realtime(dep: Path, seconds: float, tmp: Path, label: str) -> dict[str, obj
     }
 
 
+def realtime_cpu(seconds: float, rounds: int, tmp: Path) -> list[dict[str, float]]:
+    """(e)'s acceptance row alone (realtime guiding, singularity scenario, servo: in_plant,
+    SCHED_FIFO), ``rounds`` runs of ``seconds``: each run's line as in :func:`_realtime`, its CPU
+    by service [% of one core], and the medians over the runs. Returns the CPU of each run."""
+    runs: list[dict[str, float]] = []
+    for i in range(rounds):
+        (tmp / f"rt-{i}").mkdir()
+        rt = isolated_deploy(DEPLOY / "single-host.yaml", tmp / f"rt-{i}", mode="realtime")
+        r = _realtime(rt, seconds, tmp / f"rt-{i}", "e")
+        cpu: dict[str, float] = r["cpu"]  # type: ignore[assignment]
+        runs.append(cpu)
+        print("(e) CPU by service (% of one core): " + _by_service(cpu), flush=True)
+    totals = [sum(c.values()) for c in runs]
+    names = sorted({n for c in runs for n in c})
+    median = {n: statistics.median(c.get(n, 0.0) for c in runs) for n in names}
+    print(
+        f"(e) median of {rounds}: CPU {statistics.median(totals) / 2:.1f} % of two cores "
+        f"(runs {', '.join(f'{t / 2:.1f}' for t in totals)}); by service: {_by_service(median)}; "
+        f"load average {os.getloadavg()[0]:.1f}"
+    )
+    return runs
+
+
+def _by_service(cpu: dict[str, float]) -> str:
+    """``name value`` pairs [% of one core], the largest first."""
+    return ", ".join(f"{n} {v:.1f}" for n, v in sorted(cpu.items(), key=lambda x: -x[1]))
+
+
 #: (h): the variants of ``bench/pendant.py`` that answer "what does a connected page cost"
 PAGE_VARIANTS = ("without", "pendant + page, browser at nice +19", "pendant + page")
 
@@ -400,9 +431,14 @@ def main() -> None:
     ap.add_argument("--page-rounds", type=int, default=3, help="rounds of (h); 0: leave (h) out")
     ap.add_argument("--floor-seconds", type=float, default=10.0, help="plant time per run of (i) [s]")
     ap.add_argument("--no-readme", action="store_true")
+    ap.add_argument("--only", choices=["e"], help="e: only (e)'s SCHED_FIFO row, --rounds times (prints only)")
+    ap.add_argument("--rounds", type=int, default=1, help="runs of --only e (the median is printed)")
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="leadthrough-bench-"))
+    if args.only == "e":
+        realtime_cpu(args.realtime_seconds, max(args.rounds, 1), tmp)
+        return
     dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp)
     (tmp / "rt").mkdir()
     rt = isolated_deploy(DEPLOY / "single-host.yaml", tmp / "rt", mode="realtime")

@@ -10,8 +10,10 @@ impedance:
   joint_damping_cartesian_max: 2000.0  # [assumption] N*s/m bound on J^-T B_j J^-1
   max_speed: 0.25                  # m/s at the tool: the reduced hand-guiding speed of ISO 10218-1 (250 mm/s)
   force_deadband: 0.5              # [assumption] N, ~4x the filtered noise (0.14 N rms): no drift at rest
-  force_timeout: 0.020             # s: an older force sample counts as zero force
-  damping_timeout: 0.020           # s: an older damping command -> fallback_damping
+  # Staleness: three chain periods at 100 Hz, as the position controller's hold_after, so one
+  # missing or late message (a sample two periods old) never trips it.
+  force_timeout: 0.030             # s: an older force sample counts as zero force
+  damping_timeout: 0.030           # s: an older damping command -> fallback_damping
   fallback_damping: {b_c: 2000.0, b_j: [250.0, 250.0]}  # the supervisors' maxima, the predictive rules
                                    # counted (checked): a silent supervisor makes the arm as heavy as it
                                    # could ever ask for

@@ -5,7 +5,7 @@ plant: fmu                 # fmu | board
 mode: lockstep             # lockstep (deterministic, as fast as it goes) | realtime (1 kHz wall clock)
 servo: in_plant            # in_plant: the position controller runs in the plant's process (no servo
                            # round trip on the bus) | process: its own service, a Zenoh round trip per cycle
-rates: {plant: 1000, chain: 200}  # Hz: servo loop (plant, position); hand chain (sensor, supervisor, impedance, operator)
+rates: {plant: 1000, chain: 100}  # Hz: servo loop (plant, position); hand chain (sensor, supervisor, impedance, operator)
 latency:                   # declared one-way link latencies [s], used by check-stability
   plant_position: 0.0003
   position_plant: 0.0003

@@ -6,7 +6,7 @@ plant: fmu
 mode: lockstep
 servo: in_plant            # in_plant: the position controller runs in the plant's process (no servo
                            # round trip on the bus) | process: its own service, a Zenoh round trip per cycle
-rates: {plant: 1000, chain: 200}  # Hz: servo loop (plant, position); hand chain (sensor, supervisor, impedance, operator)
+rates: {plant: 1000, chain: 100}  # Hz: servo loop (plant, position); hand chain (sensor, supervisor, impedance, operator)
 latency:                   # [s]; links that cross hosts carry a LAN hop (~1 ms budget)
   plant_position: 0.0003
   position_plant: 0.0003

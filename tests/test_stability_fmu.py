@@ -3,7 +3,8 @@
 The runs (``leadthrough/stability/closed_loop.py``) wire the real sensor, supervisor,
 impedance and position cores (with ``Reference``) to the ScaraPlant FMU with the timing the
 nodes give the system in lockstep: the plant applies command k over the period after state k,
-the chain ticks every 5 plant periods and its setpoint is taken over one chain period later.
+the chain ticks every ``rates.chain_every`` plant periods of the shipped deploy file and its
+setpoint is taken over one chain period later.
 Nothing in a run knows the models. The models are then built for that timing and compared
 with what the runs show:
 
@@ -54,6 +55,12 @@ def _gains() -> Gains:
 
 def _servo(delay: float = 0.0) -> coupled.Servo:
     return dataclasses.replace(check.servo_timing(_gains(), load_deploy().deploy), delay=delay)
+
+
+def _chain_timing() -> tuple[int, int, float]:
+    """The shipped deploy file's chain: plant periods per tick, take-over samples, period [s]."""
+    d = load_deploy().deploy
+    return d.rates.chain_every, check.takeover_samples(d), d.rates.chain_period
 
 
 # ---------------------------------------------------------------------- servo loop
@@ -171,7 +178,8 @@ def _measure_hand(q2: float, hand: tuple[float, float], direction: int) -> np.nd
     # sensor noise off too: it is a disturbance, not dynamics, and with two close, well-damped
     # modes it moves the fitted frequencies by ~3 % (with it off the fit agrees to 0.3 %)
     overrides = {**LINEAR, "force_sensor_noise_std": 0.0, "hand_stiffness": hand[0], "hand_damping": hand[1]}
-    with ClosedLoop(load_robot(), _gains(), (Q1, q2), overrides=overrides) as cl:
+    every, take, _ = _chain_timing()
+    with ClosedLoop(load_robot(), _gains(), (Q1, q2), every=every, takeover=take, overrides=overrides) as cl:
         cl.tare()
         cl.grip()
         for _ in range(100):
@@ -202,9 +210,10 @@ def _model_hand(
         arm = dataclasses.replace(arm, hand_on_robot=False)
     if mutant == "inertia":
         arm = dataclasses.replace(arm, mass=arm.mass * 1.25, rotor=arm.rotor * 1.25)
+    every, take, t_c = _chain_timing()
     chain = coupled.Chain(
-        5,
-        5,
+        every,
+        take,
         gains.sensor.cutoff_hz,
         np.array(gains.impedance.mass),
         check.damping_cases(gains, robot, q2)["supervisor"],
@@ -217,7 +226,7 @@ def _model_hand(
     u = rot.T @ step
     x = np.zeros(a.shape[0])
     out = []
-    for _ in range(round(T_END / 0.005)):
+    for _ in range(round(T_END / t_c)):
         out.append(rot @ (c @ x + d @ u)[2:4])
         x = a @ x + b @ u
     poles = np.log(np.linalg.eigvals(a).astype(complex) + 1e-300) / float(closed.dt)
@@ -267,11 +276,13 @@ def test_hand_mode_matches_fmu_and_mutations_fail(q2_deg: float, hand: tuple[flo
     measured = [_measure_hand(q2, hand, d) for d in (0, 1)]
     model = [_model_hand(q2, hand, d) for d in (0, 1)]
     n = min(len(measured[0]), len(model[0][0]))
-    t = np.arange(n) * 0.005
+    t = np.arange(n) * _chain_timing()[2]
     err = max(float(np.sqrt(np.mean((m[:n] - p[0][:n]) ** 2))) / STEP for m, p in zip(measured, model, strict=True))
     assert err < TRAJ_TOL, f"trajectory rms error {err:.4f} of the step"
     poles = model[0][1]
-    hand_poles = sorted((p for p in poles if 1.0 < p.imag < 30.0 and p.real < 0), key=lambda p: p.imag)[:2]
+    # the hand modes: the slow, lightly damped pair inside the fit's bounds (not the force
+    # filter's fast pair, whose small imaginary part also lies below 30 rad/s)
+    hand_poles = sorted((p for p in poles if 2.0 < p.imag < 30.0 and -20.0 < p.real < 0), key=lambda p: p.imag)[:2]
     guess = [v for p in hand_poles for v in (p.real, p.imag)]
     fit_meas = _fit_modes(t, [m[:n] for m in measured], guess)
     fit_model = _fit_modes(t, [p[0][:n] for p in model], guess)

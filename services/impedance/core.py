@@ -70,8 +70,8 @@ class ImpedanceConfig(BaseModel):
     joint_damping_cartesian_max: Pos = 2000.0
     max_speed: Pos = 0.25  # m/s at the tool: ISO 10218-1 reduced speed for hand guiding
     force_deadband: NonNeg = 0.5
-    force_timeout: Pos = 0.020
-    damping_timeout: Pos = 0.020
+    force_timeout: Pos = 0.030
+    damping_timeout: Pos = 0.030
     stop_damping: Pos = 5000.0
     fallback_damping: FallbackDamping
     safety: SafetyConfig = SafetyConfig()

@@ -20,13 +20,17 @@ only with the simulated FMU plant (a real robot keeps the law it was started wit
 baseline makes it less safe), and only while idle (nobody guides, the arm at rest), so the law
 never changes under a hand. Each switch is an Event; ``extra.supervised`` (1/0) in the loop
 statistics says which law runs.
+
+The setpoint is built from the core's output without validating it again (``contracts.built``,
+with the run's epoch, so publishing copies nothing): the core bounds every figure (angles,
+speeds), and the position controller validates the message on decode.
 """
 
 from __future__ import annotations
 
 import time
 
-from contracts import DampingCommand, ForceSample, JointSetpoint
+from contracts import DampingCommand, ForceSample, JointSetpoint, built
 from services.common.limits import ServoGainsView, limits_for
 from services.common.robot import PlanarArm
 from services.impedance.core import Impedance, ImpedanceConfig, ImpedanceInput, pendant_law
@@ -126,7 +130,9 @@ def serve(node: Node, opts: ServiceOptions) -> None:
                 node.event("started", seq=f.seq, t=f.time, detail=f"impedance law: {what} (pendant)")
         node.publish(
             "setpoint",
-            JointSetpoint(
+            built(
+                JointSetpoint,
+                epoch=node.run.epoch,
                 seq=f.seq,
                 time=f.time + dt,
                 source_time=f.time,

@@ -12,11 +12,15 @@ A person on the web pendant (``pendant/hand``, simulation only: only this simula
 takes it) takes the hand over from the scenario with their first HandTarget and keeps it for
 the rest of the run (:class:`~services.operator.core.PendantHand`): the mouse button is the
 enabling switch, the drag moves the anchor; when the pendant goes silent the hand lets go.
+
+The hand command is built from the core's output without validating it again
+(``contracts.built``, with the run's epoch, so publishing copies nothing): the core clamps the
+anchor to where a HandCommand can say it is, and the plant validates the message on decode.
 """
 
 from __future__ import annotations
 
-from contracts import ForceSample, HandCommand
+from contracts import ForceSample, HandCommand, built
 from services.common.robot import fk2
 from services.operator.core import DEFAULT_SCENARIO, Operator, PendantHand, load_scenario, resolve_scenario
 from services.runtime.node import Node
@@ -73,7 +77,9 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             out = person.step(st.time + period, tool, target.target, target.engaged and tared, target.time + period)
         node.publish(
             "operator/hand",
-            HandCommand(
+            built(
+                HandCommand,
+                epoch=node.run.epoch,
                 seq=st.seq,
                 time=st.time + period,
                 anchor=out.anchor,

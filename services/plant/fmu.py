@@ -10,6 +10,9 @@ from services.common.robot import RobotConfig
 from services.plant.interface import HandInput, PlantReading
 from services.plant.watchdog import Actuation
 
+#: The operator's hand when there is none (released): read, never changed.
+NO_HAND = HandInput((0.0, 0.0), (0.0, 0.0), False)
+
 
 class FmuPlant:
     """Steps the FMU one cycle of ``dt`` [s] per call; velocity is the encoder difference, as on a board."""
@@ -50,16 +53,11 @@ class FmuPlant:
 
     def step(self, act: Actuation, hand: HandInput | None) -> PlantReading:
         """Advance one cycle with ``act`` and the operator's hand (None: released)."""
-        h = hand or HandInput((0.0, 0.0), (0.0, 0.0), False)
+        h = hand or NO_HAND
         self._enabled, self._brake, self._hand_engaged = act.enable, act.brake, h.engaged
-        inp = PlantInputs(
-            torque=(act.torque[0], act.torque[1]),
-            enable=act.enable,
-            brake=act.brake,
-            hand_anchor=h.anchor,
-            hand_velocity=h.velocity,
-            hand_engaged=h.engaged,
-        )
+        torque = act.torque
+        # positional, in PlantInputs' field order (torque, enable, brake, hand anchor, velocity, engaged)
+        inp = PlantInputs((torque[0], torque[1]), act.enable, act.brake, h.anchor, h.velocity, h.engaged)
         self._last = self._reading(self.fmu.step(self.dt, inp))
         return self._last
 

@@ -71,6 +71,25 @@ def make_plant(node: Node, opts: ServiceOptions) -> Plant:
     return plant
 
 
+#: PlantStatus fields in the order of :func:`_state`'s key
+_STATUS_FIELDS = (
+    "enabled",
+    "brake",
+    "estop",
+    "watchdog",
+    "fault",
+    "end_stop",
+    "enabling",
+    "safety_stop",
+    "deadline_misses",
+    "command_timeouts",
+)
+#: The last status :func:`_state` built, by its field values: the status changes a few times a
+#: run, the state every cycle, and a built message is never changed in place, so the states
+#: of unchanged cycles share one PlantStatus (the same JSON).
+_last_status: list[tuple[tuple[bool | int, ...], PlantStatus]] = []
+
+
 def _state(
     epoch: int,
     seq: int,
@@ -86,6 +105,23 @@ def _state(
     truth = None
     if r.ee is not None and r.contact_force is not None and r.qd_true is not None:
         truth = built(PlantTruth, ee=r.ee, contact_force=r.contact_force, qd=list(r.qd_true))
+    key = (
+        r.enabled,
+        r.brake,
+        r.estop or stopped,
+        r.watchdog,
+        r.fault,
+        r.end_stop,
+        r.enabling,
+        safety_stop,
+        misses,
+        timeouts,
+    )
+    if _last_status and _last_status[0][0] == key:
+        status = _last_status[0][1]
+    else:
+        status = built(PlantStatus, **dict(zip(_STATUS_FIELDS, key, strict=True)))
+        _last_status[:] = [(key, status)]
     return built(
         PlantState,
         epoch=epoch,
@@ -94,19 +130,7 @@ def _state(
         q=list(r.q),
         qd=list(r.qd),
         force_raw=r.force_raw,
-        status=built(
-            PlantStatus,
-            enabled=r.enabled,
-            brake=r.brake,
-            estop=r.estop or stopped,
-            watchdog=r.watchdog,
-            fault=r.fault,
-            end_stop=r.end_stop,
-            enabling=r.enabling,
-            safety_stop=safety_stop,
-            deadline_misses=misses,
-            command_timeouts=timeouts,
-        ),
+        status=status,
         source=source,
         applied=applied,
         truth=truth,
@@ -227,6 +251,15 @@ def serve(
             plant.close()
 
 
+def _hand_due(hands: Input[HandCommand], t: float) -> HandCommand | None:
+    """The newest hand command whose time has come at plant time ``t`` [s]: the newest one as a
+    rule (``Input.newest_due`` looks through all it keeps only while that one is still ahead)."""
+    h = hands.newest
+    if h is not None and h.time <= t + 1e-9:
+        return h
+    return hands.newest_due(t)
+
+
 def _hand_at(h: HandCommand | None, t: float, stale_after: float) -> HandInput | None:
     """The hand at plant time ``t`` [s] from the newest hand command (None: let go)."""
     if h is None or t - h.time > stale_after:
@@ -251,6 +284,9 @@ def _loop(
     every = d.rates.chain_every
     lockstep = not node.realtime
     wd = CommandWatchdog(node.dof, d.timeouts.command_stale)
+    hand_stale = d.timeouts.hand_stale
+    if monitor is not None:  # in every LoopStats; it changes only with a safety stop's Event
+        node.extra["safety_stops"] = float(monitor.stops)
     n_end = round(opts.duration / dt) if opts.duration > 0 else None
     misses = timeouts = 0
     degraded = False  # lockstep after a timed-out wait: pace on the wall clock until commands return
@@ -304,7 +340,11 @@ def _loop(
         def has_hand(h_due: int = due, absent: bool = hand_absent) -> bool:
             return hands is None or h_due < 0 or not lockstep or absent or hands.get(h_due) is not None
 
-        node.wait(lambda: has_command() and has_hand(), max(0.0, deadline - time.monotonic()))
+        # the usual realtime cycle has both (the command from the controller here): no wait
+        have_command = has_command()
+        if not (have_command and has_hand()):
+            node.wait(lambda: has_command() and has_hand(), max(0.0, deadline - time.monotonic()))
+            have_command = has_command()  # nothing is routed to the inputs after this wait
         if mine is not None and wd.accept(seq, reading.t, tuple(mine.torque), mine.enable, mine.brake):
             last = mine
         for s, c in commands.items() if commands is not None else ():
@@ -324,7 +364,7 @@ def _loop(
                     "watchdog", seq=seq, t=reading.t, detail=f"no hand command for cycle {seq}: going on without"
                 )
             hand_absent = not got
-        if not has_command():
+        if not have_command:
             if lockstep:
                 if not degraded:
                     timeouts += 1
@@ -355,8 +395,8 @@ def _loop(
             act = verdict.act
             if verdict.event:
                 node.event("safety", seq=seq, t=reading.t, detail=verdict.event, value=verdict.value)
-            node.extra["safety_stops"] = float(monitor.stops)
-        hand = _hand_at(hands.newest_due(reading.t), reading.t, d.timeouts.hand_stale) if hands else None
+                node.extra["safety_stops"] = float(monitor.stops)
+        hand = _hand_at(_hand_due(hands, reading.t), reading.t, hand_stale) if hands else None
         if hands is not None and hand is None and hands.newest is not None:
             hands.stale += 1  # hand commands came, but none fresh: the hand lets go
         applied = built(

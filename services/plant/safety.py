@@ -37,6 +37,8 @@ from services.plant.watchdog import Actuation
 REST_SPEED = 0.02
 #: Fraction of the servo's capacity an outward push on a joint in recovery may reach.
 RECOVERY_PUSH = 0.1
+#: deg beyond the protected ranges a reading may be and still be plausible (a pose to hold)
+PLAUSIBLE_SLACK_DEG = 5.0
 
 Phase = Literal["armed", "stopped", "released", "handover"]
 
@@ -114,6 +116,12 @@ class SafetyMonitor:
         bounds.append(Bound("elbow floor (kappa_min)", 1, 0.0, -limits.monitored_floor, -limits.setpoint_floor))
         self.bounds = tuple(bounds)
         self.recovery: list[float | None] = [None] * len(bounds)  # per bound: where the arm rested (+ tolerance)
+        slack = math.radians(PLAUSIBLE_SLACK_DEG)
+        (lo1, hi1), (lo2, hi2) = limits.protected
+        self._box = (lo1 - slack, hi1 + slack, lo2 - slack, hi2 + slack)  # a plausible reading [rad]
+        # the monitored bounds as limits on q [rad]: q1, q2 in [lo, hi], |q2| >= floor
+        (mlo1, mhi1), (mlo2, mhi2) = limits.monitored
+        self._inside = (mlo1, mhi1, mlo2, mhi2, limits.monitored_floor)
         self.phase: Phase = "armed"
         self.cause = ""
         self.q_hold: tuple[float, float] | None = None  # where the motors hold the arm (None: brake only)
@@ -137,16 +145,48 @@ class SafetyMonitor:
         force [N] ("" if it need not). The elbow floor (kappa) counts only while ``guiding`` (the
         enabling switch held): the singularity is a limit of hand guiding, not of a joint-space
         motion such as a replay, which may pass through the stretched arm."""
-        if not all(math.isfinite(a) for a in (*q, *qd, *force_raw)):
+        fin = math.isfinite
+        if not (fin(q[0]) and fin(q[1]) and fin(qd[0]) and fin(qd[1]) and fin(force_raw[0]) and fin(force_raw[1])):
             return "measurement not finite", None
         if not self._plausible(q):
             return f"joint angles {q} rad: not a plausible reading (beyond the ranges and end stops)", None
         fx, fy = force_raw
         tau = self.push_torque(q, force_raw)
+        lo1, hi1, lo2, hi2, floor = self._inside
+        q1, q2 = q
+        quick = (  # no bound in recovery and the arm inside every monitored bound: the usual cycle
+            self.recovery.count(None) == len(self.recovery)
+            and lo1 <= q1 <= hi1
+            and lo2 <= q2 <= hi2
+            and (not guiding or abs(q2) >= floor)
+        )
+        if not quick:
+            why, value = self._past_bound(q, qd, tau, guiding)
+            if why:
+                return why, value
+        if max(abs(fx), abs(fy)) >= self.force_range:
+            return f"handle force beyond the sensor's range ({max(abs(fx), abs(fy)):.0f} N)", math.hypot(fx, fy)
+        for i in range(2):
+            if abs(tau[i]) > self.capacity[i]:
+                return (
+                    f"push of {abs(tau[i]):.1f} N*m on joint {i + 1} ({math.hypot(fx, fy):.0f} N at the handle) "
+                    f"exceeds what its servo holds ({self.capacity[i]:.1f} N*m)",
+                    abs(tau[i]),
+                )
+        return "", None
+
+    def _past_bound(
+        self, q: tuple[float, float], qd: tuple[float, float], tau: tuple[float, float], guiding: bool
+    ) -> tuple[str, float | None]:
+        """Why the arm must stop at a bound (past a monitored one, or pushed or moving out past
+        one in recovery; ``tau``: the push's joint torques [N*m]), "" if at none."""
         for b, rec in zip(self.bounds, self.recovery, strict=True):
-            if b.sign == 0 and not guiding:
-                continue
-            s = b.outward(q)
+            if b.sign == 0:
+                if not guiding:
+                    continue
+                s = -abs(q[1])
+            else:
+                s = b.sign * q[b.joint]
             if rec is None:
                 if s > b.monitored:
                     where = f"joint {b.joint + 1} at {math.degrees(q[b.joint]):.2f} deg"
@@ -160,15 +200,6 @@ class SafetyMonitor:
                 return (
                     f"{b.name}: joint {b.joint + 1} moving out past where it rested (recovery: only back in)",
                     math.degrees(q[b.joint]),
-                )
-        if max(abs(fx), abs(fy)) >= self.force_range:
-            return f"handle force beyond the sensor's range ({max(abs(fx), abs(fy)):.0f} N)", math.hypot(fx, fy)
-        for i in range(2):
-            if abs(tau[i]) > self.capacity[i]:
-                return (
-                    f"push of {abs(tau[i]):.1f} N*m on joint {i + 1} ({math.hypot(fx, fy):.0f} N at the handle) "
-                    f"exceeds what its servo holds ({self.capacity[i]:.1f} N*m)",
-                    abs(tau[i]),
                 )
         return "", None
 
@@ -233,12 +264,11 @@ class SafetyMonitor:
         return Verdict(self._hold(q, qd, power), True, event, _finite(value))
 
     def _plausible(self, q: tuple[float, float]) -> bool:
-        """A measured pose the hold may aim at: finite and within the ranges plus a few degrees."""
-        slack = math.radians(5.0)
-        return all(
-            math.isfinite(a) and lo - slack <= a <= hi + slack
-            for a, (lo, hi) in zip(q, self.limits.protected, strict=True)
-        )
+        """A measured pose the hold may aim at: finite and within the ranges plus
+        :data:`PLAUSIBLE_SLACK_DEG` (NaN fails every comparison)."""
+        lo1, hi1, lo2, hi2 = self._box
+        q1, q2 = q
+        return lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2
 
     def _hold(self, q: tuple[float, float], qd: tuple[float, float], power: bool) -> Actuation:
         """Brake on; the motors hold ``q_hold`` with ``power``, the hold pose known and the arm
@@ -270,6 +300,8 @@ class SafetyMonitor:
     def _tighten(self, q: tuple[float, float]) -> None:
         """Move each recovery limit in with the arm; a bound is out of recovery once the arm is
         back inside its setpoint bound."""
+        if self.recovery.count(None) == len(self.recovery):  # no bound in recovery: the usual cycle
+            return
         for k, b in enumerate(self.bounds):
             rec = self.recovery[k]
             if rec is None:

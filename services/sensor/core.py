@@ -60,6 +60,8 @@ class ForceProcessor:
         self._s1 = [0.0, 0.0]
         self._s2 = [0.0, 0.0]
         self._primed = False
+        self._dt = math.nan  # the time step [s] the filter coefficient ``_a`` is for
+        self._a = 0.0
 
     def set_bias(self, bias: tuple[float, float]) -> None:
         """Use a known bias [N, tool frame] instead of taring."""
@@ -80,8 +82,11 @@ class ForceProcessor:
         fx, fy = raw
         # range checks before arithmetic (NaN fails every comparison): a nonsense reading, angle
         # or time step gives an invalid, zero sample and leaves the filter alone
-        if not (abs(fx) <= r and abs(fy) <= r and all(abs(a) <= ANGLE_MAX for a in q) and 0.0 < dt <= DT_MAX):
+        if not (abs(fx) <= r and abs(fy) <= r and 0.0 < dt <= DT_MAX):
             return ForceOutput((0.0, 0.0), False, not self._done)
+        for angle in q:
+            if not abs(angle) <= ANGLE_MAX:
+                return ForceOutput((0.0, 0.0), False, not self._done)
         if not self._done:
             if held:  # cannot tare while the handle is gripped
                 return ForceOutput((0.0, 0.0), False, True)
@@ -97,12 +102,16 @@ class ForceProcessor:
         phi = math.fsum(q)
         c, s = math.cos(phi), math.sin(phi)
         bx, by = c * fx - s * fy, s * fx + c * fy
+        s1, s2 = self._s1, self._s2
         if not self._primed:
-            self._s1 = [bx, by]
-            self._s2 = [bx, by]
+            s1[0], s1[1] = bx, by
+            s2[0], s2[1] = bx, by
             self._primed = True
-        a = 1.0 - math.exp(-2.0 * math.pi * self.cfg.cutoff_hz * dt)
-        for i, u in enumerate((bx, by)):
-            self._s1[i] += a * (u - self._s1[i])
-            self._s2[i] += a * (self._s1[i] - self._s2[i])
-        return ForceOutput((self._s2[0], self._s2[1]), True, False)
+        if dt != self._dt:  # the step is the chain period: the coefficient is computed once
+            self._dt, self._a = dt, 1.0 - math.exp(-2.0 * math.pi * self.cfg.cutoff_hz * dt)
+        a = self._a
+        s1[0] += a * (bx - s1[0])
+        s1[1] += a * (by - s1[1])
+        s2[0] += a * (s1[0] - s2[0])
+        s2[1] += a * (s1[1] - s2[1])
+        return ForceOutput((s2[0], s2[1]), True, False)

@@ -1,8 +1,13 @@
-"""Supervisor node: PlantState at each chain tick -> DampingCommand, plus an Event per zone entry or exit."""
+"""Supervisor node: PlantState at each chain tick -> DampingCommand, plus an Event per zone entry or exit.
+
+The command is built from the core's output without validating it again (``contracts.built``,
+with the run's epoch, so publishing copies nothing): the core bounds every figure, and each
+receiver validates the message on decode.
+"""
 
 from __future__ import annotations
 
-from contracts import DampingCommand
+from contracts import DampingCommand, built
 from services.runtime.node import Node
 from services.runtime.options import ServiceOptions
 from services.supervisor.core import Supervisor, SupervisorConfig
@@ -21,7 +26,9 @@ def serve(node: Node, opts: ServiceOptions) -> None:
         out = sup.step(tuple(st.q), st.time)  # the time feeds the predictive rules' rate estimate
         node.publish(
             "supervisor/damping",
-            DampingCommand(
+            built(
+                DampingCommand,
+                epoch=node.run.epoch,
                 seq=st.seq,
                 time=st.time,
                 kappa=min(max(out.kappa, 0.0), 1.0),
