@@ -21,7 +21,7 @@ plant), for ``--minutes`` of plant time, optionally beside bench/steal.py's CPU 
   (n/a without them), and independently the plant states in the recording against the cycles
   the plant ran, the setpoints against the chain ticks;
 * the **stale** fraction of guiding cycles, the **tool speed** while guiding (p99, max) against
-  the reduced-speed limit ``impedance.max_speed``, the **damping events** (the supervisor's zone
+  the reduced-speed limit ``impedance.reduced_speed``, the **damping events** (the supervisor's zone
   entries) and the end-stop contacts.
 
 Run: ``python -m bench.soak`` (10 min; writes the table into docs/benchmarks.md, block ``soak``,
@@ -391,7 +391,7 @@ def run_soak(
     dep = isolated_deploy(DEPLOY_DIR / "single-host.yaml", work, mode="realtime")
     loaded = load_deploy(dep)
     d = loaded.deploy
-    max_speed = load_gains(loaded.gains_path).impedance.max_speed
+    max_speed = load_gains(loaded.gains_path).impedance.reduced_speed
     sc = load_scenario(SCENARIO)
     assert sc.q0_deg is not None
     duration = 60.0 * minutes

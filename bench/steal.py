@@ -19,7 +19,7 @@ alternated so drift of the machine hits every duty alike, and reports what the o
 * the stale fraction of guiding cycles, the chain lag, the plant's overruns (cycles finished
   past their deadline, from its closing Event);
 * the tool speed: its largest value while guiding against the reduced-speed limit
-  (``impedance.max_speed``; a jump shows as a speed far above it);
+  (``impedance.reduced_speed``; a jump shows as a speed far above it);
 * the paper's figures: 4 damping events, κ not below the lower band.
 
 Run: ``python -m bench.steal`` (writes the table into docs/benchmarks.md; ``--no-readme`` to
@@ -172,7 +172,7 @@ def main() -> None:
         work = Path(tmp)
         dep = isolated_deploy(DEPLOY_DIR / "single-host.yaml", work, mode="realtime")
         prio = thief_priority(dep)
-        max_speed = load_gains(load_deploy(dep).gains_path).impedance.max_speed
+        max_speed = load_gains(load_deploy(dep).gains_path).impedance.reduced_speed
         for rnd in range(args.rounds):
             for d in duties:
                 out = work / f"r{rnd}-d{int(d * 100)}"

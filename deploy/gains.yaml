@@ -8,7 +8,11 @@ impedance:
   supervisor_enabled: true         # false = conventional impedance control (the baseline)
   dls_epsilon: 0.02                # [assumption] m/rad: J^-1 is damped below this sigma_min
   joint_damping_cartesian_max: 2000.0  # [assumption] N*s/m bound on J^-T B_j J^-1
-  max_speed: 0.25                  # m/s at the tool: the reduced hand-guiding speed of ISO 10218-1 (250 mm/s)
+  reduced_speed: 0.25              # m/s at the tool: the reduced hand-guiding speed of ISO 10218-1 (250 mm/s)
+  # [assumption] the admittance's speed cap: below reduced_speed by what the reference's take-over
+  # blend and the servo's tracking add when the admittance runs into it (after a hold, catching
+  # up with the hand: up to ~10 %; check-stability's hold and resume runs measure the tool against 0.25)
+  max_speed: 0.22                  # m/s
   force_deadband: 0.5              # [assumption] N, ~4x the filtered noise (0.14 N rms): no drift at rest
   # Staleness: three chain periods at 100 Hz, as the position controller's hold_after, so one
   # missing or late message (a sample two periods old) never trips it.

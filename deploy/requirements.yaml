@@ -46,8 +46,3 @@ hold_resume:                 # the link watchdog's hold and resume under the ope
   jump_max: 0.001            # m at the tool: the reference starts where the arm is
   speed_max: 0.25            # m/s at the tool: the reduced hand-guiding speed (ISO 10218-1)
   settle: 0.3                # s after the resume the speed is watched
-  # Reported against its bound, not enforced: impedance.max_speed bounds the admittance's
-  # velocity, not the tool's. Catching up with a hand that moved on during the hold, the
-  # admittance saturates; the reference's take-over blend (a * T_c) and the servo's tracking
-  # carry the tool a few per cent past it.
-  advisory: [speed]

@@ -5,9 +5,10 @@ Tolerance: the board path quantises joint angles to encoder counts (6.3e-6 rad o
 7.9e-6 rad on joint 2: the FMU output is already quantised the same way), torques to DAC
 counts (1-2 mN*m) and force to ADC counts (4 mN). These move the arm by a few encoder counts
 at first; near a zone, where the damping and the reactive operator respond to them, the
-difference grows to ~0.02-0.06 deg (measured at 1 kHz: joint_limit max |q2| 114.70 vs 114.72
-deg; with the chain at 200 Hz max |q1| 103.09 vs 103.03 deg). Asserted: angles within 0.1 deg,
-dexterity within 1e-3, tracking errors within 0.005 deg, forces and
+difference grows, the more the coarser the chain: ~0.02-0.06 deg with the chain at 200 Hz,
+up to ~0.16 deg at 100 Hz (joint_limit max |q2| 115.06 vs 115.22 deg; position tracking max
+error on joint 2 0.377 vs 0.384 deg). Asserted: angles within 0.25 deg, dexterity within 1e-3,
+tracking errors within 0.01 deg, forces and
 damping peaks within 5 %, and every count (zone entries, damping events, end-stop contacts)
 exactly. (Summary figures are rounded to 0.01 deg.)
 """
@@ -22,7 +23,7 @@ import pytest
 from leadthrough.experiments.harness import run_experiment
 
 pytestmark = pytest.mark.slow
-ANGLE_TOL, KAPPA_TOL, TRACK_TOL = 0.1, 1e-3, 0.005
+ANGLE_TOL, KAPPA_TOL, TRACK_TOL = 0.25, 1e-3, 0.01
 
 
 def _compare(a: Any, b: Any, key: str = "") -> None:

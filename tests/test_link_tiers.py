@@ -29,7 +29,7 @@ from services.common.config import DEPLOY_DIR
 from services.common.deploy import load_deploy
 from services.position.core import BRAKE, HOLD, RESUMED
 from tests.svc_util import back_and_forth
-from tests.test_resync import V_MAX, _check_setpoints, _events, _the_run, _tool_speed, _wait_seq
+from tests.test_resync import REDUCED, _check_setpoints, _events, _the_run, _tool_speed, _wait_seq
 
 pytestmark = pytest.mark.slow
 
@@ -97,13 +97,13 @@ def test_stalled_chain_holds_and_resumes_then_a_lost_one_brakes(tmp_path: Path) 
     resumed = next(s for s in after if s["status"]["enabling"] and not s["status"]["brake"])
     released = [s for s in after if s["time"] < resumed["time"] and not s["status"]["enabling"]]
     assert released, "guiding resumed after the loss without the enabling switch released"
-    # no jump: neither the setpoints nor the arm moved faster than the guiding limit
+    # no jump: the setpoints no faster than the guiding limit, the arm no faster than the reduced speed
     deploy = load_deploy(dep).deploy
     every, period = deploy.rates.chain_every, deploy.rates.chain_period
     first = min(run["setpoint"])
     _check_setpoints(run, every, period, first)
     fastest = max(_tool_speed(s) for s in states)
-    assert fastest <= 1.1 * V_MAX, f"the arm moved at {fastest:.3f} m/s"
+    assert fastest <= REDUCED, f"the arm moved at {fastest:.3f} m/s"
     # the counts in the position controller's loop statistics agree with what it said
     stats: list[dict[str, Any]] = [m for k, box in run.items() if k.startswith("stats/") for m in box.values()]
     extra = max((m for m in stats if "holds" in m.get("extra", {})), key=lambda m: m["time"])["extra"]

@@ -44,7 +44,8 @@ pytestmark = pytest.mark.slow
 KEYS = Keys(load_robot().name)
 ROBOT = load_robot()
 L1, L2 = ROBOT.links[0].length, ROBOT.links[1].length
-V_MAX = load_gains().impedance.max_speed  # m/s: the guiding limit
+V_MAX = load_gains().impedance.max_speed  # m/s: the guiding limit (the admittance's cap)
+REDUCED = load_gains().impedance.reduced_speed  # m/s: the bound on the tool's speed
 SCENARIO = back_and_forth(10)
 
 
@@ -304,7 +305,7 @@ def test_plant_restart_starts_a_new_run_without_a_jump(tmp_path: Path) -> None:
     # and so does the arm
     _check_setpoints(new, every, period, min(new["setpoint"]))
     fastest = max(_tool_speed(s) for s in new["plant/state"].values())
-    assert fastest <= 1.1 * V_MAX, f"the arm moved at {fastest:.3f} m/s after the restart"
+    assert fastest <= REDUCED, f"the arm moved at {fastest:.3f} m/s after the restart"
     assert any(s["applied"]["seq"] >= 0 and not s["status"]["brake"] for s in new["plant/state"].values())
     # the operator waited for the new run's tare again (it stops receiving the samples after a
     # tare and takes them up again in a new run) and grips again
@@ -334,4 +335,4 @@ def test_impedance_stopped_for_a_second_resumes_without_a_jump(tmp_path: Path) -
     said = [e["detail"] for e in _events(run) if e["service"] == "position" and e["kind"] == "watchdog"]
     assert any("hand chain lost" in d or "setpoints stale" in d for d in said), said
     fastest = max(_tool_speed(s) for s in run["plant/state"].values())
-    assert fastest <= 1.1 * V_MAX, f"the arm moved at {fastest:.3f} m/s"
+    assert fastest <= REDUCED, f"the arm moved at {fastest:.3f} m/s"

@@ -205,7 +205,7 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
     assert not bad, bad[:5]
     # and the arm itself: its measured tool speed never above the reduced speed, restarts included
     v_arm = max(_tool_speed(s, l1, l2) for s in st.values() if s.get("truth"))
-    assert v_arm <= load_gains().impedance.max_speed, v_arm
+    assert v_arm <= load_gains().impedance.reduced_speed, v_arm
     print(f"setpoint steps within {step_max * 1e3:.3f} mm per tick; tool speed at most {v_arm * 1e3:.1f} mm/s")
     # (an outage of the chain, not of the recording: the states between were recorded; the
     # recorder's own restart leaves a gap in everything while the arm may be moving)

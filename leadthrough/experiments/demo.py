@@ -230,9 +230,14 @@ def checks(summary: dict[str, Any], kappa_min: float) -> list[tuple[str, bool, s
             if not isinstance(m, dict) or "stale_setpoint_fraction" not in m:
                 continue
             why = stale_failure(m)
-            fresh = f"stale {100 * m['stale_setpoint_fraction']:.2f} %, chain lag p50/p99 {m['chain_lag_ms']} ms"
+            fresh = (
+                f"stale {100 * m['stale_setpoint_fraction']:.2f} %, chain lag p50/p99 {m['chain_lag_ms']} ms, "
+                f"holds {m.get('holds', 0)} ({m.get('hold_s', 0.0):.3f} s), brakes {m.get('brakes', 0)}"
+            )
             label = f"{name} {variant}".strip()
             out.append((f"{label}: setpoints fresh in >= 99 % of guiding cycles", why is None, why or fresh))
+            braked = int(m.get("brakes", 0))
+            out.append((f"{label}: the link watchdog never braked", braked == 0, fresh))
     return out
 
 

@@ -41,7 +41,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, model_validator
 
 from contracts.fields import ANGLE_MAX, DAMPING_MAX, FORCE_MAX, JOINT_SPEED_MAX, TIME_MAX, NonNeg, Pos
 from services.common.limits import SafetyConfig, SafetyLimits
@@ -68,13 +68,23 @@ class ImpedanceConfig(BaseModel):
     supervisor_enabled: bool = True
     dls_epsilon: Pos = 0.02
     joint_damping_cartesian_max: Pos = 2000.0
-    max_speed: Pos = 0.25  # m/s at the tool: ISO 10218-1 reduced speed for hand guiding
+    # m/s at the tool: the ISO 10218-1 reduced speed for hand guiding, the bound on the tool's
+    # speed; and the admittance's own cap below it, by what the servo's tracking adds (the
+    # hold and resume runs of check-stability measure the tool against reduced_speed)
+    reduced_speed: Pos = 0.25
+    max_speed: Pos = 0.22
     force_deadband: NonNeg = 0.5
     force_timeout: Pos = 0.030
     damping_timeout: Pos = 0.030
     stop_damping: Pos = 5000.0
     fallback_damping: FallbackDamping
     safety: SafetyConfig = SafetyConfig()
+
+    @model_validator(mode="after")
+    def _cap_below_reduced_speed(self) -> ImpedanceConfig:
+        if self.max_speed > self.reduced_speed:
+            raise ValueError(f"max_speed {self.max_speed} m/s exceeds the reduced speed {self.reduced_speed} m/s")
+        return self
 
     def baseline(self, keep_layer: bool = False) -> ImpedanceConfig:
         """Conventional impedance control (the paper's comparison): supervisors off, and the hard
