@@ -26,7 +26,7 @@ button) latches torque off and brake on at the next cycle, until the plant resta
 
 from __future__ import annotations
 
-import collections
+import array
 import importlib
 import itertools
 import json
@@ -50,6 +50,7 @@ from services.runtime.plausible import EPOCH_AHEAD
 
 STARTUP_TIMEOUT = 60.0  # s to wait for the other services' liveliness tokens
 GUARD = 0.0002  # s before a realtime deadline reserved for stepping the plant
+STAMPS = 100_000  # cycles whose publish times the period jitter figure is taken over (100 s at 1 kHz)
 #: s of plant time a stopped plant (a signal, not the run's end) runs braked, torque off, before
 #: it lets go of the arm: the recording ends with the arm braked, whatever was stopped before it
 BRAKE_OUT = 0.05
@@ -306,11 +307,15 @@ def _loop(
         t=reading.t,
         detail=f"{plant.source} plant, {d.mode}, {d.rates.plant:g} Hz, chain {d.rates.chain:g} Hz",
     )
-    # wall time of each state publish, for the period jitter figure (the last 100 s: bounded)
-    stamps: collections.deque[float] = collections.deque(maxlen=100_000)
+    # wall time of each state publish, for the period jitter figure: a ring of the last
+    # STAMPS, allocated here at its full size, so the process does not grow while it fills
+    stamps = array.array("d", bytes(8 * STAMPS))
+    n_stamps = 0
     while node.running and (n_end is None or seq <= n_end):
-        stamps.append(time.monotonic())
-        node.run.tick(seq, reading.t, stamps[-1])
+        now = time.monotonic()
+        stamps[n_stamps % STAMPS] = now
+        n_stamps += 1
+        node.run.tick(seq, reading.t, now)
         held = monitor is not None and monitor.stopped
         state = _state(node.run.epoch, seq, reading, plant.source, misses, timeouts, applied, wd.stopped, held)
         trace.append(state)
@@ -421,13 +426,21 @@ def _loop(
     if not node.running:  # stopped by a signal mid-run: brake the arm, and record it, before letting go
         with shutdown.deferred():
             seq, reading = _brake_out(node, plant, wd, seq, reading, applied, trace, (misses, timeouts))
+    x = node.extra
+    link = (
+        f", holds {x['holds']:.0f} ({x['hold_s']:.3f} s), brakes {x['brakes']:.0f} ({x['brake_s']:.3f} s)"
+        if "holds" in x  # the position controller runs in this process and counts them
+        else ""
+    )
     node.event(
         "stopped",
         seq=seq,
         t=reading.t,
-        detail=f"cycles {seq}, deadline misses {misses}, overruns {overruns}, command timeouts {timeouts}",
+        detail=f"cycles {seq}, deadline misses {misses}, overruns {overruns}, command timeouts {timeouts}{link}",
     )
-    periods = sorted(b - a for a, b in itertools.pairwise(stamps)) or [0.0]
+    first = n_stamps % STAMPS if n_stamps > STAMPS else 0
+    ordered = stamps[first:] + stamps[:first] if n_stamps > STAMPS else stamps[:n_stamps]
+    periods = sorted(b - a for a, b in itertools.pairwise(ordered)) or [0.0]
     p50, p99 = periods[len(periods) // 2], periods[int(0.99 * len(periods))]
     jitter = f"cycle period p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, max {periods[-1] * 1e6:.0f} us"
     node.log(jitter)
