@@ -120,8 +120,8 @@ position:
   # the Coulomb friction (2 / 1 N*m: 0.6 / 1.9 mrad static error) within ~0.4 s.
   # ff_velocity: the joint's viscous friction [N*m*s/rad], so the PID does not have to supply it.
   # tau_d: derivative filter 0.8 ms (corner 1250 rad/s, ~10x the servo crossover).
-  # ff_acceleration 0: the reference's velocity changes in small steps at each 200 Hz take-over
-  # (the blend's offset rate); differentiating them would kick the torque every 5 ms.
+  # ff_acceleration 0: the reference's velocity changes in small steps at each chain-rate take-over
+  # (the blend's offset rate); differentiating them would kick the torque every chain period.
   joints:
     - {kp: 3600.0, ki: 10000.0, kd: 108.0, tau_d: 0.0008, ff_velocity: 1.0, ff_acceleration: 0.0}
     - {kp: 540.0,  ki: 1500.0,  kd: 16.2,  tau_d: 0.0008, ff_velocity: 0.5, ff_acceleration: 0.0}
