@@ -86,6 +86,17 @@ PENDING_LIMIT = 256
 PENDING_AGE = 1.0
 #: Payload bytes an inbox holds at most (20 000 messages of ~400 bytes are 8 MB); more are dropped and counted.
 INBOX_BYTES = 32 * 1024 * 1024
+#: Bytes a :class:`RawInbox` (the recorder's) holds at most, each message counted as its payload
+#: plus RAW_ITEM_BYTES: about four minutes of a 1 kHz plant with a 200 Hz chain (~1.1 MB/s).
+RAW_INBOX_BYTES = 256 * 1024 * 1024
+#: Bytes of Python objects a queued raw message costs besides its payload (tuple, key, bytes header).
+RAW_ITEM_BYTES = 128
+#: s between two looks at an empty :class:`RawInbox` (its messages wake nobody: no cost per message).
+RAW_POLL = 0.02
+#: Samples a raw input's Zenoh channel holds until the node moves them into its RawInbox: what
+#: comes while the node's thread is away (a garbage collection, a preempted thread holding the
+#: GIL; Zenoh's threads push into the channel without the GIL), about 20 s of the recorder's inputs.
+RAW_CHANNEL = 20_000
 
 
 def _endpoint_host(endpoint: str) -> str:
@@ -299,7 +310,12 @@ class Input(Generic[M]):
 
 
 class RawInput:
-    """A recorder's input: raw (key, payload) pairs in arrival order, bounded."""
+    """A raw input (the recorder's, the pendant's): (key, payload) pairs in arrival order.
+
+    Through the node's inbox (:meth:`Node.pump` appends to ``items``, bounded like every
+    input), or, declared once the node has a :class:`RawInbox` (:meth:`Node.use_raw_inbox`),
+    into that one (``items`` stays empty).
+    """
 
     def __init__(self, pattern: str) -> None:
         self.pattern = pattern
@@ -311,6 +327,49 @@ class RawInput:
         """Messages received since the last call (no ages: the payloads are not decoded here)."""
         n, self._counted = self.received - self._counted, self.received
         return InputStats(received=n)
+
+
+class RawInbox:
+    """Raw messages of several inputs in arrival order, bounded in bytes only: the recorder's.
+
+    Its inputs' samples skip the node's inbox: Zenoh's threads push them into a channel per
+    subscription (RAW_CHANNEL samples, no Python callback, so no wait for the GIL, which a
+    collecting or preempted node thread holds), and the node's thread moves them here
+    (:meth:`Node.take_raw`, a few microseconds each) before it takes them in batches: no
+    per-message :meth:`Node.pump`. The bound is ``limit`` bytes (payload + RAW_ITEM_BYTES
+    each), not the node inbox's INBOX_LIMIT messages (20 s of the recorder's ~1000 messages/s:
+    a recorder starved of CPU for longer overruns it), so a recorder behind the run keeps
+    minutes of it queued; what exceeds the bound is dropped and counted in ``overflow`` by input pattern
+    (the node's: its LoopStats ``dropped`` and its closing line say it). Used by the node's
+    thread only.
+    """
+
+    def __init__(self, overflow: Counter[str], limit: int = RAW_INBOX_BYTES) -> None:
+        self.limit = limit
+        self.overflow = overflow
+        self.items: deque[tuple[RawInput, str, bytes]] = deque()
+        self.held = 0  # bytes queued (payload + RAW_ITEM_BYTES each)
+
+    def put(self, inp: RawInput, key: str, data: bytes) -> None:
+        """Queue one message, or drop and count it if the bound is reached."""
+        size = len(data) + RAW_ITEM_BYTES
+        if self.held + size > self.limit:
+            self.overflow[inp.pattern] += 1
+            return
+        self.held += size
+        self.items.append((inp, key, data))
+
+    def take(self, limit: int) -> list[tuple[RawInput, str, bytes]]:
+        """Up to ``limit`` queued messages, oldest first (each input's ``received`` counts them)."""
+        out: list[tuple[RawInput, str, bytes]] = []
+        items, size = self.items, 0
+        while items and len(out) < limit:
+            item = items.popleft()
+            item[0].received += 1
+            size += len(item[2]) + RAW_ITEM_BYTES
+            out.append(item)
+        self.held -= size
+        return out
 
 
 #: s: a garbage-collector pause longer than this is said when the node closes
@@ -393,6 +452,8 @@ class Node:
         self.published: Counter[str] = Counter()
         self.extra: dict[str, float] = {}  # service-specific figures for the next LoopStats
         self._inbox: queue.SimpleQueue[tuple[int, str, bytes, float]] = queue.SimpleQueue()
+        self.raw_inbox: RawInbox | None = None  # the recorder's raw inputs' own inbox (use_raw_inbox)
+        self._raw_keys: dict[int, str | None] = {}  # input index -> its full key (None: a wildcard)
         self._inputs: list[Input[Any] | RawInput] = []
         self._inbox_bytes = [0]  # payload bytes queued (changed under _inbox_lock)
         self._inbox_lock = threading.Lock()
@@ -506,6 +567,10 @@ class Node:
         return topics
 
     def _subscribe(self, pattern: str, index: int) -> None:
+        inp, box = self._inputs[index], self.raw_inbox
+        if isinstance(inp, RawInput) and box is not None:
+            self._subscribe_raw(index, inp, box)
+            return
         inbox = self._inbox
         overflow = self.overflow
         key = f"{self.keys.root}/{pattern}"
@@ -564,12 +629,58 @@ class Node:
             self._subscribe(inp.pattern, index)
 
     def raw_input(self, pattern: str) -> RawInput:
-        """Declare a raw input (the recorder): payloads are handed over undecoded."""
+        """Declare a raw input (the recorder, the pendant): payloads are handed over undecoded,
+        into the node's :attr:`raw_inbox` once :meth:`use_raw_inbox` made one, else via the inbox."""
         self._declared(pattern)
         inp = RawInput(pattern)
         self._inputs.append(inp)
         self._subscribe(pattern, len(self._inputs) - 1)
         return inp
+
+    def use_raw_inbox(self, limit: int = RAW_INBOX_BYTES) -> RawInbox:
+        """Give the raw inputs declared from now on a :class:`RawInbox` of ``limit`` bytes (the recorder's)."""
+        if self.raw_inbox is None:
+            self.raw_inbox = RawInbox(self.overflow, limit)
+        return self.raw_inbox
+
+    def _subscribe_raw(self, index: int, inp: RawInput, box: RawInbox) -> None:
+        # a key without a wildcard is the sample's key: no string made per message
+        self._raw_keys[index] = None if "*" in inp.pattern else f"{self.keys.root}/{inp.pattern}"
+        key = f"{self.keys.root}/{inp.pattern}"
+        self._subs[index] = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(RAW_CHANNEL))
+
+    def _pull_raw(self, box: RawInbox) -> None:
+        """Move every sample waiting in the raw inputs' channels into ``box``."""
+        for index, fixed in self._raw_keys.items():
+            sub = self._subs.get(index)  # None: paused
+            if sub is None:
+                continue
+            inp = self._inputs[index]
+            assert isinstance(inp, RawInput)
+            while (sample := sub.try_recv()) is not None:
+                # an over-long payload keeps only its first MAX_PAYLOAD_BYTES + 1 bytes: enough for
+                # decode to reject, count and report it, and the inbox stays bounded in bytes
+                box.put(inp, fixed or str(sample.key_expr), sample.payload.to_bytes()[: MAX_PAYLOAD_BYTES + 1])
+
+    def take_raw(self, timeout: float, limit: int = 1000) -> list[tuple[RawInput, str, bytes]]:
+        """Up to ``limit`` messages of the :attr:`raw_inbox`, oldest first, waiting up to
+        ``timeout`` [s] (in steps of RAW_POLL) for the first; counts them as cycles."""
+        if self._token is None:
+            self._declare_token()
+        box = self.raw_inbox
+        if box is None:
+            raise RuntimeError(f"{self.name}: take_raw without use_raw_inbox")
+        deadline = time.monotonic() + timeout
+        self._pull_raw(box)
+        while not box.items:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return []
+            time.sleep(min(left, RAW_POLL))
+            self._pull_raw(box)
+        out = box.take(limit)
+        self.cycles += len(out)
+        return out
 
     def clock(self) -> float:
         """This node's estimate of the plant time now [s]: the newest time measured on any
@@ -829,7 +940,7 @@ class Node:
             cycles=cycles,
             inputs=inputs,
             published=dict(self.published),
-            inbox_depth=self._inbox.qsize(),
+            inbox_depth=self._inbox.qsize() + (len(self.raw_inbox.items) if self.raw_inbox is not None else 0),
             dropped=sum(self.dropped.values()) + sum(self.overflow.values()) + sum(self.rejected.values()),
             cpu_percent=100.0 * (cpu - self._stats_cpu) / window,
             extra={k: v for k, v in {**self.extra, **self._gc.window()}.items() if math.isfinite(v)},
