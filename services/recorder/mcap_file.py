@@ -82,7 +82,10 @@ class RecordingWriter:
         self._chunk_messages = 0
         self._chunk_t0 = self._chunk_t1 = 0  # the open chunk's first and last log time [ns]
         self._t0 = self._t1 = 0  # the file's
-        self._chunk_indexes: list[ChunkIndex] = []
+        # the summary's chunk index records, encoded as each chunk is written: bytes, not an
+        # object per chunk, so a long recording's index costs its size in memory (~300 B a chunk)
+        self._chunk_indexes = bytearray()
+        self._chunks = 0
         self._per_channel: list[int] = [0]  # messages per channel id
         self.count = 0
         self._emit(MAGIC + _record(Header(profile="", library="leadthrough")))
@@ -164,7 +167,7 @@ class RecordingWriter:
         for ch, flat in self._index.items():
             offsets[ch] = self._pos + len(out)
             out += struct.pack(f"<BQHI{len(flat)}Q", Opcode.MESSAGE_INDEX, 6 + 8 * len(flat), ch, 8 * len(flat), *flat)
-        self._chunk_indexes.append(
+        self._chunk_indexes += _record(
             ChunkIndex(
                 message_start_time=t0,
                 message_end_time=t1,
@@ -177,7 +180,8 @@ class RecordingWriter:
                 uncompressed_size=len(records),
             )
         )
-        first = len(self._chunk_indexes) == 1
+        self._chunks += 1
+        first = self._chunks == 1
         self._t0, self._t1 = (t0, t1) if first else (min(self._t0, t0), max(self._t1, t1))
         self._emit(out)
         self._chunk = bytearray()
@@ -200,7 +204,7 @@ class RecordingWriter:
                 channel_count=len(self._channel_records),
                 attachment_count=0,
                 metadata_count=0,
-                chunk_count=len(self._chunk_indexes),
+                chunk_count=self._chunks,
                 message_start_time=self._t0,
                 message_end_time=self._t1,
                 channel_message_counts={c: n for c, n in enumerate(self._per_channel) if c},
@@ -209,12 +213,12 @@ class RecordingWriter:
                 (Opcode.SCHEMA, list(self._schemas.values())),
                 (Opcode.CHANNEL, self._channel_records),
                 (Opcode.STATISTICS, [stats]),
-                (Opcode.CHUNK_INDEX, self._chunk_indexes),
                 (Opcode.ATTACHMENT_INDEX, []),
                 (Opcode.METADATA_INDEX, []),
             ]
-            for opcode, recs in groups:
-                group = b"".join(_record(r) for r in recs)
+            encoded = [(opcode, b"".join(_record(r) for r in recs)) for opcode, recs in groups]
+            encoded.insert(3, (Opcode.CHUNK_INDEX, bytes(self._chunk_indexes)))
+            for opcode, group in encoded:
                 offsets.append(
                     SummaryOffset(group_opcode=opcode, group_start=start + len(summary), group_length=len(group))
                 )
