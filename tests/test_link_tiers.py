@@ -89,8 +89,10 @@ def test_stalled_chain_holds_and_resumes_then_a_lost_one_brakes(tmp_path: Path) 
     # held, not braked, through each short stall; braked after the loss until the operator
     # let go and pressed again
     for h in holds[: len(STALLS)]:
-        during = [s for s in states if h["time"] < s["time"] <= h["time"] + 0.03]
-        assert during and all(s["applied"]["holding"] and not s["status"]["brake"] for s in during), h
+        # (the state of cycle k shows the command of k - 1: held from the hold's cycle to the resume's)
+        r = next(e for e in resumes if e["time"] >= h["time"])
+        during = [s for s in states if h["time"] < s["time"] <= r["time"]]
+        assert during and all(s["applied"]["holding"] and not s["status"]["brake"] for s in during), (h, r)
     after = [s for s in states if s["time"] > loss["time"] + 0.005]
     braked = [s for s in after if s["status"]["brake"]]
     assert braked and braked[0]["time"] - loss["time"] <= 0.01
