@@ -16,7 +16,7 @@ import zenoh
 from contracts import Keys
 from services.common.deploy import load_deploy
 from services.common.robot import load_robot
-from services.runtime.node import session_config
+from services.runtime.session import session_config
 
 
 def main() -> None:

@@ -45,8 +45,8 @@ from leadthrough.sandbox import isolated_deploy
 from services.common.config import DEPLOY_DIR
 from services.common.deploy import load_deploy
 from services.common.robot import load_robot
-from services.runtime.node import session_config
 from services.runtime.process import set_priority
+from services.runtime.session import session_config
 
 #: Payload sizes [bytes] of the real messages (JSON), measured from a realtime recording.
 SIZES = {

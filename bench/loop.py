@@ -59,8 +59,8 @@ from services.common.deploy import load_deploy
 from services.common.robot import load_robot
 from services.recorder.mcap_file import read_messages
 from services.runtime.liveliness import live_on
-from services.runtime.node import session_config
 from services.runtime.process import set_priority
+from services.runtime.session import session_config
 
 
 def _router(deploy_path: Path) -> subprocess.Popen[bytes]:

@@ -30,12 +30,12 @@ from leadthrough.sandbox import isolated_deploy, plain_tcp_source
 from services.common.config import DEPLOY_DIR
 from services.common.deploy import load_deploy
 from services.common.robot import load_robot
-from services.runtime.node import session_config
+from services.runtime.session import session_config
 
 ROUTER = """
 import sys, time, zenoh
 from services.common.deploy import load_deploy
-from services.runtime.node import session_config
+from services.runtime.session import session_config
 c = session_config(load_deploy(sys.argv[1]), "local", mode="router")
 if sys.argv[2] == "no-acl":
     c.insert_json5("access_control", '{"enabled": false}')

@@ -33,8 +33,32 @@ SERVICES: tuple[ServiceName, ...] = get_args(ServiceName)
 REQUIRED: tuple[ServiceName, ...] = ("sensor", "supervisor", "impedance", "position", "plant")
 #: Services a deploy file may place on a host.
 PLACEABLE: tuple[ServiceName, ...] = tuple(s for s in SERVICES if s not in ("replay", "pendant"))
+#: Services whose process must shut down cleanly when the launcher dies (the recorder finishes
+#: its file, the plant tells the board motors off); every other process holds nothing worth saving.
+CLEAN_EXIT: tuple[ServiceName, ...] = ("recorder", "plant")
 
 Rate = Literal["servo", "chain", "event", "stats"]
+
+
+@dataclass(frozen=True)
+class Embedded:
+    """A service's loop run inside another service's process instead of a process of its own.
+
+    ``host``'s node gets the loop as its ``serve(node, opts, servo=...)`` argument; ``loop``
+    (``module:attribute``) makes it from the host's node and run options; ``replaces`` is the
+    service whose work it does, which then has no process of its own.
+    """
+
+    host: ServiceName
+    replaces: ServiceName
+    loop: str
+
+
+#: By the deploy file's ``servo`` placement: the servo loop that runs inside another service's
+#: process (``servo: process``, not listed: the position controller is its own process).
+SERVO_PLACEMENT: dict[str, Embedded] = {
+    "in_plant": Embedded("plant", "position", "services.position.loop:PositionLoop"),
+}
 
 
 @dataclass(frozen=True)

@@ -36,9 +36,10 @@ from contracts import LoopStats
 from services.common.deploy import LoadedDeploy, load_deploy
 from services.runtime import shutdown
 from services.runtime.liveliness import live_on
-from services.runtime.node import RESTART_ENV, session_config
+from services.runtime.node import RESTART_ENV
 from services.runtime.options import ServiceOptions
 from services.runtime.process import PARENT_ENV, error_line
+from services.runtime.session import session_config
 from services.runtime.shutdown import Shutdown
 from services.runtime.stdio import line_atomic_stderr
 

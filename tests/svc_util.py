@@ -8,6 +8,8 @@ itself killed may be read to its last chunk, and it must be named as such.
 from __future__ import annotations
 
 import json
+import socket
+import time
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
@@ -15,6 +17,7 @@ from typing import Any
 
 from mcap.reader import make_reader
 
+from services.common.deploy import load_deploy
 from services.recorder.mcap_file import read_messages
 
 
@@ -62,3 +65,19 @@ def load_run(*paths: Path, killed: tuple[Path, ...] = ()) -> dict[str, dict[int,
 def events(run: dict[str, dict[int, dict[str, Any]]]) -> list[dict[str, Any]]:
     """All recorded events."""
     return [e for topic, msgs in run.items() if topic.startswith("events/") for e in msgs.values()]
+
+
+def wait_router(deploy: Path, timeout: float = 20.0) -> None:
+    """Wait until the first host's router of ``deploy`` accepts TCP connections (its first listen
+    endpoint); raise TimeoutError after ``timeout`` [s]. A router makes its certificates before it
+    listens, which takes seconds on a loaded machine: wait for the port, never a fixed time."""
+    ep = next(iter(load_deploy(deploy).deploy.hosts.values())).router.listen[0]
+    host, port = ep.split("/", 1)[1].rsplit(":", 1)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection((host, int(port)), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise TimeoutError(f"router {ep} did not open within {timeout:.0f} s")

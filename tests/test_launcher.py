@@ -27,7 +27,7 @@ from leadthrough.sandbox import ROOT, UpRun, UpTimeoutError, alive, isolated_dep
 from services.common.config import DEPLOY_DIR as DEPLOY
 from services.common.deploy import load_deploy
 from services.common.robot import load_robot
-from services.runtime.node import session_config
+from services.runtime.session import session_config
 from tests.svc_util import load_run, read_standard
 
 EXE = Path(sys.executable).with_name("leadthrough")

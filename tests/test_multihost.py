@@ -228,7 +228,7 @@ import sys, zenoh
 from contracts import Keys, PlantState
 from services.common.deploy import load_deploy
 from services.common.robot import load_robot
-from services.runtime.node import session_config
+from services.runtime.session import session_config
 keys = Keys(load_robot().name)
 def show(smp):
     s = PlantState.model_validate_json(smp.payload.to_bytes())

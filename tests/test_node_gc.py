@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import gc
 
-from services.runtime.node import GcWatch
+from services.runtime.gcwatch import GcWatch
 
 
 def test_settle_freezes_startup_and_pauses_are_timed() -> None:

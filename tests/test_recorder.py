@@ -30,7 +30,8 @@ from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 from services.common.robot import load_robot
 from services.recorder.mcap_file import CHUNK_SIZE, NotFinishedError, RecordingWriter, read_messages
 from services.runtime.liveliness import live_on
-from services.runtime.node import session_config
+from services.runtime.session import session_config
+from tests.svc_util import wait_router
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -42,21 +43,6 @@ def _spawn(*args: str) -> subprocess.Popen[bytes]:
         stdin=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
     )
-
-
-def _wait_port(deploy: Path, timeout: float = 10.0) -> None:
-    import socket
-
-    ep = next(iter(load_deploy(deploy).deploy.hosts.values())).router.listen[0]
-    host, port = ep.split("/", 1)[1].rsplit(":", 1)
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection((host, int(port)), timeout=0.2):
-                return
-        except OSError:
-            time.sleep(0.05)
-    raise TimeoutError(f"router {ep} did not open")
 
 
 def _wait_alive(s: zenoh.Session, keys: Keys, name: str, timeout: float = 20.0) -> None:
@@ -76,7 +62,7 @@ def test_recorder_killed_mid_run_leaves_a_readable_file(tmp_path: Path) -> None:
     router = _spawn("router", "--deploy", str(deploy), "--host", "local")
     recorder = None
     try:
-        _wait_port(deploy)
+        wait_router(deploy)
         recorder = _spawn("recorder", "--deploy", str(deploy), "--host", "local", "--record", str(out))
         n = 12000  # ~1.3 MB of ForceSample JSON: several 256 kB chunks
         # as the sensor: the ACL lets only the sensor put ForceSamples
@@ -192,7 +178,7 @@ def test_recorder_stores_only_valid_messages_and_survives_hostile_payloads(tmp_p
     trace = PlantTrace(seq=7, time=0.5, states=[state]).model_dump_json()  # states reach it batched
     bad_trace = trace.replace('"q":[0.1,0.2]', '"q":[1e308,1e308]').encode()
     try:
-        _wait_port(deploy)
+        wait_router(deploy)
         recorder = _spawn("recorder", "--deploy", str(deploy), "--host", "local", "--record", str(out))
         n = 50
         loaded = load_deploy(deploy)

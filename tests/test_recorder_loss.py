@@ -27,7 +27,7 @@ from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 from services.recorder.gaps import SeqGaps, TickGaps
 from services.recorder.mcap_file import RecordingWriter, read_messages
 from services.recorder.node import state_texts
-from services.runtime.node import RAW_ITEM_BYTES, RawInbox, RawInput
+from services.runtime.inputs import RAW_ITEM_BYTES, RawInbox, RawInput
 
 EPOCH = 1_700_000_000_000_000  # us: a run the recorder saw begin (drawn after SINCE)
 SINCE = EPOCH - 5_000_000

@@ -37,7 +37,7 @@ from leadthrough.sandbox import UpRun, isolated_deploy, plain_tcp_source, start_
 from services.common.config import DEPLOY_DIR
 from services.common.deploy import load_deploy
 from services.common.robot import fk2, jac2, load_robot
-from services.runtime.node import session_config
+from services.runtime.session import session_config
 from tests.svc_util import back_and_forth, read_standard
 
 pytestmark = pytest.mark.slow

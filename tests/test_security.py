@@ -42,7 +42,7 @@ from services.common.config import DEPLOY_DIR
 from services.common.deploy import LoadedDeploy, load_deploy
 from services.common.robot import load_robot
 from services.runtime.liveliness import live_on
-from services.runtime.node import session_config
+from services.runtime.session import session_config
 from tests.svc_util import load_run
 
 pytestmark = pytest.mark.slow

@@ -35,7 +35,7 @@ from leadthrough.sandbox import UpRun, isolated_deploy, start_up
 from services.common.config import DEPLOY_DIR
 from services.common.deploy import LoadedDeploy, load_deploy
 from services.common.robot import load_robot
-from services.runtime.node import session_config
+from services.runtime.session import session_config
 from tests.svc_util import back_and_forth, read_standard
 
 pytestmark = pytest.mark.slow

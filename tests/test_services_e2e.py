@@ -25,8 +25,8 @@ from services.common.config import DEPLOY_DIR as DEPLOY
 from services.common.deploy import load_deploy
 from services.common.robot import PlanarArm, fk2, load_robot
 from services.impedance.core import Impedance, ImpedanceInput
-from services.runtime.node import session_config
-from tests.svc_util import events, load_run
+from services.runtime.session import session_config
+from tests.svc_util import events, load_run, wait_router
 
 pytestmark = pytest.mark.slow
 TOPICS = ("plant/state", "operator/hand", "sensor/force", "supervisor/damping", "setpoint")
@@ -275,14 +275,15 @@ def _matched(pub: zenoh.Publisher) -> bool:
 
 def test_inbox_is_bounded(tmp_path: Path) -> None:
     """A node that does not read its inbox drops (and counts) what exceeds INBOX_LIMIT."""
-    from services.runtime.node import INBOX_LIMIT, Node
+    from services.runtime.inbox import INBOX_LIMIT
+    from services.runtime.node import Node
 
     dep = isolated_deploy(DEPLOY / "single-host.yaml", tmp_path)
     router = subprocess.Popen(
         [sys.executable, "-c", f"from services.runtime.process import run_router; run_router({str(dep)!r}, 'local')"]
     )
     try:
-        time.sleep(1.5)
+        wait_router(dep)
         deploy = load_deploy(dep)
         # the impedance subscribes ForceSamples, the sensor may put them (the ACL)
         with (

@@ -35,7 +35,8 @@ from leadthrough.sandbox import UpRun, alive, isolated_deploy, start_up
 from services.common.config import DEPLOY_DIR as DEPLOY
 from services.common.deploy import load_deploy
 from services.common.robot import fk2, jac2, load_robot
-from services.runtime.node import session_config
+from services.runtime.liveliness import live_on
+from services.runtime.session import session_config
 from tests.svc_util import back_and_forth, load_run
 
 pytestmark = pytest.mark.slow
@@ -149,11 +150,7 @@ def test_kill_each_service_while_guiding(tmp_path: Path) -> None:
                 assert len(up.pids[name]) == 2, f"{name} was not restarted:\n{up.text}"
 
                 # the next victim only once this one is back on the bus (a restart takes seconds)
-                def live() -> set[str]:
-                    replies = s.liveliness().get(keys.all_alive, timeout=1.0)
-                    return {n for r in replies if r.ok and (n := keys.alive_of(str(r.ok.key_expr)))}
-
-                while time.monotonic() < deadline and name not in live():
+                while time.monotonic() < deadline and name not in live_on(s, keys):
                     time.sleep(0.1)
                 target = seqs[-1] + 2000
             _wait_seq(seqs, target, up)  # guiding goes on after the last restart

@@ -29,7 +29,7 @@ from contracts.schemas_export import schema_text
 from services.common.deploy import load_deploy
 from services.common.robot import load_robot
 from services.runtime import shutdown
-from services.runtime.node import session_config
+from services.runtime.session import session_config
 
 QUEUE_LIMIT = 20_000  # payloads waiting at most; more are dropped and counted
 

@@ -15,7 +15,7 @@ trace is the canonical encoding the plant sends, else each is encoded anew.
 
 No message is lost to the recorder itself: its inputs skip the node's inbox (Zenoh's threads
 push them into a channel per input without waiting for the GIL, and the node's thread moves
-them into a :class:`~services.runtime.node.RawInbox` bounded in bytes: minutes of a run, not
+them into a :class:`~services.runtime.inputs.RawInbox` bounded in bytes: minutes of a run, not
 the 20 s of messages the shared inbox holds), taken in batches. What does not reach it (in
 realtime Zenoh drops a message rather than stall its publisher: the plant never waits for the
 recorder) is counted from the numbering (:mod:`services.recorder.gaps`): ``lost_states``
@@ -47,7 +47,8 @@ from services.launcher import RECORDER_GRACE
 from services.recorder.gaps import SeqGaps, TickGaps
 from services.recorder.mcap_file import RecordingWriter
 from services.runtime import shutdown
-from services.runtime.node import RESTART_ENV, Node, RawInput
+from services.runtime.inputs import RawInput
+from services.runtime.node import RESTART_ENV, Node
 from services.runtime.options import ServiceOptions
 
 #: s: on a stop, the recorder goes on taking messages until none has come for LINGER_QUIET,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 
 @dataclass
@@ -120,16 +120,7 @@ def add_service_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def service_options(ns: argparse.Namespace) -> ServiceOptions:
-    """ServiceOptions from parsed arguments."""
-    return ServiceOptions(
-        duration=ns.duration,
-        record=ns.record,
-        scenario=ns.scenario,
-        seed=ns.seed,
-        q0=ns.q0,
-        supervisor=ns.supervisor == "on",
-        state_dir=ns.state_dir,
-        trajectory=ns.trajectory,
-        speed=ns.speed,
-        expect=tuple(ns.expect),
-    )
+    """ServiceOptions from arguments parsed with :func:`add_service_arguments`: each field is
+    the argument of its name, ``--supervisor`` on/off as a bool, the ``--expect`` list a tuple."""
+    given = {f.name: getattr(ns, f.name) for f in fields(ServiceOptions)}
+    return ServiceOptions(**{**given, "supervisor": ns.supervisor == "on", "expect": tuple(ns.expect)})

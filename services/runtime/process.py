@@ -19,13 +19,14 @@ from pathlib import Path
 
 import zenoh
 
-from contracts.graph import SERVICES
+from contracts.graph import CLEAN_EXIT, SERVICES, SERVO_PLACEMENT
 from services.common.config import ConfigError
 from services.common.deploy import LoadedDeploy, load_deploy
 from services.runtime import shutdown
 from services.runtime.acl_log import audit_stderr
-from services.runtime.node import Node, session_config
+from services.runtime.node import Node
 from services.runtime.options import ServiceOptions, add_service_arguments, service_options
+from services.runtime.session import session_config
 from services.runtime.shutdown import Shutdown
 from services.runtime.stdio import line_atomic_stderr
 
@@ -41,19 +42,14 @@ CREDENTIALS_ENV = "CREDENTIALS_DIRECTORY"
 BOARD_KEY_CREDENTIAL = "board.key"
 
 
-#: Services that must shut down cleanly when the launcher dies (the recorder finishes its file,
-#: the plant tells the board motors off); every other process holds nothing worth saving.
-CLEAN_EXIT = ("recorder", "plant")
-
-
 def die_with_parent(clean: bool = True) -> None:
     """Get a signal when the launcher that started this process dies (even by SIGKILL).
 
     Linux ``prctl(PR_SET_PDEATHSIG, sig)`` through ctypes; SIGTERM with ``clean`` (the process
-    still shuts down in order), else SIGKILL (gone at once: the controllers, whose loss the
-    plant's command watchdog turns into a brake within 10 ms). Only when started by the
-    launcher (``LEADTHROUGH_PARENT`` set); if the launcher is already gone, the signal is sent
-    at once.
+    still shuts down in order: the services of :data:`contracts.graph.CLEAN_EXIT`), else
+    SIGKILL (gone at once: the controllers, whose loss the plant's command watchdog turns into
+    a brake within 10 ms). Only when started by the launcher (``LEADTHROUGH_PARENT`` set); if the launcher is
+    already gone, the signal is sent at once.
     """
     parent = int(os.environ.get(PARENT_ENV, "0") or 0)
     if not parent or not sys.platform.startswith("linux"):
@@ -149,6 +145,16 @@ def set_priority(name: str, priority: int) -> None:
         )
 
 
+def with_servo(serve: Callable[..., None], name: str, deploy: LoadedDeploy) -> Runner:
+    """Service ``name``'s ``serve``, given the servo loop its process runs when the deploy
+    file's ``servo`` placement puts one there (:data:`contracts.graph.SERVO_PLACEMENT`)."""
+    placed = SERVO_PLACEMENT.get(deploy.deploy.servo)
+    if placed is None or placed.host != name:
+        return serve
+    module, _, attr = placed.loop.partition(":")
+    return functools.partial(serve, servo=getattr(importlib.import_module(module), attr))
+
+
 def run_service(name: str, deploy_path: str, host: str, opts: ServiceOptions) -> int:
     """Run service ``name`` until it finishes (the plant, with a duration) or is shut down."""
     if name not in SERVICES:
@@ -156,9 +162,7 @@ def run_service(name: str, deploy_path: str, host: str, opts: ServiceOptions) ->
     serve = importlib.import_module(f"services.{name}.node").serve
     deploy = load_deploy(deploy_path)
     use_credentials(deploy, host)
-    runner: Runner = serve
-    if name == "plant" and deploy.deploy.servo == "in_plant":  # the servo loop beside the plant
-        runner = functools.partial(serve, servo=importlib.import_module("services.position.loop").PositionLoop)
+    runner = with_servo(serve, name, deploy)
     set_priority(name, deploy.deploy.priority_of(name))
     try:
         with Node(name, deploy, host) as node:
