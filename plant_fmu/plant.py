@@ -1,4 +1,7 @@
-"""Python wrapper of the ScaraPlant FMU: instantiate, set every parameter from the robot YAML, step.
+"""Python wrapper of the ScaraPlant FMU: instantiate, set every parameter from the robot model, step.
+
+The robot model is any object shaped like :class:`RobotModel` (the robot YAML's model is one):
+this package imports nothing from the services that use it.
 
 ``ScaraFMU.step`` is the 1 kHz path: the value-reference and value arrays are ctypes arrays
 allocated once, and the FMI functions are called through their own ctypes function pointers
@@ -13,12 +16,10 @@ import math
 import shutil
 import tempfile
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final
-
-from services.common.robot import RobotConfig
+from typing import Any, Final, Protocol
 
 FMI_OK_OR_WARNING: Final = 1
 
@@ -31,6 +32,105 @@ VR_OUTPUTS_BOOL: Final = (103, 104, 105)  # end_stop_1, end_stop_2, brake_engage
 
 # FMU3Slave construction changes the working directory for a moment: serialise it.
 _LOAD_LOCK = threading.Lock()
+
+
+# ------------------------------------------------------------------ the robot model the FMU needs
+class LinkModel(Protocol):
+    """A rigid link: length [m], mass [kg], COM distance from its joint [m], inertia about the COM [kg*m^2]."""
+
+    @property
+    def length(self) -> float: ...
+    @property
+    def mass(self) -> float: ...
+    @property
+    def com(self) -> float: ...
+    @property
+    def inertia(self) -> float: ...
+
+
+class MotorModel(Protocol):
+    """Motor and gear: rotor inertia [kg*m^2, motor side], gear ratio, torque limit [N*m, joint
+    side], encoder counts per motor revolution, brake slip torque [N*m, joint side]; ``gear``: a
+    gear compliance (None: a rigid joint, the only kind the FMU simulates)."""
+
+    @property
+    def rotor_inertia(self) -> float: ...
+    @property
+    def gear_ratio(self) -> float: ...
+    @property
+    def torque_max(self) -> float: ...
+    @property
+    def encoder_counts_per_rev(self) -> int: ...
+    @property
+    def brake_torque(self) -> float: ...
+    @property
+    def gear(self) -> object | None: ...
+
+
+class FrictionModel(Protocol):
+    """Joint-side friction: viscous [N*m*s/rad] and Coulomb [N*m]."""
+
+    @property
+    def viscous(self) -> float: ...
+    @property
+    def coulomb(self) -> float: ...
+
+
+class JointModel(Protocol):
+    """A revolute joint: range [deg], end stop offset past the range [deg], motor, friction."""
+
+    @property
+    def range_deg(self) -> tuple[float, float]: ...
+    @property
+    def end_stop_offset_deg(self) -> float: ...
+    @property
+    def motor(self) -> MotorModel: ...
+    @property
+    def friction(self) -> FrictionModel: ...
+
+
+class SpringDamperModel(Protocol):
+    """A spring and a damper: [N*m/rad] and [N*m*s/rad] at a joint, [N/m] and [N*s/m] at the hand."""
+
+    @property
+    def stiffness(self) -> float: ...
+    @property
+    def damping(self) -> float: ...
+
+
+class ForceSensorModel(Protocol):
+    """The 2-axis force sensor in the tool frame: range [N], noise std [N], bias (x, y) [N]."""
+
+    @property
+    def range(self) -> float: ...
+    @property
+    def noise_std(self) -> float: ...
+    @property
+    def bias(self) -> tuple[float, float]: ...
+
+
+class RobotModel(Protocol):
+    """What the FMU takes from a robot model: links and joints (``dof`` of each), end stops,
+    brakes, the friction model's smoothing velocity [rad/s], the force sensor and the hand."""
+
+    @property
+    def name(self) -> str: ...
+    @property
+    def dof(self) -> int: ...
+    @property
+    def links(self) -> Sequence[LinkModel]: ...
+    @property
+    def joints(self) -> Sequence[JointModel]: ...
+    @property
+    def end_stop(self) -> SpringDamperModel: ...
+    @property
+    def brake(self) -> SpringDamperModel: ...
+    @property
+    def friction_smoothing_velocity(self) -> float: ...
+    @property
+    def force_sensor(self) -> ForceSensorModel: ...
+    @property
+    def hand(self) -> SpringDamperModel: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,8 +183,8 @@ class PlantState:
     owner: int
 
 
-# A frozen dataclass's __init__ sets each field through object.__setattr__ (about 2.6 us for
-# PlantOutputs on the reference machine); writing the slots through their descriptors halves it.
+# A frozen dataclass's __init__ sets each field through object.__setattr__; writing the slots
+# through their descriptors takes about half as long (the 1 kHz path builds one per step).
 _S = [PlantOutputs.__dict__[name].__set__ for name in PlantOutputs.__slots__]
 _new_object = object.__new__
 
@@ -106,8 +206,8 @@ def _make_outputs(r: list[float], b: list[bool]) -> PlantOutputs:
     return o
 
 
-def robot_parameters(robot: RobotConfig) -> dict[str, float | int]:
-    """Every FMU parameter that the robot YAML defines, by FMU variable name, in SI units (rad)."""
+def robot_parameters(robot: RobotModel) -> dict[str, float | int]:
+    """Every FMU parameter that ``robot`` defines, by FMU variable name, in SI units (rad)."""
     if robot.dof != 2:
         raise ValueError(f"ScaraPlant is a 2-joint arm, robot {robot.name!r} has {robot.dof} joints")
     if any(j.motor.gear is not None for j in robot.joints):
@@ -147,9 +247,9 @@ def robot_parameters(robot: RobotConfig) -> dict[str, float | int]:
 
 
 class ScaraFMU:
-    """The ScaraPlant FMU, instantiated and initialised from a :class:`RobotConfig`.
+    """The ScaraPlant FMU, instantiated and initialised from a :class:`RobotModel`.
 
-    Parameters come from ``robot`` (the YAML is the single source of truth); ``seed`` seeds
+    Parameters come from ``robot`` (the robot YAML is the single source of truth); ``seed`` seeds
     the force-sensor noise, ``q0`` [rad] is the start pose, ``solver_step`` [s] the internal
     RK4 step. ``overrides`` sets further FMU parameters by name (e.g. ``brake_stiffness``),
     applied after those from the robot. Bad values raise :class:`ValueError` naming the
@@ -158,7 +258,7 @@ class ScaraFMU:
 
     def __init__(
         self,
-        robot: RobotConfig,
+        robot: RobotModel,
         *,
         seed: int = 0,
         q0: tuple[float, float] = (0.0, 0.0),

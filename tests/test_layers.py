@@ -125,6 +125,19 @@ def test_no_service_knows_another() -> None:
     assert not bad, "\n".join(bad)
 
 
+def test_the_fmu_model_stands_below_the_services() -> None:
+    """plant_fmu takes a robot model by its shape (``plant_fmu.plant.RobotModel``): it imports
+    nothing from ``services`` or ``leadthrough``, so the FMU builds and runs on its own."""
+    bad = [
+        f"{m} imports {d}"
+        for m, deps in GRAPH.items()
+        if m.partition(".")[0] == "plant_fmu"
+        for d in deps
+        if d.partition(".")[0] in ("services", "leadthrough")
+    ]
+    assert not bad, "\n".join(bad)
+
+
 @pytest.mark.parametrize("module", sorted(m for m in MODULES if layer(m) == 3))
 def test_cores_import_no_zenoh_node_or_runtime(module: str) -> None:
     imported = _imports(MODULES[module], module)

@@ -193,10 +193,9 @@ class BoardPlant:
     # ---------------------------------------------------------------- Plant interface
     def reading(self) -> PlantReading:
         """The newest sample. Realtime: the newest frame the board has sent meanwhile (it streams
-        at 1 kHz), so a loop that starts after the plant node's start-up waits does not begin
-        with the start-up frame: that frame's board time was stale by as long as the waits (a
-        CI run began 0.27 s behind, and every node's run clock, set by that first state, then
-        dropped the fresh states as "time ahead" for the whole run)."""
+        at 1 kHz), never the start-up frame: that frame's board time is stale by as long as the
+        plant node's start-up waits, and every node's run clock, set by the first state, would
+        then drop the fresh states as "time ahead" for the whole run."""
         if not self.lockstep:
             f = self.client.drain()
             if f is not None:

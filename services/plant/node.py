@@ -33,7 +33,6 @@ import json
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Literal
 
 from contracts import Applied, HandCommand, MotorCommand, PlantState, PlantStatus, PlantTrace, PlantTruth, built
 from contracts.graph import SERVICES
@@ -42,9 +41,11 @@ from services.common.limits import SafetySectionView, ServoGainsView, limits_for
 from services.common.robot import START_POSE
 from services.plant.interface import HandInput, Plant, PlantReading, ServoController
 from services.plant.safety import SafetyMonitor
-from services.plant.watchdog import CommandWatchdog
+from services.plant.watchdog import Actuation, CommandWatchdog
 from services.runtime import shutdown
-from services.runtime.node import Input, Node, wait_alive
+from services.runtime.inputs import Input
+from services.runtime.liveliness import wait_alive
+from services.runtime.node import Node
 from services.runtime.options import ServiceOptions
 from services.runtime.plausible import EPOCH_AHEAD
 
@@ -70,109 +71,6 @@ def make_plant(node: Node, opts: ServiceOptions) -> Plant:
         raise ConfigError(f"{node.deploy.path}: plant: 'board' gateway is not available: {exc}") from exc
     plant: Plant = board.BoardPlant(node.deploy, node.robot, dt, node.event, node.log)
     return plant
-
-
-#: PlantStatus fields in the order of :func:`_state`'s key
-_STATUS_FIELDS = (
-    "enabled",
-    "brake",
-    "estop",
-    "watchdog",
-    "fault",
-    "end_stop",
-    "enabling",
-    "safety_stop",
-    "deadline_misses",
-    "command_timeouts",
-)
-#: The last status :func:`_state` built, by its field values: the status changes a few times a
-#: run, the state every cycle, and a built message is never changed in place, so the states
-#: of unchanged cycles share one PlantStatus (the same JSON).
-_last_status: list[tuple[tuple[bool | int, ...], PlantStatus]] = []
-
-
-def _state(
-    epoch: int,
-    seq: int,
-    r: PlantReading,
-    source: Literal["fmu", "board"],
-    misses: int,
-    timeouts: int,
-    applied: Applied,
-    stopped: bool = False,
-    safety_stop: bool = False,
-) -> PlantState:
-    # built, not validated: our own output, every cycle; every receiver validates it on decode
-    truth = None
-    if r.ee is not None and r.contact_force is not None and r.qd_true is not None:
-        truth = built(PlantTruth, ee=r.ee, contact_force=r.contact_force, qd=list(r.qd_true))
-    key = (
-        r.enabled,
-        r.brake,
-        r.estop or stopped,
-        r.watchdog,
-        r.fault,
-        r.end_stop,
-        r.enabling,
-        safety_stop,
-        misses,
-        timeouts,
-    )
-    if _last_status and _last_status[0][0] == key:
-        status = _last_status[0][1]
-    else:
-        status = built(PlantStatus, **dict(zip(_STATUS_FIELDS, key, strict=True)))
-        _last_status[:] = [(key, status)]
-    return built(
-        PlantState,
-        epoch=epoch,
-        seq=seq,
-        time=r.t,
-        q=list(r.q),
-        qd=list(r.qd),
-        force_raw=r.force_raw,
-        status=status,
-        source=source,
-        applied=applied,
-        truth=truth,
-    )
-
-
-def _brake_out(
-    node: Node,
-    plant: Plant,
-    wd: CommandWatchdog,
-    seq: int,
-    reading: PlantReading,
-    applied: Applied,
-    trace: list[PlantState],
-    counts: tuple[int, int],
-) -> tuple[int, PlantReading]:
-    """Run :data:`BRAKE_OUT` of plant time with the torque off and the brake on (at the plant's
-    rate in realtime), from cycle ``seq`` (its ``reading``, after ``applied``), publishing the
-    states and the trace; ``counts``: deadline misses, command timeouts. Returns the last cycle."""
-    d = node.deploy.deploy
-    dt, every = 1.0 / d.rates.plant, d.rates.chain_every
-    wd.stop()
-    node.event("watchdog", seq=seq, t=reading.t, detail="plant stopping: torque off, brake on")
-    braked = built(Applied, seq=-1, torque=[0.0] * node.dof, enable=False, brake=True)
-    n = round(BRAKE_OUT / dt)
-    tick = time.monotonic()
-    for k in range(n + 1):
-        if k:  # a braked cycle (k = 0: the state the loop stopped at, after its last command)
-            reading = plant.step(wd.decide(reading.t)[0], None)
-            seq += 1
-            if node.realtime:
-                tick += dt
-                time.sleep(max(0.0, tick - time.monotonic()))
-        state = _state(node.run.epoch, seq, reading, plant.source, *counts, braked if k else applied, True)
-        trace.append(state)
-        if seq % every == 0:
-            node.publish("plant/state/chain", state)
-        if seq % every == every - 1 or k == n:  # a chain period's trace, as in the loop, and the rest
-            node.publish("plant/trace", PlantTrace(epoch=node.run.epoch, seq=seq, time=reading.t, states=trace))
-            trace = []
-    return seq, reading
 
 
 def draw_epoch(state_dir: Path, robot: str) -> int:
@@ -246,7 +144,7 @@ def serve(
         missing = wait_alive(node, others, STARTUP_TIMEOUT)
         if missing:
             node.log(f"starting without {', '.join(missing)} (no liveliness token after {STARTUP_TIMEOUT:.0f} s)")
-        _loop(node, plant, opts, commands, hands, local, monitor)
+        PlantLoop(node, plant, opts, commands, hands, local, monitor).run()
     finally:
         with shutdown.deferred():  # motors off and the board told so, whatever signal comes next
             plant.close()
@@ -270,55 +168,132 @@ def _hand_at(h: HandCommand | None, t: float, stale_after: float) -> HandInput |
     return HandInput((a[0] + v[0] * lead, a[1] + v[1] * lead), v, h.engaged)
 
 
-def _loop(
-    node: Node,
-    plant: Plant,
-    opts: ServiceOptions,
-    commands: Input[MotorCommand] | None,
-    hands: Input[HandCommand] | None,
-    local: ServoController | None = None,
-    monitor: SafetyMonitor | None = None,
-) -> None:
-    d = node.deploy.deploy
-    stops = node.input("pendant/stop", keep=2)  # any valid stop request brakes: it only makes things safer
-    dt = 1.0 / d.rates.plant
-    every = d.rates.chain_every
-    lockstep = not node.realtime
-    wd = CommandWatchdog(node.dof, d.timeouts.command_stale)
-    hand_stale = d.timeouts.hand_stale
-    if monitor is not None:  # in every LoopStats; it changes only with a safety stop's Event
-        node.extra["safety_stops"] = float(monitor.stops)
-    n_end = round(opts.duration / dt) if opts.duration > 0 else None
-    misses = timeouts = 0
-    degraded = False  # lockstep after a timed-out wait: pace on the wall clock until commands return
-    hand_absent = False  # lockstep after a timed-out wait for a hand: do not wait for hands
-    reading = plant.reading()
-    seq = 0
-    was_stale = False
-    start = time.monotonic()
-    tick = start  # wall time cycle `seq` began (realtime schedule / degraded lockstep pacing)
-    overruns = 0
-    node.settle()  # start-up is over: no full garbage collection of it inside the loop
-    applied = Applied(torque=[0.0] * node.dof)
-    last: MotorCommand | None = None
-    trace: list[PlantState] = []  # this chain period's states, for the recorder
-    node.event(
-        "started",
-        t=reading.t,
-        detail=f"{plant.source} plant, {d.mode}, {d.rates.plant:g} Hz, chain {d.rates.chain:g} Hz",
-    )
-    # wall time of each state publish, for the period jitter figure: a ring of the last
-    # STAMPS, allocated here at its full size, so the process does not grow while it fills
-    stamps = array.array("d", bytes(8 * STAMPS))
-    n_stamps = 0
-    while node.running and (n_end is None or seq <= n_end):
+#: PlantStatus fields in the order of :meth:`PlantLoop._status_of`'s key
+_STATUS_FIELDS = (
+    "enabled",
+    "brake",
+    "estop",
+    "watchdog",
+    "fault",
+    "end_stop",
+    "enabling",
+    "safety_stop",
+    "deadline_misses",
+    "command_timeouts",
+)
+
+
+def _period_jitter(stamps: array.array[float], n: int) -> str:
+    """The cycle period's p50, p99 and maximum over the ring ``stamps`` of publish times [s]
+    after ``n`` publishes (the newest :data:`STAMPS` of them)."""
+    first = n % STAMPS if n > STAMPS else 0
+    ordered = stamps[first:] + stamps[:first] if n > STAMPS else stamps[:n]
+    periods = sorted(b - a for a, b in itertools.pairwise(ordered)) or [0.0]
+    p50, p99 = periods[len(periods) // 2], periods[int(0.99 * len(periods))]
+    return f"cycle period p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, max {periods[-1] * 1e6:.0f} us"
+
+
+class PlantLoop:
+    """The plant's clock. Each cycle reads as ros2_control's does: :meth:`read` (state k out,
+    command k and the hand due now in), :meth:`update` (what the motors get), :meth:`write`
+    (step the plant with it), :meth:`pace` (the wall-clock schedule).
+
+    ``commands``: the position service's commands from the bus (None when ``local``, the
+    position controller in this process, answers each state); ``hands``: the simulated
+    operator's hand commands (None: no hand); ``monitor``: the safety monitor (None: off).
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        plant: Plant,
+        opts: ServiceOptions,
+        commands: Input[MotorCommand] | None,
+        hands: Input[HandCommand] | None,
+        local: ServoController | None = None,
+        monitor: SafetyMonitor | None = None,
+    ) -> None:
+        d = node.deploy.deploy
+        self.node, self.plant, self.local, self.monitor = node, plant, local, monitor
+        self.commands, self.hands = commands, hands
+        self.stops = node.input("pendant/stop", keep=2)  # any valid stop request brakes: it only makes things safer
+        self.dt = 1.0 / d.rates.plant  # s
+        self.every = d.rates.chain_every
+        self.lockstep = not node.realtime
+        self.lockstep_wait = d.timeouts.lockstep_wait  # s of wall time
+        self.wd = CommandWatchdog(node.dof, d.timeouts.command_stale)
+        self.hand_stale = d.timeouts.hand_stale  # s of plant time
+        if monitor is not None:  # in every LoopStats; it changes only with a safety stop's Event
+            node.extra["safety_stops"] = float(monitor.stops)
+        self.n_end = round(opts.duration / self.dt) if opts.duration > 0 else None  # the last cycle
+        self.misses = self.timeouts = self.overruns = 0
+        self.degraded = False  # lockstep after a timed-out wait: pace on the wall clock until commands return
+        self.hand_absent = False  # lockstep after a timed-out wait for a hand: do not wait for hands
+        self.stale = False  # the motor commands are stale: the watchdog holds torque off, brake on
+        self.reading = plant.reading()  # state `seq`
+        self.seq = 0
+        self.due = -1  # the chain tick whose hand command is due at cycle `seq`
+        self.mine: MotorCommand | None = None  # the command `local` gave for state `seq`
+        self.have_command = False  # command `seq` came (by the deadline)
+        self.last: MotorCommand | None = None  # the newest command the watchdog accepted
+        self.applied = Applied(torque=[0.0] * node.dof)  # what the plant applied before state `seq`
+        self.trace: list[PlantState] = []  # this chain period's states, for the recorder
+        self.start = self.tick = 0.0  # wall time [s] of the run's start and of cycle `seq`'s schedule
+        # wall time of each state publish, for the period jitter figure: a ring of the last
+        # STAMPS, allocated here at its full size, so the process does not grow while it fills
+        self.stamps = array.array("d", bytes(8 * STAMPS))
+        self.n_stamps = 0
+        # the status changes a few times a run, the state every cycle, and a built message is
+        # never changed in place: the states of unchanged cycles share one PlantStatus
+        self._status_key: tuple[bool | int, ...] = ()
+        self._status: PlantStatus | None = None
+
+    def run(self) -> None:
+        """Cycle until the duration is reached or the node stops, then brake out and report."""
+        node, d = self.node, self.node.deploy.deploy
+        self.start = self.tick = time.monotonic()
+        node.settle()  # start-up is over: no full garbage collection of it inside the loop
+        detail = f"{self.plant.source} plant, {d.mode}, {d.rates.plant:g} Hz, chain {d.rates.chain:g} Hz"
+        node.event("started", t=self.reading.t, detail=detail)
+        n_end = self.n_end
+        while node.running and (n_end is None or self.seq <= n_end) and self.cycle():
+            pass
+        if not node.running:  # stopped by a signal mid-run: brake the arm, and record it, before letting go
+            with shutdown.deferred():
+                self.brake_out()
+        self._report()
+
+    def cycle(self) -> bool:
+        """One cycle: read, update, write, pace. False once the run's last state is out."""
+        if not self.read():
+            return False
+        act, hand = self.update()
+        self.write(act, hand)
+        self.pace()
+        return True
+
+    # ------------------------------------------------------------------ read
+    def read(self) -> bool:
+        """Publish state k (the in-plant servo answers it here), then collect command k and the
+        hand command due now. False after the run's last state (nothing to collect)."""
+        self.mine = self._publish()
+        if self.n_end is not None and self.seq == self.n_end:
+            return False
+        self.have_command = self._collect()
+        return True
+
+    def _publish(self) -> MotorCommand | None:
+        """State ``seq`` on the bus (the chain's ticks to the chain, the rest to a position
+        service on the bus), to the in-plant servo, and at a chain period's end the period's
+        trace; returns the in-plant servo's command (None: it comes from the bus)."""
+        node, seq, every, local = self.node, self.seq, self.every, self.local
         now = time.monotonic()
-        stamps[n_stamps % STAMPS] = now
-        n_stamps += 1
-        node.run.tick(seq, reading.t, now)
-        held = monitor is not None and monitor.stopped
-        state = _state(node.run.epoch, seq, reading, plant.source, misses, timeouts, applied, wd.stopped, held)
-        trace.append(state)
+        self.stamps[self.n_stamps % STAMPS] = now
+        self.n_stamps += 1
+        node.run.tick(seq, self.reading.t, now)
+        held = self.monitor is not None and self.monitor.stopped
+        state = self._state(self.applied, self.wd.stopped, held)
+        self.trace.append(state)
         if seq % every == 0:
             node.publish("plant/state/chain", state)
         elif local is None:  # the servo states are for the position service only
@@ -327,124 +302,220 @@ def _loop(
         if local is not None:  # the position controller, here: what came meanwhile first (setpoints, hands)
             node.route_pending()
             mine = local.step(state)  # in lockstep it waits for its setpoint
-        if seq % every == every - 1 or (n_end is not None and seq == n_end):
-            node.publish("plant/trace", PlantTrace(epoch=node.run.epoch, seq=seq, time=state.time, states=trace))
-            trace = []
-        if n_end is not None and seq == n_end:
-            break
-        # ------------------------------------------------ collect command seq (and the hand due now)
-        due = (seq // every - 1) * every  # the chain tick whose hand command is due at this cycle
-        if lockstep:
-            deadline = time.monotonic() + (dt if degraded else d.timeouts.lockstep_wait)
+        if seq % every == every - 1 or (self.n_end is not None and seq == self.n_end):
+            self._flush_trace()
+        return mine
+
+    def _collect(self) -> bool:
+        """Wait for command ``seq`` and the hand command due now (lockstep: up to the lockstep
+        wait, or one period while degraded; realtime: until the deadline), then hand every
+        command that came to the watchdog. Whether command ``seq`` came."""
+        seq, every = self.seq, self.every
+        self.due = (seq // every - 1) * every
+        if self.lockstep:
+            deadline = time.monotonic() + (self.dt if self.degraded else self.lockstep_wait)
         else:
-            deadline = tick + dt - GUARD
-
-        def has_command(s: int = seq, mine: MotorCommand | None = mine) -> bool:
-            return mine is not None or (commands is not None and commands.get(s) is not None)
-
-        def has_hand(h_due: int = due, absent: bool = hand_absent) -> bool:
-            return hands is None or h_due < 0 or not lockstep or absent or hands.get(h_due) is not None
-
+            deadline = self.tick + self.dt - GUARD
         # the usual realtime cycle has both (the command from the controller here): no wait
-        have_command = has_command()
-        if not (have_command and has_hand()):
-            node.wait(lambda: has_command() and has_hand(), max(0.0, deadline - time.monotonic()))
-            have_command = has_command()  # nothing is routed to the inputs after this wait
-        if mine is not None and wd.accept(seq, reading.t, tuple(mine.torque), mine.enable, mine.brake):
-            last = mine
-        for s, c in commands.items() if commands is not None else ():
+        have_command = self._has_command()
+        if not (have_command and self._has_hand()):
+            self.node.wait(self._ready, max(0.0, deadline - time.monotonic()))
+            have_command = self._has_command()  # nothing is routed to the inputs after this wait
+        wd, t, mine = self.wd, self.reading.t, self.mine
+        if mine is not None and wd.accept(seq, t, tuple(mine.torque), mine.enable, mine.brake):
+            self.last = mine
+        for s, c in self.commands.items() if self.commands is not None else ():
             # a command answers one of this plant's states: its time is that state's, not its claim
-            t_s = reading.t - (seq - s) * dt
+            t_s = t - (seq - s) * self.dt
             if s <= seq and wd.accept(s, t_s, tuple(c.torque), c.enable, c.brake):
-                last = c
+                self.last = c
+        return have_command
+
+    def _has_command(self) -> bool:
+        """Command ``seq`` is here (from the in-plant servo or the bus)."""
+        return self.mine is not None or (self.commands is not None and self.commands.get(self.seq) is not None)
+
+    def _has_hand(self) -> bool:
+        """The hand command due now is here, or the cycle does not wait for it."""
+        hands, due = self.hands, self.due
+        return hands is None or due < 0 or not self.lockstep or self.hand_absent or hands.get(due) is not None
+
+    def _ready(self) -> bool:
+        return self._has_command() and self._has_hand()
+
+    # ------------------------------------------------------------------ update
+    def update(self) -> tuple[Actuation, HandInput | None]:
+        """Count the cycle and what did not come, then decide what the motors get (the command
+        watchdog, then the safety monitor, which only adds braking) and where the hand is."""
+        node = self.node
         node.cycles += 1
         node.maybe_publish_stats()
-        if lockstep and hands is not None and due >= 0:
-            # a missing hand is waited for once; then the hand lets go (hand_stale) and the loop
-            # goes on without waiting for it until hand commands come again
-            got = hands.get(due) is not None
-            if not got and not hand_absent:
-                timeouts += 1
-                node.event(
-                    "watchdog", seq=seq, t=reading.t, detail=f"no hand command for cycle {seq}: going on without"
-                )
-            hand_absent = not got
-        if not have_command:
-            if lockstep:
-                if not degraded:
-                    timeouts += 1
-                    detail = f"no command for cycle {seq}: pacing on the wall clock"
-                    node.event("watchdog", seq=seq, t=reading.t, detail=detail)
-                degraded = True
-            else:
-                misses += 1
-        elif lockstep:
-            degraded = False
-        if stops.newest is not None and wd.stop():
-            node.event("watchdog", seq=seq, t=reading.t, detail="stop requested (pendant): torque off, brake on")
-        act, stale = wd.decide(reading.t)
-        if stale != was_stale:
-            what = "stale: torque off, brake on" if stale else "back: torque on"
-            node.event("watchdog", seq=seq, t=reading.t, detail=f"motor commands {what}")
-            was_stale = stale
-        if monitor is not None:  # the measured arm, after everything else decided: it only adds braking
-            power = not (stale or wd.stopped or reading.estop or reading.fault)
-            verdict = monitor.step(
-                (reading.q[0], reading.q[1]),
-                (reading.qd[0], reading.qd[1]),
-                reading.force_raw,
-                reading.enabling,
-                act,
-                power,
-            )
-            act = verdict.act
-            if verdict.event:
-                node.event("safety", seq=seq, t=reading.t, detail=verdict.event, value=verdict.value)
-                node.extra["safety_stops"] = float(monitor.stops)
-        hand = _hand_at(_hand_due(hands, reading.t), reading.t, hand_stale) if hands else None
+        self._count_missing()
+        act = self._decide()
+        hands, t = self.hands, self.reading.t
+        hand = _hand_at(_hand_due(hands, t), t, self.hand_stale) if hands else None
         if hands is not None and hand is None and hands.newest is not None:
             hands.stale += 1  # hand commands came, but none fresh: the hand lets go
-        applied = built(
+        return act, hand
+
+    def _count_missing(self) -> None:
+        """Count a missing hand command and a missing motor command. Lockstep waits for a hand
+        once, then goes on without one until they come again; a missing motor command is a
+        timeout, and the loop paces on the wall clock until commands return. In realtime a
+        missing motor command is a deadline miss."""
+        node, seq, t, hands = self.node, self.seq, self.reading.t, self.hands
+        if self.lockstep and hands is not None and self.due >= 0:
+            got = hands.get(self.due) is not None
+            if not got and not self.hand_absent:
+                self.timeouts += 1
+                node.event("watchdog", seq=seq, t=t, detail=f"no hand command for cycle {seq}: going on without")
+            self.hand_absent = not got
+        if not self.have_command:
+            if self.lockstep:
+                if not self.degraded:
+                    self.timeouts += 1
+                    node.event("watchdog", seq=seq, t=t, detail=f"no command for cycle {seq}: pacing on the wall clock")
+                self.degraded = True
+            else:
+                self.misses += 1
+        elif self.lockstep:
+            self.degraded = False
+
+    def _decide(self) -> Actuation:
+        """The actuation for this cycle: a stop request latches torque off and brake on, the
+        watchdog turns stale commands off, and the safety monitor judges the measured arm."""
+        node, wd, r, seq = self.node, self.wd, self.reading, self.seq
+        if self.stops.newest is not None and wd.stop():
+            node.event("watchdog", seq=seq, t=r.t, detail="stop requested (pendant): torque off, brake on")
+        act, stale = wd.decide(r.t)
+        if stale != self.stale:
+            what = "stale: torque off, brake on" if stale else "back: torque on"
+            node.event("watchdog", seq=seq, t=r.t, detail=f"motor commands {what}")
+            self.stale = stale
+        monitor = self.monitor
+        if monitor is None:
+            return act
+        power = not (stale or wd.stopped or r.estop or r.fault)
+        verdict = monitor.step((r.q[0], r.q[1]), (r.qd[0], r.qd[1]), r.force_raw, r.enabling, act, power)
+        if verdict.event:
+            node.event("safety", seq=seq, t=r.t, detail=verdict.event, value=verdict.value)
+            node.extra["safety_stops"] = float(monitor.stops)
+        return verdict.act
+
+    # ------------------------------------------------------------------ write, pace
+    def write(self, act: Actuation, hand: HandInput | None) -> None:
+        """Step the plant one period with ``act`` and ``hand``: state ``seq + 1``."""
+        last, stale = self.last, self.stale
+        self.applied = built(
             Applied,
-            seq=-1 if stale else wd.last_seq,
+            seq=-1 if stale else self.wd.last_seq,
             torque=list(act.torque),
             enable=act.enable,
             brake=act.brake,
             setpoint_age=None if stale or last is None else last.setpoint_age,
             holding=False if stale or last is None else last.holding,
         )
-        reading = plant.step(act, hand)
-        seq += 1
-        if not lockstep or degraded:
-            tick += dt
-            wait = tick - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)
-            elif wait < -dt:  # more than a cycle behind: resynchronise instead of bursting
-                overruns += 1
-                tick = time.monotonic()
-    if not node.running:  # stopped by a signal mid-run: brake the arm, and record it, before letting go
-        with shutdown.deferred():
-            seq, reading = _brake_out(node, plant, wd, seq, reading, applied, trace, (misses, timeouts))
-    x = node.extra
-    link = (
-        f", holds {x['holds']:.0f} ({x['hold_s']:.3f} s), brakes {x['brakes']:.0f} ({x['brake_s']:.3f} s)"
-        if "holds" in x  # the position controller runs in this process and counts them
-        else ""
-    )
-    node.event(
-        "stopped",
-        seq=seq,
-        t=reading.t,
-        detail=f"cycles {seq}, deadline misses {misses}, overruns {overruns}, command timeouts {timeouts}{link}",
-    )
-    first = n_stamps % STAMPS if n_stamps > STAMPS else 0
-    ordered = stamps[first:] + stamps[:first] if n_stamps > STAMPS else stamps[:n_stamps]
-    periods = sorted(b - a for a, b in itertools.pairwise(ordered)) or [0.0]
-    p50, p99 = periods[len(periods) // 2], periods[int(0.99 * len(periods))]
-    jitter = f"cycle period p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, max {periods[-1] * 1e6:.0f} us"
-    node.log(jitter)
-    node.log(
-        f"done: {seq} cycles, plant time {reading.t:.3f} s, deadline misses {misses}, overruns {overruns}, "
-        f"command timeouts {timeouts}, wall {time.monotonic() - start:.2f} s"
-    )
+        self.reading = self.plant.step(act, hand)
+        self.seq += 1
+
+    def pace(self) -> None:
+        """Realtime, or lockstep while degraded: sleep until the next cycle's start; a cycle
+        more than a period behind resynchronises the schedule (an overrun) instead of bursting."""
+        if self.lockstep and not self.degraded:
+            return
+        self.tick += self.dt
+        wait = self.tick - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        elif wait < -self.dt:
+            self.overruns += 1
+            self.tick = time.monotonic()
+
+    # ------------------------------------------------------------------ states, the run's end
+    def _state(self, applied: Applied, stopped: bool, safety_stop: bool = False) -> PlantState:
+        """State ``seq`` from the current reading, after ``applied``; ``stopped``: torque off by
+        the watchdog's latch; ``safety_stop``: the safety monitor holds the arm."""
+        # built, not validated: our own output, every cycle; every receiver validates it on decode
+        r = self.reading
+        truth = None
+        if r.ee is not None and r.contact_force is not None and r.qd_true is not None:
+            truth = built(PlantTruth, ee=r.ee, contact_force=r.contact_force, qd=list(r.qd_true))
+        return built(
+            PlantState,
+            epoch=self.node.run.epoch,
+            seq=self.seq,
+            time=r.t,
+            q=list(r.q),
+            qd=list(r.qd),
+            force_raw=r.force_raw,
+            status=self._status_of(r, stopped, safety_stop),
+            source=self.plant.source,
+            applied=applied,
+            truth=truth,
+        )
+
+    def _status_of(self, r: PlantReading, stopped: bool, safety_stop: bool) -> PlantStatus:
+        """The PlantStatus of reading ``r``: the last one built while its fields are unchanged."""
+        key = (
+            r.enabled,
+            r.brake,
+            r.estop or stopped,
+            r.watchdog,
+            r.fault,
+            r.end_stop,
+            r.enabling,
+            safety_stop,
+            self.misses,
+            self.timeouts,
+        )
+        if self._status is None or key != self._status_key:
+            self._status = built(PlantStatus, **dict(zip(_STATUS_FIELDS, key, strict=True)))
+            self._status_key = key
+        return self._status
+
+    def _flush_trace(self) -> None:
+        """Publish the states since the last trace, up to state ``seq``, for the recorder."""
+        trace, epoch = self.trace, self.node.run.epoch
+        self.node.publish("plant/trace", PlantTrace(epoch=epoch, seq=self.seq, time=trace[-1].time, states=trace))
+        self.trace = []
+
+    def brake_out(self) -> None:
+        """Run :data:`BRAKE_OUT` of plant time with the torque off and the brake on (at the
+        plant's rate in realtime) from the cycle the loop stopped at, publishing the states and
+        the trace."""
+        node, plant, wd, dt, every = self.node, self.plant, self.wd, self.dt, self.every
+        wd.stop()
+        node.event("watchdog", seq=self.seq, t=self.reading.t, detail="plant stopping: torque off, brake on")
+        braked = built(Applied, seq=-1, torque=[0.0] * node.dof, enable=False, brake=True)
+        n = round(BRAKE_OUT / dt)
+        tick = time.monotonic()
+        for k in range(n + 1):
+            if k:  # a braked cycle (k = 0: the state the loop stopped at, after its last command)
+                self.reading = plant.step(wd.decide(self.reading.t)[0], None)
+                self.seq += 1
+                if node.realtime:
+                    tick += dt
+                    time.sleep(max(0.0, tick - time.monotonic()))
+            state = self._state(braked if k else self.applied, True)
+            self.trace.append(state)
+            if self.seq % every == 0:
+                node.publish("plant/state/chain", state)
+            if self.seq % every == every - 1 or k == n:  # a chain period's trace, as in the loop, and the rest
+                self._flush_trace()
+
+    def _report(self) -> None:
+        """The closing Event (with the in-plant servo's holds and brakes) and the log's summary."""
+        node, x, seq, t = self.node, self.node.extra, self.seq, self.reading.t
+        misses, overruns, timeouts = self.misses, self.overruns, self.timeouts
+        link = (
+            f", holds {x['holds']:.0f} ({x['hold_s']:.3f} s), brakes {x['brakes']:.0f} ({x['brake_s']:.3f} s)"
+            if "holds" in x  # the position controller runs in this process and counts them
+            else ""
+        )
+        detail = f"cycles {seq}, deadline misses {misses}, overruns {overruns}, command timeouts {timeouts}{link}"
+        node.event("stopped", seq=seq, t=t, detail=detail)
+        node.log(_period_jitter(self.stamps, self.n_stamps))
+        node.log(
+            f"done: {seq} cycles, plant time {t:.3f} s, deadline misses {misses}, overruns {overruns}, "
+            f"command timeouts {timeouts}, wall {time.monotonic() - self.start:.2f} s"
+        )

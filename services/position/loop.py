@@ -37,15 +37,18 @@ import math
 from contracts import JointSetpoint, MotorCommand, PlantState, built
 from services.position.core import (
     MODE_RANK,
+    Gate,
     GuidingLatch,
     PositionConfig,
     PositionController,
     PositionInput,
+    PositionOutput,
     Reference,
     ReplayBound,
     SetpointArbiter,
 )
-from services.runtime.node import Input, Node
+from services.runtime.inputs import Input
+from services.runtime.node import Node
 from services.runtime.options import ServiceOptions
 
 REPLAY_HOLDOFF = 0.05  # s of plant time a replay keeps the controller after its last setpoint
@@ -141,48 +144,88 @@ class PositionLoop:
 
     def step(self, st: PlantState) -> MotorCommand:
         """The command answering state ``st`` (its ``seq`` and ``time``)."""
-        node, setpoints, arbiter, ref = self.node, self.setpoints, self.arbiter, self.ref
-        if node.new_runs != self.runs:  # the plant restarted: nothing of the old run drives the arm
-            self.runs, self.current, self.waiting, self.holding = node.new_runs, None, True, False
-            self.replay_stopped = False
-            ref.reset()
-            self.ctrl.reset()
-            arbiter.reset()
-            self.bound.reset()
-            self._keep_counts()
-            self.latch = self._latch()  # braked until re-pressed
+        if self.node.new_runs != self.runs:  # the plant restarted: nothing of the old run drives the arm
+            self._new_run()
+        self._await_due(st)
+        self._take(st)
+        gate = self._gate(st)
+        c = self.current
+        drive = c is not None and c.mode != "idle" and self.ref.active
+        out = self._control(st, drive, gate.brake)
+        stale = self._note_stale(st, drive and out.holding) or gate.hold  # a replay's (the latch holds guiding)
+        age_s = self._count(st, stale)
+        # built every cycle: over the bus the plant validates it on decode; in the plant's process
+        # its command watchdog takes it only with one finite torque per joint (CommandWatchdog.accept)
+        return built(
+            MotorCommand,
+            epoch=self.node.run.epoch,  # stamped here: Node.publish would copy it to stamp it
+            seq=st.seq,
+            time=st.time,
+            torque=list(out.torque),
+            enable=out.enable,
+            brake=gate.brake,
+            setpoint_age=max(age_s, 0.0) if age_s is not None else None,
+            holding=stale or gate.brake,
+        )
+
+    def _new_run(self) -> None:
+        """Forget the old run: no setpoint, reference or replay of it drives the arm, and the
+        arm stays braked until the enabling switch is pressed again."""
+        self.runs, self.current, self.waiting, self.holding = self.node.new_runs, None, True, False
+        self.replay_stopped = False
+        self.ref.reset()
+        self.ctrl.reset()
+        self.arbiter.reset()
+        self.bound.reset()
+        self._keep_counts()
+        self.latch = self._latch()  # braked until re-pressed
+
+    def _await_due(self, st: PlantState) -> None:
+        """Lockstep: wait for the setpoint due at ``st`` (or a later one); after a wait that
+        times out, hold position and stop waiting until a new setpoint comes."""
+        node, setpoints = self.node, self.setpoints
         due = (st.seq // self.every - 1) * self.every  # the tick whose setpoint is due now (time <= t_k)
         t = st.time
-        skip = node.realtime or due < 0 or not self.waiting
+        if node.realtime or due < 0 or not self.waiting:
+            return
 
         def arrived() -> bool:
             # or a later one came: the due one went by (before a restarted controller subscribed,
             # or while it lagged) and waiting for it would only put it further behind the plant
             sp = self._due(due, t)
             if self.replay_expected:
-                replay = (sp is not None and MODE_RANK[sp.mode] == MODE_RANK["replay"]) or self.newest_replay > due
+                replay = (sp is not None and MODE_RANK[sp.mode] == REPLAY) or self.newest_replay > due
                 return replay and self.newest_chain >= due
             newest = setpoints.newest
             return sp is not None or (newest is not None and newest.seq > due)
 
-        if not skip and not node.wait(arrived, self.input_wait) and node.running and self.current is not None:
+        if not node.wait(arrived, self.input_wait) and node.running and self.current is not None:
             self.waiting = False
             node.event("watchdog", seq=st.seq, t=t, detail=f"setpoint {due} missing: holding position")
 
-        sp = setpoints.newest_due(t, lambda m: arbiter.admits(m.mode, t))
+    def _take(self, st: PlantState) -> None:
+        """Follow the newest setpoint due at ``st`` from the source that drives, if it is new:
+        idle, or a replay setpoint out of its bound, holds the arm where it is."""
+        t, ref, arbiter = st.time, self.ref, self.arbiter
+        sp = self.setpoints.newest_due(t, lambda m: arbiter.admits(m.mode, t))
         cur = self.current
-        if sp is not None and (cur is None or sp.seq != cur.seq or sp.mode != cur.mode):
-            self.waiting = True
-            if MODE_RANK[sp.mode] != REPLAY:
-                self.bound.reset()  # the next replay setpoint is a replay's first
-            if sp.mode == "idle":
-                ref.reset()
-            elif MODE_RANK[sp.mode] == REPLAY and not self._bounded(st, sp):
-                ref.reset()  # refused: hold the arm where it is
-            else:
-                ref.take(st.time, tuple(sp.q_des), tuple(sp.qd_des), sp.time)
-            self.current, self.seen = sp, t
-        c = self.current
+        if sp is None or (cur is not None and sp.seq == cur.seq and sp.mode == cur.mode):
+            return
+        self.waiting = True
+        if MODE_RANK[sp.mode] != REPLAY:
+            self.bound.reset()  # the next replay setpoint is a replay's first
+        if sp.mode == "idle":
+            ref.reset()
+        elif MODE_RANK[sp.mode] == REPLAY and not self._bounded(st, sp):
+            ref.reset()  # refused: hold the arm where it is
+        else:
+            ref.take(st.time, tuple(sp.q_des), tuple(sp.qd_des), sp.time)
+        self.current, self.seen = sp, t
+
+    def _gate(self, st: PlantState) -> Gate:
+        """The link watchdog's verdict on the current setpoint at ``st``; a safety stop of the
+        plant holds the arm, and stops the replay that drives (it drives no more)."""
+        node, t, c = self.node, st.time, self.current
         if st.status.safety_stop and not self.safety_stop:  # the plant's monitor stopped the arm
             self.latch.hold("safety stop")
         self.safety_stop = st.status.safety_stop
@@ -197,7 +240,7 @@ class PositionLoop:
         )
         if gate.event:
             node.event("watchdog", seq=st.seq, t=t, detail=gate.event, value=gate.value)
-        replaying = c is not None and MODE_RANK[c.mode] == MODE_RANK["replay"]
+        replaying = c is not None and MODE_RANK[c.mode] == REPLAY
         if st.status.safety_stop and replaying and not self.replay_stopped:
             # the replay streams on in plant time while the arm is held: following it after the
             # release would drive the arm at full torque to where the replay has got to
@@ -206,30 +249,43 @@ class PositionLoop:
         elif not replaying:
             self.replay_stopped = False  # that replay is over: a new one may drive
         if not gate.follow or self.replay_stopped:
-            ref.reset()
-        drive = c is not None and c.mode != "idle" and ref.active
+            self.ref.reset()
+        return gate
+
+    def _control(self, st: PlantState, drive: bool, brake: bool) -> PositionOutput:
+        """The controller's output at ``st``: along the reference while ``drive``, else holding
+        the measured pose; the motors off on an e-stop, a fault, a ``brake`` or a safety stop."""
+        c = self.current
         if drive and c is not None:
-            q_des, qd_des = ref.at(st.time)
+            q_des, qd_des = self.ref.at(st.time)
             sp_time = c.time
         else:
-            q_des, qd_des, sp_time = tuple(st.q), (0.0,) * node.dof, -1.0
-        enable = not (st.status.estop or st.status.fault or gate.brake or st.status.safety_stop)
-        out = self.ctrl.step(
+            q_des, qd_des, sp_time = tuple(st.q), (0.0,) * self.node.dof, -1.0
+        enable = not (st.status.estop or st.status.fault or brake or st.status.safety_stop)
+        return self.ctrl.step(
             PositionInput(t=st.time, q=tuple(st.q), q_des=q_des, qd_des=qd_des, setpoint_time=sp_time, enable=enable),
             self.dt,
         )
-        stale = drive and out.holding  # a replay's setpoints stale (the latch holds guiding itself)
+
+    def _note_stale(self, st: PlantState, stale: bool) -> bool:
+        """Say when the setpoints that drive go ``stale`` (the controller holds the arm) and when
+        they come back; returns ``stale``."""
         if stale != self.holding:
             self.holding = stale
+            c = self.current
             age = st.time - c.time if c is not None else 0.0
             what = f"setpoints stale (newest {age * 1e3:.0f} ms old): holding the arm" if stale else "setpoints back"
-            node.event("watchdog", seq=st.seq, t=st.time, detail=what)
-        stale = stale or gate.hold
-        setpoints.stale += stale
+            self.node.event("watchdog", seq=st.seq, t=st.time, detail=what)
+        return stale
+
+    def _count(self, st: PlantState, stale: bool) -> float | None:
+        """Count a ``stale`` cycle and put the LoopStats' extra figures; returns the current
+        setpoint's age at ``st`` [s] (None: none, or idle)."""
+        node, latch, c = self.node, self.latch, self.current
+        self.setpoints.stale += stale
         if st.status.enabling and not st.status.safety_stop:  # a safety stop is counted as such
             self.guiding_cycles += 1
             self.stale_cycles += stale
-        latch = self.latch
         node.extra["holds"] = float(self.holds_before + latch.holds)
         node.extra["hold_s"] = self.hold_s_before + latch.hold_s
         node.extra["brakes"] = float(self.brakes_before + latch.brakes)
@@ -237,16 +293,4 @@ class PositionLoop:
         age_s = st.time - c.source_time if c is not None and c.mode != "idle" else None
         node.extra["stale_setpoint_fraction"] = self.stale_cycles / self.guiding_cycles if self.guiding_cycles else 0.0
         node.extra["setpoint_age_ms"] = (age_s or 0.0) * 1e3
-        # built every cycle: over the bus the plant validates it on decode; in the plant's process
-        # its command watchdog takes it only with one finite torque per joint (CommandWatchdog.accept)
-        return built(
-            MotorCommand,
-            epoch=node.run.epoch,  # stamped here: Node.publish would copy it to stamp it
-            seq=st.seq,
-            time=st.time,
-            torque=list(out.torque),
-            enable=out.enable,
-            brake=gate.brake,
-            setpoint_age=max(age_s, 0.0) if age_s is not None else None,
-            holding=stale or gate.brake,
-        )
+        return age_s
