@@ -8,10 +8,28 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from typing import overload
 
 from contracts.graph import SERVICES, TOPICS, topic
 
 _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+class _Declared:
+    """A :class:`Keys` attribute: the full key of the declared topic ``key`` (one of no
+    service), read as ``keys.force``."""
+
+    def __init__(self, key: str) -> None:
+        self.key = key
+
+    @overload
+    def __get__(self, keys: None, owner: type[Keys]) -> _Declared: ...
+
+    @overload
+    def __get__(self, keys: Keys, owner: type[Keys]) -> str: ...
+
+    def __get__(self, keys: Keys | None, owner: type[Keys]) -> _Declared | str:
+        return self if keys is None else keys.of(self.key)
 
 
 @dataclass(frozen=True)
@@ -57,40 +75,20 @@ class Keys:
         """Every PlantState (``plant/state/*``): what the servo consumers subscribe to."""
         return f"{self.root}/plant/state/*"
 
-    @property
-    def plant_state_servo(self) -> str:
-        """PlantState at the servo cycles that are not chain ticks."""
-        return self.of("plant/state/servo")
-
-    @property
-    def plant_state_chain(self) -> str:
-        """PlantState at the chain's ticks (the hand chain's clock)."""
-        return self.of("plant/state/chain")
-
-    @property
-    def force(self) -> str:
-        """ForceSample, published by the sensor service."""
-        return self.of("sensor/force")
-
-    @property
-    def damping(self) -> str:
-        """DampingCommand, published by the supervisor."""
-        return self.of("supervisor/damping")
-
-    @property
-    def setpoint(self) -> str:
-        """JointSetpoint, published by the impedance service and the replay (the mode says which)."""
-        return self.of("setpoint")
-
-    @property
-    def command(self) -> str:
-        """MotorCommand, published by the position controller."""
-        return self.of("position/command")
-
-    @property
-    def hand(self) -> str:
-        """HandCommand, published by the simulated operator."""
-        return self.of("operator/hand")
+    #: PlantState at the servo cycles that are not chain ticks.
+    plant_state_servo = _Declared("plant/state/servo")
+    #: PlantState at the chain's ticks (the hand chain's clock).
+    plant_state_chain = _Declared("plant/state/chain")
+    #: ForceSample, published by the sensor service.
+    force = _Declared("sensor/force")
+    #: DampingCommand, published by the supervisor.
+    damping = _Declared("supervisor/damping")
+    #: JointSetpoint, published by the impedance service and the replay (the mode says which).
+    setpoint = _Declared("setpoint")
+    #: MotorCommand, published by the position controller.
+    command = _Declared("position/command")
+    #: HandCommand, published by the simulated operator.
+    hand = _Declared("operator/hand")
 
     def events(self, service: str) -> str:
         """Event stream of one service."""

@@ -110,7 +110,7 @@ def test_routers_below_a_service_are_a_priority_inversion_warning(tmp_path: Path
     assert "normal priority" in unset.priority_inversions()[0]
     assert low.model_copy(update={"mode": "lockstep"}).priority_inversions() == []
     single = load_deploy(DEPLOY_DIR / "single-host.yaml").deploy.model_copy(update={"mode": "realtime"})
-    assert single.priority_inversions() == []  # one host: not warned (no difference measured)
+    assert single.priority_inversions() == []  # one host: no routed link to delay, not warned
 
 
 def test_a_realtime_servo_loop_over_the_bus_is_warned() -> None:

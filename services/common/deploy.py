@@ -61,12 +61,12 @@ class Rates(Strict):
 class Latency(Strict):
     """Declared one-way transport latency of each link [s] (what the stability check assumes)."""
 
-    plant_position: NonNeg = 0.0003
-    position_plant: NonNeg = 0.0003
-    plant_sensor: NonNeg = 0.0003
-    sensor_impedance: NonNeg = 0.0003
-    supervisor_impedance: NonNeg = 0.0003
-    impedance_position: NonNeg = 0.0003
+    plant_position: NonNeg = 0.0003  # PlantState to the position controller
+    position_plant: NonNeg = 0.0003  # MotorCommand back to the plant
+    plant_sensor: NonNeg = 0.0003  # PlantState to the force sensor
+    sensor_impedance: NonNeg = 0.0003  # ForceSample to the impedance
+    supervisor_impedance: NonNeg = 0.0003  # DampingCommand to the impedance
+    impedance_position: NonNeg = 0.0003  # JointSetpoint to the position controller
 
 
 #: Shares of ``timeouts.lockstep_wait`` the stages of a lockstep cycle wait for their input (then
@@ -81,8 +81,9 @@ class Timeouts(Strict):
     hand without hand commands (it lets go), and the longest a lockstep cycle waits [s of wall
     time] for a message (the plant for command k; the stages before it wait shares of it:
     :data:`LOCKSTEP_CHAIN_SHARE`, :data:`LOCKSTEP_SERVO_SHARE`). A lockstep run is deterministic
-    only while no wait times out, so it is long enough to ride out a loaded machine's stall (a
-    CI run timed out a 0.5 s wait) and short enough to notice a dead service in seconds."""
+    only while no wait times out, so it is long enough to ride out a loaded machine's stall
+    (raise it where the watchdog events report lockstep waits timing out) and short enough to
+    notice a dead service in seconds."""
 
     command_stale: Pos = 0.010
     hand_stale: Pos = 0.020
@@ -209,11 +210,11 @@ class Deploy(Strict):
 
     def priority_inversions(self) -> list[str]:
         """Warnings for a realtime deployment on several hosts whose routers run below a service
-        that runs under SCHED_FIFO: every message between the hosts passes both routers, so every
-        service waits on them (measured: two-host routers at 55 below a plant at 60 stalled the
-        deliveries 14-39 ms at the grip and tripped the 16 ms heartbeat in every run). Empty in
-        lockstep, on one host (its router at normal priority made no difference in A/B runs)
-        or when nothing is prioritised."""
+        that runs under SCHED_FIFO: every message between the hosts passes both routers, so a
+        service above them waits on them (priority inversion: deliveries stall for longer than
+        the link watchdog's tiers); give the routers more than any service. Empty in lockstep,
+        on one host (its services reach each other over direct peer links, not through the
+        router) or when nothing is prioritised."""
         services = {k: v for k, v in self.priority.items() if k != "router" and v > 0}
         if self.mode != "realtime" or len(self.hosts) < 2 or not services:
             return []
@@ -230,15 +231,15 @@ class Deploy(Strict):
 
     def servo_over_bus(self) -> list[str]:
         """A warning for a realtime deployment whose servo loop is a Zenoh round trip per cycle
-        (``servo: process``): on 2 cores with zenoh-python it misses its 1 kHz deadlines (the
-        loop benchmark: 30-63 % with the services, 0.8-12 % with bare forwarders on the same
-        sessions; the round trip takes 0.5-0.7 ms of the 1 ms). Empty in lockstep or with
-        ``servo: in_plant``."""
+        (``servo: process``): the round trip through two Python sessions takes much of the 1 ms
+        cycle, so the loop misses its deadlines on a small machine; run the position controller
+        in the plant's process (``servo: in_plant``). Empty in lockstep or with ``servo:
+        in_plant``."""
         if self.mode != "realtime" or self.servo != "process":
             return []
         return [
-            "servo: process in realtime: every 1 kHz servo cycle is a Zenoh round trip plant -> position -> plant "
-            "(0.5-0.7 ms of the 1 ms on a 2-core machine; the loop benchmark missed 30-63 % of the deadlines); "
+            "servo: process in realtime: every 1 kHz servo cycle is a Zenoh round trip plant -> position -> plant, "
+            "which takes much of the 1 ms cycle and misses deadlines on a small machine; "
             "run the position controller in the plant's process (servo: in_plant)"
         ]
 

@@ -58,9 +58,10 @@ declare only its own liveliness token; the routers pass everything between hosts
 (tests, ``leadthrough status``) may only subscribe and query liveliness.
 
 Liveliness: with zenoh 1.10.2 a foreign token (``alive/replay`` declared with the recorder's
-certificate) is refused by these rules and nobody sees it (checked, tests/test_security.py),
-although zenoh issue 1562 reports tokens passing a default-deny ACL in older versions; the
-services use tokens only for status and the plant's start-up wait, never to arbitrate.
+certificate) is refused by these rules and nobody sees it (checked, tests/test_security.py;
+older zenoh versions let tokens pass a default-deny ACL, eclipse-zenoh/zenoh#1562: keep the
+pinned ``eclipse-zenoh>=1.10``); the services use tokens only for status and the plant's start-up
+wait, never to arbitrate.
 
 Zenoh enforces the ACL in the session that holds it, on its links. Services are peers and, told
 each other's locators by the router, open direct links between themselves (checked: without an
@@ -79,9 +80,13 @@ import sys
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from contracts.graph import PLACEABLE, SERVICES, publication_keys, subscription_keys
+
+if TYPE_CHECKING:
+    from cryptography.hazmat.primitives.asymmetric.ec import EllipticCurvePrivateKey
+    from cryptography.x509 import Certificate
 
 #: The identity of a read-only client (tests, ``leadthrough status``).
 OBSERVER = "observer"
@@ -364,64 +369,21 @@ def make_certs(
     ``renew`` (or ``new_ca``): then each gets a new key and certificate and the one it replaces
     goes on the deny list. Every issued certificate is recorded in the CA's ledger.
     """
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
-    from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
-
     if not 1 <= days <= 3650:
         raise ValueError(f"days: {days}: a certificate's validity must be 1-3650 days")
     ca = ca_dir or ca_dir_of(certs_dir)
-    c_abs, ca_abs = certs_dir.resolve(), ca.resolve()
-    if ca_abs in (c_abs, *c_abs.parents) or c_abs in ca_abs.parents:
-        raise ValueError(f"{ca}: the CA folder must be neither the certs folder {certs_dir} nor inside or around it")
+    _check_apart(ca, certs_dir)
     _private_dir(ca)
     _private_dir(certs_dir)
     now = datetime.datetime.now(datetime.UTC) - datetime.timedelta(minutes=5)  # clock skew between hosts
-    pem = serialization.Encoding.PEM
-    pkcs8 = serialization.PrivateFormat.PKCS8
-    plain = serialization.NoEncryption()
-    ca_pem, ca_key_path = ca / "ca.pem", ca / "ca.key"
     written: list[Path] = []
-    if ca_pem.is_file() and ca_key_path.is_file() and not new_ca:
-        ca_cert = x509.load_pem_x509_certificate(ca_pem.read_bytes())
-        loaded = serialization.load_pem_private_key(ca_key_path.read_bytes(), None)
-        if not isinstance(loaded, ec.EllipticCurvePrivateKey):
-            raise ValueError(f"{ca_key_path}: not an EC private key")
-        ca_key = loaded
-    else:
+    loaded = None if new_ca else _load_ca(ca)
+    if loaded is None:
         new_ca = True
-        ca_key = ec.generate_private_key(ec.SECP256R1())
-        name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, CA_NAME)])
-        ca_cert = (
-            x509.CertificateBuilder()
-            .subject_name(name)
-            .issuer_name(name)
-            .public_key(ca_key.public_key())
-            .serial_number(x509.random_serial_number())
-            .not_valid_before(now)
-            .not_valid_after(now + datetime.timedelta(days=CA_DAYS))
-            .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-            .add_extension(
-                x509.KeyUsage(
-                    digital_signature=True,
-                    key_cert_sign=True,
-                    crl_sign=True,
-                    content_commitment=False,
-                    key_encipherment=False,
-                    data_encipherment=False,
-                    key_agreement=False,
-                    encipher_only=False,
-                    decipher_only=False,
-                ),
-                critical=True,
-            )
-            .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
-            .sign(ca_key, hashes.SHA256())
-        )
-        _write_private(ca_key_path, ca_key.private_bytes(pem, pkcs8, plain))
-        _write_public(ca_pem, ca_cert.public_bytes(pem))
-        written += [ca_pem, ca_key_path]
+        loaded = _new_ca(now)
+        written += _write_pair(ca / "ca.key", ca / "ca.pem", *loaded)
+    ca_key, ca_cert = loaded
+    signer = _Signer(ca_cert, ca_key, now, days)
     replaced: dict[int, str] = {}
     ledger = (ca / ISSUED_FILE).read_text() if (ca / ISSUED_FILE).is_file() else "# serial common-name host not-after\n"
     for host, hp in hosts.items():
@@ -431,40 +393,144 @@ def make_certs(
             if p.cert.is_file() and p.key.is_file() and not (renew or new_ca):
                 continue
             if p.cert.is_file():
-                old = x509.load_pem_x509_certificate(p.cert.read_bytes())
-                replaced[old.serial_number] = f"replaced: {host}/{ident}"
-            cn = common_name(robot, ident)
-            router = ident == router_identity(host)
-            usage = [ExtendedKeyUsageOID.SERVER_AUTH]
-            if not router or hp.router_dials:  # a router authenticates as a client only to dial routers
-                usage.append(ExtendedKeyUsageOID.CLIENT_AUTH)
-            key = ec.generate_private_key(ec.SECP256R1())
-            serial = x509.random_serial_number()
-            cert = (
-                x509.CertificateBuilder()
-                .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)]))
-                .issuer_name(ca_cert.subject)
-                .public_key(key.public_key())
-                .serial_number(serial)
-                .not_valid_before(now)
-                .not_valid_after(now + datetime.timedelta(days=days))
-                .add_extension(x509.SubjectAlternativeName(_san(hp.addresses)), critical=False)
-                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-                .add_extension(x509.ExtendedKeyUsage(usage), critical=False)
-                .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
-                .sign(ca_key, hashes.SHA256())
-            )
-            _write_private(p.key, key.private_bytes(pem, pkcs8, plain))
-            _write_public(p.cert, cert.public_bytes(pem))
-            ledger += f"{serial:X} {cn} {host} {cert.not_valid_after_utc.date().isoformat()}\n"
+                replaced[_serial_of(p.cert)] = f"replaced: {host}/{ident}"
+            ledger += signer.issue(p, robot, host, ident, hp)
             written += [p.cert, p.key]
     _write_public(ca / ISSUED_FILE, ledger.encode())
     if replaced and not new_ca:  # with a new CA the old certificates fail at the handshake anyway
         _deny(ca, replaced)
+    return written + _hand_out(ca, certs_dir, hosts, signer.cert)
+
+
+def _check_apart(ca: Path, certs_dir: Path) -> None:
+    """Refuse a CA folder ``ca`` that is the certs folder ``certs_dir``, or inside or around it."""
+    c_abs, ca_abs = certs_dir.resolve(), ca.resolve()
+    if ca_abs in (c_abs, *c_abs.parents) or c_abs in ca_abs.parents:
+        raise ValueError(f"{ca}: the CA folder must be neither the certs folder {certs_dir} nor inside or around it")
+
+
+def _serial_of(cert_file: Path) -> int:
+    """The serial number of the PEM certificate in ``cert_file``."""
+    from cryptography import x509
+
+    return int(x509.load_pem_x509_certificate(cert_file.read_bytes()).serial_number)
+
+
+def _load_ca(ca: Path) -> tuple[EllipticCurvePrivateKey, Certificate] | None:
+    """The key and certificate of the CA in folder ``ca``; None if either file is missing."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+
+    ca_pem, ca_key_path = ca / "ca.pem", ca / "ca.key"
+    if not (ca_pem.is_file() and ca_key_path.is_file()):
+        return None
+    ca_cert = x509.load_pem_x509_certificate(ca_pem.read_bytes())
+    loaded = serialization.load_pem_private_key(ca_key_path.read_bytes(), None)
+    if not isinstance(loaded, ec.EllipticCurvePrivateKey):
+        raise ValueError(f"{ca_key_path}: not an EC private key")
+    return loaded, ca_cert
+
+
+def _new_ca(now: datetime.datetime) -> tuple[EllipticCurvePrivateKey, Certificate]:
+    """A new CA key and its self-signed certificate, valid from ``now`` for :data:`CA_DAYS`:
+    it signs certificates (path length 0) and nothing else."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, CA_NAME)])
+    usage = x509.KeyUsage(
+        digital_signature=True,
+        key_cert_sign=True,
+        crl_sign=True,
+        content_commitment=False,
+        key_encipherment=False,
+        data_encipherment=False,
+        key_agreement=False,
+        encipher_only=False,
+        decipher_only=False,
+    )
+    ca_cert = (
+        x509.CertificateBuilder()
+        .subject_name(name)
+        .issuer_name(name)
+        .public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now)
+        .not_valid_after(now + datetime.timedelta(days=CA_DAYS))
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(usage, critical=True)
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
+        .sign(ca_key, hashes.SHA256())
+    )
+    return ca_key, ca_cert
+
+
+def _write_pair(key_path: Path, cert_path: Path, key: EllipticCurvePrivateKey, cert: Certificate) -> list[Path]:
+    """Write ``key`` (PKCS#8 PEM, private) and ``cert`` (PEM, public); returns the two paths."""
+    from cryptography.hazmat.primitives import serialization
+
+    pem = serialization.Encoding.PEM
+    _write_private(key_path, key.private_bytes(pem, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()))
+    _write_public(cert_path, cert.public_bytes(pem))
+    return [cert_path, key_path]
+
+
+@dataclass(frozen=True)
+class _Signer:
+    """The CA signing a deployment's certificates, each valid from ``now`` for ``days``."""
+
+    cert: Certificate
+    key: EllipticCurvePrivateKey
+    now: datetime.datetime
+    days: int
+
+    def issue(self, p: CertPaths, robot: str, host: str, ident: str, hp: HostPlan) -> str:
+        """Write a new key and certificate of ``ident`` on ``host`` to ``p``; returns its line
+        of the CA's ledger. Server authentication for every identity; client authentication
+        too, but for a router that dials no other router."""
+        from cryptography import x509
+        from cryptography.hazmat.primitives import hashes
+        from cryptography.hazmat.primitives.asymmetric import ec
+        from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+        cn = common_name(robot, ident)
+        router = ident == router_identity(host)
+        usage = [ExtendedKeyUsageOID.SERVER_AUTH]
+        if not router or hp.router_dials:  # a router authenticates as a client only to dial routers
+            usage.append(ExtendedKeyUsageOID.CLIENT_AUTH)
+        key = ec.generate_private_key(ec.SECP256R1())
+        serial = x509.random_serial_number()
+        cert = (
+            x509.CertificateBuilder()
+            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)]))
+            .issuer_name(self.cert.subject)
+            .public_key(key.public_key())
+            .serial_number(serial)
+            .not_valid_before(self.now)
+            .not_valid_after(self.now + datetime.timedelta(days=self.days))
+            .add_extension(x509.SubjectAlternativeName(_san(hp.addresses)), critical=False)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(x509.ExtendedKeyUsage(usage), critical=False)
+            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(self.key.public_key()), critical=False)
+            .sign(self.key, hashes.SHA256())
+        )
+        _write_pair(p.key, p.cert, key, cert)
+        return f"{serial:X} {cn} {host} {cert.not_valid_after_utc.date().isoformat()}\n"
+
+
+def _hand_out(ca: Path, certs_dir: Path, hosts: Mapping[str, HostPlan], ca_cert: Certificate) -> list[Path]:
+    """Copy the CA certificate and the deny list into every host's folder; returns the files."""
+    from cryptography.hazmat.primitives import serialization
+
     deny = (ca / DENY_FILE).read_bytes() if (ca / DENY_FILE).is_file() else b"# no serials denied\n"
+    written: list[Path] = []
     for host in hosts:
         hdir = host_dir(certs_dir, host)
-        _write_public(hdir / "ca.pem", ca_cert.public_bytes(pem))
+        _write_public(hdir / "ca.pem", ca_cert.public_bytes(serialization.Encoding.PEM))
         _write_public(hdir / DENY_FILE, deny)
         written += [hdir / "ca.pem", hdir / DENY_FILE]
     return written

@@ -63,20 +63,20 @@ class ImpedanceConfig(BaseModel):
     """Desired impedance (paper Table 2) and the numerical and fail-safe settings."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    mass: tuple[Pos, Pos] = (25.0, 25.0)
-    damping: tuple[Pos, Pos] = (125.0, 125.0)
-    supervisor_enabled: bool = True
-    dls_epsilon: Pos = 0.02
-    joint_damping_cartesian_max: Pos = 2000.0
+    mass: tuple[Pos, Pos] = (25.0, 25.0)  # kg: M_d along x and y
+    damping: tuple[Pos, Pos] = (125.0, 125.0)  # N*s/m: B_d along x and y
+    supervisor_enabled: bool = True  # False: no fuzzy damping (B_c = B_j = 0), the baseline
+    dls_epsilon: Pos = 0.02  # m/rad: J^-1 is damped where the smallest singular value of J is below it
+    joint_damping_cartesian_max: Pos = 2000.0  # N*s/m: bound on the mapped joint damping
     # m/s at the tool: the ISO 10218-1 reduced speed for hand guiding, the bound on the tool's
     # speed; and the admittance's own cap below it, by what the servo's tracking adds (the
     # hold and resume runs of check-stability measure the tool against reduced_speed)
     reduced_speed: Pos = 0.25
     max_speed: Pos = 0.22
-    force_deadband: NonNeg = 0.5
-    force_timeout: Pos = 0.030
-    damping_timeout: Pos = 0.030
-    stop_damping: Pos = 5000.0
+    force_deadband: NonNeg = 0.5  # N: a force up to this counts as zero, a larger one as this much less
+    force_timeout: Pos = 0.030  # s: an older force sample is stale (stop)
+    damping_timeout: Pos = 0.030  # s: an older damping command is stale (stop, fallback damping)
+    stop_damping: Pos = 5000.0  # N*s/m added while stopping
     fallback_damping: FallbackDamping
     safety: SafetyConfig = SafetyConfig()
 
@@ -147,11 +147,7 @@ class ImpedanceOutput:
 
 
 class Impedance:
-    """Admittance integrator with fuzzy damping inputs and a hard safety layer (2-link arm).
-
-    ``lengths`` [m]; ``q_min``/``q_max``: the setpoint box [rad]; ``q2_floor``: the |q2| [rad]
-    the setpoint keeps. :meth:`for_arm` takes them from the robot model and the derived limits.
-    """
+    """Admittance integrator with fuzzy damping inputs and a hard safety layer (2-link arm)."""
 
     @classmethod
     def for_arm(cls, config: ImpedanceConfig, arm: PlanarArm, limits: SafetyLimits) -> Impedance:
@@ -167,6 +163,9 @@ class Impedance:
         q_max: tuple[float, float],
         q2_floor: float,
     ) -> None:
+        """``lengths`` [m] of the two links; ``q_min``/``q_max``: the setpoint box [rad];
+        ``q2_floor``: the |q2| [rad] the setpoint keeps. :meth:`for_arm` takes them from the
+        robot model and the derived limits."""
         self.cfg = config
         self.l1, self.l2 = lengths
         self.lo = (q_min[0], q_min[1])
@@ -209,59 +208,86 @@ class Impedance:
         step starts again from the measured pose. A nonsense force counts as zero force, a
         nonsense damping command as a stale one (the fallback, the largest damping).
         """
-        cfg = self.cfg
         fault = _nonsense(inp, dt)
         if fault:
             self._init = False  # the next valid step starts again from the measured pose
             self.v = (0.0, 0.0)
-            b = cfg.damping
-            return ImpedanceOutput(
-                self.q,
-                (0.0, 0.0),
-                self.x,
-                (0.0, 0.0),
-                (b[0], 0.0, 0.0, b[1]),
-                True,
-                True,
-                (False, False, False),
-                True,
-                fault,
-            )
+            return self._at_rest(True, fault)
         # not engaged, or not stepped for longer than the position loop's patience (it has
         # been holding the measured pose): start again from the measured pose
-        if not self._init or not inp.engaged or inp.t - self._t_prev > cfg.force_timeout:
+        if not self._init or not inp.engaged or inp.t - self._t_prev > self.cfg.force_timeout:
             self._start(inp.q)
         self._t_prev = inp.t
         if not inp.engaged:
-            b = cfg.damping
-            return ImpedanceOutput(
-                self.q, (0.0, 0.0), self.x, (0.0, 0.0), (b[0], 0.0, 0.0, b[1]), False, False, (False, False, False)
-            )
-        # --- inputs, with fail-safe substitutions
+            return self._at_rest(False)
+        force_stale, damping_stale = self._stale(inp)
+        stopping = force_stale or damping_stale or not inp.enabling
+        b = self._total_damping(*self._supervisor_damping(inp, damping_stale), stopping)
+        vx, vy = self._velocity(self._force(inp, stopping), b, dt)
+        qc, x_new, limited = self._to_joints((self.x[0] + dt * vx, self.x[1] + dt * vy), dt)
+        if not (abs(qc[0]) <= ANGLE_MAX and abs(qc[1]) <= ANGLE_MAX):  # wound up by turns: begin again
+            self._start(inp.q)
+            qc, x_new = self.q, self.x
+        qd = self._advance(qc, x_new, dt)
+        return ImpedanceOutput(
+            self.q, qd, self.x, self.v, (b[0], b[1], b[1], b[2]), force_stale, damping_stale, limited, stopping
+        )
+
+    def _at_rest(self, flagged: bool, fault: str = "") -> ImpedanceOutput:
+        """The setpoint held where it is, at rest, with the desired damping; ``flagged`` (a
+        nonsense step, ``fault`` says why): both inputs count as stale and the setpoint stops."""
+        b = self.cfg.damping
+        return ImpedanceOutput(
+            self.q,
+            (0.0, 0.0),
+            self.x,
+            (0.0, 0.0),
+            (b[0], 0.0, 0.0, b[1]),
+            flagged,
+            flagged,
+            (False, False, False),
+            flagged,
+            fault,
+        )
+
+    def _stale(self, inp: ImpedanceInput) -> tuple[bool, bool]:
+        """Whether the force sample is older than ``force_timeout`` and whether the damping
+        command is (supervisors on): none yet, older than ``damping_timeout``, or no damping."""
+        cfg = self.cfg
         force_stale = (inp.t - inp.force_time) > cfg.force_timeout
         damping_stale = cfg.supervisor_enabled and (
             inp.damping_time < 0
             or (inp.t - inp.damping_time) > cfg.damping_timeout
             or not all(math.isfinite(b) and b >= 0.0 for b in (inp.b_c, *inp.b_j))  # not a damping command
         )
-        stopping = force_stale or damping_stale or not inp.enabling
+        return force_stale, damping_stale
+
+    def _force(self, inp: ImpedanceInput, stopping: bool) -> tuple[float, float]:
+        """The force the admittance takes [N]: the operator's less the deadband; zero when
+        stopping, for an invalid sample, and beyond any sensor's range (also NaN and inf)."""
         fx, fy = inp.force
         if stopping or not inp.force_valid or not (abs(fx) <= 2 * FORCE_MAX and abs(fy) <= 2 * FORCE_MAX):
-            fx = fy = 0.0  # also NaN and inf: outside any sensor's range
-        else:
-            n = math.hypot(fx, fy)
-            db = cfg.force_deadband
-            s = 0.0 if n <= db else (n - db) / n
-            fx, fy = fx * s, fy * s
-        if cfg.supervisor_enabled:
-            if damping_stale:
-                fb = cfg.fallback_damping
-                b_c, b_j1, b_j2 = fb.b_c, fb.b_j[0], fb.b_j[1]
-            else:  # at most DAMPING_MAX (a larger command gets the largest; products stay finite)
-                b_c, b_j1, b_j2 = (min(b, DAMPING_MAX) for b in (inp.b_c, inp.b_j[0], inp.b_j[1]))
-        else:
-            b_c = b_j1 = b_j2 = 0.0
-        # --- total damping B = B_d + B_c I + J^-T B_j J^-1  (J at the current setpoint)
+            return 0.0, 0.0
+        n = math.hypot(fx, fy)
+        db = self.cfg.force_deadband
+        s = 0.0 if n <= db else (n - db) / n
+        return fx * s, fy * s
+
+    def _supervisor_damping(self, inp: ImpedanceInput, damping_stale: bool) -> tuple[float, float, float]:
+        """``(b_c [N*s/m], b_j1, b_j2 [N*m*s/rad])`` to apply: the command, each at most
+        DAMPING_MAX (products stay finite); the fallback for a stale one; zeros, supervisors off."""
+        cfg = self.cfg
+        if not cfg.supervisor_enabled:
+            return 0.0, 0.0, 0.0
+        if damping_stale:
+            fb = cfg.fallback_damping
+            return fb.b_c, fb.b_j[0], fb.b_j[1]
+        return min(inp.b_c, DAMPING_MAX), min(inp.b_j[0], DAMPING_MAX), min(inp.b_j[1], DAMPING_MAX)
+
+    def _total_damping(self, b_c: float, b_j1: float, b_j2: float, stopping: bool) -> tuple[float, float, float]:
+        """Total damping ``(B11, B12, B22)`` [N*s/m] = B_d + B_c I + J^-T B_j J^-1 (J at the
+        current setpoint), plus ``stop_damping`` on the diagonal when stopping."""
+        cfg = self.cfg
         b11 = cfg.damping[0] + b_c
         b22 = cfg.damping[1] + b_c
         if stopping:
@@ -273,20 +299,31 @@ class Impedance:
             b11 += c11
             b12 += c12
             b22 += c22
-        # --- backward Euler: (M/dt + B) v+ = M/dt v + F
+        return b11, b12, b22
+
+    def _velocity(self, f: tuple[float, float], b: tuple[float, float, float], dt: float) -> tuple[float, float]:
+        """Backward Euler, ``(M/dt + B) v+ = M/dt v + F``: the next velocity [m/s] under force
+        ``f`` [N] and damping ``b`` (B11, B12, B22), capped at ``max_speed``."""
+        cfg = self.cfg
+        b11, b12, b22 = b
         m1 = cfg.mass[0] / dt
         m2 = cfg.mass[1] / dt
         a11, a12, a22 = m1 + b11, b12, m2 + b22
-        r1 = m1 * self.v[0] + fx
-        r2 = m2 * self.v[1] + fy
+        r1 = m1 * self.v[0] + f[0]
+        r2 = m2 * self.v[1] + f[1]
         det = a11 * a22 - a12 * a12  # > 0: M/dt + B is symmetric positive definite
         vx = (a22 * r1 - a12 * r2) / det
         vy = (a11 * r2 - a12 * r1) / det
         sp = math.hypot(vx, vy)
         if sp > cfg.max_speed:
             vx, vy = vx * cfg.max_speed / sp, vy * cfg.max_speed / sp
-        xc = (self.x[0] + dt * vx, self.x[1] + dt * vy)
-        # --- to joint space, keeping the elbow branch
+        return vx, vy
+
+    def _to_joints(
+        self, xc: tuple[float, float], dt: float
+    ) -> tuple[tuple[float, float], tuple[float, float], tuple[bool, bool, bool]]:
+        """The joint setpoint [rad] for the candidate point ``xc`` [m] on the current elbow
+        branch, the Cartesian point it reaches [m], and which bound of the safety layer acted."""
         q1c, q2c = ik2(xc[0], xc[1], self.l1, self.l2, self.elbow)
         q1c = self.q[0] + _wrap(q1c - self.q[0])
         limited = (False, False, False)
@@ -295,21 +332,20 @@ class Impedance:
             # ik2 projected the point onto the reach: the Cartesian state follows the projected
             # pose (no windup past the reach; pushing back moves the arm at once)
             x_new = fk2(q1c, q2c, self.l1, self.l2)
-        if cfg.safety.enabled and not self._inside((q1c, q2c), dt):
+        if self.cfg.safety.enabled and not self._inside((q1c, q2c), dt):
             (q1c, q2c), limited = self._limit((q1c, q2c), xc, dt)
             x_new = fk2(q1c, q2c, self.l1, self.l2)
-        if not (abs(q1c) <= ANGLE_MAX and abs(q2c) <= ANGLE_MAX):  # wound up by turns: begin again
-            self._start(inp.q)
-            q1c, q2c = self.q
-            x_new = self.x
-        vmax = JOINT_SPEED_MAX  # the contracts' bound: a setpoint message can always carry it
-        qd = (min(max((q1c - self.q[0]) / dt, -vmax), vmax), min(max((q2c - self.q[1]) / dt, -vmax), vmax))
+        return (q1c, q2c), x_new, limited
+
+    def _advance(self, qc: tuple[float, float], x_new: tuple[float, float], dt: float) -> tuple[float, float]:
+        """Move the state to setpoint ``qc`` [rad] at ``x_new`` [m]; returns the joint velocity
+        [rad/s], within the contracts' bound JOINT_SPEED_MAX (a setpoint message can carry it)."""
+        vmax = JOINT_SPEED_MAX
+        qd = (min(max((qc[0] - self.q[0]) / dt, -vmax), vmax), min(max((qc[1] - self.q[1]) / dt, -vmax), vmax))
         self.v = ((x_new[0] - self.x[0]) / dt, (x_new[1] - self.x[1]) / dt)
         self.x = x_new
-        self.q = (q1c, q2c)
-        return ImpedanceOutput(
-            self.q, qd, self.x, self.v, (b11, b12, b12, b22), force_stale, damping_stale, limited, stopping
-        )
+        self.q = (qc[0], qc[1])
+        return qd
 
     def _reachable(self, x: tuple[float, float]) -> bool:
         """True if the 2-link arm reaches ``x`` [m] exactly (ik2 needs no projection)."""

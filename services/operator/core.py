@@ -120,12 +120,12 @@ class Scenario(Strict):
     description: str = ""
     behaviour: Literal["scripted", "reactive", "stubborn"] = "scripted"
     engage: bool = True
-    start_delay: NonNeg = 0.4
-    hand_speed: Pos = 0.08
-    hand_accel: Pos = 0.4
-    max_force: Pos = 80.0
-    patience: NonNeg = 1.0
-    hold: NonNeg = 0.5
+    start_delay: NonNeg = 0.4  # s of plant time before the hand grips (it also waits for the tare)
+    hand_speed: Pos = 0.08  # m/s along a move's path (a move's own speed overrides it)
+    hand_accel: Pos = 0.4  # m/s^2 of the trapezoidal speed profile
+    max_force: Pos = 80.0  # N: the hardest the hand pushes along its path
+    patience: NonNeg = 1.0  # s pushing at max_force without progress before the next move
+    hold: NonNeg = 0.5  # s the hand stays gripped at rest after the last move
     waypoints: list[tuple[Finite, Finite]] = []
     moves: list[Move] = []
     repeat: Annotated[int, Field(ge=0, le=REPEAT_MAX)] = 1

@@ -14,13 +14,15 @@ the rest of the run (:class:`~services.operator.core.PendantHand`): the mouse bu
 enabling switch, the drag moves the anchor; when the pendant goes silent the hand lets go.
 
 The hand command is built from the core's output without validating it again
-(``contracts.built``, with the run's epoch, so publishing copies nothing): the core clamps the
-anchor to where a HandCommand can say it is, and the plant validates the message on decode.
+(:func:`services.common.reply.reply`, with the run's epoch, so publishing copies nothing): the
+core clamps the anchor to where a HandCommand can say it is, and the plant validates the
+message on decode.
 """
 
 from __future__ import annotations
 
-from contracts import ForceSample, HandCommand, built
+from contracts import ForceSample, HandCommand
+from services.common.reply import reply
 from services.common.robot import fk2
 from services.operator.core import DEFAULT_SCENARIO, Operator, PendantHand, load_scenario, resolve_scenario
 from services.runtime.node import Node
@@ -75,18 +77,16 @@ def serve(node: Node, opts: ServiceOptions) -> None:
             if not person.gripping and target.engaged and tared:
                 node.log(f"t={st.time:.3f} s the pendant grips the handle at ({tool[0]:.3f}, {tool[1]:.3f}) m")
             out = person.step(st.time + period, tool, target.target, target.engaged and tared, target.time + period)
-        node.publish(
-            "operator/hand",
-            built(
-                HandCommand,
-                epoch=node.run.epoch,
-                seq=st.seq,
-                time=st.time + period,
-                anchor=out.anchor,
-                anchor_velocity=out.velocity,
-                engaged=out.engaged,
-            ),
+        hand = reply(
+            HandCommand,
+            node.run.epoch,
+            st,
+            period,
+            anchor=out.anchor,
+            anchor_velocity=out.velocity,
+            engaged=out.engaged,
         )
+        node.publish("operator/hand", hand)
         for r in op.reactions[reported:]:
             node.log(f"t={r.t:.3f} s move {r.move}: {r.reason}: backing off at ({r.tool[0]:.3f}, {r.tool[1]:.3f}) m")
         reported = len(op.reactions)
