@@ -5,10 +5,22 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import NoReturn
 
 Handler = Callable[[argparse.Namespace], int]
+
+
+@dataclass(frozen=True)
+class _Command:
+    """One subcommand: its name, the function that adds its arguments, the handler it runs (None:
+    a group whose actions name their own), and its one-line help."""
+
+    name: str
+    arguments: Callable[[argparse.ArgumentParser], None]
+    run: Handler | None
+    help: str
 
 
 class _Parser(argparse.ArgumentParser):
@@ -263,242 +275,335 @@ def _deploy_systemd(args: argparse.Namespace) -> int:
 
 
 def _board_emulator(args: argparse.Namespace) -> int:
-    from leadthrough.board_emulator.__main__ import run_cli
+    from leadthrough.board_emulator.command import run_cli
 
     return run_cli(args)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with all subcommands."""
-    from services.runtime.options import int_in, seed
+def _subcommands(p: argparse.ArgumentParser, dest: str, metavar: str, table: Sequence[_Command]) -> None:
+    """Add one subparser of ``p`` per entry of ``table`` (the chosen name lands in ``args.<dest>``)."""
+    sub = p.add_subparsers(dest=dest, required=True, metavar=metavar)
+    for cmd in table:
+        a = sub.add_parser(cmd.name, help=cmd.help)
+        cmd.arguments(a)
+        if cmd.run is not None:
+            a.set_defaults(func=cmd.run)
 
-    p = _Parser(prog="leadthrough", description=__doc__)
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    c = sub.add_parser("contracts", help="message contracts: export JSON Schemas")
-    csub = c.add_subparsers(dest="contracts_command", required=True, metavar="ACTION")
-    ce = csub.add_parser("export", help="write one JSON Schema per message into DIR")
-    ce.add_argument("dir", help="output folder")
-    ce.set_defaults(func=_contracts_export)
+def _actions(dest: str, *table: _Command) -> Callable[[argparse.ArgumentParser], None]:
+    """The arguments of a command group: one action (a subcommand) per entry of ``table``."""
 
-    from services.runtime.options import duration, speed_factor
+    def arguments(a: argparse.ArgumentParser) -> None:
+        _subcommands(a, dest, "ACTION", table)
 
-    g = sub.add_parser("guide", help="scripted hand-guiding run of the four cores (no Zenoh, no FMU)")
-    g.add_argument("--seconds", type=duration, default=4.0, help="simulated time [s]")
-    g.add_argument("--supervisor", choices=["on", "off"], default="on")
-    g.set_defaults(func=_guide)
+    return arguments
 
+
+def _contracts_export_arguments(a: argparse.ArgumentParser) -> None:
+    a.add_argument("dir", help="output folder")
+
+
+def _guide_arguments(a: argparse.ArgumentParser) -> None:
+    from services.runtime.options import duration
+
+    a.add_argument("--seconds", type=duration, default=4.0, help="simulated time [s]")
+    a.add_argument("--supervisor", choices=["on", "off"], default="on")
+
+
+def _up_arguments(a: argparse.ArgumentParser) -> None:
     from services.common.deploy import DEFAULT_DEPLOY
     from services.runtime.options import add_service_arguments
 
-    u = sub.add_parser("up", help="start a host's router and services; restart crashed ones; stop on Ctrl-C")
-    u.add_argument("deploy", nargs="?", default=str(DEFAULT_DEPLOY), help="deploy YAML (default: single-host)")
-    u.add_argument("--host", action="append", help="host(s) of the deploy file to run (default: all)")
-    add_service_arguments(u)
-    u.set_defaults(func=_up)
+    a.add_argument("deploy", nargs="?", default=str(DEFAULT_DEPLOY), help="deploy YAML (default: single-host)")
+    a.add_argument("--host", action="append", help="host(s) of the deploy file to run (default: all)")
+    add_service_arguments(a)
 
-    st = sub.add_parser("status", help="the live services of a deploy and their loop statistics")
-    st.add_argument("deploy", nargs="?", default=str(DEFAULT_DEPLOY))
-    st.add_argument("--host", default=None, help="host whose router to ask (default: the first)")
-    st.add_argument("--watch", type=float, default=0.0, metavar="S", help="refresh every S seconds until Ctrl-C")
-    st.set_defaults(func=_status)
 
-    r = sub.add_parser("router", help="run one host's Zenoh router")
-    r.add_argument("deploy", nargs="?", default=str(DEFAULT_DEPLOY))
-    r.add_argument("--host", required=True)
-    r.set_defaults(func=_router)
+def _status_arguments(a: argparse.ArgumentParser) -> None:
+    from services.common.deploy import DEFAULT_DEPLOY
 
-    ce = sub.add_parser(
-        "certs", help="an offline CA and one folder per host with the mTLS certificates of its router and services"
-    )
-    ce.add_argument("deploy", help="deploy YAML")
-    ce.add_argument("--out", default=None, help="certs folder, one subfolder per host (default: security.certs)")
-    ce.add_argument("--ca", default=None, help="CA folder, kept offline (default: the certs folder's name + '-ca')")
-    ce.add_argument("--days", type=int_in(1, 90), default=90, help="validity of the certificates [days], at most 90")
-    ce.add_argument(
+    a.add_argument("deploy", nargs="?", default=str(DEFAULT_DEPLOY))
+    a.add_argument("--host", default=None, help="host whose router to ask (default: the first)")
+    a.add_argument("--watch", type=float, default=0.0, metavar="S", help="refresh every S seconds until Ctrl-C")
+
+
+def _router_arguments(a: argparse.ArgumentParser) -> None:
+    from services.common.deploy import DEFAULT_DEPLOY
+
+    a.add_argument("deploy", nargs="?", default=str(DEFAULT_DEPLOY))
+    a.add_argument("--host", required=True)
+
+
+def _certs_arguments(a: argparse.ArgumentParser) -> None:
+    from services.runtime.options import int_in
+
+    a.add_argument("deploy", help="deploy YAML")
+    a.add_argument("--out", default=None, help="certs folder, one subfolder per host (default: security.certs)")
+    a.add_argument("--ca", default=None, help="CA folder, kept offline (default: the certs folder's name + '-ca')")
+    a.add_argument("--days", type=int_in(1, 90), default=90, help="validity of the certificates [days], at most 90")
+    a.add_argument(
         "--renew", action="store_true", help="new keys and certificates for every identity; deny the old serials"
     )
-    ce.add_argument("--new-ca", action="store_true", help="a new CA first: every older certificate stops working")
-    ce.add_argument(
+    a.add_argument("--new-ca", action="store_true", help="a new CA first: every older certificate stops working")
+    a.add_argument(
         "--revoke", action="append", default=[], metavar="SERIAL", help="put a serial (hex) on the deny list"
     )
-    ce.set_defaults(func=_certs)
 
-    dp = sub.add_parser("deploy", help="install a deploy file on real hosts")
-    dsub = dp.add_subparsers(dest="deploy_command", required=True, metavar="ACTION")
-    ds = dsub.add_parser("systemd", help="write systemd units (router, services, target) for one host")
-    ds.add_argument("deploy", help="deploy YAML")
-    ds.add_argument("--host", required=True, help="the host of the deploy file")
-    ds.add_argument("--out", default="out/systemd", help="folder for the units (copy them to /etc/systemd/system)")
-    ds.add_argument(
+
+def _deploy_systemd_arguments(a: argparse.ArgumentParser) -> None:
+    a.add_argument("deploy", help="deploy YAML")
+    a.add_argument("--host", required=True, help="the host of the deploy file")
+    a.add_argument("--out", default="out/systemd", help="folder for the units (copy them to /etc/systemd/system)")
+    a.add_argument(
         "--user", default=None, help="run every unit as this user (default: a transient user per unit, DynamicUser=)"
     )
-    ds.add_argument("--analyze", action="store_true", help="print each unit's systemd-analyze security exposure")
-    ds.set_defaults(func=_deploy_systemd)
+    a.add_argument("--analyze", action="store_true", help="print each unit's systemd-analyze security exposure")
 
-    from leadthrough.board_emulator.__main__ import add_arguments as add_board_emulator_arguments
 
-    be = sub.add_parser("board-emulator", help="the robot's board, emulated on the ScaraPlant FMU (UDP)")
-    add_board_emulator_arguments(be)
-    be.set_defaults(func=_board_emulator)
+def _board_emulator_arguments(a: argparse.ArgumentParser) -> None:
+    from leadthrough.board_emulator.command import add_arguments
 
-    d = sub.add_parser("demo", help="the main job (what `make demo` runs): experiments 1-4, teach -> replay, report")
-    d.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
-    d.add_argument("--deploy", default=None, help="deploy YAML (default: single-host)")
-    d.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
-    d.set_defaults(func=_demo)
+    add_arguments(a)
 
-    def _run_flags(a: argparse.ArgumentParser) -> None:
-        a.add_argument("--mode", choices=["lockstep", "realtime"], default=None, help="override the deploy's mode")
-        a.add_argument("--deploy", default=None, help="deploy YAML (default: single-host)")
-        a.add_argument("--isolate", action="store_true", help="use free router ports (beside other runs)")
-        a.add_argument("--verbose", action="store_true", help="services log to the terminal, not to a file")
-        a.add_argument("--no-report", action="store_true", help="do not draw the report figures (RUN/index.md)")
 
-    ex = sub.add_parser("experiment", help="run one of the paper's experiments; write DIR/summary.json and the MCAP")
-    ex.add_argument(
+def _demo_arguments(a: argparse.ArgumentParser) -> None:
+    a.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
+    a.add_argument("--deploy", default=None, help="deploy YAML (default: single-host)")
+    a.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+
+
+def _run_flags(a: argparse.ArgumentParser) -> None:
+    """The options of a run on the distributed system (``experiment``, ``teach``, ``replay``)."""
+    a.add_argument("--mode", choices=["lockstep", "realtime"], default=None, help="override the deploy's mode")
+    a.add_argument("--deploy", default=None, help="deploy YAML (default: single-host)")
+    a.add_argument("--isolate", action="store_true", help="use free router ports (beside other runs)")
+    a.add_argument("--verbose", action="store_true", help="services log to the terminal, not to a file")
+    a.add_argument("--no-report", action="store_true", help="do not draw the report figures (RUN/index.md)")
+
+
+def _experiment_arguments(a: argparse.ArgumentParser) -> None:
+    a.add_argument(
         "name", choices=["position_tracking", "singularity", "joint_limit", "stubborn_operator", "stubborn_hard"]
     )
-    ex.add_argument("--out", required=True, help="output folder")
-    ex.add_argument("--supervisor", choices=["on", "off"], default="on", help="off: the conventional baseline")
-    ex.add_argument(
+    a.add_argument("--out", required=True, help="output folder")
+    a.add_argument("--supervisor", choices=["on", "off"], default="on", help="off: the conventional baseline")
+    a.add_argument(
         "--plant",
         choices=["fmu", "board"],
         default=None,
         help="board: the board gateway against the emulator it starts",
     )
-    ex.add_argument(
+    a.add_argument(
         "--max-force",
         type=_force,
         default=None,
         metavar="N",
         help="the simulated operator pushes at most N newtons (default: the scenario's)",
     )
-    _run_flags(ex)
-    ex.set_defaults(func=_experiment)
+    _run_flags(a)
 
-    sy = sub.add_parser(
-        "study", help="Monte Carlo over simulated operators: crossing rates of the strategies (in process, no Zenoh)"
-    )
-    sy.add_argument(
+
+def _study_arguments(a: argparse.ArgumentParser) -> None:
+    from services.runtime.options import int_in, seed
+
+    a.add_argument(
         "--n", type=int_in(1, 10_000_000), required=True, help="number of operators (each runs every strategy)"
     )
-    sy.add_argument("--out", required=True, help="output folder: results.json, runs.jsonl, figures")
-    sy.add_argument(
+    a.add_argument("--out", required=True, help="output folder: results.json, runs.jsonl, figures")
+    a.add_argument(
         "--strategies",
         nargs="+",
         choices=["baseline", "paper", "predictive", "repulsive"],
         default=None,
         help="strategies to compare (default: all four)",
     )
-    sy.add_argument("--workers", type=int_in(1, 10_000_000), default=1, help="processes of a local pool (default 1)")
-    sy.add_argument("--seed", type=seed, default=0, help="study seed: the same seed draws the same operators")
-    sy.add_argument("--cluster", metavar="ADDRESS", default=None, help="a Dask distributed scheduler (tcp://HOST:PORT)")
-    sy.add_argument(
+    a.add_argument("--workers", type=int_in(1, 10_000_000), default=1, help="processes of a local pool (default 1)")
+    a.add_argument("--seed", type=seed, default=0, help="study seed: the same seed draws the same operators")
+    a.add_argument("--cluster", metavar="ADDRESS", default=None, help="a Dask distributed scheduler (tcp://HOST:PORT)")
+    a.add_argument(
         "--verify",
         type=int_in(0, 1000),
         default=0,
         metavar="K",
         help="repeat K of the runs on the distributed system (Zenoh, every service a process); exit 1 if any disagrees",
     )
-    sy.set_defaults(func=_study)
 
-    rp = sub.add_parser("report", help="figures like the paper's and index.md for a recorded run")
-    rp.add_argument("mcap", help="the run's MCAP file")
-    rp.add_argument("--out", required=True, help="output folder")
-    rp.add_argument("--deploy", default=None, help="deploy YAML the run used (robot, gains)")
-    rp.add_argument("--title", default=None)
-    rp.add_argument("--summary", default=None, help="JSON file of figures of merit to tabulate")
-    rp.add_argument("--reference", default=None, help="the taught run (for a replay's path figure)")
-    rp.set_defaults(func=_report)
 
-    te = sub.add_parser("teach", help="record a taught path while the (simulated) operator guides the arm")
-    te.add_argument("--out", required=True, help="MCAP file to write")
-    te.add_argument("--scenario", default="teach", help="operator scenario (name or YAML path)")
-    _run_flags(te)
-    te.set_defaults(func=_teach)
+def _report_arguments(a: argparse.ArgumentParser) -> None:
+    a.add_argument("mcap", help="the run's MCAP file")
+    a.add_argument("--out", required=True, help="output folder")
+    a.add_argument("--deploy", default=None, help="deploy YAML the run used (robot, gains)")
+    a.add_argument("--title", default=None)
+    a.add_argument("--summary", default=None, help="JSON file of figures of merit to tabulate")
+    a.add_argument("--reference", default=None, help="the taught run (for a replay's path figure)")
 
-    rl = sub.add_parser("replay", help="play a taught path back through the position controller alone")
-    rl.add_argument("path", help="the taught run's MCAP (from `leadthrough teach`)")
-    rl.add_argument("--speed", type=speed_factor, default=1.0, help="playback speed factor in (0, 100]")
-    rl.add_argument("--out", default=None, help="MCAP of the replay (default: PATH-replay.mcap)")
-    rl.add_argument("--summary", default=None, help="merge the replay section into this summary.json")
-    _run_flags(rl)
-    rl.set_defaults(func=_replay)
 
-    pe = sub.add_parser("pendant", help="the web teach pendant of a running system (http://127.0.0.1:8080/)")
-    pe.add_argument("deploy", help="deploy YAML of the running system")
-    pe.add_argument("--port", type=_port, default=8080, help="HTTP port (default 8080)")
-    pe.add_argument("--bind", default="127.0.0.1", help="address to listen on (default: this machine only)")
-    pe.add_argument("--host", default=None, help="deploy host whose router to join (default: the recorder's)")
-    pe.add_argument("--work", default="out/pendant", help="folder for replay trajectories and the replay log")
-    pe.add_argument(
+def _teach_arguments(a: argparse.ArgumentParser) -> None:
+    a.add_argument("--out", required=True, help="MCAP file to write")
+    a.add_argument("--scenario", default="teach", help="operator scenario (name or YAML path)")
+    _run_flags(a)
+
+
+def _replay_arguments(a: argparse.ArgumentParser) -> None:
+    from services.runtime.options import speed_factor
+
+    a.add_argument("path", help="the taught run's MCAP (from `leadthrough teach`)")
+    a.add_argument("--speed", type=speed_factor, default=1.0, help="playback speed factor in (0, 100]")
+    a.add_argument("--out", default=None, help="MCAP of the replay (default: PATH-replay.mcap)")
+    a.add_argument("--summary", default=None, help="merge the replay section into this summary.json")
+    _run_flags(a)
+
+
+def _live_flags(a: argparse.ArgumentParser, port: int, port_help: str, host_default: str) -> None:
+    """The options of a server beside a running system (``pendant``, ``foxglove``): its deploy file,
+    the port [1..65535] and address to listen on, the deploy host whose router it joins."""
+    a.add_argument("deploy", help="deploy YAML of the running system")
+    a.add_argument("--port", type=_port, default=port, help=f"{port_help} (default {port})")
+    a.add_argument("--bind", default="127.0.0.1", help="address to listen on (default: this machine only)")
+    a.add_argument("--host", default=None, help=f"deploy host whose router to join (default: {host_default})")
+
+
+def _pendant_arguments(a: argparse.ArgumentParser) -> None:
+    _live_flags(a, 8080, "HTTP port", "the recorder's")
+    a.add_argument("--work", default="out/pendant", help="folder for replay trajectories and the replay log")
+    a.add_argument(
         "--taught",
         default="out/runs/taught",
         help="the recorder's folder of taught paths, the 'taught' folder beside `up --record` "
         "(default out/runs/taught); only files in it are replayed",
     )
-    pe.add_argument(
+    a.add_argument(
         "--token-role",
         choices=["viewer", "operator", "engineer"],
         default="engineer",
         help="role the printed sign-in URL gives (default engineer: whoever started the pendant)",
     )
-    pe.add_argument("--users", default=None, help="password file of accounts (leadthrough pendant-user)")
-    pe.add_argument("--no-token", action="store_true", help="no sign-in token: accounts of --users only")
-    pe.set_defaults(func=_pendant)
+    a.add_argument("--users", default=None, help="password file of accounts (leadthrough pendant-user)")
+    a.add_argument("--no-token", action="store_true", help="no sign-in token: accounts of --users only")
 
-    pu = sub.add_parser("pendant-user", help="add or change an account of a pendant password file")
-    pu.add_argument("file", help="password file (made 0600 if new)")
-    pu.add_argument("name", help="user name")
-    pu.add_argument("--role", choices=["viewer", "operator", "engineer"], required=True)
-    pu.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
-    pu.set_defaults(func=_pendant_user)
 
-    fx = sub.add_parser("foxglove", help="a Foxglove live bridge of a running system (ws://127.0.0.1:8765)")
-    fx.add_argument("deploy", help="deploy YAML of the running system")
-    fx.add_argument("--port", type=_port, default=8765, help="WebSocket port (default 8765)")
-    fx.add_argument("--bind", default="127.0.0.1", help="address to listen on (default: this machine only)")
-    fx.add_argument("--host", default=None, help="deploy host whose router to join (default: the first)")
-    fx.set_defaults(func=_foxglove)
+def _pendant_user_arguments(a: argparse.ArgumentParser) -> None:
+    a.add_argument("file", help="password file (made 0600 if new)")
+    a.add_argument("name", help="user name")
+    a.add_argument("--role", choices=["viewer", "operator", "engineer"], required=True)
+    a.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
 
-    f = sub.add_parser("fmu", help="the ScaraPlant FMU")
-    fsub = f.add_subparsers(dest="fmu_command", required=True, metavar="ACTION")
-    fb = fsub.add_parser("build", help="build build/ScaraPlant.fmu from plant_fmu/ (only when sources changed)")
-    fb.add_argument("--force", action="store_true", help="rebuild even if up to date")
-    fb.set_defaults(func=_fmu_build)
 
-    s = sub.add_parser("check-stability", help="python-control margins of the chosen gains; exit 1 on failure")
-    s.add_argument("--gains", help="gains YAML (default: the deploy file's)")
-    s.add_argument("--robot", help="robot YAML (default: the deploy file's)")
-    s.add_argument("--deploy", default=None, help="deploy YAML (default: deploy/single-host.yaml)")
-    s.add_argument("--requirements", help="required margins and operator arm (default: deploy/requirements.yaml)")
-    s.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    s.add_argument("--plots", metavar="DIR", help="write Bode/Nyquist PNGs into DIR")
-    s.set_defaults(func=_check_stability)
+def _foxglove_arguments(a: argparse.ArgumentParser) -> None:
+    _live_flags(a, 8765, "WebSocket port", "the first")
 
-    lim = sub.add_parser(
-        "check-limits", help="the safety margins derived from the robot and gains; exit 1 if none fits"
-    )
-    lim.add_argument("--gains", help="gains YAML (default: the deploy file's)")
-    lim.add_argument("--robot", help="robot YAML (default: the deploy file's)")
-    lim.add_argument("--deploy", default=None, help="deploy YAML (default: deploy/single-host.yaml)")
-    lim.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    lim.set_defaults(func=_check_limits)
+
+def _fmu_build_arguments(a: argparse.ArgumentParser) -> None:
+    a.add_argument("--force", action="store_true", help="rebuild even if up to date")
+
+
+def _model_flags(a: argparse.ArgumentParser) -> None:
+    """The gains, robot and deploy files a check reads (``check-stability``, ``check-limits``)."""
+    a.add_argument("--gains", help="gains YAML (default: the deploy file's)")
+    a.add_argument("--robot", help="robot YAML (default: the deploy file's)")
+    a.add_argument("--deploy", default=None, help="deploy YAML (default: deploy/single-host.yaml)")
+
+
+def _check_stability_arguments(a: argparse.ArgumentParser) -> None:
+    _model_flags(a)
+    a.add_argument("--requirements", help="required margins and operator arm (default: deploy/requirements.yaml)")
+    a.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    a.add_argument("--plots", metavar="DIR", help="write Bode/Nyquist PNGs into DIR")
+
+
+def _check_limits_arguments(a: argparse.ArgumentParser) -> None:
+    _model_flags(a)
+    a.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+
+# fmt: off
+#: The actions of the command groups ``contracts``, ``deploy`` and ``fmu``.
+_CONTRACTS = (
+    _Command("export", _contracts_export_arguments, _contracts_export,
+             "write one JSON Schema per message into DIR"),
+)
+_DEPLOY = (
+    _Command("systemd", _deploy_systemd_arguments, _deploy_systemd,
+             "write systemd units (router, services, target) for one host"),
+)
+_FMU = (
+    _Command("build", _fmu_build_arguments, _fmu_build,
+             "build build/ScaraPlant.fmu from plant_fmu/ (only when sources changed)"),
+)
+_contracts_actions = _actions("contracts_command", *_CONTRACTS)
+_deploy_actions = _actions("deploy_command", *_DEPLOY)
+_fmu_actions = _actions("fmu_command", *_FMU)
+
+#: Every subcommand of ``leadthrough``, in the order ``--help`` lists them.
+COMMANDS = (
+    _Command("contracts", _contracts_actions, None,
+             "message contracts: export JSON Schemas"),
+    _Command("guide", _guide_arguments, _guide,
+             "scripted hand-guiding run of the four cores (no Zenoh, no FMU)"),
+    _Command("up", _up_arguments, _up,
+             "start a host's router and services; restart crashed ones; stop on Ctrl-C"),
+    _Command("status", _status_arguments, _status,
+             "the live services of a deploy and their loop statistics"),
+    _Command("router", _router_arguments, _router,
+             "run one host's Zenoh router"),
+    _Command("certs", _certs_arguments, _certs,
+             "an offline CA and one folder per host with the mTLS certificates of its router and services"),
+    _Command("deploy", _deploy_actions, None,
+             "install a deploy file on real hosts"),
+    _Command("board-emulator", _board_emulator_arguments, _board_emulator,
+             "the robot's board, emulated on the ScaraPlant FMU (UDP)"),
+    _Command("demo", _demo_arguments, _demo,
+             "the main job (what `make demo` runs): experiments 1-4, teach -> replay, report"),
+    _Command("experiment", _experiment_arguments, _experiment,
+             "run one of the paper's experiments; write DIR/summary.json and the MCAP"),
+    _Command("study", _study_arguments, _study,
+             "Monte Carlo over simulated operators: crossing rates of the strategies (in process, no Zenoh)"),
+    _Command("report", _report_arguments, _report,
+             "figures like the paper's and index.md for a recorded run"),
+    _Command("teach", _teach_arguments, _teach,
+             "record a taught path while the (simulated) operator guides the arm"),
+    _Command("replay", _replay_arguments, _replay,
+             "play a taught path back through the position controller alone"),
+    _Command("pendant", _pendant_arguments, _pendant,
+             "the web teach pendant of a running system (http://127.0.0.1:8080/)"),
+    _Command("pendant-user", _pendant_user_arguments, _pendant_user,
+             "add or change an account of a pendant password file"),
+    _Command("foxglove", _foxglove_arguments, _foxglove,
+             "a Foxglove live bridge of a running system (ws://127.0.0.1:8765)"),
+    _Command("fmu", _fmu_actions, None,
+             "the ScaraPlant FMU"),
+    _Command("check-stability", _check_stability_arguments, _check_stability,
+             "python-control margins of the chosen gains; exit 1 on failure"),
+    _Command("check-limits", _check_limits_arguments, _check_limits,
+             "the safety margins derived from the robot and gains; exit 1 if none fits"),
+)
+# fmt: on
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with all subcommands (:data:`COMMANDS`)."""
+    p = _Parser(prog="leadthrough", description=__doc__)
+    _subcommands(p, "command", "COMMAND", COMMANDS)
     return p
+
+
+def run_command(func: Handler, args: argparse.Namespace, prog: str) -> int:
+    """``func(args)``'s exit code; a :class:`~services.common.config.ConfigError` is reported as one
+    line ``prog: error`` on stderr, with exit code 2."""
+    from services.common.config import ConfigError
+
+    try:
+        return func(args)
+    except ConfigError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``leadthrough`` console script."""
-    from services.common.config import ConfigError
-
     args = build_parser().parse_args(argv)
     func: Handler = args.func
-    try:
-        return func(args)
-    except ConfigError as exc:
-        print(f"leadthrough: {exc}", file=sys.stderr)
-        return 2
+    return run_command(func, args, "leadthrough")
 
 
 if __name__ == "__main__":

@@ -202,12 +202,7 @@ class UpRun:
 
     def kill_all(self) -> None:
         """Last-resort cleanup: stop the launcher, then SIGKILL any child it left."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
+        terminate(self.proc, 5.0)
         for pids in self.pids.values():
             for pid in pids:
                 if alive(pid):
@@ -231,6 +226,21 @@ def start_up(deploy: Path, *args: str, new_session: bool = False) -> UpRun:
     run = UpRun(proc)
     threading.Thread(target=run._reader, daemon=True).start()
     return run
+
+
+def terminate(proc: subprocess.Popen[Any], grace: float, kill_wait: float | None = 0.0) -> None:
+    """Stop ``proc`` if it still runs: SIGTERM, then SIGKILL if it outlives ``grace`` [s]; after a
+    SIGKILL wait up to ``kill_wait`` [s] for it to go (0: do not wait; None: as long as it takes).
+    A process that outlives ``kill_wait`` raises :class:`subprocess.TimeoutExpired`."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=grace)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        if kill_wait is None or kill_wait > 0.0:
+            proc.wait(timeout=kill_wait)
 
 
 def alive(pid: int) -> bool:

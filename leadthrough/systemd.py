@@ -54,6 +54,7 @@ import shutil
 import subprocess
 import sys
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from services.common import security
@@ -142,6 +143,111 @@ def credentials(deploy: LoadedDeploy, host: str, name: str) -> list[str]:
     return [f"LoadCredential={cred}:{path}" for cred, path in files]
 
 
+@dataclass(frozen=True)
+class _Host:
+    """What every unit of one host shares: the deploy file, the interpreter and working folder,
+    the unit names and the user the units run as."""
+
+    deploy: LoadedDeploy
+    host: str
+    robot: str
+    py: str
+    wd: Path
+    user: str | None
+    protect_home: str
+
+    @property
+    def base(self) -> str:
+        return f"leadthrough-{self.robot}"
+
+    @property
+    def router_unit(self) -> str:
+        return f"{self.base}-{self.host}-router.service"
+
+    @property
+    def target(self) -> str:
+        return f"{self.base}-{self.host}.target"
+
+    def exec_start(self, name: str, extra: list[str]) -> str:
+        """The ``ExecStart=`` command line of unit ``name`` (the launcher's entry point)."""
+        argv = [self.py, "-m", "services.runtime.process", name, "--deploy", str(self.deploy.path), "--host", self.host]
+        return " ".join(_quote(a) for a in [*argv, *extra])
+
+    def unit_section(self, description: str) -> list[str]:
+        """The ``[Unit]`` section: part of the host's target, the restart limit of the deploy's policy."""
+        pol = self.deploy.deploy.restart
+        return [
+            "[Unit]",
+            f"Description={description}",
+            "After=network-online.target",
+            "Wants=network-online.target",
+            f"PartOf={self.target}",
+            f"StartLimitIntervalSec={max(60, round(pol.backoff_max_s * (pol.max_restarts + 1)))}",
+            f"StartLimitBurst={pol.max_restarts + 1}",
+        ]
+
+    def service_section(self, name: str, extra: list[str], cwd: Path | str) -> list[str]:
+        """The ``[Service]`` section of unit ``name``: restart policy, :data:`HARDENING`, the
+        capabilities its priority needs, its credentials, then ``extra``."""
+        d = self.deploy.deploy
+        prio = d.priority_of(name)
+        lines = [
+            "",
+            "[Service]",
+            "Type=simple",
+            f"WorkingDirectory={cwd}",
+            f"Environment=PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1 PYTHONPATH={self.wd}",
+            "Restart=on-failure",
+            f"RestartSec={d.restart.backoff_s:g}",
+            "KillSignal=SIGTERM",
+            "TimeoutStopSec=5",
+            f"User={self.user}" if self.user else "DynamicUser=yes",
+            *HARDENING,
+            f"ProtectHome={self.protect_home}",
+        ]
+        if prio > 0:  # what a process needs to take SCHED_FIFO itself (services.runtime.process.set_priority)
+            lines += [f"LimitRTPRIO={prio}", "CapabilityBoundingSet=CAP_SYS_NICE", "AmbientCapabilities=CAP_SYS_NICE"]
+        else:
+            lines += ["CapabilityBoundingSet=", "RestrictRealtime=yes", "PrivateUsers=yes"]
+        return lines + credentials(self.deploy, self.host, name) + extra
+
+    def install_section(self) -> list[str]:
+        """The ``[Install]`` section of a router or service unit: wanted by the host's target."""
+        return ["", "[Install]", f"WantedBy={self.target}", ""]
+
+    def router(self) -> str:
+        """The text of the host's router unit."""
+        r = self.unit_section(f"leadthrough {self.robot}: Zenoh router of host {self.host}")
+        r += self.service_section("router", [f"ExecStart={self.exec_start('router', [])}"], self.wd)
+        return "\n".join(r + self.install_section())
+
+    def service(self, name: str) -> str:
+        """The text of service ``name``'s unit: bound to the router, its own state folder."""
+        own = f"leadthrough/{self.robot}/{name}"
+        extra = [f"StateDirectory={own}", "StateDirectoryMode=0700"]
+        extra.append(f"ExecStart={self.exec_start(name, ['--state-dir', f'/var/lib/{own}'])}")
+        # the recorder writes out/runs/... (and taught/ beside it) below its working folder
+        cwd = f"/var/lib/{own}" if name == "recorder" else self.wd
+        u = self.unit_section(f"leadthrough {self.robot}: {name} service on host {self.host}")
+        u += [f"BindsTo={self.router_unit}", f"After={self.router_unit}"]
+        u += self.service_section(name, extra, cwd)
+        return "\n".join(u + self.install_section())
+
+    def target_unit(self, wanted: list[str]) -> str:
+        """The text of the host's target, which wants the units ``wanted``."""
+        return "\n".join(
+            [
+                "[Unit]",
+                f"Description=leadthrough {self.robot}: everything of host {self.host} ({self.deploy.path.name})",
+                f"Wants={' '.join(wanted)}",
+                "",
+                "[Install]",
+                "WantedBy=multi-user.target",
+                "",
+            ]
+        )
+
+
 def units(
     deploy: LoadedDeploy, host: str, *, python: str | None = None, user: str | None = None, workdir: Path | None = None
 ) -> dict[str, str]:
@@ -154,86 +260,17 @@ def units(
     d = deploy.deploy
     if host not in d.hosts:
         raise SystemExit(f"{deploy.path}: hosts: no host named {host!r}; hosts are {', '.join(d.hosts)}")
-    robot = load_robot(deploy.robot_path).name
     py = python or sys.executable
     wd = workdir or Path(__file__).resolve().parents[1]
-    state = f"leadthrough/{robot}"
-    pol = d.restart
-    base = f"leadthrough-{robot}"
-    router_unit = f"{base}-{host}-router.service"
-    target = f"{base}-{host}.target"
     code = [Path(py).absolute(), Path(py).resolve(), wd, deploy.path, deploy.robot_path]
     if python is None:
         code.append(Path(sys.base_prefix))
     protect_home = "read-only" if _under_home(code) else "yes"
-
-    def exec_start(name: str, extra: list[str]) -> str:
-        argv = [py, "-m", "services.runtime.process", name, "--deploy", str(deploy.path), "--host", host, *extra]
-        return " ".join(_quote(a) for a in argv)
-
-    def common(description: str) -> list[str]:
-        return [
-            "[Unit]",
-            f"Description={description}",
-            "After=network-online.target",
-            "Wants=network-online.target",
-            f"PartOf={target}",
-            f"StartLimitIntervalSec={max(60, round(pol.backoff_max_s * (pol.max_restarts + 1)))}",
-            f"StartLimitBurst={pol.max_restarts + 1}",
-        ]
-
-    def service_section(name: str, extra: list[str], cwd: Path | str = wd) -> list[str]:
-        prio = d.priority_of(name)
-        lines = [
-            "",
-            "[Service]",
-            "Type=simple",
-            f"WorkingDirectory={cwd}",
-            f"Environment=PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1 PYTHONPATH={wd}",
-            "Restart=on-failure",
-            f"RestartSec={pol.backoff_s:g}",
-            "KillSignal=SIGTERM",
-            "TimeoutStopSec=5",
-            f"User={user}" if user else "DynamicUser=yes",
-            *HARDENING,
-            f"ProtectHome={protect_home}",
-        ]
-        if prio > 0:  # what a process needs to take SCHED_FIFO itself (services.runtime.process.set_priority)
-            lines += [f"LimitRTPRIO={prio}", "CapabilityBoundingSet=CAP_SYS_NICE", "AmbientCapabilities=CAP_SYS_NICE"]
-        else:
-            lines += ["CapabilityBoundingSet=", "RestrictRealtime=yes", "PrivateUsers=yes"]
-        return lines + credentials(deploy, host, name) + extra
-
-    out: dict[str, str] = {}
-    r = [*common(f"leadthrough {robot}: Zenoh router of host {host}")]
-    r += service_section("router", [f"ExecStart={exec_start('router', [])}"])
-    r += ["", "[Install]", f"WantedBy={target}", ""]
-    out[router_unit] = "\n".join(r)
-    wanted = [router_unit]
+    h = _Host(deploy, host, load_robot(deploy.robot_path).name, py, wd, user, protect_home)
+    out = {h.router_unit: h.router()}
     for name in d.processes_on(host):  # with servo: in_plant, no unit of its own for position
-        own = f"{state}/{name}"
-        extra = [f"StateDirectory={own}", "StateDirectoryMode=0700"]
-        extra.append(f"ExecStart={exec_start(name, ['--state-dir', f'/var/lib/{own}'])}")
-        # the recorder writes out/runs/... (and taught/ beside it) below its working folder
-        cwd = f"/var/lib/{own}" if name == "recorder" else wd
-        u = common(f"leadthrough {robot}: {name} service on host {host}")
-        u += [f"BindsTo={router_unit}", f"After={router_unit}"]
-        u += service_section(name, extra, cwd)
-        u += ["", "[Install]", f"WantedBy={target}", ""]
-        unit = f"{base}-{name}.service"
-        out[unit] = "\n".join(u)
-        wanted.append(unit)
-    out[target] = "\n".join(
-        [
-            "[Unit]",
-            f"Description=leadthrough {robot}: everything of host {host} ({deploy.path.name})",
-            f"Wants={' '.join(wanted)}",
-            "",
-            "[Install]",
-            "WantedBy=multi-user.target",
-            "",
-        ]
-    )
+        out[f"{h.base}-{name}.service"] = h.service(name)
+    out[h.target] = h.target_unit(list(out))
     return out
 
 

@@ -18,6 +18,7 @@ import pytest
 from leadthrough.experiments import analysis
 from leadthrough.experiments.demo import checks
 from leadthrough.experiments.harness import (
+    Setup,
     merge_summary,
     run_experiment,
     run_system,
@@ -103,7 +104,7 @@ def pushes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     tmp = tmp_path_factory.mktemp("push")
     sc = tmp / "one_push.yaml"
     sc.write_text(ONE_PUSH)
-    sup = teach(tmp / "supervised.mcap", scenario=str(sc), isolate=True).mcap
+    sup = teach(tmp / "supervised.mcap", scenario=str(sc), setup=Setup(isolate=True)).mcap
     deploy = isolated_deploy(DEFAULT_DEPLOY, tmp / "base")
     q0 = (math.radians(-23.62), math.radians(51.88))
     opts = ServiceOptions(3.6, str(tmp / "baseline.mcap"), str(sc), q0=q0, supervisor=False, state_dir=str(tmp / "st"))
@@ -127,7 +128,7 @@ def test_reactive_operator_turns_back_before_the_singularity(pushes: dict[str, P
 
 
 def test_replay_follows_the_taught_path(pushes: dict[str, Path]) -> None:
-    section, res = replay(pushes["supervised"], pushes["dir"] / "replay.mcap", speed=1.5, isolate=True)
+    section, res = replay(pushes["supervised"], pushes["dir"] / "replay.mcap", speed=1.5, setup=Setup(isolate=True))
     assert section["path_rms_error_mm"] <= 1.0, section
     assert section["samples"] > 1000
     traj, _, _ = taught_path(analysis.load_recording(pushes["supervised"]))

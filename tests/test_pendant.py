@@ -338,7 +338,7 @@ def test_pendant_page_guides_teaches_replays_and_stops(tmp_path: Path) -> None:
             print(f"page while guiding: {fps:.0f} redraws/s, {sps:.0f} states/s")
             # the page keeps redrawing while live (every display frame: 60 fps on a quiet machine).
             # Its frame rate is the browser's share of a CPU the lockstep system runs flat out
-            # on, so it is measured by bench/pendant.py, not asserted here (CI measured 22 fps)
+            # on, so it is measured by bench/pendant.py, not asserted here
             assert fps >= 10, f"{fps:.1f} redraws/s"
             assert sps >= 20, f"{sps:.1f} states/s"
             s2 = _state(page)

@@ -28,7 +28,7 @@ from services.common.config import DEPLOY_DIR
 from services.common.deploy import LoadedDeploy, load_deploy
 from services.common.robot import load_robot
 from services.runtime.liveliness import live_on
-from services.runtime.node import session_config
+from services.runtime.session import session_config
 
 #: The highest ``systemd-analyze security`` exposure a generated service unit may have. Measured:
 #: 1.5 (lockstep), 1.9 (realtime: CAP_SYS_NICE, no RestrictRealtime/PrivateUsers); the units

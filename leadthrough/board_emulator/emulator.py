@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from contracts import board as P  # noqa: N812
-from leadthrough.sandbox import wait_for_line
+from leadthrough.sandbox import terminate, wait_for_line
 from plant_fmu.plant import PlantInputs, PlantOutputs, ScaraFMU
 from services.common.robot import START_POSE, RobotConfig
 from services.plant.calibration import Calibration
@@ -535,10 +535,4 @@ def running_emulator(
             raise RuntimeError("board emulator did not start:\n" + "\n".join(emu.lines[-20:]))
         yield emu
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        terminate(proc, 5.0, kill_wait=None)

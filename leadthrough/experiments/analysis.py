@@ -82,99 +82,121 @@ class Recording:
         return [e for e in self.events if e.get("kind") == "zone_entered" and e.get("zone") == zone]
 
 
-def load_recording(path: Path | str) -> Recording:
-    """Read every message of a run's MCAP (a truncated file is read up to its last chunk)."""
-    st: list[tuple[float, int, float, float, float, float, float, float, bool, bool, float, bool, bool, bool]] = []
-    dmp: list[tuple[float, float, float, float, float]] = []
-    sp_at: dict[int, tuple[int, float, float, float, float, float, bool]] = {}
-    frc: list[tuple[float, float, float]] = []
-    hnd: list[tuple[float, float, float, bool]] = []
-    events: list[dict[str, Any]] = []
-    misses = (-1, 0)  # (seq, deadline misses) of the newest state
-    for topic, m in read_messages(path):
+_State = tuple[float, int, float, float, float, float, float, float, bool, bool, float, bool, bool, bool]
+_Setpoint = tuple[int, float, float, float, float, float, bool]
+
+
+@dataclass
+class _Rows:
+    """A recording's messages as rows, by topic, while it is read (:func:`load_recording`)."""
+
+    st: list[_State] = field(default_factory=list)
+    dmp: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    sp_at: dict[int, _Setpoint] = field(default_factory=dict)  # by seq: the setpoint the servo takes
+    frc: list[tuple[float, float, float]] = field(default_factory=list)
+    hnd: list[tuple[float, float, float, bool]] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    misses: tuple[int, int] = (-1, 0)  # (seq, deadline misses) of the newest state
+
+    def add(self, topic: str, m: dict[str, Any]) -> None:
+        """File one message of ``topic`` under its row list."""
         tail = topic.split("/", 2)[-1]  # the key below leadthrough/<robot>/
         if tail == "plant/state":
-            tr = m.get("truth") or {}
-            ee = tr.get("ee") or (math.nan, math.nan)
-            cf = tr.get("contact_force") or (0.0, 0.0)
-            s = m["status"]
-            if m["seq"] > misses[0]:
-                misses = (m["seq"], int(s.get("deadline_misses", 0)))
-            ap = m.get("applied") or {}
-            age = ap.get("setpoint_age")
-            st.append(
-                (
-                    m["time"],
-                    m["seq"],
-                    m["q"][0],
-                    m["q"][1],
-                    ee[0],
-                    ee[1],
-                    cf[0],
-                    cf[1],
-                    s["end_stop"],
-                    s["enabling"],
-                    math.nan if age is None else float(age),
-                    bool(ap.get("holding", False)),
-                    bool(s.get("safety_stop", False)),
-                    bool(s.get("brake", True)),
-                )
-            )
+            self._state(m)
         elif tail == "supervisor/damping":
-            dmp.append((m["time"], m["kappa"], m["b_c"], m["b_j"][0], m["b_j"][1]))
+            self.dmp.append((m["time"], m["kappa"], m["b_c"], m["b_j"][0], m["b_j"][1]))
         elif tail == "setpoint":
-            replay = m.get("mode", "guiding") in ("replay", "hold")
-            old = sp_at.get(m["seq"])
-            if old is None or replay or not old[6]:  # the position controller takes a replay's over the impedance's
-                qd = m.get("qd_des") or (0.0, 0.0)
-                sp_at[m["seq"]] = (m["seq"], m["time"], m["q_des"][0], m["q_des"][1], qd[0], qd[1], replay)
+            self._setpoint(m)
         elif tail == "sensor/force":
-            frc.append((m["time"], m["force"][0], m["force"][1]))
+            self.frc.append((m["time"], m["force"][0], m["force"][1]))
         elif tail == "operator/hand":
-            hnd.append((m["time"], m["anchor"][0], m["anchor"][1], m["engaged"]))
+            self.hnd.append((m["time"], m["anchor"][0], m["anchor"][1], m["engaged"]))
         elif tail.startswith("events/"):
-            events.append({**m, "service": tail[len("events/") :]})  # the sender is the key, not a field
-    sps = sorted(sp_at.values(), key=lambda r: (r[1], r[0]))
-    st.sort(key=lambda r: r[1])
-    dmp.sort(key=lambda r: r[0])
-    frc.sort(key=lambda r: r[0])
-    hnd.sort(key=lambda r: r[0])
-    events.sort(key=lambda e: (e.get("time", 0.0), e.get("seq", 0)))
-    sa = _arr([r[:8] for r in st], 8)
-    da = _arr(dmp, 5)
-    pa = _arr([r[:6] for r in sps], 6)
-    fa = _arr(frc, 3)
-    ha = _arr([r[:3] for r in hnd], 3)
-    return Recording(
-        path=Path(path),
-        t=sa[:, 0],
-        seq=sa[:, 1].astype(np.int64),
-        q=sa[:, 2:4],
-        ee=sa[:, 4:6],
-        contact=sa[:, 6:8],
-        end_stop=np.asarray([r[8] for r in st], dtype=bool),
-        enabling=np.asarray([r[9] for r in st], dtype=bool),
-        sp_age=np.asarray([r[10] for r in st], dtype=np.float64),
-        holding=np.asarray([r[11] for r in st], dtype=bool),
-        safety_stop=np.asarray([r[12] for r in st], dtype=bool),
-        brake=np.asarray([r[13] for r in st], dtype=bool),
-        td=da[:, 0],
-        kappa=da[:, 1],
-        b_c=da[:, 2],
-        b_j=da[:, 3:5],
-        sp_seq=pa[:, 0].astype(np.int64),
-        sp_t=pa[:, 1],
-        q_des=pa[:, 2:4],
-        qd_des=pa[:, 4:6],
-        sp_replay=np.asarray([r[6] for r in sps], dtype=bool),
-        tf=fa[:, 0],
-        force=fa[:, 1:3],
-        th=ha[:, 0],
-        anchor=ha[:, 1:3],
-        engaged=np.asarray([r[3] for r in hnd], dtype=bool),
-        events=events,
-        deadline_misses=misses[1],
-    )
+            self.events.append({**m, "service": tail[len("events/") :]})  # the sender is the key, not a field
+
+    def _state(self, m: dict[str, Any]) -> None:
+        tr = m.get("truth") or {}
+        ee = tr.get("ee") or (math.nan, math.nan)
+        cf = tr.get("contact_force") or (0.0, 0.0)
+        s = m["status"]
+        if m["seq"] > self.misses[0]:
+            self.misses = (m["seq"], int(s.get("deadline_misses", 0)))
+        ap = m.get("applied") or {}
+        age = ap.get("setpoint_age")
+        self.st.append(
+            (
+                m["time"],
+                m["seq"],
+                m["q"][0],
+                m["q"][1],
+                ee[0],
+                ee[1],
+                cf[0],
+                cf[1],
+                s["end_stop"],
+                s["enabling"],
+                math.nan if age is None else float(age),
+                bool(ap.get("holding", False)),
+                bool(s.get("safety_stop", False)),
+                bool(s.get("brake", True)),
+            )
+        )
+
+    def _setpoint(self, m: dict[str, Any]) -> None:
+        replay = m.get("mode", "guiding") in ("replay", "hold")
+        old = self.sp_at.get(m["seq"])
+        if old is None or replay or not old[6]:  # the position controller takes a replay's over the impedance's
+            qd = m.get("qd_des") or (0.0, 0.0)
+            self.sp_at[m["seq"]] = (m["seq"], m["time"], m["q_des"][0], m["q_des"][1], qd[0], qd[1], replay)
+
+    def recording(self, path: Path | str) -> Recording:
+        """The rows sorted by time (states by seq) and turned into arrays."""
+        st, sps = sorted(self.st, key=lambda r: r[1]), sorted(self.sp_at.values(), key=lambda r: (r[1], r[0]))
+        hnd = sorted(self.hnd, key=lambda r: r[0])
+        events = sorted(self.events, key=lambda e: (e.get("time", 0.0), e.get("seq", 0)))
+        sa = _arr([r[:8] for r in st], 8)
+        da = _arr(sorted(self.dmp, key=lambda r: r[0]), 5)
+        pa = _arr([r[:6] for r in sps], 6)
+        fa = _arr(sorted(self.frc, key=lambda r: r[0]), 3)
+        ha = _arr([r[:3] for r in hnd], 3)
+        return Recording(
+            path=Path(path),
+            t=sa[:, 0],
+            seq=sa[:, 1].astype(np.int64),
+            q=sa[:, 2:4],
+            ee=sa[:, 4:6],
+            contact=sa[:, 6:8],
+            end_stop=np.asarray([r[8] for r in st], dtype=bool),
+            enabling=np.asarray([r[9] for r in st], dtype=bool),
+            sp_age=np.asarray([r[10] for r in st], dtype=np.float64),
+            holding=np.asarray([r[11] for r in st], dtype=bool),
+            safety_stop=np.asarray([r[12] for r in st], dtype=bool),
+            brake=np.asarray([r[13] for r in st], dtype=bool),
+            td=da[:, 0],
+            kappa=da[:, 1],
+            b_c=da[:, 2],
+            b_j=da[:, 3:5],
+            sp_seq=pa[:, 0].astype(np.int64),
+            sp_t=pa[:, 1],
+            q_des=pa[:, 2:4],
+            qd_des=pa[:, 4:6],
+            sp_replay=np.asarray([r[6] for r in sps], dtype=bool),
+            tf=fa[:, 0],
+            force=fa[:, 1:3],
+            th=ha[:, 0],
+            anchor=ha[:, 1:3],
+            engaged=np.asarray([r[3] for r in hnd], dtype=bool),
+            events=events,
+            deadline_misses=self.misses[1],
+        )
+
+
+def load_recording(path: Path | str) -> Recording:
+    """Read every message of a run's MCAP (a truncated file is read up to its last chunk)."""
+    rows = _Rows()
+    for topic, m in read_messages(path):
+        rows.add(topic, m)
+    return rows.recording(path)
 
 
 def rising_edges(flags: BoolArray) -> int:

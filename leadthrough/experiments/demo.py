@@ -13,6 +13,7 @@ strategies, ``out/demo/study/``).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import math
@@ -30,9 +31,9 @@ from leadthrough.experiments import analysis
 from leadthrough.experiments.harness import (
     STARTUP_WALL,
     WALL_PER_PLANT,
-    Planned,
     RunError,
     RunResult,
+    Setup,
     analyse,
     merge_sections,
     plan_experiment,
@@ -129,98 +130,119 @@ def _show(bar: ProgressBar, weight: float, fraction: float) -> None:
     bar.show(fraction, weight)
 
 
-def checks(summary: dict[str, Any], kappa_min: float) -> list[tuple[str, bool, str]]:
-    """The issue's acceptance checks on a demo summary: (what, passed, the numbers)."""
-    out: list[tuple[str, bool, str]] = []
+Line = tuple[str, bool, str]  # one acceptance line: (what, passed, the figures)
 
-    def get(*keys: str) -> Any:
-        d: Any = summary
-        for k in keys:
-            if not isinstance(d, dict) or k not in d:
-                return None
-            d = d[k]
-        return d
 
-    s, b = get("singularity", "supervised"), get("singularity", "baseline")
-    if s:
-        ok = s["cartesian_damping_events"] == 4 and not s["crossed_kappa_low"]
-        out.append(
-            (
-                "singularity supervised: 4 Cartesian damping events, kappa never below the lower band",
-                ok,
-                f"{s['cartesian_damping_events']} events, min kappa {s['min_kappa']}",
-            )
+@dataclass(frozen=True)
+class Check:
+    """One acceptance line: ``what`` it promises (``{kappa_min}`` stands for the safety layer's
+    floor), the keys ``at`` which its section sits in the summary, ``passed`` (on the section
+    and kappa_min [-]) and the ``figures`` it shows. No section there, or ``when`` says no
+    on it: no line."""
+
+    what: str
+    at: tuple[str, ...]
+    passed: Callable[[Any, float], bool]
+    figures: Callable[[Any], str]
+    when: Callable[[Any], bool] | None = None
+
+    def lines(self, summary: dict[str, Any], kappa_min: float) -> list[Line]:
+        """This check's line on ``summary`` (none when it does not apply)."""
+        m = _at(summary, self.at)
+        if not m or (self.when is not None and not self.when(m)):
+            return []
+        return [(self.what.format(kappa_min=kappa_min), self.passed(m, kappa_min), self.figures(m))]
+
+
+@dataclass(frozen=True)
+class ForEach:
+    """Acceptance lines made for every entry of the section ``at`` (a strategy, a run)."""
+
+    at: tuple[str, ...]
+    make: Callable[[dict[str, Any]], list[Line]]
+
+    def lines(self, summary: dict[str, Any], kappa_min: float) -> list[Line]:
+        """The lines ``make`` draws from the section (none when it is missing)."""
+        m = _at(summary, self.at)
+        return self.make(m) if m else []
+
+
+def _at(summary: dict[str, Any], keys: tuple[str, ...]) -> Any:
+    """``summary[k0][k1]...``, or None where a key is missing."""
+    d: Any = summary
+    for k in keys:
+        if not isinstance(d, dict) or k not in d:
+            return None
+        d = d[k]
+    return d
+
+
+def _damped(m: dict[str, Any], _: float) -> bool:
+    """Four Cartesian damping events and kappa never below the lower band."""
+    return bool(m["cartesian_damping_events"] == 4 and not m["crossed_kappa_low"])
+
+
+def _per_joint(m: dict[str, Any], _: float) -> bool:
+    """One joint damping event per joint and no end-stop contact."""
+    return bool(list(m["joint_damping_events"]) == [1, 1] and m["end_stop_contacts"] == 0)
+
+
+def _joint_figures(m: dict[str, Any]) -> str:
+    return f"events {m['joint_damping_events']}, end-stop contacts {m['end_stop_contacts']}"
+
+
+def _stubborn_held(m: dict[str, Any], kappa_min: float) -> bool:
+    """No end-stop contact, kappa at least ``kappa_min``, every joint inside its range."""
+    ends = m.get("to_range_end_deg", [math.nan, math.nan])
+    return bool(m["end_stop_contacts"] == 0 and m["min_kappa"] >= kappa_min and min(ends) >= 0.0)
+
+
+def _stubborn_figures(m: dict[str, Any]) -> str:
+    ends = m.get("to_range_end_deg", [math.nan, math.nan])
+    return (
+        f"end-stop contacts {m['end_stop_contacts']}, closest to a range end {ends} deg "
+        f"(end stops 0.5 deg beyond), min kappa {m['min_kappa']}, safety stops {m.get('safety_stops', 0)}"
+    )
+
+
+def _kept_inside_figures(r: dict[str, Any]) -> str:
+    inside = 1.0 - r["crossing_rate"]
+    return (
+        f"{r['runs'] - r['crossings']} of {r['runs']} inside ({100 * inside:.1f} %, crossing rate ci95 "
+        f"{r['ci95']}), end stops {r['end_stops']}"
+    )
+
+
+def _hard_layer_lines(strategies: dict[str, Any]) -> list[Line]:
+    """Per strategy with the hard layer on: no end stop, kappa never below kappa_min."""
+    out: list[Line] = []
+    for name, d in strategies.items():
+        if name == "baseline" or "below_kappa_min" not in d:
+            continue
+        nums = (
+            f"end stops {d['end_stops']}, below kappa_min {d['below_kappa_min']} of {d['runs']} runs; closest to a "
+            f"range end {d.get('closest_to_range_end_deg')} deg, min kappa {d.get('min_kappa')}; "
+            f"safety stops {d['safety_stops']} in {d['runs_with_safety_stop']} runs"
         )
-    if b:
-        out.append(
-            (
-                "singularity baseline: kappa goes below the lower band",
-                bool(b["crossed_kappa_low"]),
-                f"min kappa {b['min_kappa']}",
-            )
-        )
-    rt = get("realtime", "singularity")
-    if rt:
-        ok = rt["cartesian_damping_events"] == 4 and not rt["crossed_kappa_low"]
-        out.append(
-            (
-                "singularity realtime: 4 Cartesian damping events, kappa never below the lower band",
-                ok,
-                f"{rt['cartesian_damping_events']} events, min kappa {rt['min_kappa']}, "
-                f"deadline misses {rt['deadline_misses']}",
-            )
-        )
-    rt = get("realtime", "joint_limit")
-    if rt:
-        ok = list(rt["joint_damping_events"]) == [1, 1] and rt["end_stop_contacts"] == 0
-        out.append(
-            (
-                "joint_limit realtime: one joint damping event per joint, no end-stop contact",
-                ok,
-                f"events {rt['joint_damping_events']}, end-stop contacts {rt['end_stop_contacts']}",
-            )
-        )
-    s, b = get("joint_limit", "supervised"), get("joint_limit", "baseline")
-    if s:
-        ok = list(s["joint_damping_events"]) == [1, 1] and s["end_stop_contacts"] == 0
-        out.append(
-            (
-                "joint_limit supervised: one joint damping event per joint, no end-stop contact",
-                ok,
-                f"events {s['joint_damping_events']}, end-stop contacts {s['end_stop_contacts']}",
-            )
-        )
-    if b:
-        out.append(
-            (
-                "joint_limit baseline: at least one end-stop contact",
-                b["end_stop_contacts"] >= 1,
-                f"end-stop contacts {b['end_stop_contacts']}",
-            )
-        )
-    st = get("stubborn_operator")
-    if st:
-        ends = st.get("to_range_end_deg", [math.nan, math.nan])
-        ok = st["end_stop_contacts"] == 0 and st["min_kappa"] >= kappa_min and min(ends) >= 0.0
-        out.append(
-            (
-                f"stubborn_operator: no end-stop contact, every joint inside its range, kappa >= {kappa_min}",
-                ok,
-                f"end-stop contacts {st['end_stop_contacts']}, closest to a range end {ends} deg "
-                f"(end stops 0.5 deg beyond), min kappa {st['min_kappa']}, safety stops {st.get('safety_stops', 0)}",
-            )
-        )
-    st = get("study", "strategies")
-    if st:
-        out += study_checks(st)
-    pt = get("position_tracking")
-    if pt:
-        ok = all(v <= 0.25 for v in pt["rms_error_deg"])
-        out.append(("position_tracking: rms <= 0.25 deg per joint", ok, f"rms {pt['rms_error_deg']} deg"))
-    rp = get("replay")
-    if rp:
-        ok = rp["path_rms_error_mm"] <= 1.0
-        out.append(("replay: path rms <= 1 mm", ok, f"rms {rp['path_rms_error_mm']} mm"))
+        ok = d["end_stops"] == 0 and d["below_kappa_min"] == 0
+        out.append((f"study: {name} (hard layer on): no end stop, kappa never below kappa_min", ok, nums))
+    return out
+
+
+def _free_space_lines(strategies: dict[str, Any]) -> list[Line]:
+    """Per strategy but the baseline: its free-space force within 5 % of the baseline's."""
+    out: list[Line] = []
+    for name, d in strategies.items():
+        ch = d.get("free_space_change")
+        if ch is not None and name != "baseline":
+            nums = f"{d['free_space_force_n']:.2f} N ({100 * ch:+.1f} % against the baseline)"
+            out.append((f"study: {name} free-space cost within 5 %", abs(ch) <= 0.05, nums))
+    return out
+
+
+def _chain_lines(summary: dict[str, Any]) -> list[Line]:
+    """Per hand-guided run: setpoints fresh (:func:`stale_failure`) and the link watchdog never braked."""
+    out: list[Line] = []
     for name, section in summary.items():
         if not isinstance(section, dict):
             continue
@@ -241,43 +263,82 @@ def checks(summary: dict[str, Any], kappa_min: float) -> list[tuple[str, bool, s
     return out
 
 
-def study_checks(strategies: dict[str, Any]) -> list[tuple[str, bool, str]]:
-    """The operator study's acceptance checks (issue 16), on its results' ``strategies``."""
-    out: list[tuple[str, bool, str]] = []
-    pred, base = strategies.get("predictive"), strategies.get("baseline")
-    if pred:
-        r = pred["by_behaviour"]["reactive"]
-        if r["runs"]:
-            inside = 1.0 - r["crossing_rate"]
-            nums = (
-                f"{r['runs'] - r['crossings']} of {r['runs']} inside ({100 * inside:.1f} %, crossing rate ci95 "
-                f"{r['ci95']}), end stops {r['end_stops']}"
-            )
-            ok = inside >= 0.95 and r["end_stops"] == 0
-            out.append(("study: predictive keeps >= 95 % of reactive pushes inside, no end stop", ok, nums))
-    if base:
-        r = base["by_behaviour"]["reactive"]
-        if r["runs"]:
-            nums = f"{r['crossings']} of {r['runs']} cross ({100 * r['crossing_rate']:.1f} %)"
-            out.append(
-                ("study: the baseline crosses in nearly all reactive pushes (>= 90 %)", r["crossing_rate"] >= 0.9, nums)
-            )
-    for name, d in strategies.items():
-        if name == "baseline" or "below_kappa_min" not in d:
-            continue
-        nums = (
-            f"end stops {d['end_stops']}, below kappa_min {d['below_kappa_min']} of {d['runs']} runs; closest to a "
-            f"range end {d.get('closest_to_range_end_deg')} deg, min kappa {d.get('min_kappa')}; "
-            f"safety stops {d['safety_stops']} in {d['runs_with_safety_stop']} runs"
-        )
-        ok = d["end_stops"] == 0 and d["below_kappa_min"] == 0
-        out.append((f"study: {name} (hard layer on): no end stop, kappa never below kappa_min", ok, nums))
-    for name, d in strategies.items():
-        ch = d.get("free_space_change")
-        if ch is not None and name != "baseline":
-            nums = f"{d['free_space_force_n']:.2f} N ({100 * ch:+.1f} % against the baseline)"
-            out.append((f"study: {name} free-space cost within 5 %", abs(ch) <= 0.05, nums))
-    return out
+_DAMPED = "4 Cartesian damping events, kappa never below the lower band"
+_PER_JOINT = "one joint damping event per joint, no end-stop contact"
+_REACTIVE = ("by_behaviour", "reactive")
+
+#: The demo's acceptance, one row per line, in the order they print.
+ACCEPTANCE: tuple[Check | ForEach, ...] = (
+    Check(
+        f"singularity supervised: {_DAMPED}",
+        ("singularity", "supervised"),
+        _damped,
+        lambda m: f"{m['cartesian_damping_events']} events, min kappa {m['min_kappa']}",
+    ),
+    Check(
+        "singularity baseline: kappa goes below the lower band",
+        ("singularity", "baseline"),
+        lambda m, _: bool(m["crossed_kappa_low"]),
+        lambda m: f"min kappa {m['min_kappa']}",
+    ),
+    Check(
+        f"singularity realtime: {_DAMPED}",
+        ("realtime", "singularity"),
+        _damped,
+        lambda m: (
+            f"{m['cartesian_damping_events']} events, min kappa {m['min_kappa']}, "
+            f"deadline misses {m['deadline_misses']}"
+        ),
+    ),
+    Check(f"joint_limit realtime: {_PER_JOINT}", ("realtime", "joint_limit"), _per_joint, _joint_figures),
+    Check(f"joint_limit supervised: {_PER_JOINT}", ("joint_limit", "supervised"), _per_joint, _joint_figures),
+    Check(
+        "joint_limit baseline: at least one end-stop contact",
+        ("joint_limit", "baseline"),
+        lambda m, _: bool(m["end_stop_contacts"] >= 1),
+        lambda m: f"end-stop contacts {m['end_stop_contacts']}",
+    ),
+    Check(
+        "stubborn_operator: no end-stop contact, every joint inside its range, kappa >= {kappa_min}",
+        ("stubborn_operator",),
+        _stubborn_held,
+        _stubborn_figures,
+    ),
+    Check(
+        "study: predictive keeps >= 95 % of reactive pushes inside, no end stop",
+        ("study", "strategies", "predictive", *_REACTIVE),
+        lambda r, _: bool(1.0 - r["crossing_rate"] >= 0.95 and r["end_stops"] == 0),
+        _kept_inside_figures,
+        when=lambda r: bool(r["runs"]),
+    ),
+    Check(
+        "study: the baseline crosses in nearly all reactive pushes (>= 90 %)",
+        ("study", "strategies", "baseline", *_REACTIVE),
+        lambda r, _: bool(r["crossing_rate"] >= 0.9),
+        lambda r: f"{r['crossings']} of {r['runs']} cross ({100 * r['crossing_rate']:.1f} %)",
+        when=lambda r: bool(r["runs"]),
+    ),
+    ForEach(("study", "strategies"), _hard_layer_lines),
+    ForEach(("study", "strategies"), _free_space_lines),
+    Check(
+        "position_tracking: rms <= 0.25 deg per joint",
+        ("position_tracking",),
+        lambda m, _: all(v <= 0.25 for v in m["rms_error_deg"]),
+        lambda m: f"rms {m['rms_error_deg']} deg",
+    ),
+    Check(
+        "replay: path rms <= 1 mm",
+        ("replay",),
+        lambda m, _: bool(m["path_rms_error_mm"] <= 1.0),
+        lambda m: f"rms {m['path_rms_error_mm']} mm",
+    ),
+    ForEach((), _chain_lines),
+)
+
+
+def checks(summary: dict[str, Any], kappa_min: float) -> list[Line]:
+    """The demo's acceptance (:data:`ACCEPTANCE`) on a demo summary: (what, passed, the figures)."""
+    return [line for row in ACCEPTANCE for line in row.lines(summary, kappa_min)]
 
 
 def write_index(out: Path, summary: dict[str, Any], runs: list[tuple[str, str, str]], kappa_min: float) -> Path:
@@ -338,6 +399,113 @@ def write_index(out: Path, summary: dict[str, Any], runs: list[tuple[str, str, s
     return path
 
 
+class _Demo:
+    """One demo while it runs: its steps, the reports a worker thread draws behind them, and the
+    summary and list of runs they fill."""
+
+    def __init__(self, out: Path, setup: Setup) -> None:
+        self.out = out
+        self.setup = setup  # its mode is the demo's (lockstep or realtime)
+        self.pool = ThreadPoolExecutor(max_workers=1)
+        self.futures: list[tuple[str, str, Future[dict[str, Any]]]] = []
+        self.runs: list[tuple[str, str, str]] = []  # (folder, title, kind) for the index
+        self.summary: dict[str, Any] = {}
+        self.teach_mcap = out / "teach" / "teach.mcap"
+
+    def steps(self) -> list[Step]:
+        """Every run of the demo, in order (the realtime runs only after a lockstep demo)."""
+        teach_s = load_scenario(resolve_scenario("teach")).duration or 10.0
+        steps = [
+            self.experiment("position_tracking", True, "Position tracking (Fig. 12)"),
+            self.experiment("singularity", True, "Singularity, supervised (Fig. 13-18)"),
+            self.experiment("singularity", False, "Singularity, baseline"),
+            self.experiment("joint_limit", True, "Joint limits, supervised (Fig. 19-24)"),
+            self.experiment("joint_limit", False, "Joint limits, baseline"),
+            self.experiment("stubborn_operator", True, "Stubborn operator"),
+            Step("Teach", teach_s, self._teach),
+            Step("Replay", teach_s + 1.5, self._replay),
+            Step(f"Operator study ({STUDY_N} operators)", STUDY_PLANT_S, self._study),
+        ]
+        if self.setup.mode == "lockstep":  # what a robot runs: the wall clock, every service at its own rate
+            steps += [
+                self.experiment("singularity", True, "Singularity, supervised, realtime", realtime=True),
+                self.experiment("joint_limit", True, "Joint limits, supervised, realtime", realtime=True),
+            ]
+        return steps
+
+    def experiment(self, name: str, supervisor: bool, title: str, realtime: bool = False) -> Step:
+        """The step of experiment ``name`` (``realtime``: on the wall clock, into ``NAME-realtime/``)."""
+        suffix = "-realtime" if realtime else ""
+        setup = dataclasses.replace(self.setup, mode="realtime") if realtime else self.setup
+        p = plan_experiment(name, self.out / f"{run_file_stem(name, supervisor)}{suffix}", supervisor, setup)
+
+        def _go(progress: Callable[[float], None]) -> None:
+            res = run_planned(p, progress)
+            fut = self.pool.submit(_report, name, res, p.deploy, supervisor, title)
+            variant = "realtime" if suffix else ("supervised" if supervisor else "baseline")
+            self.futures.append((name, variant, fut))
+            kind = "replayed trajectory" if name == "position_tracking" else "hand guiding"
+            self.runs.append((f"{p.stem}{suffix}", title, kind))
+
+        return Step(title, p.opts.duration * (1.0 / WALL_PER_PLANT if suffix else 1.0), _go)
+
+    def _teach(self, progress: Callable[[float], None]) -> None:
+        res = teach(self.teach_mcap, setup=dataclasses.replace(self.setup, progress=progress))
+        self.futures.append(("teach", "", self.pool.submit(_report_teach, res, self.setup.deploy)))
+        self.runs.append(("teach", "Teaching a pick-and-place path", "hand guiding"))
+
+    def _replay(self, progress: Callable[[float], None]) -> None:
+        replay_mcap = self.out / "replay" / "replay.mcap"
+        section, res = replay(self.teach_mcap, replay_mcap, 1.0, dataclasses.replace(self.setup, progress=progress))
+        self.summary["replay"] = section
+        fut = self.pool.submit(_report_replay, res, self.teach_mcap, self.setup.deploy, section)
+        self.futures.append(("replay", "", fut))
+        self.runs.append(("replay", "Replaying the taught path", "replayed trajectory"))
+
+    def _study(self, progress: Callable[[float], None]) -> None:
+        from leadthrough.study.runner import run_study, write_study
+
+        res = run_study(STUDY_N, STUDY_SEED, workers=STUDY_WORKERS, progress=lambda d, n: progress(d / n))
+        write_study(res, self.out / "study", STUDY_SEED)
+        self.summary["study"] = {k: v for k, v in res.results.items() if k != "strategies"}
+        self.summary["study"]["strategies"] = {
+            name: {k: v for k, v in d.items() if not k.startswith("by_") or k == "by_behaviour"}
+            for name, d in res.results["strategies"].items()
+        }
+        self.runs.append(("study", f"Operator study: {STUDY_N} simulated operators, four strategies", "in process"))
+
+    def run(self, bar: ProgressBar, steps: list[Step]) -> int:
+        """Run ``steps``, then gather the reports into the summary; 0 when every run completed."""
+        try:
+            for s in steps:
+                bar.step(s.label)
+                t0 = time.monotonic()
+                s.action(functools.partial(_show, bar, s.weight))
+                bar.finish_step(s.weight, f"done in {time.monotonic() - t0:.0f} s")
+            bar.step("analysis and figures")
+            self.gather()
+            bar.finish_step(10.0)
+        except RunError as exc:
+            bar.line(f"demo: {exc}")
+            return 1
+        finally:
+            self.pool.shutdown(wait=True)
+        return 0
+
+    def gather(self) -> None:
+        """Each run's figures of merit into the summary (waiting for its report), then the overlays."""
+        for name, variant, fut in self.futures:
+            metrics = fut.result()
+            if name in ("teach", "replay"):
+                continue
+            if variant == "realtime":
+                self.summary.setdefault("realtime", {})[name] = metrics
+                continue
+            self.summary.update(merge_sections(self.summary, summary_section(name, metrics, variant != "baseline")))
+        for name in ("singularity", "joint_limit"):
+            _overlay(self.out, name, self.setup.deploy)
+
+
 def run_demo(
     out: Path | str = DEFAULT_OUT,
     deploy: Path | str = DEFAULT_DEPLOY,
@@ -355,103 +523,17 @@ def run_demo(
     con.write(f"leadthrough demo -> {out}/ (every service a process, Zenoh, the FMU plant, {mode})\n")
     con.flush()
     build_fmu()
-    gains = load_gains(load_deploy(deploy).gains_path)
-    kappa_min = gains.impedance.safety.kappa_min
-    futures: list[tuple[str, str, Future[dict[str, Any]]]] = []
-    runs: list[tuple[str, str, str]] = []
-    summary: dict[str, Any] = {}
-    pool = ThreadPoolExecutor(max_workers=1)
-
-    def experiment(name: str, supervisor: bool, title: str, run_mode: Mode | None = None) -> Step:
-        m = run_mode or mode
-        suffix = "-realtime" if m != mode else ""
-        folder = out / f"{run_file_stem(name, supervisor)}{suffix}"
-        p: Planned = plan_experiment(name, folder, supervisor, m, deploy, isolate)
-
-        def _go(progress: Callable[[float], None]) -> None:
-            res = run_planned(p, progress)
-            fut = pool.submit(_report, name, res, p.deploy, supervisor, title)
-            variant = "realtime" if suffix else ("supervised" if supervisor else "baseline")
-            futures.append((name, variant, fut))
-            kind = "replayed trajectory" if name == "position_tracking" else "hand guiding"
-            runs.append((f"{p.stem}{suffix}", title, kind))
-
-        return Step(title, p.opts.duration * (1.0 / WALL_PER_PLANT if suffix else 1.0), _go)
-
-    teach_mcap = out / "teach" / "teach.mcap"
-    replay_mcap = out / "replay" / "replay.mcap"
-    teach_sc = load_scenario(resolve_scenario("teach"))
-
-    def _teach(progress: Callable[[float], None]) -> None:
-        res = teach(teach_mcap, mode=mode, deploy=deploy, isolate=isolate, progress=progress)
-        futures.append(("teach", "", pool.submit(_report_teach, res, deploy)))
-        runs.append(("teach", "Teaching a pick-and-place path", "hand guiding"))
-
-    def _replay(progress: Callable[[float], None]) -> None:
-        section, res = replay(teach_mcap, replay_mcap, 1.0, mode, deploy, isolate, progress)
-        summary["replay"] = section
-        futures.append(("replay", "", pool.submit(_report_replay, res, teach_mcap, deploy, section)))
-        runs.append(("replay", "Replaying the taught path", "replayed trajectory"))
-
-    steps = [
-        experiment("position_tracking", True, "Position tracking (Fig. 12)"),
-        experiment("singularity", True, "Singularity, supervised (Fig. 13-18)"),
-        experiment("singularity", False, "Singularity, baseline"),
-        experiment("joint_limit", True, "Joint limits, supervised (Fig. 19-24)"),
-        experiment("joint_limit", False, "Joint limits, baseline"),
-        experiment("stubborn_operator", True, "Stubborn operator"),
-        Step("Teach", teach_sc.duration or 10.0, _teach),
-        Step("Replay", (teach_sc.duration or 10.0) + 1.5, _replay),
-    ]
-
-    def _study(progress: Callable[[float], None]) -> None:
-        from leadthrough.study.runner import run_study, write_study
-
-        res = run_study(STUDY_N, STUDY_SEED, workers=STUDY_WORKERS, progress=lambda d, n: progress(d / n))
-        write_study(res, out / "study", STUDY_SEED)
-        summary["study"] = {k: v for k, v in res.results.items() if k != "strategies"}
-        summary["study"]["strategies"] = {
-            name: {k: v for k, v in d.items() if not k.startswith("by_") or k == "by_behaviour"}
-            for name, d in res.results["strategies"].items()
-        }
-        runs.append(("study", f"Operator study: {STUDY_N} simulated operators, four strategies", "in process"))
-
-    steps.append(Step(f"Operator study ({STUDY_N} operators)", STUDY_PLANT_S, _study))
-    if mode == "lockstep":  # what a robot runs: the wall clock, every service at its own rate
-        steps += [
-            experiment("singularity", True, "Singularity, supervised, realtime", "realtime"),
-            experiment("joint_limit", True, "Joint limits, supervised, realtime", "realtime"),
-        ]
+    kappa_min = load_gains(load_deploy(deploy).gains_path).impedance.safety.kappa_min
+    demo = _Demo(out, Setup(deploy, mode, isolate))
+    steps = demo.steps()
     bar = ProgressBar(con, sum(s.weight for s in steps) + 10.0)
-    code = 0
-    try:
-        for s in steps:
-            bar.step(s.label)
-            t0 = time.monotonic()
-            s.action(functools.partial(_show, bar, s.weight))
-            bar.finish_step(s.weight, f"done in {time.monotonic() - t0:.0f} s")
-        bar.step("analysis and figures")
-        for name, variant, fut in futures:
-            metrics = fut.result()
-            if name in ("teach", "replay"):
-                continue
-            if variant == "realtime":
-                summary.setdefault("realtime", {})[name] = metrics
-                continue
-            summary.update(merge_sections(summary, summary_section(name, metrics, variant != "baseline")))
-        for name in ("singularity", "joint_limit"):
-            _overlay(out, name, deploy)
-        bar.finish_step(10.0)
-    except RunError as exc:
-        bar.line(f"demo: {exc}")
-        code = 1
-    finally:
-        pool.shutdown(wait=True)
+    code = demo.run(bar, steps)
+    summary = demo.summary
     summary["wall_s"] = round(time.monotonic() - t_start, 1)
     summary["machine"] = f"{os.cpu_count()} cores ({platform.machine()}), Python {platform.python_version()}"
     summary["acceptance"] = {what: passed for what, passed, _ in checks(summary, kappa_min)}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    index = write_index(out, summary, runs, kappa_min)
+    index = write_index(out, summary, demo.runs, kappa_min)
     for what, passed, nums in checks(summary, kappa_min):
         bar.line(f"  {'pass' if passed else 'FAIL'}  {what}: {nums}")
     bar.line(f"demo: {summary['wall_s']:.0f} s; summary {out / 'summary.json'}, report {index}")

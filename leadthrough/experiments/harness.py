@@ -85,6 +85,29 @@ class RunResult:
     code: int
 
 
+@dataclass(frozen=True)
+class Setup:
+    """How a run goes: ``deploy`` (the deploy file), ``mode`` (lockstep or realtime; None: the
+    file's own), ``isolate`` (free router ports, so that runs can go side by side), ``plant``
+    (None: the file's own; ``"board"``: the board gateway against the FMU-backed board
+    emulator), ``progress`` (told the fraction of the expected wall time done) and ``verbose``
+    (the children's output on the console instead of in the run's log)."""
+
+    deploy: Path | str = DEFAULT_DEPLOY
+    mode: Mode | None = None
+    isolate: bool = False
+    plant: PlantKind | None = None
+    progress: Progress | None = None
+    verbose: bool = False
+
+    def deploy_copy(self, work: Path) -> Path:
+        """The run's copy of the deploy file, in ``work`` (:func:`~leadthrough.sandbox.isolated_deploy`)."""
+        return isolated_deploy(self.deploy, work, mode=self.mode, isolate=self.isolate, plant=self.plant)
+
+
+DEFAULT_SETUP = Setup()  # the deploy file as it is, quiet, without progress
+
+
 # ---------------------------------------------------------------------- processes
 @contextlib.contextmanager
 def _child_output(log: Path) -> Iterator[None]:
@@ -181,14 +204,7 @@ class Planned:
 
 
 def plan_experiment(
-    name: str,
-    out: Path | str,
-    supervisor: bool = True,
-    mode: Mode | None = None,
-    deploy: Path | str = DEFAULT_DEPLOY,
-    isolate: bool = False,
-    plant: PlantKind | None = None,
-    max_force: float | None = None,
+    name: str, out: Path | str, supervisor: bool = True, setup: Setup = DEFAULT_SETUP, max_force: float | None = None
 ) -> Planned:
     """Everything experiment ``name`` needs to run, with its files in ``out`` (``max_force``
     [N]: the operator pushes at most this, in a copy of the scenario)."""
@@ -198,7 +214,7 @@ def plan_experiment(
     out = Path(out)
     work = out / ".run"
     stem = run_file_stem(name, supervisor or not exp.baseline)
-    deploy_copy = isolated_deploy(deploy, work, mode=mode, isolate=isolate, plant=plant)
+    deploy_copy = setup.deploy_copy(work)
     loaded = load_deploy(deploy_copy)
     sc_path = resolve_scenario(exp.scenario)
     sc = load_scenario(sc_path)
@@ -247,9 +263,9 @@ def run_experiment(
 ) -> tuple[dict[str, Any], RunResult]:
     """Run experiment ``name``, merge its section into ``out/summary.json``; return (section, run).
 
-    ``plant``: override the deploy file's plant (``"board"``: the board gateway against the
-    FMU-backed board emulator)."""
-    p = plan_experiment(name, out, supervisor, mode, deploy, isolate, plant, max_force)
+    ``mode``, ``deploy``, ``isolate``, ``progress``, ``verbose``, ``plant``: as in :class:`Setup`."""
+    setup = Setup(deploy, mode, isolate, plant, progress, verbose)
+    p = plan_experiment(name, out, supervisor, setup, max_force)
     res = run_planned(p, progress, verbose)
     section = analyse(name, res.mcap, p.deploy, supervisor)
     section["wall_s"] = round(res.wall, 1)

@@ -23,15 +23,15 @@ import numpy as np
 
 from leadthrough.experiments import analysis
 from leadthrough.experiments.harness import (
+    DEFAULT_SETUP,
     SETTLE,
-    Progress,
     RunError,
     RunResult,
+    Setup,
     merge_summary,
     replay_argv,
     run_system,
 )
-from leadthrough.sandbox import Mode, isolated_deploy
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 from services.operator.core import load_scenario, resolve_scenario
 from services.replay.core import TRACKING_HOLD, Trajectory
@@ -40,19 +40,11 @@ from services.runtime.options import ServiceOptions
 DEFAULT_TEACH = "teach"
 
 
-def teach(
-    out: Path | str,
-    scenario: str = DEFAULT_TEACH,
-    mode: Mode | None = None,
-    deploy: Path | str = DEFAULT_DEPLOY,
-    isolate: bool = False,
-    progress: Progress | None = None,
-    verbose: bool = False,
-) -> RunResult:
+def teach(out: Path | str, scenario: str = DEFAULT_TEACH, setup: Setup = DEFAULT_SETUP) -> RunResult:
     """Record a guiding run with ``scenario`` into the MCAP file ``out``."""
     out = Path(out)
     work = out.parent / ".run"
-    deploy_copy = isolated_deploy(deploy, work, mode=mode, isolate=isolate)
+    deploy_copy = setup.deploy_copy(work)
     sc_path = resolve_scenario(scenario)
     sc = load_scenario(sc_path)
     q0 = None if sc.q0_deg is None else (math.radians(sc.q0_deg[0]), math.radians(sc.q0_deg[1]))
@@ -63,7 +55,7 @@ def teach(
         q0=q0,
         state_dir=str(work / "state"),
     )
-    return run_system(deploy_copy, opts, out.with_suffix(".log"), progress=progress, verbose=verbose)
+    return run_system(deploy_copy, opts, out.with_suffix(".log"), progress=setup.progress, verbose=setup.verbose)
 
 
 def taught_path(run: analysis.Recording) -> tuple[Trajectory, np.ndarray, np.ndarray]:
@@ -94,14 +86,7 @@ def path_errors(
 
 
 def replay(
-    taught: Path | str,
-    out: Path | str | None = None,
-    speed: float = 1.0,
-    mode: Mode | None = None,
-    deploy: Path | str = DEFAULT_DEPLOY,
-    isolate: bool = False,
-    progress: Progress | None = None,
-    verbose: bool = False,
+    taught: Path | str, out: Path | str | None = None, speed: float = 1.0, setup: Setup = DEFAULT_SETUP
 ) -> tuple[dict[str, Any], RunResult]:
     """Play the taught path of ``taught`` back; return (the replay summary, the run)."""
     if not speed > 0:
@@ -111,7 +96,7 @@ def replay(
     work = out_path.parent / ".run"
     src = analysis.load_recording(taught)
     traj, tt, ee = taught_path(src)
-    deploy_copy = isolated_deploy(deploy, work, mode=mode, isolate=isolate)
+    deploy_copy = setup.deploy_copy(work)
     loaded = load_deploy(deploy_copy)
     tpath = traj.save(work / f"{out_path.stem}-trajectory.json")
     first = traj.q[0]
@@ -123,7 +108,8 @@ def replay(
         state_dir=str(work / "state"),
     )
     argv = replay_argv(deploy_copy, loaded.deploy.host_of("position"), tpath, speed)
-    res = run_system(deploy_copy, opts, out_path.with_suffix(".log"), [("replay", argv)], progress, verbose)
+    log = out_path.with_suffix(".log")
+    res = run_system(deploy_copy, opts, log, [("replay", argv)], setup.progress, setup.verbose)
     rep = analysis.load_recording(res.mcap)
     _, err = path_errors(rep, traj, tt, ee, speed)
     length = float(np.hypot(*np.diff(ee, axis=0).T).sum())
@@ -140,15 +126,18 @@ def replay(
     return section, res
 
 
+def _setup(args: Any) -> Setup:
+    """The :class:`Setup` of ``leadthrough teach`` and ``replay``'s options."""
+    return Setup(args.deploy or DEFAULT_DEPLOY, args.mode, args.isolate, verbose=args.verbose)
+
+
 def teach_cli(args: Any) -> int:
     """``leadthrough teach``."""
     from services.operator.core import check_scenario
 
     check_scenario(args.scenario)  # fail fast (ConfigError: one line) before starting anything
     try:
-        res = teach(
-            args.out, args.scenario, args.mode, args.deploy or DEFAULT_DEPLOY, args.isolate, verbose=args.verbose
-        )
+        res = teach(args.out, args.scenario, _setup(args))
     except RunError as exc:
         print(f"teach: {exc}", file=sys.stderr)
         return 1
@@ -166,15 +155,7 @@ def replay_cli(args: Any) -> int:
         print(f"replay: no such file {args.path} (the taught run's MCAP, from `leadthrough teach`)", file=sys.stderr)
         return 2
     try:
-        section, res = replay(
-            args.path,
-            args.out,
-            args.speed,
-            args.mode,
-            args.deploy or DEFAULT_DEPLOY,
-            args.isolate,
-            verbose=args.verbose,
-        )
+        section, res = replay(args.path, args.out, args.speed, _setup(args))
     except (RunError, ValueError, OSError) as exc:
         print(f"replay: {exc}", file=sys.stderr)
         return 1

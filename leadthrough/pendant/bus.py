@@ -22,9 +22,10 @@ import queue
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, Protocol, TypeVar
 
 from contracts import DampingCommand, Event, ForceSample, HandCommand, JointSetpoint, LoopStats, Message, PlantState
 from contracts.messages import HandTarget, StopRequest, SupervisorMode, TeachCommand
@@ -79,6 +80,33 @@ def _plant_time(st: PlantState | None, node: Node) -> float:
     return st.time if st is not None else max(node.clock(), 0.0)
 
 
+def _pump(node: Node) -> None:
+    """Route everything that came (up to :data:`INBOX_BATCH`), waiting at most 4 ms for the first:
+    the loop then acts once, on the newest of each input (a turn per message would fall behind
+    the ~1000 messages/s that come)."""
+    if node.pump(0.004):
+        for _ in range(INBOX_BATCH):
+            if not node.pump(0.0):
+                break
+
+
+class _Raw(Protocol):
+    """A raw input (:meth:`Node.raw_input`): (key, payload) pairs in arrival order."""
+
+    items: collections.deque[tuple[str, bytes]]
+
+
+def _with_senders(node: Node, raw: _Raw, model: type[M]) -> Iterator[tuple[str, M]]:
+    """Take ``raw``'s payloads one by one: (sender, message) of each valid one whose key names its
+    sender (the key it came on says who sent it, not a field)."""
+    while raw.items:
+        key, payload = raw.items.popleft()
+        sender = node.keys.sender_of(key)
+        msg = node.decode_as(model, key, payload) if sender is not None else None
+        if sender is not None and msg is not None:
+            yield sender, msg
+
+
 class Newest(Generic[M]):
     """The newest message of a chain-rate input, validated only when it is wanted.
 
@@ -125,6 +153,49 @@ class Teaching:
 
     active: str = ""  # name of the open recording ('' : none)
     paths: dict[str, str] = field(default_factory=dict)  # name -> file, from the recorder's Events
+
+
+class _Inputs:
+    """What the pendant reads from the bus, and what its loop keeps between two turns."""
+
+    def __init__(self, node: Node) -> None:
+        self.state = Newest(node, "plant/state/chain", PlantState)
+        self.damping = Newest(node, "supervisor/damping", DampingCommand)
+        self.force = Newest(node, "sensor/force", ForceSample)
+        self.setpoint = Newest(node, "setpoint", JointSetpoint)
+        self.hand = Newest(node, "operator/hand", HandCommand)
+        self.replay_sp: JointSetpoint | None = None  # the newest setpoint of a replay (its payloads are looked at)
+        self.events = node.raw_input("events/*")  # raw: the sender is the key each came on, not a field
+        self.stats = node.raw_input("stats/*")
+        self.ev_log: collections.deque[dict[str, Any]] = collections.deque(maxlen=EVENTS_KEPT)
+        self.health: dict[str, tuple[float, LoopStats]] = {}  # service -> (wall time [s], its newest LoopStats)
+        self.ev_id = 0
+        self.pending_hand: HandReq | None = None  # the newest hand target not sent yet
+        self.hand_wall = 0.0  # wall time [s] the last hand target went out
+        self.snap_wall = 0.0  # wall time [s] of the last snapshot
+
+    def drain_chain(self, node: Node) -> None:
+        """Take the chain-rate inputs that came; decode only a replay's setpoints (the others when shown)."""
+        node.cycles += len(self.state.drain())
+        for inp in (self.damping, self.force, self.hand):
+            inp.drain()
+        for key, payload in self.setpoint.drain():
+            if any(m in payload for m in _REPLAY_MODES):
+                got = node.decode_as(JointSetpoint, key, payload)
+                self.replay_sp = got if got is not None and got.mode in ("replay", "hold") else self.replay_sp
+
+    def drain_stats(self, node: Node, now: float) -> None:
+        """Keep each sender's newest valid LoopStats, with the wall time ``now`` [s] it came."""
+        for sender, s in _with_senders(node, self.stats, LoopStats):
+            self.health[sender] = (now, s)
+
+    def shown_setpoint(self, every: int) -> JointSetpoint | None:
+        """The setpoint to show: a replay's while it drives (the position controller takes it;
+        ``every``: plant cycles per chain tick), else the newest."""
+        sp = self.setpoint.get()
+        if self.replay_sp is not None and sp is not None and self.replay_sp.seq >= sp.seq - 2 * every:
+            return self.replay_sp
+        return sp
 
 
 class PendantBus:
@@ -184,89 +255,59 @@ class PendantBus:
             self._serve(node)
 
     def _serve(self, node: Node) -> None:
-        l1, l2 = node.robot.links[0].length, node.robot.links[1].length
+        links = (node.robot.links[0].length, node.robot.links[1].length)
         every = node.deploy.deploy.rates.chain_every
-        state = Newest(node, "plant/state/chain", PlantState)
-        damping = Newest(node, "supervisor/damping", DampingCommand)
-        force = Newest(node, "sensor/force", ForceSample)
-        setpoint = Newest(node, "setpoint", JointSetpoint)
-        hand = Newest(node, "operator/hand", HandCommand)
-        replay_sp: JointSetpoint | None = None  # the newest setpoint of a replay (its payloads are looked at)
-        events = node.raw_input("events/*")  # raw: the sender is the key each came on, not a field
-        stats = node.raw_input("stats/*")
-        ev_log: collections.deque[dict[str, Any]] = collections.deque(maxlen=EVENTS_KEPT)
-        health: dict[str, tuple[float, LoopStats]] = {}
-        ev_id = 0
-        pending_hand: HandReq | None = None
-        hand_wall = 0.0
-        snap_wall = 0.0
+        inp = _Inputs(node)
         node.event("started", detail="teach pendant")
         while node.running and self.running:
-            # route everything that came (up to a bound), then act once: the page needs the
-            # newest of each input, and a loop per message would fall behind ~1000 messages/s
-            if node.pump(0.004):
-                for _ in range(INBOX_BATCH):
-                    if not node.pump(0.0):
-                        break
+            _pump(node)
             now = time.monotonic()
-            node.cycles += len(state.drain())
-            for inp in (damping, force, hand):
-                inp.drain()
-            for key, payload in setpoint.drain():  # a replay's setpoints are decoded, the others only when shown
-                if any(m in payload for m in _REPLAY_MODES):
-                    got = node.decode_as(JointSetpoint, key, payload)
-                    replay_sp = got if got is not None and got.mode in ("replay", "hold") else replay_sp
-            while events.items:
-                key, payload = events.items.popleft()
-                sender = node.keys.sender_of(key)
-                e = node.decode_as(Event, key, payload) if sender is not None else None
-                if sender is not None and e is not None:
-                    ev_id += 1
-                    ev_log.append(self._event_row(ev_id, sender, e))
-                    self._note_event(sender, e)
-            while stats.items:
-                key, payload = stats.items.popleft()
-                sender = node.keys.sender_of(key)
-                s = node.decode_as(LoopStats, key, payload) if sender is not None else None
-                if sender is not None and s is not None:
-                    health[sender] = (now, s)
+            inp.drain_chain(node)
+            self._take_events(node, inp)
+            inp.drain_stats(node, now)
             self._drain_notes(node)
-            while True:
-                try:
-                    req, came = self.requests.get_nowait()
-                except queue.Empty:
-                    break
-                if isinstance(req, HandReq):
-                    pending_hand = req  # the newest target wins; sent at most every HAND_PERIOD
-                elif isinstance(req, StopReq):
-                    self._stop(node, state.get(), max(0.0, came - state.wall))
-                else:
-                    self._act(node, req, state.get())
-            if pending_hand is not None and now - hand_wall >= HAND_PERIOD:
-                self._publish(
-                    node,
-                    "pendant/hand",
-                    HandTarget(
-                        seq=self._next_seq(),
-                        time=_plant_time(state.value, node),
-                        target=(pending_hand.x, pending_hand.y),
-                        engaged=pending_hand.engaged,
-                    ),
-                )
-                pending_hand, hand_wall = None, now
-            self._poll_replay(node, state.value, replay_sp, now)
+            self._take_requests(node, inp)
+            self._send_hand(node, inp, now)
+            self._poll_replay(node, inp.state.value, inp.replay_sp, now)
             node.maybe_publish_stats()
-            if now - snap_wall >= SNAPSHOT_PERIOD:
-                snap_wall = now
-                st, sp = state.get(), setpoint.get()
-                if replay_sp is not None and sp is not None and replay_sp.seq >= sp.seq - 2 * every:
-                    sp = replay_sp  # a replay drives: show its setpoint (the position controller takes it)
-                self.snapshot = self._snapshot(
-                    st, damping.get(), force.get(), sp, hand.get(), ev_log, health, now, (l1, l2)
-                )
+            if now - inp.snap_wall >= SNAPSHOT_PERIOD:
+                inp.snap_wall = now
+                self.snapshot = self._snapshot(inp, every, now, links)
         if self.replay is not None:
             self.replay.stop()
         node.event("stopped", detail="teach pendant")
+
+    def _take_events(self, node: Node, inp: _Inputs) -> None:
+        """Log each valid Event that came (for the page) and take the taught paths from them."""
+        for sender, e in _with_senders(node, inp.events, Event):
+            inp.ev_id += 1
+            inp.ev_log.append(self._event_row(inp.ev_id, sender, e))
+            self._note_event(sender, e)
+
+    def _take_requests(self, node: Node, inp: _Inputs) -> None:
+        """Act on the server's requests: a stop at once, a hand target kept for :meth:`_send_hand`."""
+        while True:
+            try:
+                req, came = self.requests.get_nowait()
+            except queue.Empty:
+                return
+            if isinstance(req, HandReq):
+                inp.pending_hand = req  # the newest target wins; sent at most every HAND_PERIOD
+            elif isinstance(req, StopReq):
+                self._stop(node, inp.state.get(), max(0.0, came - inp.state.wall))
+            else:
+                self._act(node, req, inp.state.get())
+
+    def _send_hand(self, node: Node, inp: _Inputs, now: float) -> None:
+        """Publish the newest hand target, at most every :data:`HAND_PERIOD` of wall time."""
+        hand = inp.pending_hand
+        if hand is None or now - inp.hand_wall < HAND_PERIOD:
+            return
+        target = HandTarget(
+            seq=self._next_seq(), time=_plant_time(inp.state.value, node), target=(hand.x, hand.y), engaged=hand.engaged
+        )
+        self._publish(node, "pendant/hand", target)
+        inp.pending_hand, inp.hand_wall = None, now
 
     def _next_seq(self) -> int:
         self._seq += 1
@@ -279,9 +320,9 @@ class PendantBus:
     def _stop(self, node: Node, st: PlantState | None, after: float) -> None:
         """Publish the stop, stamped with the plant time of the press: the newest state's time plus
         the wall time [s] from taking it to the press (``after``, at most :data:`STOP_STAMP_MAX`),
-        so a pendant that lags behind the states does not date the press too early (in lockstep,
-        where plant time runs at the real-time factor, about 0.9-1 here, the wall time stands in
-        for plant time)."""
+        so a pendant that lags behind the states does not date the press too early (in lockstep
+        plant time runs at the real-time factor, close to 1, so the wall time stands in for plant
+        time)."""
         t = _plant_time(st, node) + (min(after, STOP_STAMP_MAX) if st is not None else 0.0)
         for _ in range(3):  # one is enough on a reliable link; three cost nothing
             self._publish(node, "pendant/stop", StopRequest(seq=self._next_seq(), time=t, reason="pendant"))
@@ -421,75 +462,18 @@ class PendantBus:
             "detail": e.detail[:200],
         }
 
-    def _snapshot(
-        self,
-        st: PlantState | None,
-        dc: DampingCommand | None,
-        fs: ForceSample | None,
-        sp: JointSetpoint | None,
-        hc: HandCommand | None,
-        ev_log: collections.deque[dict[str, Any]],
-        health: dict[str, tuple[float, LoopStats]],
-        now: float,
-        links: tuple[float, float],
-    ) -> dict[str, Any]:
-        l1, l2 = links
+    def _snapshot(self, inp: _Inputs, every: int, now: float, links: tuple[float, float]) -> dict[str, Any]:
+        """What the page shows (a new dict: the server's thread reads it unlocked); ``every``: plant
+        cycles per chain tick, ``now``: wall time [s], ``links``: the arm's link lengths [m]."""
+        st, sp = inp.state.get(), inp.shown_setpoint(every)
         out: dict[str, Any] = {"connected": st is not None, "wall": round(time.time(), 3)}
         if st is not None:
-            q1, q2 = st.q[0], st.q[1]
-            j11, j12, j21, j22 = jac2(q1, q2, l1, l2)
-            v = (j11 * st.qd[0] + j12 * st.qd[1], j21 * st.qd[0] + j22 * st.qd[1])
-            elbow = (l1 * math.cos(q1), l1 * math.sin(q1))
-            ee = fk2(q1, q2, l1, l2)
-            out.update(
-                t=_r(st.time, 4),
-                seq=st.seq,
-                source=st.source,
-                q=[_r(q1), _r(q2)],
-                qd=[_r(st.qd[0]), _r(st.qd[1])],
-                elbow=[_r(elbow[0]), _r(elbow[1])],
-                ee=[_r(ee[0]), _r(ee[1])],
-                tool_speed=_r(math.hypot(*v)),
-                status=st.status.model_dump(),
-                applied={"enable": st.applied.enable, "brake": st.applied.brake, "holding": st.applied.holding},
-                contact_force=None if st.truth is None else [_r(x, 3) for x in st.truth.contact_force],
-            )
-        if dc is not None:
-            out["damping"] = {
-                "kappa": _r(dc.kappa),
-                "b_c": _r(dc.b_c, 3),
-                "b_j": [_r(b, 4) for b in dc.b_j],
-                "singular_zone": dc.singular_zone,
-                "joint_zones": list(dc.joint_zones),
-            }
-        if fs is not None:
-            out["force"] = {"f": [_r(x, 3) for x in fs.force], "valid": fs.valid, "taring": fs.taring}
-        if sp is not None:
-            out["setpoint"] = {"mode": sp.mode, "q_des": [_r(x) for x in sp.q_des]}
-        if hc is not None:
-            out["hand"] = {"anchor": [_r(x) for x in hc.anchor], "engaged": hc.engaged}
-        rows = []
-        for name in sorted(health):
-            wall, s = health[name]
-            # the loop's own inputs (events and stats are sporadic and say nothing of a loop's lag)
-            ages = [i.age_ms[1] for k, i in s.inputs.items() if not k.startswith(("events/", "stats/"))]
-            rows.append(
-                {
-                    "service": name,
-                    "live": now - wall < STATS_LIVE,
-                    "seen_s": round(now - wall, 1),
-                    "rate_hz": round(s.rate_hz, 1),
-                    "cpu": round(s.cpu_percent, 1),
-                    "input_age_p99_ms": round(max(ages), 2) if ages else None,
-                    "stale": sum(i.stale for i in s.inputs.values()),
-                    "dropped": s.dropped,
-                    "extra": {k: round(v, 3) for k, v in s.extra.items()},
-                }
-            )
-        out["health"] = rows
-        imp = health.get("impedance")
+            out.update(_plant_fields(st, links))
+        out.update(_command_fields(inp.damping.get(), inp.force.get(), sp, inp.hand.get()))
+        out["health"] = [_health_row(name, *inp.health[name], now) for name in sorted(inp.health)]
+        imp = inp.health.get("impedance")
         out["supervised"] = None if imp is None else bool(imp[1].extra.get("supervised", 1.0))
-        out["events"] = list(ev_log)[-20:]
+        out["events"] = list(inp.ev_log)[-20:]
         run = self.replay
         out["replay"] = {
             "active": run is not None,
@@ -503,3 +487,66 @@ class PendantBus:
         out["refused"] = self.refused
         out["access_refused"] = self.access_refusals
         return out
+
+
+def _plant_fields(st: PlantState, links: tuple[float, float]) -> dict[str, Any]:
+    """The snapshot's view of plant state ``st``: joints [rad, rad/s], elbow and tool [m], tool
+    speed [m/s], status, actuation and the simulated contact force [N]."""
+    l1, l2 = links
+    q1, q2 = st.q[0], st.q[1]
+    j11, j12, j21, j22 = jac2(q1, q2, l1, l2)
+    v = (j11 * st.qd[0] + j12 * st.qd[1], j21 * st.qd[0] + j22 * st.qd[1])
+    elbow = (l1 * math.cos(q1), l1 * math.sin(q1))
+    ee = fk2(q1, q2, l1, l2)
+    return {
+        "t": _r(st.time, 4),
+        "seq": st.seq,
+        "source": st.source,
+        "q": [_r(q1), _r(q2)],
+        "qd": [_r(st.qd[0]), _r(st.qd[1])],
+        "elbow": [_r(elbow[0]), _r(elbow[1])],
+        "ee": [_r(ee[0]), _r(ee[1])],
+        "tool_speed": _r(math.hypot(*v)),
+        "status": st.status.model_dump(),
+        "applied": {"enable": st.applied.enable, "brake": st.applied.brake, "holding": st.applied.holding},
+        "contact_force": None if st.truth is None else [_r(x, 3) for x in st.truth.contact_force],
+    }
+
+
+def _command_fields(
+    dc: DampingCommand | None, fs: ForceSample | None, sp: JointSetpoint | None, hc: HandCommand | None
+) -> dict[str, Any]:
+    """The snapshot's view of the damping, force, setpoint and hand that came (absent: left out)."""
+    out: dict[str, Any] = {}
+    if dc is not None:
+        out["damping"] = {
+            "kappa": _r(dc.kappa),
+            "b_c": _r(dc.b_c, 3),
+            "b_j": [_r(b, 4) for b in dc.b_j],
+            "singular_zone": dc.singular_zone,
+            "joint_zones": list(dc.joint_zones),
+        }
+    if fs is not None:
+        out["force"] = {"f": [_r(x, 3) for x in fs.force], "valid": fs.valid, "taring": fs.taring}
+    if sp is not None:
+        out["setpoint"] = {"mode": sp.mode, "q_des": [_r(x) for x in sp.q_des]}
+    if hc is not None:
+        out["hand"] = {"anchor": [_r(x) for x in hc.anchor], "engaged": hc.engaged}
+    return out
+
+
+def _health_row(name: str, wall: float, s: LoopStats, now: float) -> dict[str, Any]:
+    """Service ``name``'s row of the health table: its LoopStats ``s``, come at wall time ``wall`` [s]."""
+    # the loop's own inputs (events and stats are sporadic and say nothing of a loop's lag)
+    ages = [i.age_ms[1] for k, i in s.inputs.items() if not k.startswith(("events/", "stats/"))]
+    return {
+        "service": name,
+        "live": now - wall < STATS_LIVE,
+        "seen_s": round(now - wall, 1),
+        "rate_hz": round(s.rate_hz, 1),
+        "cpu": round(s.cpu_percent, 1),
+        "input_age_p99_ms": round(max(ages), 2) if ages else None,
+        "stale": sum(i.stale for i in s.inputs.values()),
+        "dropped": s.dropped,
+        "extra": {k: round(v, 3) for k, v in s.extra.items()},
+    }

@@ -16,7 +16,6 @@ start mid-transit, i.e. with a jump, so it is cancelled instead).
 from __future__ import annotations
 
 import math
-import signal
 import subprocess
 import time
 from dataclasses import dataclass
@@ -27,6 +26,7 @@ import numpy as np
 from leadthrough.experiments import analysis
 from leadthrough.experiments.harness import replay_argv
 from leadthrough.experiments.teach import taught_path
+from leadthrough.sandbox import terminate
 from services.replay.core import Trajectory, min_jerk
 
 TRANSIT_SPEED = 0.5  # rad/s: peak joint speed of the transit to the path's start
@@ -110,10 +110,4 @@ class ReplayRun:
 
     def stop(self) -> None:
         """Stop the process (SIGTERM, then SIGKILL after 2 s)."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=2.0)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=2.0)
+        terminate(self.proc, 2.0, kill_wait=2.0)

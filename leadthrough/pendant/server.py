@@ -24,6 +24,7 @@ import sys
 import threading
 import time
 from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
 from html import escape
 from pathlib import Path
 from typing import Any
@@ -49,6 +50,7 @@ MAX_CLIENTS = 8
 MAX_FORM_BYTES = 4096  # longest sign-in form body accepted [bytes]
 SESSION_CHECK = 1.0  # s between two checks that a connected page's session still holds
 SIGN_IN = (STATIC / "signin.html").read_text(encoding="utf-8")
+Handler = Callable[[HttpRequest], Awaitable[Response]]
 
 
 def _client(conn: HttpConnection) -> str:
@@ -56,140 +58,116 @@ def _client(conn: HttpConnection) -> str:
     return conn.client.host if conn.client is not None else "?"
 
 
-def build_app(bus: PendantBus, allowed_hosts: list[str], auth: Auth) -> Starlette:
-    """The ASGI app serving ``bus``'s state to pages signed in with ``auth``; ``allowed_hosts``:
-    Host header names accepted."""
+def _with_session(sid: str) -> Response:
+    """A redirect to the page that sets the session cookie ``sid``."""
+    r = RedirectResponse("/", status_code=303)
+    r.set_cookie(COOKIE, sid, httponly=True, samesite="strict", path="/", max_age=int(SESSION_MAX))
+    return r
 
-    def signed_in(conn: HttpConnection) -> Session | None:
-        return auth.session(conn.cookies.get(COOKIE))
 
-    def refuse(conn: HttpConnection, why: str) -> None:
-        auth.refused += 1
-        bus.access_refused(f"{_client(conn)} {conn.url.path}: {why}")
+async def _favicon(request: HttpRequest) -> Response:
+    return Response(status_code=204)
 
-    def sign_in_form(error: str = "", status: int = 200) -> Response:
-        html = SIGN_IN.replace("{error}", escape(error)).replace("{users}", "" if auth.users else "hidden")
+
+@dataclass
+class _Held:
+    """What a page's websocket holds, to be let go when it closes: the hand, a replay."""
+
+    engaged: bool = False
+    replaying: bool = False
+
+
+class _Site:
+    """The route handlers over one bus and one sign-in (:func:`build_app` wires them)."""
+
+    def __init__(self, bus: PendantBus, auth: Auth) -> None:
+        self.bus = bus
+        self.auth = auth
+        self.static = StaticFiles(directory=STATIC)
+
+    # ------------------------------------------------------------------ sign-in
+    def signed_in(self, conn: HttpConnection) -> Session | None:
+        return self.auth.session(conn.cookies.get(COOKIE))
+
+    def refuse(self, conn: HttpConnection, why: str) -> None:
+        """Count a refusal and report it (an Event of the bus)."""
+        self.auth.refused += 1
+        self.bus.access_refused(f"{_client(conn)} {conn.url.path}: {why}")
+
+    def sign_in_form(self, error: str = "", status: int = 200) -> Response:
+        html = SIGN_IN.replace("{error}", escape(error)).replace("{users}", "" if self.auth.users else "hidden")
         return HTMLResponse(html, status_code=status, headers={"Cache-Control": "no-store"})
 
-    def with_session(sid: str) -> Response:
-        r = RedirectResponse("/", status_code=303)
-        r.set_cookie(COOKIE, sid, httponly=True, samesite="strict", path="/", max_age=int(SESSION_MAX))
-        return r
-
-    def attempt(conn: HttpConnection, **creds: str) -> Response:
-        sid, why = auth.sign_in(_client(conn), **creds)
+    def attempt(self, conn: HttpConnection, **creds: str) -> Response:
+        """Sign in with ``creds``: the page with a session cookie, or the form with why not."""
+        sid, why = self.auth.sign_in(_client(conn), **creds)
         if sid is None:
-            bus.access_refused(f"{_client(conn)}: sign-in refused: {why}")
-            return sign_in_form(why, 401)
-        s = auth.sessions[sid]
-        bus.note(f"{_client(conn)} signed in as {s.user} ({s.role})")
-        return with_session(sid)
+            self.bus.access_refused(f"{_client(conn)}: sign-in refused: {why}")
+            return self.sign_in_form(why, 401)
+        s = self.auth.sessions[sid]
+        self.bus.note(f"{_client(conn)} signed in as {s.user} ({s.role})")
+        return _with_session(sid)
 
-    async def index(request: HttpRequest) -> Response:
+    async def index(self, request: HttpRequest) -> Response:
         token = request.query_params.get("token")
         if token is not None:  # the printed URL: exchange the token for a session, drop it from the address
-            return attempt(request, token=token[:256])
-        if signed_in(request) is None:
-            return sign_in_form()
+            return self.attempt(request, token=token[:256])
+        if self.signed_in(request) is None:
+            return self.sign_in_form()
         return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
 
-    async def login(request: HttpRequest) -> Response:
+    async def login(self, request: HttpRequest) -> Response:
         body = b""
         async for chunk in request.stream():
             body += chunk
             if len(body) > MAX_FORM_BYTES:
-                return sign_in_form("sign-in form too long", 413)
+                return self.sign_in_form("sign-in form too long", 413)
         form = {k: v[0] for k, v in parse_qs(body.decode("utf-8", "replace"), max_num_fields=8).items()}
         token, user, password = form.get("token", ""), form.get("user", ""), form.get("password", "")
         if not (token or user or password):
-            return sign_in_form("give the token, or a user and password", 401)
-        return attempt(request, token=token[:256], user=user[:64], password=password[:1024])
+            return self.sign_in_form("give the token, or a user and password", 401)
+        return self.attempt(request, token=token[:256], user=user[:64], password=password[:1024])
 
-    async def logout(request: HttpRequest) -> Response:
-        auth.sign_out(request.cookies.get(COOKIE))
+    async def logout(self, request: HttpRequest) -> Response:
+        self.auth.sign_out(request.cookies.get(COOKIE))
         r = RedirectResponse("/", status_code=303)
         r.delete_cookie(COOKIE, path="/")
         return r
 
-    def guarded(handler: Callable[[HttpRequest], Awaitable[Response]]) -> Callable[[HttpRequest], Awaitable[Response]]:
+    def guarded(self, handler: Handler) -> Handler:
+        """``handler``, for signed-in pages only (401 and a counted refusal otherwise)."""
+
         async def inner(request: HttpRequest) -> Response:
-            if signed_in(request) is None:
-                refuse(request, "not signed in")
+            if self.signed_in(request) is None:
+                self.refuse(request, "not signed in")
                 return JSONResponse({"error": "not signed in"}, status_code=401)
             return await handler(request)
 
         return inner
 
-    async def api_state(request: HttpRequest) -> Response:
-        return JSONResponse(bus.snapshot, headers={"Cache-Control": "no-store"})
+    # ------------------------------------------------------------------ what a page reads
+    async def api_state(self, request: HttpRequest) -> Response:
+        return JSONResponse(self.bus.snapshot, headers={"Cache-Control": "no-store"})
 
-    async def api_config(request: HttpRequest) -> Response:
-        return JSONResponse(bus.config)
+    async def api_config(self, request: HttpRequest) -> Response:
+        return JSONResponse(self.bus.config)
 
-    async def ws_endpoint(ws: WebSocket) -> None:
-        origin = ws.headers.get("origin")
-        host = ws.headers.get("host", "")
-        if origin is not None and origin not in (f"http://{host}", f"https://{host}"):
-            refuse(ws, f"websocket from another origin {origin[:100]!r}")
-            await ws.close(code=1008)  # another site's page: policy violation
-            return
+    async def static_file(self, request: HttpRequest) -> Response:
+        return await self.static.get_response(request.path_params["path"], request.scope)
+
+    # ------------------------------------------------------------------ the websocket
+    async def ws_endpoint(self, ws: WebSocket) -> None:
+        """A page's live connection: state pushed, requests taken, what it held let go at the end."""
         sid = ws.cookies.get(COOKIE)
-        session = auth.session(sid)
+        session = await self._admit(ws, sid)
         if session is None:
-            refuse(ws, "websocket without a session")
-            await ws.close(code=1008)
-            return
-        if bus.clients >= MAX_CLIENTS:
-            await ws.close(code=1013)  # try again later
             return
         await ws.accept()
-        bus.clients += 1
-        limit = RateLimit()
-        refused = 0
-        engaged = False
-        replaying = False
-
-        async def push() -> None:
-            last: dict[str, Any] | None = None
-            await ws.send_json({"config": bus.config, "role": session.role, "user": session.user})
-            checked = time.monotonic()
-            while True:
-                snap = bus.snapshot
-                if snap is not last:
-                    await ws.send_json({"state": snap})
-                    last = snap
-                await asyncio.sleep(PUSH_PERIOD)
-                if time.monotonic() - checked >= SESSION_CHECK:  # a connected page keeps its session alive
-                    checked = time.monotonic()
-                    if auth.session(sid) is None:  # signed out, or past its time: the page signs in again
-                        bus.note(f"{session.user}: session ended, its page disconnected")
-                        await ws.close(code=1008)
-                        return
-
-        sender = asyncio.create_task(push())
+        self.bus.clients += 1
+        held = _Held()
+        sender = asyncio.create_task(self._push(ws, sid, session))
         try:
-            while True:
-                text = await ws.receive_text()
-                req = parse(text)
-                if isinstance(req, StopReq):  # never refused to a signed-in page, not even over the rate
-                    bus.submit(req)
-                    continue
-                if req is None or not limit.allow():
-                    refused += 1
-                    if refused >= MAX_REFUSED:
-                        await ws.close(code=1008)
-                        break
-                    continue
-                why = refusal(session.role, req) or bus.plant_refusal(req)
-                if why is not None:
-                    refuse(ws, f"{session.user}: {why}")
-                    await ws.send_json({"refused": why})
-                    continue
-                if isinstance(req, HandReq):
-                    engaged = engaged or req.engaged
-                if isinstance(req, ReplayReq):
-                    replaying = True
-                bus.submit(req)
+            await self._take_requests(ws, session, held)
         except WebSocketDisconnect as exc:
             print(f"[pendant] a page disconnected (code {exc.code})", file=sys.stderr, flush=True)
         except RuntimeError as exc:
@@ -198,29 +176,94 @@ def build_app(bus: PendantBus, allowed_hosts: list[str], auth: Auth) -> Starlett
             sender.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await sender
-            bus.clients -= 1
-            if engaged:  # the page went away with the hand: let go at once
-                bus.submit(HandReq(type="hand", x=0.0, y=0.0, engaged=False))
-            if replaying:
-                bus.submit(ReleaseReq(type="release"))
+            self.bus.clients -= 1
+            self._let_go(held)
 
-    async def favicon(request: HttpRequest) -> Response:
-        return Response(status_code=204)
+    async def _admit(self, ws: WebSocket, sid: str | None) -> Session | None:
+        """The session of a websocket that may connect; None once one that may not is closed."""
+        origin = ws.headers.get("origin")
+        host = ws.headers.get("host", "")
+        if origin is not None and origin not in (f"http://{host}", f"https://{host}"):
+            self.refuse(ws, f"websocket from another origin {origin[:100]!r}")
+            await ws.close(code=1008)  # another site's page: policy violation
+            return None
+        session = self.auth.session(sid)
+        if session is None:
+            self.refuse(ws, "websocket without a session")
+            await ws.close(code=1008)
+            return None
+        if self.bus.clients >= MAX_CLIENTS:
+            await ws.close(code=1013)  # try again later
+            return None
+        return session
 
-    static = StaticFiles(directory=STATIC)
+    async def _push(self, ws: WebSocket, sid: str | None, session: Session) -> None:
+        """Send the configuration, then each new state every :data:`PUSH_PERIOD`; close the
+        socket once the session has ended (checked every :data:`SESSION_CHECK`)."""
+        last: dict[str, Any] | None = None
+        await ws.send_json({"config": self.bus.config, "role": session.role, "user": session.user})
+        checked = time.monotonic()
+        while True:
+            snap = self.bus.snapshot
+            if snap is not last:
+                await ws.send_json({"state": snap})
+                last = snap
+            await asyncio.sleep(PUSH_PERIOD)
+            if time.monotonic() - checked >= SESSION_CHECK:  # a connected page keeps its session alive
+                checked = time.monotonic()
+                if self.auth.session(sid) is None:  # signed out, or past its time: the page signs in again
+                    self.bus.note(f"{session.user}: session ended, its page disconnected")
+                    await ws.close(code=1008)
+                    return
 
-    async def static_file(request: HttpRequest) -> Response:
-        return await static.get_response(request.path_params["path"], request.scope)
+    async def _take_requests(self, ws: WebSocket, session: Session, held: _Held) -> None:
+        """Hand the page's requests to the bus: a stop always; others valid, within the rate and
+        the role (:data:`MAX_REFUSED` invalid or over-rate ones close the socket)."""
+        limit = RateLimit()
+        refused = 0
+        while True:
+            req = parse(await ws.receive_text())
+            if isinstance(req, StopReq):  # never refused to a signed-in page, not even over the rate
+                self.bus.submit(req)
+                continue
+            if req is None or not limit.allow():
+                refused += 1
+                if refused >= MAX_REFUSED:
+                    await ws.close(code=1008)
+                    return
+                continue
+            why = refusal(session.role, req) or self.bus.plant_refusal(req)
+            if why is not None:
+                self.refuse(ws, f"{session.user}: {why}")
+                await ws.send_json({"refused": why})
+                continue
+            if isinstance(req, HandReq):
+                held.engaged = held.engaged or req.engaged
+            if isinstance(req, ReplayReq):
+                held.replaying = True
+            self.bus.submit(req)
 
+    def _let_go(self, held: _Held) -> None:
+        """A page went away: release the hand it held at once, and its replay."""
+        if held.engaged:
+            self.bus.submit(HandReq(type="hand", x=0.0, y=0.0, engaged=False))
+        if held.replaying:
+            self.bus.submit(ReleaseReq(type="release"))
+
+
+def build_app(bus: PendantBus, allowed_hosts: list[str], auth: Auth) -> Starlette:
+    """The ASGI app serving ``bus``'s state to pages signed in with ``auth``; ``allowed_hosts``:
+    Host header names accepted."""
+    site = _Site(bus, auth)
     routes = [
-        Route("/", index),
-        Route("/login", login, methods=["POST"]),
-        Route("/logout", logout, methods=["POST"]),
-        Route("/favicon.ico", favicon),
-        Route("/api/state", guarded(api_state)),
-        Route("/api/config", guarded(api_config)),
-        WebSocketRoute("/ws", ws_endpoint),
-        Route("/static/{path:path}", guarded(static_file)),
+        Route("/", site.index),
+        Route("/login", site.login, methods=["POST"]),
+        Route("/logout", site.logout, methods=["POST"]),
+        Route("/favicon.ico", _favicon),
+        Route("/api/state", site.guarded(site.api_state)),
+        Route("/api/config", site.guarded(site.api_config)),
+        WebSocketRoute("/ws", site.ws_endpoint),
+        Route("/static/{path:path}", site.guarded(site.static_file)),
     ]
     return Starlette(routes=routes, middleware=[Middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts)])
 

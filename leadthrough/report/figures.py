@@ -7,6 +7,7 @@ worker thread.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -58,42 +59,47 @@ def _mark_events(ax: Axes, run: Recording, zones: tuple[str, ...]) -> None:
             ax.annotate(str(n), (t, 1.0), xycoords=("data", "axes fraction"), ha="center", va="bottom", fontsize=8)
 
 
-def force_figure(run: Recording, path: Path) -> Path:
-    """Operator force measured by the sensor service (paper Fig. 13 / 19)."""
+def _time_figure(path: Path, title: str, ylabel: str, draw: Callable[[Axes], None]) -> Path:
+    """One 7 x 3 in time plot: ``draw`` puts the curves on the axes, then the time axis
+    [s], ``ylabel``, ``title``, the grid and the legend."""
     fig = Figure(figsize=(7.0, 3.0))
     ax = fig.add_subplot()
-    t = _rel(run, run.tf)
-    ax.plot(t, run.force[:, 0], lw=1.0, label="$F_x$")
-    ax.plot(t, run.force[:, 1], lw=1.0, label="$F_y$")
-    ax.plot(
-        _rel(run, run.t), np.hypot(run.contact[:, 0], run.contact[:, 1]), "k--", lw=0.7, label="|hand force| (truth)"
-    )
+    draw(ax)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("force [N]")
-    ax.set_title("External force exerted by the operator")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.grid(alpha=0.3)
     _legend(ax)
     return _save(fig, path)
+
+
+def force_figure(run: Recording, path: Path) -> Path:
+    """Operator force measured by the sensor service (paper Fig. 13 / 19)."""
+
+    def draw(ax: Axes) -> None:
+        t = _rel(run, run.tf)
+        ax.plot(t, run.force[:, 0], lw=1.0, label="$F_x$")
+        ax.plot(t, run.force[:, 1], lw=1.0, label="$F_y$")
+        contact = np.hypot(run.contact[:, 0], run.contact[:, 1])
+        ax.plot(_rel(run, run.t), contact, "k--", lw=0.7, label="|hand force| (truth)")
+
+    return _time_figure(path, "External force exerted by the operator", "force [N]", draw)
 
 
 def position_figure(run: Recording, path: Path) -> Path:
     """End-effector position over time, with the hand anchor (paper Fig. 14 / 20)."""
-    fig = Figure(figsize=(7.0, 3.0))
-    ax = fig.add_subplot()
-    t = _rel(run, run.t)
-    ax.plot(t, run.ee[:, 0], lw=1.2, label="x")
-    ax.plot(t, run.ee[:, 1], lw=1.2, label="y")
-    if len(run.th):
-        th = _rel(run, run.th)
-        hold = np.where(run.engaged, 1.0, np.nan)
-        ax.plot(th, run.anchor[:, 0] * hold, "C0:", lw=0.8, label="hand x")
-        ax.plot(th, run.anchor[:, 1] * hold, "C1:", lw=0.8, label="hand y")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("position [m]")
-    ax.set_title("End-effector position")
-    ax.grid(alpha=0.3)
-    _legend(ax)
-    return _save(fig, path)
+
+    def draw(ax: Axes) -> None:
+        t = _rel(run, run.t)
+        ax.plot(t, run.ee[:, 0], lw=1.2, label="x")
+        ax.plot(t, run.ee[:, 1], lw=1.2, label="y")
+        if len(run.th):
+            th = _rel(run, run.th)
+            hold = np.where(run.engaged, 1.0, np.nan)
+            ax.plot(th, run.anchor[:, 0] * hold, "C0:", lw=0.8, label="hand x")
+            ax.plot(th, run.anchor[:, 1] * hold, "C1:", lw=0.8, label="hand y")
+
+    return _time_figure(path, "End-effector position", "position [m]", draw)
 
 
 def joints_figure(run: Recording, robot: RobotConfig, path: Path) -> Path:

@@ -8,27 +8,26 @@ from typing import Any
 
 from leadthrough.stability.check import Report, Row
 
+#: How a value of each unit reads: (scale to the shown unit, format, suffix); other units: plain.
+_UNITS: dict[str, tuple[float, str, str]] = {
+    "s": (1e3, ".2f", " ms"),
+    "m": (1e3, ".2f", " mm"),
+    "m/s": (1.0, ".3f", " m/s"),
+    "%": (100.0, ".0f", " %"),
+    "runs": (1.0, ".0f", " runs"),
+    "dB": (1.0, ".1f", " dB"),
+    "deg": (1.0, ".1f", "°"),
+}
+
 
 def _fmt(value: float, unit: str) -> str:
+    """``value`` in SI ``unit`` as the table shows it (s as ms, m as mm, a fraction as %)."""
     if math.isinf(value):
         return "inf"
     if math.isnan(value):
         return "nan"
-    if unit == "s":
-        return f"{value * 1e3:.2f} ms"
-    if unit == "m":
-        return f"{value * 1e3:.2f} mm"
-    if unit == "m/s":
-        return f"{value:.3f} m/s"
-    if unit == "%":
-        return f"{value * 100:.0f} %"
-    if unit == "runs":
-        return f"{value:.0f} runs"
-    if unit == "dB":
-        return f"{value:.1f} dB"
-    if unit == "deg":
-        return f"{value:.1f}°"
-    return f"{value:.3f}"
+    scale, spec, suffix = _UNITS.get(unit, (1.0, ".3f", ""))
+    return format(value * scale, spec) + suffix
 
 
 def _required(row: Row) -> str:
