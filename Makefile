@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed-stamp
 FMU     := build/ScaraPlant.fmu
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: all demo test lint typecheck unit fmu venv bench stability clean prereqs chromium systemd-analyze
+.PHONY: all demo test lint typecheck docs docs-check unit fmu venv bench stability clean prereqs chromium systemd-analyze
 
 all: test
 
@@ -33,6 +33,16 @@ lint: $(STAMP)
 
 typecheck: $(STAMP)
 	$(BIN)/mypy contracts services plant_fmu leadthrough bench tests
+
+# The generated blocks of README.md and docs/*.md (configuration reference, message graph, the
+# checks' output, the demo's and the study's tables from docs/data/). After a new demo:
+# `$(BIN)/python -m leadthrough.docs --from-demo out/demo`.
+docs: $(STAMP)
+	$(BIN)/python -m leadthrough.docs
+
+# tests/test_docs.py (in `make test`) fails on a stale block as well.
+docs-check: $(STAMP)
+	$(BIN)/python -m leadthrough.docs --check
 
 # The pendant's browser test drives Debian's chromium: installed here where we may (root, apt),
 # else that one test is skipped with a one-line reason.

@@ -1,4 +1,8 @@
-"""Write a benchmark's figures into docs/benchmarks.md between ``<!-- bench:NAME -->`` markers."""
+"""Write a benchmark's figures into docs/benchmarks.md between ``<!-- bench:NAME -->`` markers.
+
+The block's first line names the command that wrote it, its last the machine and the date: the
+one place in the docs that carries a date (tests/test_docs.py passes over these blocks).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,7 @@ import datetime
 import os
 import platform
 import re
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -22,11 +27,19 @@ def machine_line() -> str:
     )
 
 
+def command_line() -> str:
+    """The comment naming the command that writes a block (``python -m bench.loop ...``)."""
+    spec = getattr(sys.modules["__main__"], "__spec__", None)
+    cmd = f"python -m {spec.name}" if spec is not None else f"python {Path(sys.argv[0]).name}"
+    args = " ".join(sys.argv[1:])
+    return f"<!-- written by `{cmd}{' ' + args if args else ''}`: run it again to refresh this block -->"
+
+
 def update_readme(name: str, body: str, readme: Path = README) -> None:
     """Replace the text between ``<!-- bench:name -->`` and ``<!-- /bench:name -->`` with ``body``."""
     text = readme.read_text(encoding="utf-8")
     start, end = f"<!-- bench:{name} -->", f"<!-- /bench:{name} -->"
-    block = f"{start}\n{body.rstrip()}\n\n{machine_line()}\n{end}"
+    block = f"{start}\n{command_line()}\n{body.rstrip()}\n\n{machine_line()}\n{end}"
     pat = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
     if pat.search(text):
         text = pat.sub(lambda _: block, text)

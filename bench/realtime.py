@@ -34,7 +34,7 @@ from leadthrough.experiments.harness import run_experiment, run_file_stem
 from leadthrough.sandbox import PlantKind, isolated_deploy
 from services.common.config import DEPLOY_DIR
 
-#: the most guiding cycles that may run on stale setpoints (issue 11)
+#: the most guiding cycles that may run on stale setpoints
 STALE_MAX = 0.01
 
 
@@ -161,7 +161,7 @@ def main() -> None:
             lines.append(f"| {row.label} | {_fmt(r)} |")
             print(lines[-1], flush=True)
     body = "\n".join(lines) + (
-        "\n\nTarget (issue 11): singularity 4 events and κ never below the lower band; joint limits [1, 1] "
+        "\n\nTarget: singularity 4 events and κ never below the lower band; joint limits [1, 1] "
         "events and no end-stop contact; the baselines (supervisor off) still cross: κ below the lower band, "
         "an end-stop contact; stale ≤ 1 % and no brake of the link watchdog in every run (holds: the arm held "
         "at the measured pose on late setpoints, guiding resumed by itself; brakes: guiding needed a fresh press). "

@@ -354,7 +354,7 @@ def built(model: type[B], /, **fields: Any) -> B:
     return m
 
 
-# ---------------------------------------------------------------- the teach pendant (issue 15)
+# ---------------------------------------------------------------- the teach pendant
 #: A taught path's name: what the pendant may ask the recorder to call a file (no path, no dots).
 PathName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")]
 

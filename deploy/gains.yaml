@@ -127,7 +127,7 @@ position:
     - {kp: 540.0,  ki: 1500.0,  kd: 16.2,  tau_d: 0.0008, ff_velocity: 0.5, ff_acceleration: 0.0}
   velocity_filter_tau: 0.002       # s
   # The hand chain's setpoints are the servo side's heartbeat. The link watchdog has two tiers
-  # (services/position/core.py GuidingLatch and LinkTiers; docs/operations.md "Fail safe"):
+  # (services/position/core.py GuidingLatch and LinkTiers; docs/architecture.md "Fail safe"):
   # - late (hold): no new setpoint came for hold_after, or the newest is more than
   #   setpoint_timeout past its own time. The controller holds the measured pose (stiffer, never
   #   easier to move), its command and so the plant's state say so, the impedance re-anchors on

@@ -105,8 +105,8 @@ class ArmLinear:
     ``J_m N^2`` per joint; viscous: friction [N*m*s/rad]; jacobian: J(q0) (2, 2);
     hand_stiffness K_h [N/m], hand_damping B_h [N*s/m], hand_mass m_h [kg] (isotropic);
     gear_stiffness [N*m/rad] and gear_damping [N*m*s/rad] per joint (None: rigid joints);
-    hand_on_robot: False leaves the operator's force off the joints (the model before issue 14,
-    kept so the validation tests can show that it fails them).
+    hand_on_robot: False leaves the operator's force off the joints (a hand that does not load
+    the arm; the validation tests use it to show that such a model disagrees with the FMU).
     """
 
     mass: FloatArray

@@ -1,9 +1,9 @@
 """SISO building blocks: one joint's servo loop, force filter, admittance (python-control objects).
 
-Since issue 14 the check itself uses the coupled two-joint models of
-``leadthrough/stability/coupled.py``; these decoupled ones stay as independently derived
-references (the NOTES reference case, scipy cross-checks, the cores' recursions) and as the
-pre-issue-14 model the FMU validation shows to be wrong for the coupled arm.
+The check itself uses the coupled two-joint models of ``leadthrough/stability/coupled.py``;
+these decoupled ones are independently derived references (the NOTES reference case, scipy
+cross-checks, the cores' recursions) and the decoupled model that the FMU validation shows to
+be wrong for the coupled arm.
 
 Every function is pure: numbers in, a :class:`control.StateSpace` (or numbers) out. All
 systems are discrete with sample time ``dt`` [s] unless the docstring says otherwise.
