@@ -88,6 +88,15 @@ def test_draws_lie_in_the_issue_ranges_and_start_outside_every_zone(gains: Gains
     del sup
 
 
+def test_operators_push_no_faster_than_the_admittance_follows(gains: Gains) -> None:
+    # a hand faster than the speed cap turns back on the cap's force, before any boundary
+    assert SPEED_RANGE[1] == gains.impedance.max_speed, (
+        "the study draws hand speeds up to the admittance's speed cap: set the top of "
+        "leadthrough.study.sampling.SPEED_RANGE to impedance.max_speed"
+    )
+    assert results.SPEED_BINS[-1] == SPEED_RANGE[1]
+
+
 def test_singularity_push_goes_out_of_reach() -> None:
     s = next(x for x in draw_many(2, 50) if x.experiment == "singularity")
     m = push_move(s)

@@ -19,9 +19,11 @@ from typing import Any
 import numpy as np
 from scipy.stats import norm
 
+from leadthrough.study.sampling import SPEED_RANGE
 from leadthrough.study.simulate import RunOutcome
 
-SPEED_BINS = (0.02, 0.05, 0.08, 0.11, 0.14, 0.17, 0.20, 0.25)  # m/s, bin edges of by_speed
+#: m/s, bin edges of by_speed: the drawn approach speeds, the last bin up to their top
+SPEED_BINS = (0.02, 0.05, 0.08, 0.11, 0.14, 0.17, 0.20, SPEED_RANGE[1])
 
 
 def wilson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:

@@ -5,8 +5,11 @@ reactive, stops and turns back when the arm resists (the operator core's ``react
 behaviour), or, if stubborn, keeps pushing until it gives up. What is drawn:
 
 * the boundary (``experiment``): the stretched-arm singularity, the joint-1 end or the joint-2 end;
-* approach speed of the hand 0.02-0.25 m/s (uniform), with an acceleration that reaches it
-  within 40 mm (at least the scenarios' 0.25 m/s^2);
+* approach speed of the hand 0.02 m/s up to the admittance's speed cap (uniform,
+  :data:`SPEED_RANGE`), with an acceleration that reaches it within 40 mm (at least the
+  scenarios' 0.25 m/s^2). A hand faster than the cap outruns the arm in free space: its grip
+  stretches until the force makes a reactive operator turn back before any boundary, so such a
+  push measures the cap, under every strategy, and not the boundary;
 * reaction time 0.1-0.35 s (uniform): how long the resistance must last before the operator
   reacts (the force and the lag dwell of the operator core);
 * grip stiffness 500-2500 N/m and damping 10-30 N*s/m (the hand spring-damper in the FMU;
@@ -41,7 +44,9 @@ Experiment = Literal["singularity", "joint1", "joint2"]
 Behaviour = Literal["reactive", "stubborn"]
 EXPERIMENTS: tuple[Experiment, ...] = ("singularity", "joint1", "joint2")
 
-SPEED_RANGE = (0.02, 0.25)  # m/s, hand approach speed
+#: m/s, hand approach speed: up to the admittance's speed cap (deploy/gains.yaml
+#: ``impedance.max_speed``; keep the two equal when the cap changes)
+SPEED_RANGE = (0.02, 0.22)
 REACTION_RANGE = (0.10, 0.35)  # s, human reaction time
 GRIP_STIFFNESS_RANGE = (500.0, 2500.0)  # N/m
 GRIP_DAMPING_RANGE = (10.0, 30.0)  # N*s/m
