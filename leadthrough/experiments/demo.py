@@ -513,7 +513,8 @@ def run_demo(
     isolate: bool = True,
     console: TextIO | None = None,
 ) -> int:
-    """Run the whole demo into ``out``; 0 when every run completed."""
+    """Run the whole demo into ``out``; 0 when every run completed and every acceptance check
+    passed, else 1 (the failed checks are printed as FAIL lines)."""
     from plant_fmu.build import build_fmu
 
     out = Path(out)
@@ -534,10 +535,14 @@ def run_demo(
     summary["acceptance"] = {what: passed for what, passed, _ in checks(summary, kappa_min)}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     index = write_index(out, summary, demo.runs, kappa_min)
+    failed = 0
     for what, passed, nums in checks(summary, kappa_min):
         bar.line(f"  {'pass' if passed else 'FAIL'}  {what}: {nums}")
+        failed += not passed
     bar.line(f"demo: {summary['wall_s']:.0f} s; summary {out / 'summary.json'}, report {index}")
-    return code
+    if failed:  # an acceptance check that fails fails the command (and `make demo`)
+        bar.line(f"demo: {failed} acceptance check(s) failed")
+    return code or int(failed > 0)
 
 
 def _overlay(out: Path, name: str, deploy: Path | str) -> Path | None:
