@@ -3,8 +3,8 @@
 (a) bare Zenoh ping-pong between two processes (400 B, peers via a local router);
 (b) servo round trip plant -> position -> plant: this process plays the plant (at the
     deploy file's realtime plant priority), the real position service answers, cycle after
-    cycle on a 1 kHz schedule as the plant runs (every fifth state a chain tick, which the
-    chain services get too);
+    cycle on a 1 kHz schedule as the plant runs (a chain tick every ``rates.chain_every``
+    states, ten at the shipped 100 Hz chain, which the chain services get too);
 (c) chain: at each chain tick the real sensor, supervisor and impedance services answer with
     its setpoint (plant -> sensor -> impedance -> here), while the servo loop goes on;
 (d) lockstep real-time factor over 10 s of guiding, every service a separate process
