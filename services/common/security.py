@@ -536,11 +536,6 @@ def _hand_out(ca: Path, certs_dir: Path, hosts: Mapping[str, HostPlan], ca_cert:
     return written
 
 
-def host_addresses(routers: dict[str, list[str]]) -> dict[str, list[str]]:
-    """Host -> the addresses of its router's endpoints (``routers``: host -> listen endpoints)."""
-    return {h: sorted({_endpoint_address(e) for e in eps}) for h, eps in routers.items()}
-
-
 def ensure_certs(certs_dir: Path, robot: str, hosts: Mapping[str, HostPlan], host: str, needed: Iterable[str]) -> bool:
     """The development mode (``security.create``): make the deployment's CA (in
     :func:`ca_dir_of`) and certificates unless ``host``'s folder has every ``needed`` identity
