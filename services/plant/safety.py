@@ -181,12 +181,9 @@ class SafetyMonitor:
         """Why the arm must stop at a bound (past a monitored one, or pushed or moving out past
         one in recovery; ``tau``: the push's joint torques [N*m]), "" if at none."""
         for b, rec in zip(self.bounds, self.recovery, strict=True):
-            if b.sign == 0:
-                if not guiding:
-                    continue
-                s = -abs(q[1])
-            else:
-                s = b.sign * q[b.joint]
+            if b.sign == 0 and not guiding:  # the kappa bound holds while guiding only
+                continue
+            s = b.outward(q)
             if rec is None:
                 if s > b.monitored:
                     where = f"joint {b.joint + 1} at {math.degrees(q[b.joint]):.2f} deg"
