@@ -25,6 +25,7 @@ from services.common.config import DEPLOY_DIR as DEPLOY
 from services.common.deploy import load_deploy
 from services.common.robot import PlanarArm, fk2, load_robot
 from services.impedance.core import Impedance, ImpedanceInput
+from services.recorder.mcap_file import read_messages
 from services.runtime.session import session_config
 from tests.svc_util import events, load_run, wait_router
 
@@ -94,6 +95,20 @@ def test_lockstep_recording_is_standard_mcap_with_every_message(lockstep: tuple[
     assert by_topic[f"{keys.root}/plant/state"] == N + 1 == len(run["plant/state"])
     for topic in ("sensor/force", "supervisor/damping", "setpoint", "operator/hand"):  # one per chain tick
         assert by_topic[keys.of(topic)] == len(run[topic]) >= N // EVERY, topic
+
+
+def test_lockstep_last_loop_stats_count_the_whole_run(lockstep: tuple[UpRun, dict[str, Any]]) -> None:
+    """Each chain service's last LoopStats is sent as it shuts down: what it says it published
+    on its output is every message of that topic the recording holds, to the run's end."""
+    _, run = lockstep
+    keys = Keys(load_robot().name)
+    last: dict[str, dict[str, Any]] = {}
+    for topic, m in read_messages(run_path(lockstep)):
+        if "/stats/" in topic:
+            last[m["service"]] = m
+    for service, topic in (("sensor", "sensor/force"), ("supervisor", "supervisor/damping"), ("impedance", "setpoint")):
+        said = last[service]["published"].get(keys.of(topic), last[service]["published"].get(topic))
+        assert said == len(run[topic]), (service, said, len(run[topic]), last[service]["time"])
 
 
 def test_lockstep_node_reproduces_the_core(lockstep: tuple[UpRun, dict[str, Any]]) -> None:

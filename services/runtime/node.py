@@ -128,6 +128,11 @@ class Node:
     def close(self) -> None:
         """Undeclare everything and close the session (idempotent)."""
         self.running = False
+        if self._token is not None:  # the node ran: its last window's counts are not lost
+            try:
+                self._publish_stats(time.monotonic())
+            except (zenoh.ZError, ValueError) as exc:  # the bus is going, or a figure out of range
+                self.log(f"the last LoopStats was not sent: {exc}")
         self._gc.close()
         if self._gc.collections and self._gc.longest > GC_SAY_ABOVE:
             self.log(f"gc: {self._gc.collections} collections, the longest {self._gc.longest * 1e3:.1f} ms")
@@ -329,8 +334,11 @@ class Node:
     def maybe_publish_stats(self) -> None:
         """Publish LoopStats if ``STATS_INTERVAL`` has passed (:meth:`next` calls it; a clock calls it itself)."""
         now = time.monotonic()
-        if not self._stats.due(now):
-            return
+        if self._stats.due(now):
+            self._publish_stats(now)
+
+    def _publish_stats(self, now: float) -> None:
+        """Close the statistics window at wall time ``now`` [s] and publish its LoopStats."""
         rx = self._rx
         stats = self._stats.close(
             now,

@@ -9,6 +9,9 @@ from contracts import LoopStats
 
 #: Wall time [s] between two LoopStats of a node.
 STATS_INTERVAL = 1.0
+#: Shortest window [s] a rate is computed over: the last window, closed at shutdown, may be
+#: arbitrarily short.
+MIN_WINDOW = 1e-3
 
 
 class StatsWindow:
@@ -28,7 +31,7 @@ class StatsWindow:
     def close(self, now: float, cycles: int, **fields: Any) -> LoopStats:
         """The LoopStats of the window ending at ``now`` [s], the node having counted ``cycles``
         in all (``fields``: the rest of the message); the next window begins."""
-        window = now - self.wall
+        window = max(now - self.wall, MIN_WINDOW)
         cpu = time.process_time()
         n = cycles - self.cycles
         self.seq += 1
