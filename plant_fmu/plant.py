@@ -133,7 +133,7 @@ class RobotModel(Protocol):
     def hand(self) -> SpringDamperModel: ...
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class PlantInputs:
     """Inputs held over one step.
 
@@ -150,6 +150,28 @@ class PlantInputs:
     hand_anchor: tuple[float, float] = (0.0, 0.0)
     hand_velocity: tuple[float, float] = (0.0, 0.0)
     hand_engaged: bool = False
+
+    def __init__(
+        self,
+        torque: tuple[float, float] = (0.0, 0.0),
+        enable: bool = False,
+        brake: bool = False,
+        hand_anchor: tuple[float, float] = (0.0, 0.0),
+        hand_velocity: tuple[float, float] = (0.0, 0.0),
+        hand_engaged: bool = False,
+    ) -> None:
+        # the dataclass __init__ of these fields, through the slots' descriptors (a simulated
+        # operator's hand builds one per 1 kHz step; see _make_outputs)
+        s = _SET_INPUTS
+        s[0](self, torque)
+        s[1](self, enable)
+        s[2](self, brake)
+        s[3](self, hand_anchor)
+        s[4](self, hand_velocity)
+        s[5](self, hand_engaged)
+
+
+_SET_INPUTS = [PlantInputs.__dict__[name].__set__ for name in PlantInputs.__slots__]
 
 
 @dataclass(frozen=True, slots=True)
@@ -390,13 +412,20 @@ class ScaraFMU:
 
     def step(self, dt: float, inp: PlantInputs) -> PlantOutputs:
         """Hold ``inp`` for ``dt`` [s], advance the plant and return its outputs at the new time."""
+        return self.drive(dt, inp.torque, inp.enable, inp.brake, inp)
+
+    def drive(self, dt: float, torque: Sequence[float], enable: bool, brake: bool, hand: PlantInputs) -> PlantOutputs:
+        """:meth:`step` with the motor inputs given apart: ``torque`` [N*m], ``enable`` and
+        ``brake`` from these, the hand (anchor, velocity, engaged) from ``hand`` (its own motor
+        fields are not read). The 1 kHz path of a caller that keeps one hand input over many
+        steps: no PlantInputs is built per step."""
         fin = self._in_f
-        fin[0], fin[1] = inp.torque
-        fin[2], fin[3] = inp.hand_anchor
-        fin[4], fin[5] = inp.hand_velocity
+        fin[0], fin[1] = torque
+        fin[2], fin[3] = hand.hand_anchor
+        fin[4], fin[5] = hand.hand_velocity
         if self._set_f64(*self._a_set_f) > FMI_OK_OR_WARNING:
             raise RuntimeError(f"fmi3SetFloat64 failed: {self._last_message()}")
-        flags = (inp.enable, inp.brake, inp.hand_engaged)
+        flags = (enable, brake, hand.hand_engaged)
         if flags != self._bool_inputs:  # the FMU keeps its inputs: set the switches only when they change
             fb = self._in_b
             fb[0], fb[1], fb[2] = flags

@@ -14,7 +14,7 @@ import random
 
 from leadthrough.gains import load_gains, safety_limits
 from services.common.robot import load_robot
-from services.plant.safety import RECOVERY_PUSH, REST_SPEED, SafetyMonitor
+from services.plant.safety import RECOVERY_PUSH, REST_SPEED, SafetyMonitor, calm_force
 
 
 def _reference(
@@ -84,3 +84,27 @@ def test_check_matches_the_bound_by_bound_rule() -> None:
         assert got == _reference(mon, q, f, qd, guiding), (q, f, qd, guiding, mon.recovery)
         decided["" if not got[0] else "stop"] += 1
     assert min(decided.values()) > 1000  # both outcomes well covered
+
+
+def test_calm_pushes_decide_as_the_full_rule() -> None:
+    """Pushes of a size around the calm force (:func:`calm_force`, below which ``check`` skips the
+    joint torques), at every pose inside the bounds and along every direction: the same decision
+    as the reference, and the calm force is below what the weakest servo holds on its lever."""
+    robot = load_robot()
+    mon = SafetyMonitor.for_robot(safety_limits(robot, load_gains()), robot)
+    lengths = (robot.links[0].length, robot.links[1].length)
+    calm = calm_force(lengths, mon.capacity)
+    assert 0.0 < calm < min(mon.capacity[0] / sum(lengths), mon.capacity[1] / lengths[1])
+    rng = random.Random(11)
+    (lo1, hi1), (_, hi2) = mon.limits.monitored
+    stops = 0
+    for _ in range(20_000):
+        q = (rng.uniform(lo1, hi1), rng.choice((1.0, -1.0)) * rng.uniform(mon.limits.monitored_floor, hi2))
+        size, a = calm * rng.uniform(0.9, 1.1), rng.uniform(-math.pi, math.pi)
+        f = (size * math.cos(a), size * math.sin(a))
+        qd = (rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1))
+        guiding = rng.random() < 0.7
+        got = mon.check(q, f, qd, guiding)
+        assert got == _reference(mon, q, f, qd, guiding), (q, f, qd, guiding)
+        stops += bool(got[0])
+    assert stops > 0  # the pushes above the calm force reach a capacity at some poses

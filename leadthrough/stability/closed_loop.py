@@ -168,7 +168,8 @@ class ClosedLoop:
         n = math.floor(servo_delay / self.dt + 1e-9)
         self._delay_n, self._delay_f = n, servo_delay - n * self.dt
         self._torques: deque[tuple[float, float]] = deque([(0.0, 0.0)] * (n + 1), maxlen=n + 1)
-        self._last_old = (0.0, 0.0)  # u_{k-n-1}: acted at the end of the previous period
+        self._last_old: tuple[float, ...] = (0.0, 0.0)  # u_{k-n-1}: acted at the end of the previous period
+        self._servo_in = PositionInput(0.0, q0, q0, (0.0, 0.0), -1.0)  # reused every plant period
         self._pending: deque[tuple[int, tuple[float, float], tuple[float, float], float]] = deque()
         self.out = self.plant.outputs()
         self.k = 0
@@ -240,38 +241,49 @@ class ClosedLoop:
     def step(self, q_ref: tuple[float, float] | None = None) -> None:
         """One plant period. ``q_ref`` [rad] overrides the reference (servo runs without the chain;
         not with ``watchdog``)."""
+        # every plant period of every study run comes through here: the attributes it reads
+        # are bound to locals once and the servo's input is one reused PositionInput
         out = self.out
-        t = self.k * self.dt
-        if self.k % self.every == 0:
+        k = self.k
+        t = k * self.dt
+        if k % self.every == 0:
             self._chain_tick(t, out)
         enable, brake = True, False
+        monitor = self.monitor
         r: tuple[float, ...]
         if self.watchdog:
             res, enable, brake = self._watched_servo(t, out)
             r = self.target
         else:
-            while self._pending and self._pending[0][0] <= self.k:
-                _, q_des, qd_des, t_s = self._pending.popleft()
+            pending = self._pending
+            while pending and pending[0][0] <= k:
+                _, q_des, qd_des, t_s = pending.popleft()
                 self.reference.take(t, q_des, qd_des, t_s)
             if q_ref is None:
                 r, qd_r = self.reference.at(t)
                 sp_time = t
             else:
                 r, qd_r, sp_time = q_ref, (0.0, 0.0), t
-            stopped = self.monitor is not None and self.monitor.stopped
-            res = self.position.step(PositionInput(t, out.q, r, qd_r, sp_time, enable=not stopped), self.dt)
+            inp = self._servo_in  # the controller keeps no reference to its input
+            inp.t, inp.q, inp.q_des, inp.qd_des, inp.setpoint_time = t, out.q, r, qd_r, sp_time
+            inp.enable = not (monitor is not None and monitor.stopped)
+            res = self.position.step(inp, self.dt)
         if self.record:
             self.log.t.append(t)
             self.log.q.append(out.q)
             self.log.r.append((r[0], r[1]))
             self.log.torque.append((res.torque[0], res.torque[1]))
-        self._torques.appendleft((res.torque[0], res.torque[1]))  # [u_k, u_{k-1}, ..., u_{k-n}]
-        hand = self.hand or fmu_plant.PlantInputs()
+        torque = res.torque
         n, f = self._delay_n, self._delay_f
-        u_new = self._torques[n]  # u_{k-n}: acts from t_k + f on
-        if self.monitor is not None:  # after the servo, before the plant steps: as the plant node
-            act = Actuation(u_new, enable, brake)
-            v = self.monitor.step(out.q, out.qd, out.force_sensor, hand.hand_engaged, act)
+        u_new: tuple[float, ...]
+        if n == 0:  # no whole period of delay: u_k acts from t_k + f on
+            u_new = torque
+        else:
+            self._torques.appendleft((torque[0], torque[1]))  # [u_k, u_{k-1}, ..., u_{k-n}]
+            u_new = self._torques[n]  # u_{k-n}: acts from t_k + f on
+        hand = self.hand if self.hand is not None else _NO_HAND
+        if monitor is not None:  # after the servo, before the plant steps: as the plant node
+            v = monitor.step(out.q, out.qd, out.force_sensor, hand.hand_engaged, Actuation(u_new, enable, brake))
             if v.event:
                 self.safety_events.append((t, v.event))
             if self.watchdog:  # what the monitor lets through, as the plant node applies it
@@ -280,13 +292,13 @@ class ClosedLoop:
                 u_new, brake = (v.act.torque[0], v.act.torque[1]), True
         if self.watchdog:
             self._applied = (enable, brake, self.holding)  # the next state echoes it
-        if f > 1e-12:
-            self.plant.step(f, _inputs(hand, self._last_old, brake))
-            self.out = self.plant.step(self.dt - f, _inputs(hand, u_new, brake))
+        if f > 1e-12:  # the torque changes within the period: two FMU steps (both with the motors on)
+            self.plant.drive(f, self._last_old, True, brake, hand)
+            self.out = self.plant.drive(self.dt - f, u_new, True, brake, hand)
         else:
-            self.out = self.plant.step(self.dt, _inputs(hand, u_new, brake, enable))
+            self.out = self.plant.drive(self.dt, u_new, enable, brake, hand)
         self._last_old = u_new
-        self.k += 1
+        self.k = k + 1
 
     def _watched_servo(self, t: float, out: fmu_plant.PlantOutputs) -> tuple[PositionOutput, bool, bool]:
         """The position loop's cycle (services/position/loop.py ``PositionLoop.step``) for the
@@ -414,17 +426,8 @@ class ClosedLoop:
         return Setpoint(res.q_des, res.qd_des, t + self.t_c, t, "guiding", engaged)
 
 
-def _inputs(
-    hand: fmu_plant.PlantInputs, torque: tuple[float, float], brake: bool = False, enable: bool = True
-) -> fmu_plant.PlantInputs:
-    return fmu_plant.PlantInputs(
-        torque=torque,
-        enable=enable,
-        brake=brake,
-        hand_anchor=hand.hand_anchor,
-        hand_velocity=hand.hand_velocity,
-        hand_engaged=hand.hand_engaged,
-    )
+#: The plant's hand input while nobody grips the handle.
+_NO_HAND = fmu_plant.PlantInputs()
 
 
 # ---------------------------------------------------------------------- the hold/resume runs

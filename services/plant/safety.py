@@ -76,6 +76,23 @@ class Bound:
         return -1.0 if q[1] >= 0 else 1.0
 
 
+#: The margin :func:`calm_force` keeps below the exact bound: far more than the rounding of
+#: the push's joint torques (a few ulp), so a push it calls calm provably passes the torque check.
+CALM_MARGIN = 0.99
+
+
+def calm_force(lengths: tuple[float, float], capacity: tuple[float, ...]) -> float:
+    """The handle force [N] below which no joint's push torque can exceed its servo capacity
+    [N*m], at any pose and in any sensor frame (a rotation keeps ``|F|``): ``|tau_1| <= (l1 +
+    l2) |F|`` and ``|tau_2| <= l2 |F|`` for link lengths ``lengths`` [m], with
+    :data:`CALM_MARGIN` (0 if a capacity is not positive)."""
+    l1, l2 = lengths
+    levers = (l1 + l2, l2)
+    if not all(c > 0 and math.isfinite(c) for c in capacity) or not all(x > 0 for x in levers):
+        return 0.0
+    return CALM_MARGIN * min(c / x for c, x in zip(capacity, levers, strict=True))
+
+
 def _finite(v: float | None) -> float | None:
     """An Event's figure: None for a value no message can carry (NaN, inf, beyond 1e12)."""
     return v if v is not None and math.isfinite(v) and abs(v) <= 1e12 else None
@@ -122,6 +139,8 @@ class SafetyMonitor:
         # the monitored bounds as limits on q [rad]: q1, q2 in [lo, hi], |q2| >= floor
         (mlo1, mhi1), (mlo2, mhi2) = limits.monitored
         self._inside = (mlo1, mhi1, mlo2, mhi2, limits.monitored_floor)
+        # [N^2]: see check(); of the capacities and lengths given here (fixed for the monitor's life)
+        self._calm_force2 = calm_force(lengths, self.capacity) ** 2
         self.phase: Phase = "armed"
         self.cause = ""
         self.q_hold: tuple[float, float] | None = None  # where the motors hold the arm (None: brake only)
@@ -146,20 +165,25 @@ class SafetyMonitor:
         enabling switch held): the singularity is a limit of hand guiding, not of a joint-space
         motion such as a replay, which may pass through the stretched arm."""
         fin = math.isfinite
-        if not (fin(q[0]) and fin(q[1]) and fin(qd[0]) and fin(qd[1]) and fin(force_raw[0]) and fin(force_raw[1])):
-            return "measurement not finite", None
-        if not self._plausible(q):
-            return f"joint angles {q} rad: not a plausible reading (beyond the ranges and end stops)", None
-        fx, fy = force_raw
-        tau = self.push_torque(q, force_raw)
-        lo1, hi1, lo2, hi2, floor = self._inside
         q1, q2 = q
+        fx, fy = force_raw
+        if not (fin(q1) and fin(q2) and fin(qd[0]) and fin(qd[1]) and fin(fx) and fin(fy)):
+            return "measurement not finite", None
+        blo1, bhi1, blo2, bhi2 = self._box  # _plausible(q), inline: every plant cycle
+        if not (blo1 <= q1 <= bhi1 and blo2 <= q2 <= bhi2):
+            return f"joint angles {q} rad: not a plausible reading (beyond the ranges and end stops)", None
+        lo1, hi1, lo2, hi2, floor = self._inside
+        rec = self.recovery
         quick = (  # no bound in recovery and the arm inside every monitored bound: the usual cycle
-            self.recovery.count(None) == len(self.recovery)
-            and lo1 <= q1 <= hi1
-            and lo2 <= q2 <= hi2
-            and (not guiding or abs(q2) >= floor)
+            rec.count(None) == len(rec) and lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2 and (not guiding or abs(q2) >= floor)
         )
+        if quick and fx * fx + fy * fy < self._calm_force2:
+            # a push too weak to reach any joint's capacity on its longest lever (calm_force):
+            # no torque check can fail, so the push's joint torques are not needed
+            if max(abs(fx), abs(fy)) >= self.force_range:
+                return f"handle force beyond the sensor's range ({max(abs(fx), abs(fy)):.0f} N)", math.hypot(fx, fy)
+            return "", None
+        tau = self.push_torque(q, force_raw)
         if not quick:
             why, value = self._past_bound(q, qd, tau, guiding)
             if why:
@@ -238,7 +262,9 @@ class SafetyMonitor:
         if self.phase == "armed":
             why, value = self.check(q, force_raw, qd, enabling)
             if not why:
-                self._tighten(q)
+                rec = self.recovery
+                if rec.count(None) != len(rec):  # _tighten's own test, inline: every plant cycle
+                    self._tighten(q)
                 return Verdict(act, False)
             self.phase, self.cause, self.stops = "stopped", why, self.stops + 1
             self.q_hold = (q[0], q[1]) if self._plausible(q) else None

@@ -147,6 +147,12 @@ class Reference:
 
     def at(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """Reference position [rad] and velocity [rad/s] at plant time ``t`` [s]."""
+        if self.n == 2:
+            return self._at2(t)
+        return self._at_n(t)
+
+    def _at_n(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """:meth:`at` for any number of joints (the rule :meth:`_at2` unrolls)."""
         r = self._extrapolate(self._q, self._qd, self._ts, t)
         qd = self._qd if t - self._ts < self.horizon else (0.0,) * self.n
         left = 1.0 - (t - self._tn) / self.blend if self.blend > 0 else 0.0
@@ -158,6 +164,26 @@ class Reference:
             tuple(a + o * left for a, o in zip(r, self._off, strict=True)),
             tuple(v - o * rate for v, o in zip(qd, self._off, strict=True)),
         )
+
+    def _at2(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """:meth:`at` for two joints, the servo's every cycle: the same operations in the same
+        order, unrolled (``min(x, c)`` is ``x`` unless ``c < x``, NaN included)."""
+        q, qd = self._q, self._qd
+        h = t - self._ts
+        if self.horizon < h:
+            h = self.horizon
+        r0, r1 = q[0] + qd[0] * h, q[1] + qd[1] * h
+        if not t - self._ts < self.horizon:
+            qd = (0.0, 0.0)
+        blend = self.blend
+        left = 1.0 - (t - self._tn) / blend if blend > 0 else 0.0
+        if left <= 0.0:
+            return (r0, r1), qd
+        if left > 1.0:
+            left = 1.0
+        rate = 1.0 / blend
+        o0, o1 = self._off
+        return (r0 + o0 * left, r1 + o1 * left), (qd[0] - o0 * rate, qd[1] - o1 * rate)
 
 
 #: Who may drive the position controller, by setpoint mode: higher wins.
@@ -551,6 +577,8 @@ class PositionController:
             for g, tm in zip(self.g, self.tmax, strict=True)
         )
         self.n = len(self.g)
+        self._timeout = config.setpoint_timeout  # s (the frozen config's, read every cycle)
+        self._vtau = config.velocity_filter_tau  # s
         self.reset()
 
     def reset(self) -> None:
@@ -569,6 +597,13 @@ class PositionController:
         n = self.n
         if len(inp.q) != n or len(inp.q_des) != n or len(inp.qd_des) != n:
             raise ValueError(f"q, q_des and qd_des must have {n} entries")
+        if n == 2:
+            return self._step2(inp, dt)
+        return self._step_n(inp, dt)
+
+    def _step_n(self, inp: PositionInput, dt: float) -> PositionOutput:
+        """:meth:`step` for any number of joints (the rule :meth:`_step2` unrolls)."""
+        n = self.n
         zero = (0.0,) * n
         # nonsense time step, time or measured angles: torque off (fault), before any arithmetic
         if not (0.0 < dt <= 1.0 and abs(inp.t) <= TIME_MAX and all(abs(a) <= ANGLE_MAX for a in inp.q)):
@@ -604,19 +639,10 @@ class PositionController:
         qd_prev = self._qd_des_prev if self._qd_des_prev is not None else qd_des
         torque = []
         sat = []
-        for i, (kp, ki, kd, tau_d, ffv, ffa, tm) in enumerate(self._k):
-            ei = e[i]
-            d = (tau_d * self._d[i] + kd * (ei - e_prev[i])) / (tau_d + dt)
-            self._d[i] = d
-            u_noi = kp * ei + d + ffv * qd_des[i] + ffa * (qd_des[i] - qd_prev[i]) / dt
-            i_new = self._i[i] + ki * ei * dt
-            u = u_noi + i_new
-            s = u > tm or u < -tm
-            # conditional integration: keep the new integral unless it pushes further into saturation
-            if not s or (u > tm and ei < 0) or (u < -tm and ei > 0):
-                self._i[i] = i_new
-            u = u_noi + self._i[i]
-            u = tm if u > tm else (-tm if u < -tm else u)
+        for i, k in enumerate(self._k):
+            self._i[i], self._d[i], u, s = _pid_joint(
+                k, e[i], e_prev[i], qd_des[i], qd_prev[i], self._i[i], self._d[i], dt
+            )
             torque.append(u)
             sat.append(s)
         self._e_prev = e
@@ -625,3 +651,85 @@ class PositionController:
             self.reset()
             return PositionOutput(zero, False, zero, False, (False,) * n, True)
         return PositionOutput(tuple(torque), True, tuple(self._qd), self._hold is not None, tuple(sat), False)
+
+    def _step2(self, inp: PositionInput, dt: float) -> PositionOutput:
+        """:meth:`step` for two joints, the servo's every cycle (1 kHz, in every study run): the
+        same operations in the same order, with the loops over the joints and the ``all()``
+        over generators unrolled into plain float arithmetic."""
+        q0, q1 = inp.q
+        t = inp.t
+        # nonsense time step, time or measured angles: torque off (fault), before any arithmetic
+        if not (0.0 < dt <= 1.0 and abs(t) <= TIME_MAX and abs(q0) <= ANGLE_MAX and abs(q1) <= ANGLE_MAX):
+            self.reset()
+            return PositionOutput((0.0, 0.0), False, (0.0, 0.0), False, (False, False), True)
+        t_s = inp.setpoint_time
+        qdd = inp.qd_des
+        qa = inp.q_des
+        fresh = t_s >= 0.0 and t - t_s <= self._timeout  # NaN: stale
+        setpoint_ok = (
+            abs(qa[0]) <= ANGLE_MAX
+            and abs(qa[1]) <= ANGLE_MAX
+            and abs(qdd[0]) <= JOINT_SPEED_MAX
+            and abs(qdd[1]) <= JOINT_SPEED_MAX
+        )  # NaN or beyond the contracts' bounds: hold
+        if not fresh or not setpoint_ok:
+            if self._hold is None:
+                self._hold = (q0, q1)
+                self._e_prev = None  # bumpless: no derivative kick from the target switch
+            qa, qdd = self._hold, (0.0, 0.0)
+        elif self._hold is not None:
+            self._hold = None
+            self._e_prev = None
+        # velocity estimate from encoder differences
+        a = dt / (self._vtau + dt)
+        qd = self._qd
+        qp = self._q_prev
+        if qp is not None:
+            qd[0] += a * ((q0 - qp[0]) / dt - qd[0])
+            qd[1] += a * ((q1 - qp[1]) / dt - qd[1])
+        self._q_prev = [q0, q1]
+        if not inp.enable:
+            self.reset()
+            self._q_prev = [q0, q1]
+            return PositionOutput((0.0, 0.0), False, (0.0, 0.0), False, (False, False), False)
+        e0, e1 = qa[0] - q0, qa[1] - q1
+        ep = self._e_prev
+        ep0, ep1 = (e0, e1) if ep is None else (ep[0], ep[1])
+        qdp = self._qd_des_prev if self._qd_des_prev is not None else qdd
+        dd, ii = self._d, self._i
+        ii[0], dd[0], u0, s0 = _pid_joint(self._k[0], e0, ep0, qdd[0], qdp[0], ii[0], dd[0], dt)
+        ii[1], dd[1], u1, s1 = _pid_joint(self._k[1], e1, ep1, qdd[1], qdp[1], ii[1], dd[1], dt)
+        self._e_prev = [e0, e1]
+        self._qd_des_prev = qdd
+        if not math.isfinite(u0 + u1):
+            self.reset()
+            return PositionOutput((0.0, 0.0), False, (0.0, 0.0), False, (False, False), True)
+        return PositionOutput((u0, u1), True, (qd[0], qd[1]), self._hold is not None, (s0, s1), False)
+
+
+def _pid_joint(
+    k: tuple[float, float, float, float, float, float, float],
+    e: float,
+    e_prev: float,
+    qd_des: float,
+    qd_des_prev: float,
+    i: float,
+    d: float,
+    dt: float,
+) -> tuple[float, float, float, bool]:
+    """One joint of :meth:`PositionController._step2`: gains ``k`` (kp, ki, kd, td, ff_vel,
+    ff_acc, torque max), error ``e`` and the previous one [rad], desired velocity now and before
+    [rad/s], integral ``i`` and filtered derivative ``d`` [N*m], step ``dt`` [s]. Returns the new
+    integral, the new derivative, the saturated torque [N*m] and whether it saturated, with the
+    operations of the general rule in its order."""
+    kp, ki, kd, td, ffv, ffa, tm = k
+    d = (td * d + kd * (e - e_prev)) / (td + dt)
+    u_noi = kp * e + d + ffv * qd_des + ffa * (qd_des - qd_des_prev) / dt
+    i_new = i + ki * e * dt
+    u = u_noi + i_new
+    sat = u > tm or u < -tm
+    # conditional integration: keep the new integral unless it pushes further into saturation
+    if not sat or (u > tm and e < 0) or (u < -tm and e > 0):
+        i = i_new
+    u = u_noi + i
+    return i, d, (tm if u > tm else (-tm if u < -tm else u)), sat
