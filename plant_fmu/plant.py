@@ -268,6 +268,97 @@ def robot_parameters(robot: RobotModel) -> dict[str, float | int]:
     return p
 
 
+class FmuLibrary:
+    """One extracted ScaraPlant FMU (its model description and a folder with its binary) and the
+    fmpy slaves loaded from it, which the :class:`ScaraFMU` instances made from it take and give
+    back.
+
+    A Monte Carlo over thousands of short runs makes thousands of instances: extracting the
+    archive, reading its model description and loading the library through fmpy's wrappers
+    cost ~15 ms each time, a quarter of a study run, so a process keeps one library per FMU
+    (:func:`shared_library`) and frees only the instance after each run. Instances are
+    independent: the model keeps all its state in the instance (the C sources have no mutable
+    globals) and each gets its parameters and initialisation anew.
+    """
+
+    def __init__(self, fmu_path: Path) -> None:
+        from fmpy import extract, read_model_description
+
+        self.path = fmu_path
+        self.dir = Path(tempfile.mkdtemp(prefix="scaraplant-"))
+        try:
+            self.md = read_model_description(str(fmu_path))
+            extract(str(fmu_path), unzipdir=self.dir)
+        except BaseException:
+            shutil.rmtree(self.dir, ignore_errors=True)
+            raise
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self._free: list[Any] = []  # slaves whose library is loaded and whose instance was freed
+        self._lock = threading.Lock()
+        self.closed = False
+
+    def take(self) -> Any:
+        """A loaded fmpy ``FMU3Slave`` without an instance (one given back, or a new one)."""
+        from fmpy.fmi3 import FMU3Slave
+
+        with self._lock:
+            if self.closed:
+                raise RuntimeError(f"the FMU library of {self.path} is closed")
+            if self._free:
+                return self._free.pop()
+        with _LOAD_LOCK:
+            return FMU3Slave(
+                guid=self.md.guid,
+                unzipDirectory=str(self.dir),
+                modelIdentifier=self.md.coSimulation.modelIdentifier,
+                instanceName="ScaraPlant",
+            )
+
+    def give_back(self, slave: Any) -> None:
+        """Free ``slave``'s instance (if any) and keep its loaded library for the next :meth:`take`."""
+        if slave.component:
+            slave.fmi3FreeInstance(slave.component)
+            slave.component = None
+        with self._lock:
+            if not self.closed:
+                self._free.append(slave)
+                return
+        slave.freeLibrary()
+
+    def close(self) -> None:
+        """Unload every library given back and delete the extracted files (idempotent)."""
+        with self._lock:
+            self.closed, free, self._free = True, self._free, []
+        for slave in free:
+            slave.freeLibrary()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+_SHARED: dict[tuple[str, int, int], FmuLibrary] = {}
+_SHARED_LOCK = threading.Lock()
+
+
+def shared_library(fmu_path: Path | None = None) -> FmuLibrary:
+    """This process's :class:`FmuLibrary` of ``fmu_path`` (default: the built FMU), made on first
+    use (again if the file changed) and closed when the process exits, a pool worker included."""
+    import multiprocessing.util
+
+    if fmu_path is None:
+        from plant_fmu.build import build_fmu
+
+        fmu_path = build_fmu()
+    st = fmu_path.stat()
+    key = (str(fmu_path.resolve()), st.st_mtime_ns, st.st_size)
+    with _SHARED_LOCK:
+        lib = _SHARED.get(key)
+        if lib is None or lib.closed:
+            lib = _SHARED[key] = FmuLibrary(fmu_path)
+            # multiprocessing's exit hook runs in the main process and in pool workers alike
+            # (workers leave through os._exit, which skips atexit)
+            multiprocessing.util.Finalize(lib, lib.close, exitpriority=10)
+        return lib
+
+
 class ScaraFMU:
     """The ScaraPlant FMU, instantiated and initialised from a :class:`RobotModel`.
 
@@ -275,7 +366,9 @@ class ScaraFMU:
     the force-sensor noise, ``q0`` [rad] is the start pose, ``solver_step`` [s] the internal
     RK4 step. ``overrides`` sets further FMU parameters by name (e.g. ``brake_stiffness``),
     applied after those from the robot. Bad values raise :class:`ValueError` naming the
-    parameter. Use as a context manager or call :meth:`close`.
+    parameter. ``library``: a :class:`FmuLibrary` to take the loaded FMU from and give it back
+    to on :meth:`close` (default: one of its own, extracted here and deleted on close). Use as a
+    context manager or call :meth:`close`.
     """
 
     def __init__(
@@ -287,31 +380,24 @@ class ScaraFMU:
         solver_step: float = 1e-4,
         fmu_path: Path | None = None,
         overrides: Mapping[str, float | int] | None = None,
+        library: FmuLibrary | None = None,
     ) -> None:
-        from fmpy import extract, read_model_description
-        from fmpy.fmi3 import FMU3Slave
+        self._own_library = library is None
+        if library is None:
+            if fmu_path is None:
+                from plant_fmu.build import build_fmu
 
-        if fmu_path is None:
-            from plant_fmu.build import build_fmu
-
-            fmu_path = build_fmu()
+                fmu_path = build_fmu()
+            library = FmuLibrary(fmu_path)
         self._closed = False
         self._fmu: Any = None
         self._states: dict[int, PlantState] = {}
         self._messages: list[str] = []
-        self._tmp = Path(tempfile.mkdtemp(prefix="scaraplant-"))
+        self._library = library
+        self._tmp = self._library.dir
+        self._vars = self._library.vars
         try:
-            md = read_model_description(str(fmu_path))
-            self._vars = {v.name: v for v in md.modelVariables}
-            extract(str(fmu_path), unzipdir=self._tmp)
-            with _LOAD_LOCK:
-                fmu = FMU3Slave(
-                    guid=md.guid,
-                    unzipDirectory=str(self._tmp),
-                    modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName="ScaraPlant",
-                )
-            self._fmu = fmu
+            fmu = self._fmu = self._library.take()
             self._log_cb = self._on_log  # keep a reference for the C side
             fmu.instantiate(logMessage=self._log_cb)
             params: dict[str, float | int] = {
@@ -482,19 +568,20 @@ class ScaraFMU:
 
     # ------------------------------------------------------------------ clean-up
     def close(self) -> None:
-        """Free the instance, unload the library and delete the extracted files."""
+        """Free the instance and give the loaded FMU back to its library; with a library of its
+        own, unload it and delete the extracted files (idempotent)."""
         if self._closed:
             return
         self._closed = True
         fmu = self._fmu
-        if fmu is not None and fmu.component:
-            for s in list(self._states.values()):
-                fmu.freeFMUState(s.handle)
+        if fmu is not None:
+            if fmu.component:
+                for s in list(self._states.values()):
+                    fmu.freeFMUState(s.handle)
             self._states.clear()
-            fmu.freeInstance()  # also unloads the library
-        elif fmu is not None:
-            fmu.freeLibrary()
-        shutil.rmtree(self._tmp, ignore_errors=True)
+            self._library.give_back(fmu)
+        if self._own_library:
+            self._library.close()
 
     def __enter__(self) -> ScaraFMU:
         return self

@@ -507,6 +507,56 @@ def test_close_removes_extracted_files(fmu_path: Path, robot: RobotConfig) -> No
     assert not tmp.exists()
 
 
+def _drag(p: ScaraFMU, steps: int, seed_force: float, first: int = 0) -> list[tuple[float, ...]]:
+    """Pull the hand along y for plant periods ``first .. first + steps - 1`` with a motor torque
+    ``seed_force`` [N*m]; the outputs."""
+    out: list[tuple[float, ...]] = []
+    for k in range(first, first + steps):
+        o = p.step(
+            DT,
+            PlantInputs(
+                torque=(seed_force, -seed_force),
+                enable=True,
+                hand_anchor=(0.3, 0.35 + 1e-4 * k),
+                hand_velocity=(0.0, 0.1),
+                hand_engaged=True,
+            ),
+        )
+        out.append((*o.q, *o.qd, *o.contact_force, *o.force_sensor))
+    return out
+
+
+def test_instances_of_a_shared_library_are_independent(fmu_path: Path, robot: RobotConfig) -> None:
+    """Instances taken from one :class:`FmuLibrary`, interleaved and reused after a close, give
+    exactly what instances with a library of their own give (sensor noise included); closing the
+    library deletes its files, and a closed library refuses to give out more."""
+    from plant_fmu.plant import FmuLibrary
+
+    def own(seed: int, torque: float) -> list[tuple[float, ...]]:
+        with ScaraFMU(robot, q0=(0.2, 1.2), seed=seed, fmu_path=fmu_path) as p:
+            return _drag(p, 300, torque)
+
+    lib = FmuLibrary(fmu_path)
+    a = ScaraFMU(robot, q0=(0.2, 1.2), seed=1, library=lib)
+    b = ScaraFMU(robot, q0=(0.2, 1.2), seed=2, library=lib)
+    got_a, got_b = [], []
+    for i in range(3):  # interleaved: two live instances of one loaded library
+        got_a += _drag(a, 100, 0.5, 100 * i)
+        got_b += _drag(b, 100, -0.3, 100 * i)
+    a.close()
+    assert len(lib._free) == 1 and lib.dir.is_dir()  # the library stays loaded for the next run
+    c = ScaraFMU(robot, q0=(0.2, 1.2), seed=1, library=lib)  # a's loaded library, a fresh instance
+    assert lib._free == []
+    got_c = _drag(c, 300, 0.5)
+    b.close()
+    c.close()
+    assert got_a == got_c == own(1, 0.5) and got_b == own(2, -0.3) and got_a != got_b
+    lib.close()
+    assert not lib.dir.exists()
+    with pytest.raises(RuntimeError, match="closed"):
+        ScaraFMU(robot, library=lib)
+
+
 def test_build_only_when_sources_change(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import shutil
 

@@ -125,7 +125,9 @@ class ClosedLoop:
     maps the measured joint angles [rad] and the sensor core's base-frame force [N] to the
     force the impedance core gets [N] (a repulsive-force strategy, leadthrough/study);
     ``watchdog``: the position side with the link watchdog (module docstring; needs
-    ``servo_delay`` 0, the plant node's timing).
+    ``servo_delay`` 0, the plant node's timing); ``shared_fmu``: take the FMU from this
+    process's :func:`~plant_fmu.plant.shared_library` (many short runs) instead of extracting
+    and loading it anew.
     """
 
     def __init__(
@@ -143,6 +145,7 @@ class ClosedLoop:
         record: bool = True,
         extra_force: Callable[[tuple[float, float], tuple[float, float]], tuple[float, float]] | None = None,
         watchdog: bool = False,
+        shared_fmu: bool = False,
     ) -> None:
         if takeover < every or every < 1 or servo_delay < 0:
             raise ValueError("need every >= 1, takeover >= every, servo_delay >= 0")
@@ -153,7 +156,8 @@ class ClosedLoop:
         self.t_c = every * self.dt
         self.takeover = takeover
         self.arm = PlanarArm(robot)
-        self.plant = fmu_plant.ScaraFMU(robot, seed=seed, q0=q0, overrides=overrides)
+        library = fmu_plant.shared_library() if shared_fmu else None
+        self.plant = fmu_plant.ScaraFMU(robot, seed=seed, q0=q0, overrides=overrides, library=library)
         self.sensor = ForceProcessor(gains.sensor, robot.force_sensor.range)
         self.supervisor = Supervisor(gains.supervisor, (self.arm.lengths[0], self.arm.lengths[1]))
         self.limits = safety_limits(robot, gains, rate)
