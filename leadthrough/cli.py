@@ -404,18 +404,28 @@ def _experiment_arguments(a: argparse.ArgumentParser) -> None:
 
 
 def _study_arguments(a: argparse.ArgumentParser) -> None:
+    from leadthrough.study.strategies import STRATEGIES
     from services.runtime.options import int_in, seed
 
     a.add_argument(
-        "--n", type=int_in(1, 10_000_000), required=True, help="number of operators (each runs every strategy)"
+        "--n",
+        type=int_in(1, 10_000_000),
+        required=True,
+        help="push operators in the main set (each runs every strategy); the other task sets are sized from it",
     )
-    a.add_argument("--out", required=True, help="output folder: results.json, runs.jsonl, figures")
+    a.add_argument("--out", required=True, help="output folder: results.json, runs.jsonl, report.md, figures")
     a.add_argument(
         "--strategies",
         nargs="+",
-        choices=["baseline", "paper", "predictive", "repulsive"],
+        choices=list(STRATEGIES),
         default=None,
-        help="strategies to compare (default: all four)",
+        metavar="STRATEGY",
+        help=f"strategies to compare, of {', '.join(STRATEGIES)} (default: all {len(STRATEGIES)})",
+    )
+    a.add_argument(
+        "--no-extra",
+        action="store_true",
+        help="the main push operators only: no near-boundary tasks, held-out sets or sensitivity variants",
     )
     a.add_argument("--workers", type=int_in(1, 10_000_000), default=1, help="processes of a local pool (default 1)")
     a.add_argument("--seed", type=seed, default=0, help="study seed: the same seed draws the same operators")

@@ -26,6 +26,7 @@ import textwrap
 import types
 import typing
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -389,6 +390,51 @@ def study_by_speed(r: dict[str, Any]) -> str:
     return f"Crossing rate of the {who} per approach speed:\n\n" + "\n".join(rows)
 
 
+def study_headline(r: dict[str, Any]) -> str:
+    """The README's study table: per strategy the reactive and stubborn pushes' crossings, the end
+    stops, the singularity pushes' closest approach to full reach (the margin a strategy keeps),
+    the near-boundary nuisance and, for the held-out
+    strategies, the reactive crossings on the shifted population."""
+    shifted = ((r.get("heldout") or {}).get("sets") or {}).get("heldout-shifted") or {}
+    rows = [
+        "| strategy | reactive pushes crossing | stubborn crossing | end stops "
+        "| singularity pushes: closest to full reach, median | near-boundary extra work (all tasks) "
+        "| shifted population: reactive crossing |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, st in r["strategies"].items():
+        re_, stb = st["by_behaviour"]["reactive"], st["by_behaviour"]["stubborn"]
+        sing = (st.get("by_experiment") or {}).get("singularity") or {}
+        reach = ((sing.get("outcomes") or {}).get("reach_mm") or {}).get("median")
+        extra = (st.get("nuisance") or {}).get("extra_work_total_fraction")
+        sh = shifted.get(name)
+        cells = [
+            f"`{name}`",
+            f"{re_['crossings']} of {re_['runs']} ({_pct(re_['crossing_rate'])})",
+            _pct(stb["crossing_rate"]),
+            str(st["end_stops"]),
+            "–" if reach is None else f"{reach:.1f} mm",
+            "–" if extra is None else _pct(extra),
+            "–" if sh is None else f"{sh['reactive_crossings']} of {sh['reactive_runs']}",
+        ]
+        rows.append("| " + " | ".join(cells) + " |")
+    head = f"{r['operators']} simulated operators (seed {r['seed']}), `leadthrough study --n {r['operators']}`:"
+    return head + "\n\n" + "\n".join(rows)
+
+
+def _study_block(name: str) -> str:
+    return study_section(name, _load(STUDY_SUMMARY))
+
+
+def study_section(name: str, r: dict[str, Any]) -> str:
+    """One section of the study's report (:mod:`leadthrough.study.report`, ``NAME_section``) from
+    the committed summary, its heading one level down (the blocks sit under a section of their own)."""
+    from leadthrough.study import report
+
+    lines: list[str] = getattr(report, f"{name}_section")(r)
+    return "\n".join(("#" + ln) if ln.startswith("## ") else ln for ln in lines).strip()
+
+
 # ------------------------------------------------------------------ the checks' own output
 
 
@@ -425,6 +471,11 @@ def generators() -> dict[str, tuple[str, Callable[[], str]]]:
         "demo-checks": ("docs/data/demo-summary.json", lambda: demo_checks(_load(DEMO_SUMMARY))),
         "study-results": ("docs/data/study-summary.json", lambda: study_table(_load(STUDY_SUMMARY))),
         "study-by-speed": ("docs/data/study-summary.json", lambda: study_by_speed(_load(STUDY_SUMMARY))),
+        "study-headline": ("docs/data/study-summary.json", lambda: study_headline(_load(STUDY_SUMMARY))),
+        **{
+            f"study-{name}": ("docs/data/study-summary.json", partial(_study_block, name))
+            for name in ("claims", "ablation", "paired", "nuisance", "heldout", "sensitivity", "logistic")
+        },
     }
 
 
@@ -486,7 +537,9 @@ DEMO_FIGURES = {
     "replay/path.png": "replay-path.png",
 }
 #: The same from a study's folder (``--from-study``).
-STUDY_FIGURES = {"crossing-rate.png": "study-crossing-rate.png", "peak-force.png": "study-peak-force.png"}
+STUDY_FIGURES = {
+    name: f"study-{name}" for name in ("crossing-rate.png", "peak-force.png", "outcomes.png", "sensitivity.png")
+}
 
 
 def take_figures(src: Path, names: dict[str, str]) -> None:

@@ -7,6 +7,7 @@ resolves them: a relative file, and a ``#anchor`` against the slugs of that file
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -115,6 +116,21 @@ def test_a_mutated_block_is_stale() -> None:
     mutated = text.replace("| `lockstep_wait` | float > 0 | 4 |", "| `lockstep_wait` | float > 0 | 5 |")
     assert mutated != text, "the deploy reference lists timeouts.lockstep_wait with its default"
     assert docs.render(mutated, doc) == text
+
+
+def test_the_readme_study_table_is_the_committed_summary(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """Each cell of the README's study table comes from docs/data/study-summary.json: one changed
+    figure in the summary makes the README stale."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    summary = docs._load(docs.STUDY_SUMMARY)
+    pred = summary["strategies"]["predictive"]["by_behaviour"]["reactive"]
+    cell = f"{pred['crossings']} of {pred['runs']} ("
+    assert f"| `predictive` | {cell}" in readme, "the README's study table shows predictive's reactive crossings"
+    pred["crossings"] += 1
+    changed = tmp_path / "study-summary.json"
+    changed.write_text(json.dumps(summary), encoding="utf-8")
+    monkeypatch.setattr(docs, "STUDY_SUMMARY", changed)
+    assert docs.render(readme, ROOT / "README.md") != readme
 
 
 def test_a_block_without_generator_is_refused() -> None:

@@ -187,8 +187,8 @@ def _key(o: RunOutcome) -> tuple:  # type: ignore[type-arg]
 def test_small_study_is_the_same_on_one_process_and_on_a_pool(tmp_path: Path) -> None:
     from leadthrough.study.runner import run_study, write_study
 
-    a = run_study(4, seed=3, strategies=["baseline", "predictive"])
-    b = run_study(4, seed=3, strategies=["baseline", "predictive"], workers=2)
+    a = run_study(4, seed=3, strategies=["baseline", "predictive"], extra=False)
+    b = run_study(4, seed=3, strategies=["baseline", "predictive"], workers=2, extra=False)
     assert [o.to_dict() for o in a.outcomes] == [o.to_dict() for o in b.outcomes]
     assert [_key(o) for o in a.outcomes] == [(i, s) for i in range(4) for s in ("baseline", "predictive")]
     paths = write_study(a, tmp_path, 3)
@@ -204,14 +204,16 @@ def test_small_study_is_the_same_on_one_process_and_on_a_pool(tmp_path: Path) ->
 
 def test_the_same_study_on_a_dask_cluster() -> None:
     distributed = pytest.importorskip("distributed")
-    from leadthrough.study.runner import run_study
+    from leadthrough.study.runner import run_study, without_timing
 
-    serial = run_study(3, seed=9, strategies=["paper", "repulsive"])
+    serial = run_study(3, seed=9, strategies=["paper", "repulsive"])  # every task set
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as lc:
         remote = run_study(3, seed=9, strategies=["paper", "repulsive"], cluster=lc.scheduler_address)
     assert remote.results["engine"] == "dask"
+    assert {o.group for o in serial.outcomes} >= {"main", "approach", "heldout-seed", "heldout-shifted"}
     assert [o.to_dict() for o in remote.outcomes] == [o.to_dict() for o in serial.outcomes]
     assert remote.free_space == serial.free_space
+    assert without_timing(remote.results) == without_timing(serial.results)
 
 
 def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -226,4 +228,12 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_strategies_listed() -> None:
-    assert STRATEGIES == ("baseline", "paper", "predictive", "repulsive")
+    assert STRATEGIES == (
+        "baseline",
+        "layer",
+        "paper",
+        "paper-nolayer",
+        "predictive",
+        "predictive-nolayer",
+        "repulsive",
+    )

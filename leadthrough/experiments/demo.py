@@ -214,10 +214,11 @@ def _kept_inside_figures(r: dict[str, Any]) -> str:
 
 
 def _hard_layer_lines(strategies: dict[str, Any]) -> list[Line]:
-    """Per strategy with the hard layer on: no end stop, kappa never below kappa_min."""
+    """Per strategy with the hard layer on (not the baseline, not a ``-nolayer`` ablation): no end
+    stop, kappa never below kappa_min."""
     out: list[Line] = []
     for name, d in strategies.items():
-        if name == "baseline" or "below_kappa_min" not in d:
+        if name == "baseline" or name.endswith("-nolayer") or "below_kappa_min" not in d:
             continue
         nums = (
             f"end stops {d['end_stops']}, below kappa_min {d['below_kappa_min']} of {d['runs']} runs; closest to a "
@@ -464,8 +465,16 @@ class _Demo:
 
     def _study(self, progress: Callable[[float], None]) -> None:
         from leadthrough.study.runner import run_study, write_study
+        from leadthrough.study.strategies import HEADLINE
 
-        res = run_study(STUDY_N, STUDY_SEED, workers=STUDY_WORKERS, progress=lambda d, n: progress(d / n))
+        res = run_study(
+            STUDY_N,
+            STUDY_SEED,
+            strategies=HEADLINE,
+            workers=STUDY_WORKERS,
+            progress=lambda d, n: progress(d / n),
+            extra=False,
+        )
         write_study(res, self.out / "study", STUDY_SEED)
         self.summary["study"] = {k: v for k, v in res.results.items() if k != "strategies"}
         self.summary["study"]["strategies"] = {

@@ -3,10 +3,12 @@ service its own process, Zenoh between them, recorded and measured from the MCAP
 
 The operator's scenario is written as a YAML file (the operator service plays it), its grip
 goes into a copy of the robot file (the FMU's hand spring-damper), the strategy into a copy of
-the gains file (``predictive``: ``supervisor.predictive.enabled: true``) or the run options
-(``baseline``: ``--supervisor off``), the FMU's noise seed into ``--seed``. The experiment
-harness (:func:`leadthrough.experiments.harness.run_system`) runs it in lockstep, like the
-paper's experiments. ``repulsive`` exists in the study only (no service adds the force).
+the gains file (``predictive``: ``supervisor.predictive`` on, with the tuned point of
+``tuned.json`` as the study runs it) or the run options (``baseline``: ``--supervisor off``),
+the FMU's noise seed into ``--seed``. The experiment harness
+(:func:`leadthrough.experiments.harness.run_system`) runs it in lockstep, like the paper's
+experiments. ``repulsive`` (no service adds the force), ``layer`` and the ``-nolayer``
+ablations exist in the study only.
 
 :func:`outcome_from_recording` measures the recording as :func:`~leadthrough.study.simulate.run_one`
 measures its run, over the same plant-time window.
@@ -28,7 +30,7 @@ from leadthrough.gains import load_gains
 from leadthrough.sandbox import isolated_deploy
 from leadthrough.study.sampling import LINKS, OperatorSample, scenario
 from leadthrough.study.simulate import RunOutcome
-from leadthrough.study.strategies import Strategy
+from leadthrough.study.strategies import STRATEGIES, Strategy, strategy_gains
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 from services.common.robot import kappa2, load_robot
 from services.runtime.options import ServiceOptions
@@ -46,8 +48,13 @@ class DistributedRun:
 
 def plan_files(s: OperatorSample, strategy: Strategy, work: Path, deploy: Path | str = DEFAULT_DEPLOY) -> Path:
     """Write the scenario, robot and gains copies for ``s`` under ``strategy`` into ``work``; return the deploy copy."""
+    if strategy not in STRATEGIES:
+        raise ValueError(f"unknown strategy {strategy!r}; strategies are {', '.join(STRATEGIES)}")
     if strategy not in DISTRIBUTED:
-        raise ValueError(f"strategy {strategy!r} runs in the study only; on the distributed system: {DISTRIBUTED}")
+        raise ValueError(
+            f"strategy {strategy!r} runs in the study only (no service adds its force or switches its "
+            f"layer alone); on the distributed system: {', '.join(DISTRIBUTED)}"
+        )
     work.mkdir(parents=True, exist_ok=True)
     src = load_deploy(deploy)
     robot = yaml.safe_load(src.robot_path.read_text())
@@ -55,8 +62,10 @@ def plan_files(s: OperatorSample, strategy: Strategy, work: Path, deploy: Path |
     robot_path = work / "robot.yaml"
     robot_path.write_text(yaml.safe_dump(robot, sort_keys=False))
     gains = yaml.safe_load(src.gains_path.read_text())
-    if strategy == "predictive":
-        gains["supervisor"]["predictive"]["enabled"] = True
+    if strategy == "predictive":  # the rules as the study runs them: on, with the tuned point
+        pred = strategy_gains("predictive", load_gains(src.gains_path)).supervisor.predictive
+        assert pred is not None
+        gains["supervisor"]["predictive"] = pred.model_dump(mode="json", by_alias=True)
     gains_path = work / "gains.yaml"
     gains_path.write_text(yaml.safe_dump(gains, sort_keys=False))
     load_gains(gains_path)  # the copy must still be a valid gains file

@@ -24,15 +24,28 @@ behaviour), or, if stubborn, keeps pushing until it gives up. What is drawn:
   when the arm locks under it, a safety stop, it lets go, grips again and gives the push up:
   the family in ``leadthrough/study/stubborn.py`` has the operator who pushes on).
 
+These ranges are the :data:`MAIN` :class:`Population`. :data:`SHIFTED` is a held-out one
+(hands 0.25-0.40 m/s, faster than the admittance follows, reactions 0.35-0.60 s, reactive pushes
+capped at 80-150 N); :func:`sensitivity_population` varies one parameter of the operator model
+(the reaction thresholds, the push cap, the grip) on MAIN's draws. An operator faster than the
+speed cap slows to the arm's pace, as a person does (:func:`scenario`).
+
+:func:`draw_task` draws a near-boundary task instead of a push: a reactive operator who moves
+its hand to a target 2-20 mm (tool radius) short of the singularity zone's start or 1-10 deg
+short of a joint's zone start, from 40-120 mm before it, holds still there 0.5 s and is done;
+what a strategy costs such an operator (warnings, work, time) is its nuisance.
+
 The draw of run ``index`` depends on ``(seed, index)`` only (numpy's SeedSequence), so a run
 gives the same operator on one worker, in a process pool, on a Dask cluster or alone on the
-distributed system. The FMU's sensor-noise seed is derived from it the same way.
+distributed system. The FMU's sensor-noise seed is derived from it the same way. Approach
+tasks and populations with a ``stream`` of their own draw from streams keyed by
+``(seed, index, 1)`` and ``(seed, index[, 1], stream)``, so MAIN's pushes do not change.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -64,12 +77,91 @@ B_D = 125.0  # N*s/m, the impedance damping the operator is used to (deploy/gain
 LINKS = (0.325, 0.275)  # m, deploy/robots/fum_scara.yaml
 
 
+#: deg of |theta| where each joint's critical zone starts (deploy/gains.yaml, the joint FLCs' M set)
+JOINT_ZONE_START_DEG = (90.0, 105.0)
+#: The grip stretches at most this many times what pulling the arm at the admittance's speed cap
+#: against ``B_D`` takes, for an operator faster than the cap (it follows the arm's pace)
+PACE_LEAD = 1.25
+APPROACH_GAP_MM = (2.0, 20.0)  # mm of tool radius short of the singularity zone's start
+APPROACH_GAP_DEG = (1.0, 10.0)  # deg short of a joint's zone start
+APPROACH_START = (0.04, 0.12)  # m from the start to the target (along the path)
+APPROACH_PAUSE = 0.5  # s the operator holds still at the target
+
+
+@dataclass(frozen=True)
+class Population:
+    """The ranges operators are drawn from (SI units: m/s, s, N, N/m).
+
+    ``force_factor``: a reactive operator reacts to a felt force above ``force_factor * B_D * v``
+    (v its hand speed); ``lag_margin``: or to the arm falling below ``1 - lag_margin`` of its speed
+    (of the intended hand speed, or for an operator faster than the speed cap of the arm's pace);
+    ``reactive_force``: a reactive operator's push cap [N]; ``stream``: 0 draws from the main
+    random stream of ``(seed, index)``, another value from a stream of its own.
+    """
+
+    name: str = "main"
+    speed: tuple[float, float] = SPEED_RANGE
+    reaction: tuple[float, float] = REACTION_RANGE
+    reactive_force: tuple[float, float] = (80.0, 80.0)
+    stubborn_force: tuple[float, float] = STUBBORN_FORCE_RANGE
+    grip_stiffness: tuple[float, float] = GRIP_STIFFNESS_RANGE
+    force_factor: float = 1.5
+    lag_margin: float = 0.25
+    stubborn_fraction: float = STUBBORN_FRACTION
+    stream: int = 0
+
+
+MAIN = Population()
+#: faster hands (beyond the admittance's speed cap), slower reactions, harder pushes
+SHIFTED = Population(name="shifted", speed=(0.25, 0.40), reaction=(0.35, 0.60), reactive_force=(80.0, 150.0), stream=2)
+SENSITIVITY_PARAMS = ("force_factor", "lag_margin", "reactive_force", "grip_stiffness")
+SENSITIVITY_FACTORS = (0.5, 1.5)
+
+
+def sensitivity_population(param: str, factor: float) -> Population:
+    """:data:`MAIN` with one operator-model parameter scaled by ``factor`` (named
+    ``sensitivity:<param>:<factor>``): the reaction thresholds ``force_factor`` and ``lag_margin``,
+    the reactive push cap ``reactive_force`` or the drawn ``grip_stiffness`` range. Every operator
+    is reactive; the draws are MAIN's (same random stream), so run ``i`` is MAIN's operator ``i``
+    with the one parameter changed."""
+    if param not in SENSITIVITY_PARAMS:
+        raise ValueError(f"unknown parameter {param!r}; parameters are {', '.join(SENSITIVITY_PARAMS)}")
+    if not (factor > 0 and math.isfinite(factor)):
+        raise ValueError(f"factor must be > 0, got {factor}")
+    name = f"sensitivity:{param}:{factor:g}"
+    if param == "force_factor":
+        return replace(MAIN, name=name, force_factor=MAIN.force_factor * factor, stubborn_fraction=0.0)
+    if param == "lag_margin":
+        return replace(MAIN, name=name, lag_margin=min(MAIN.lag_margin * factor, 1.0), stubborn_fraction=0.0)
+    if param == "reactive_force":
+        lo, hi = MAIN.reactive_force
+        return replace(MAIN, name=name, reactive_force=(lo * factor, hi * factor), stubborn_fraction=0.0)
+    lo, hi = MAIN.grip_stiffness
+    return replace(MAIN, name=name, grip_stiffness=(lo * factor, hi * factor), stubborn_fraction=0.0)
+
+
+def population_named(name: str) -> Population:
+    """The population called ``name``: ``main``, ``shifted`` or ``sensitivity:<param>:<factor>``."""
+    if name == MAIN.name:
+        return MAIN
+    if name == SHIFTED.name:
+        return SHIFTED
+    parts = name.split(":")
+    if len(parts) == 3 and parts[0] == "sensitivity":
+        return sensitivity_population(parts[1], float(parts[2]))
+    raise ValueError(f"unknown population {name!r}")
+
+
 @dataclass(frozen=True)
 class OperatorSample:
-    """One simulated operator and its push (SI units; angles in degrees where named ``_deg``).
+    """One simulated operator and its push or approach (SI units; angles in degrees where named ``_deg``).
 
     ``direction``: for the singularity the push direction's offset from the radial [deg]; for a
-    joint the side (+1 or -1) of the range end it pushes towards.
+    joint the side (+1 or -1) of the range end it pushes towards. ``task``: ``push`` (towards and
+    beyond the boundary) or ``approach`` (to a target short of the critical zone, then a hold);
+    ``target_gap``: an approach target's distance to the zone's start (m of tool radius for the
+    singularity, deg for a joint; 0 for a push); ``population``: the name of the
+    :class:`Population` it was drawn from.
     """
 
     seed: int
@@ -85,6 +177,9 @@ class OperatorSample:
     direction: float
     max_force: float  # N
     fmu_seed: int
+    task: Literal["push", "approach"] = "push"
+    population: str = "main"
+    target_gap: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -103,16 +198,31 @@ def grace(speed: float, accel: float) -> float:
     return speed / accel + SETTLE
 
 
-def draw(seed: int, index: int) -> OperatorSample:
-    """The operator of run ``index`` of the study seeded ``seed`` (both integers >= 0)."""
+def _rng(seed: int, index: int, population: Population, task: int) -> np.random.Generator:
     if seed < 0 or index < 0:
         raise ValueError(f"seed and index must be >= 0, got {seed}, {index}")
-    rng = np.random.default_rng(np.random.SeedSequence([seed, index]))
+    key = [seed, index] + ([task] if task else []) + ([population.stream] if population.stream else [])
+    return np.random.default_rng(np.random.SeedSequence(key))
+
+
+def _elbow_pose(r: float, phi: float) -> tuple[float, float]:
+    """Joint angles [deg] (elbow positive) putting the tool at radius ``r`` [m], polar angle ``phi`` [rad]."""
+    l1, l2 = LINKS
+    q2 = math.acos((r * r - l1 * l1 - l2 * l2) / (2 * l1 * l2))
+    q1 = phi - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
+    return math.degrees(q1), math.degrees(q2)
+
+
+def draw(seed: int, index: int, population: Population = MAIN) -> OperatorSample:
+    """The operator of run ``index`` of the study seeded ``seed`` (both integers >= 0), drawn from
+    ``population`` (:data:`MAIN` by default)."""
+    pop = population
+    rng = _rng(seed, index, pop, 0)
     experiment = EXPERIMENTS[int(rng.integers(len(EXPERIMENTS)))]
-    behaviour: Behaviour = "stubborn" if rng.random() < STUBBORN_FRACTION else "reactive"
-    speed = _u(rng, SPEED_RANGE)
-    reaction = _u(rng, REACTION_RANGE)
-    k_h = _u(rng, GRIP_STIFFNESS_RANGE)
+    behaviour: Behaviour = "stubborn" if rng.random() < pop.stubborn_fraction else "reactive"
+    speed = _u(rng, pop.speed)
+    reaction = _u(rng, pop.reaction)
+    k_h = _u(rng, pop.grip_stiffness)
     b_h = _u(rng, GRIP_DAMPING_RANGE)
     side = 1.0 if rng.random() < 0.5 else -1.0
     accel = max(0.25, speed * speed / (2 * RAMP_DISTANCE))
@@ -123,10 +233,7 @@ def draw(seed: int, index: int) -> OperatorSample:
     if experiment == "singularity":
         phi = math.radians(_u(rng, (-30.0, 50.0)))
         direction = _u(rng, (-30.0, 30.0))
-        r0 = max(R_MIN, R_ZONE - lead * math.cos(math.radians(direction)))
-        q2 = math.acos((r0 * r0 - l1 * l1 - l2 * l2) / (2 * l1 * l2))
-        q1 = phi - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
-        q0 = (math.degrees(q1), math.degrees(q2))
+        q0 = _elbow_pose(max(R_MIN, R_ZONE - lead * math.cos(math.radians(direction))), phi)
     elif experiment == "joint1":
         q2 = _u(rng, (40.0, 90.0)) * (1.0 if rng.random() < 0.5 else -1.0)
         r = math.hypot(*fk2(0.0, math.radians(q2), l1, l2))
@@ -136,7 +243,11 @@ def draw(seed: int, index: int) -> OperatorSample:
         q1 = _u(rng, (-30.0, 30.0))
         q2 = side * (105.0 - min(math.degrees(lead / l2), 60.0))
         q0, direction = (q1, q2), side
-    max_force = _u(rng, STUBBORN_FORCE_RANGE) if behaviour == "stubborn" else 80.0
+    if behaviour == "stubborn":
+        max_force = _u(rng, pop.stubborn_force)
+    else:  # a fixed cap draws nothing (MAIN's draws stay those of a fixed 80 N)
+        lo, hi = pop.reactive_force
+        max_force = lo if lo == hi else _u(rng, (lo, hi))
     fmu_seed = int(rng.integers(2**31))
     return OperatorSample(
         seed,
@@ -152,6 +263,65 @@ def draw(seed: int, index: int) -> OperatorSample:
         direction,
         max_force,
         fmu_seed,
+        population=pop.name,
+    )
+
+
+def draw_task(seed: int, index: int, population: Population = MAIN) -> OperatorSample:
+    """Near-boundary task ``index`` of the study seeded ``seed``: a reactive operator who moves
+    its hand to a target inside the usable workspace, :data:`APPROACH_GAP_MM` (tool radius) short
+    of the singularity zone's start or :data:`APPROACH_GAP_DEG` short of a joint's, from a start
+    :data:`APPROACH_START` before it along the path, and holds still there
+    :data:`APPROACH_PAUSE`. Boundary, speed, reaction and grip as for the pushes; its own random
+    stream (the pushes' draws do not change)."""
+    pop = population
+    rng = _rng(seed, index, pop, 1)
+    experiment = EXPERIMENTS[int(rng.integers(len(EXPERIMENTS)))]
+    speed = _u(rng, pop.speed)
+    reaction = _u(rng, pop.reaction)
+    k_h = _u(rng, pop.grip_stiffness)
+    b_h = _u(rng, GRIP_DAMPING_RANGE)
+    side = 1.0 if rng.random() < 0.5 else -1.0
+    accel = max(0.25, speed * speed / (2 * RAMP_DISTANCE))
+    d = _u(rng, APPROACH_START)
+    l1, l2 = LINKS
+    if experiment == "singularity":
+        gap = _u(rng, APPROACH_GAP_MM) / 1000.0
+        phi = math.radians(_u(rng, (-30.0, 50.0)))
+        direction = _u(rng, (-30.0, 30.0))
+        # the start radius r0 from which the ray at `direction` off the radial meets radius r_t after d
+        r_t, a = R_ZONE - gap, math.radians(direction)
+        r0 = -d * math.cos(a) + math.sqrt(r_t * r_t - (d * math.sin(a)) ** 2)
+        q0 = _elbow_pose(r0, phi)
+    elif experiment == "joint1":
+        gap = _u(rng, APPROACH_GAP_DEG)
+        q2 = _u(rng, (40.0, 90.0)) * (1.0 if rng.random() < 0.5 else -1.0)
+        r = math.hypot(*fk2(0.0, math.radians(q2), l1, l2))
+        q0, direction = (side * (JOINT_ZONE_START_DEG[0] - gap - math.degrees(d / r)), q2), side
+    else:
+        gap = _u(rng, APPROACH_GAP_DEG)
+        q1 = _u(rng, (-30.0, 30.0))
+        q0, direction = (q1, side * (JOINT_ZONE_START_DEG[1] - gap - math.degrees(d / l2))), side
+    lo, hi = pop.reactive_force
+    max_force = lo if lo == hi else _u(rng, (lo, hi))
+    fmu_seed = int(rng.integers(2**31))
+    return OperatorSample(
+        seed,
+        index,
+        experiment,
+        "reactive",
+        speed,
+        accel,
+        reaction,
+        k_h,
+        b_h,
+        (round(q0[0], 6), round(q0[1], 6)),
+        direction,
+        max_force,
+        fmu_seed,
+        task="approach",
+        population=pop.name,
+        target_gap=gap,
     )
 
 
@@ -173,29 +343,64 @@ def push_move(s: OperatorSample) -> Move:
     return Move(joints_deg=(s.q0_deg[0], s.direction * (130.0 + beyond)), label="push: joint 2 end")
 
 
-def scenario(s: OperatorSample) -> Scenario:
-    """The operator core's scenario for operator ``s``: the push, then back to the start (not reacting).
+def approach_move(s: OperatorSample) -> Move:
+    """The move of an approach task: to its target, :data:`APPROACH_PAUSE` at rest there."""
+    if s.experiment == "singularity":
+        q1, q2 = (math.radians(a) for a in s.q0_deg)
+        x0 = fk2(q1, q2, *LINKS)
+        a = math.atan2(x0[1], x0[0]) + math.radians(s.direction)
+        u = (math.cos(a), math.sin(a))
+        # along the ray from x0 to the target radius: |x0 + lam u| = R_ZONE - gap
+        b = x0[0] * u[0] + x0[1] * u[1]
+        r_t = R_ZONE - s.target_gap
+        lam = -b + math.sqrt(b * b - (x0[0] ** 2 + x0[1] ** 2 - r_t * r_t))
+        at = (x0[0] + lam * u[0], x0[1] + lam * u[1])
+        return Move(at=at, pause=APPROACH_PAUSE, label="approach: singularity")
+    if s.experiment == "joint1":
+        q = (s.direction * (JOINT_ZONE_START_DEG[0] - s.target_gap), s.q0_deg[1])
+        return Move(joints_deg=q, pause=APPROACH_PAUSE, label="approach: joint 1")
+    q = (s.q0_deg[0], s.direction * (JOINT_ZONE_START_DEG[1] - s.target_gap))
+    return Move(joints_deg=q, pause=APPROACH_PAUSE, label="approach: joint 2")
 
-    A reactive operator reacts to a felt force 1.5 x what moving at its speed against ``B_D``
-    takes (at least 5 N), or to the arm falling below 3/4 of its speed, each for its reaction
-    time, after the time it takes to set the arm in motion (its ramp plus 0.3 s).
-    """
-    q1, q2 = (math.radians(a) for a in s.q0_deg)
-    home = fk2(q1, q2, *LINKS)
-    reaction = Reaction(
-        force_threshold=max(5.0, 1.5 * B_D * s.speed),
+
+def reaction(s: OperatorSample) -> Reaction:
+    """What operator ``s`` reacts to (see :func:`scenario`)."""
+    pop = population_named(s.population)
+    fast = s.speed > SPEED_RANGE[1] and s.behaviour == "reactive"
+    return Reaction(
+        force_threshold=max(5.0, pop.force_factor * B_D * s.speed),
         force_dwell=s.reaction_time,
-        lag_ratio=0.75,
+        lag_ratio=1.0 - pop.lag_margin,
         lag_dwell=s.reaction_time,
         grace=grace(s.speed, s.accel),
         back_off=0.02,
         back_off_speed=0.3,
         back_off_accel=3.0,
         pause=0.3,
+        follow_pace=fast,
+        lead_max=PACE_LEAD * B_D * SPEED_RANGE[1] / s.grip_stiffness if fast else 0.0,
     )
+
+
+def scenario(s: OperatorSample) -> Scenario:
+    """The operator core's scenario for operator ``s``: the push (or the approach), then back to
+    the start (not reacting).
+
+    A reactive operator reacts to a felt force ``force_factor`` x what moving at its speed
+    against ``B_D`` takes (at least 5 N), or to the arm falling below ``1 - lag_margin`` of its
+    speed (its population's; MAIN: 1.5 and 3/4), each for its reaction time, after the time it
+    takes to set the arm in motion (its ramp plus :data:`SETTLE`). An operator faster than the
+    admittance's speed cap (:data:`SPEED_RANGE`'s top) slows to the arm's pace, as a person does:
+    its hand runs at most :data:`PACE_LEAD` x the grip stretch that pulling the arm at the cap
+    takes ahead of the tool, and the lag criterion compares the arm's speed with its own top
+    speed so far in the move; an operator the arm can follow is not changed by it.
+    """
+    q1, q2 = (math.radians(a) for a in s.q0_deg)
+    home = fk2(q1, q2, *LINKS)
+    first = approach_move(s) if s.task == "approach" else push_move(s)
     return Scenario(
         name=f"study-{s.seed}-{s.index}",
-        description=f"study operator {s.index} (seed {s.seed}): {s.behaviour} push, {s.experiment}",
+        description=f"study operator {s.index} (seed {s.seed}): {s.behaviour} {s.task}, {s.experiment}",
         behaviour=s.behaviour,
         start_delay=START_DELAY,
         hand_speed=s.speed,
@@ -203,8 +408,8 @@ def scenario(s: OperatorSample) -> Scenario:
         max_force=s.max_force,
         patience=0.6,
         hold=0.2,
-        moves=[push_move(s), Move(at=home, speed=0.15, react=False, label="home")],
-        reaction=reaction,
+        moves=[first, Move(at=home, speed=0.15, react=False, label="home")],
+        reaction=reaction(s),
         regrip=Regrip(give_up=s.behaviour == "stubborn"),
         q0_deg=s.q0_deg,
         duration=duration(s),
@@ -213,5 +418,6 @@ def scenario(s: OperatorSample) -> Scenario:
 
 def duration(s: OperatorSample) -> float:
     """Plant time [s] the run lasts at most: the grip, the push out to the boundary and beyond
-    at the operator's speed, a stubborn operator's patience, the back-off and the pause."""
-    return round(START_DELAY + 0.45 / s.speed + 3.0, 3)
+    at the operator's speed (at most the arm's speed cap), a stubborn operator's patience, the
+    back-off and the pause."""
+    return round(START_DELAY + 0.45 / min(s.speed, SPEED_RANGE[1]) + 3.0, 3)

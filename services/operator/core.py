@@ -14,7 +14,9 @@ Behaviours (``behaviour`` in the scenario):
 * ``reactive``: stops and turns back when it feels resistance, i.e. a felt force above
   ``reaction.force_threshold`` [N] for ``reaction.force_dwell`` [s], or the arm falling behind
   the intended speed (its speed along the path below ``reaction.lag_ratio`` of the intended hand
-  speed for ``reaction.lag_dwell`` [s], after ``reaction.grace`` [s] into the move). It then eases
+  speed for ``reaction.lag_dwell`` [s], after ``reaction.grace`` [s] into the move; with
+  ``reaction.follow_pace`` below ``lag_ratio`` of the arm's own top speed so far in the move, and
+  with ``reaction.lead_max`` the hand waits for an arm that lags it by more than that). It then eases
   off (the hand goes back to ``reaction.back_off`` [m] behind the tool point at
   ``reaction.back_off_speed`` [m/s]), pauses ``reaction.pause`` [s] and goes on with the next move:
   a different direction or the way back. This is what the paper's operator does when the damping
@@ -70,6 +72,13 @@ class Reaction(Strict):
     back_off_speed: Pos = 0.3  # m/s, a quick easing-off
     back_off_accel: Pos = 3.0  # m/s^2
     pause: NonNeg = 0.3  # s at rest after backing off
+    #: the lag criterion compares the arm's speed with its pace (its top speed so far in the move,
+    #: at most the intended speed) instead of the intended hand speed: a hand faster than the arm
+    #: can follow slows to the arm's pace and reacts when the arm slows below it
+    follow_pace: bool = False
+    #: m: when > 0, the hand runs at most this far ahead of the tool point along its path (there it
+    #: moves at the arm's speed), so the grip stretches no further than pulling the arm needs
+    lead_max: NonNeg = 0.0
 
 
 class Regrip(Strict):
@@ -274,6 +283,8 @@ class Operator:
         self._t_stall = -1.0  # since when the hand cannot advance (-1: it can)
         self._tool_prev: Vec | None = None
         self._tool_v: Vec = (0.0, 0.0)
+        self._along = 0.0  # the arm's speed along the move's path [m/s]
+        self._pace = 0.0  # the arm's top speed along the path so far in the move [m/s]
         self._pause_end = 0.0
         self._hold_end = 0.0
         self._last = HandOutput((0.0, 0.0), (0.0, 0.0), False, False)  # before any valid step: not gripping
@@ -312,7 +323,7 @@ class Operator:
         m = self.moves[i]
         self._path = _Path(self._target(m, self._anchor), speed=m.speed or self.sc.hand_speed, accel=self.sc.hand_accel)
         self.phase, self._t_phase = Phase.MOVE, t
-        self._s = self._v = 0.0
+        self._s = self._v = self._pace = 0.0
         self._t_force = self._t_lag = self._t_stall = -1.0
 
     def _start_back_off(self, t: float, tool: Vec, direction: Vec, reason: str) -> None:
@@ -429,6 +440,8 @@ class Operator:
         else:
             v = v_plan
             self._t_stall = -1.0
+            if self.phase is Phase.MOVE and self.sc.reaction.lead_max > 0.0:
+                v = self._paced(v, tool, direction)
         self._s = min(self._s + v * dt, path.length)
         self._anchor, direction = path.at(self._s)
         if self.phase is Phase.MOVE and self._t_stall >= 0 and t - self._t_stall >= self.sc.patience:
@@ -437,6 +450,16 @@ class Operator:
             self._finish_phase(t)
         vel = (v * direction[0], v * direction[1]) if self.phase in (Phase.MOVE, Phase.BACK_OFF) else (0.0, 0.0)
         return HandOutput(self._anchor, vel, True, False)
+
+    def _paced(self, v: float, tool: Vec, direction: Vec) -> float:
+        """The hand's speed [m/s] on a reactive move: ``v``, or the arm's speed along the path once
+        the hand is ``reaction.lead_max`` ahead of the tool point (it waits for the arm)."""
+        if self.sc.behaviour != "reactive" or not self.moves[self.move_index].react:
+            return v
+        lead = (self._anchor[0] - tool[0]) * direction[0] + (self._anchor[1] - tool[1]) * direction[1]
+        if lead < self.sc.reaction.lead_max:
+            return v
+        return min(v, max(self._along, 0.0))
 
     def _finish_phase(self, t: float) -> None:
         pause = self.sc.reaction.pause if self.phase is Phase.BACK_OFF else self.moves[self.move_index].pause
@@ -455,8 +478,12 @@ class Operator:
         else:
             self._t_force = -1.0
         along = self._tool_v[0] * direction[0] + self._tool_v[1] * direction[1]
+        self._along = along
         intended = self._v
-        lagging = t - self._t_phase >= r.grace and intended >= MIN_SPEED and along < r.lag_ratio * intended
+        if along > self._pace:
+            self._pace = along
+        ref = min(intended, self._pace) if r.follow_pace else intended
+        lagging = t - self._t_phase >= r.grace and intended >= MIN_SPEED and along < r.lag_ratio * ref
         if lagging:
             if self._t_lag < 0:
                 self._t_lag = t
@@ -468,7 +495,7 @@ class Operator:
         if self._t_force >= 0 and t - self._t_force >= r.force_dwell:
             reason = f"felt {f:.1f} N for {t - self._t_force:.2f} s"
         elif self._t_lag >= 0 and t - self._t_lag >= r.lag_dwell:
-            reason = f"arm at {along:.3f} m/s of {intended:.3f} m/s intended"
+            reason = f"arm at {along:.3f} m/s of {ref:.3f} m/s " + ("its pace" if r.follow_pace else "intended")
         if not reason:
             return False
         self._start_back_off(t, tool, direction, reason)
