@@ -24,7 +24,6 @@ import os
 import signal
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,8 +33,9 @@ import zenoh
 from numpy.typing import NDArray
 
 from contracts import Keys
-from leadthrough.experiments import analysis
+from leadthrough.experiments import analysis, demo
 from leadthrough.experiments.harness import Setup, analyse, plan_experiment, run_experiment, run_planned
+from leadthrough.experiments.pushes import PUSHES, Push, accounting, pushes
 from leadthrough.gains import load_gains
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
 from services.common.robot import kappa2, load_robot
@@ -46,73 +46,11 @@ from services.supervisor.core import SupervisorConfig
 #: minute is the busy machine's bound (bench/steal.py at 40 % of the CPU taken); a quiet one
 #: shows none, and these few allow for the test's own neighbours (pytest, the recorder's flush)
 MAX_HOLDS = 2
-PUSHES = 4  # the singularity scenario's pushes towards the reach circle
-R_PUSH = 0.555  # m: tool radius past which a push is under way (home at 0.54 m, the zone's edge ~0.576 m)
-R_HOME = 0.545  # m: tool radius below which the push is over
 #: m: tool radius in the first push at which the impedance is stopped: ~16 mm short of the zone's
 #: edge (0.576 m), just past where the reaction's grace ends (0.558 m at 1.0 s)
 STALL_REACH = 0.559
 STALL = 0.04  # s the impedance is stopped: beyond hold_after (30 ms), well within brake_after (100 ms)
 LENGTHS = (load_robot().links[0].length, load_robot().links[1].length)  # m
-
-
-@dataclass(frozen=True)
-class Push:
-    """One push towards the reach circle: plant times [s] it began, reached its farthest and
-    ended; ``entered``: the arm went into the critical zone (kappa of the measured elbow angle
-    below the singularity FLC's upper band); ``entries``: the supervisor's singularity zone
-    entries in it; ``warned``: its damping rose (B_c above the zone threshold) in it; ``caught``:
-    the link watchdog held the arm in it before its farthest point."""
-
-    start: float
-    farthest: float
-    end: float
-    entered: bool
-    entries: int
-    warned: bool
-    caught: bool
-
-
-def push_windows(t: NDArray[np.float64], radius: NDArray[np.float64]) -> list[tuple[int, int]]:
-    """(first, last) state index of each excursion of the tool ``radius`` [m] past :data:`R_PUSH`
-    (ended below :data:`R_HOME`, or by the run's end) at the states' times ``t`` [s]."""
-    out: list[tuple[int, int]] = []
-    start = -1
-    for i, r in enumerate(radius):
-        if start < 0 and r > R_PUSH:
-            start = i
-        elif start >= 0 and r < R_HOME:
-            out.append((start, i))
-            start = -1
-    if start >= 0:
-        out.append((start, len(t) - 1))
-    return out
-
-
-def pushes(run: analysis.Recording, sup: SupervisorConfig, lengths: tuple[float, float]) -> list[Push]:
-    """The recording's pushes (:class:`Push`), in time order; ``lengths`` [m]: the links'."""
-    radius = np.hypot(run.ee[:, 0], run.ee[:, 1])
-    in_zone = np.asarray([kappa2(q2, *lengths) for q2 in run.q[:, 1]]) < sup.kappa_bands()[1]
-    zone = run.b_c > sup.zone_threshold
-    entries = np.asarray([float(e["time"]) for e in run.zone_events("singularity")])
-    held = run.holding & run.enabling & ~run.brake
-    out = []
-    for a, b in push_windows(run.t, radius):
-        t0, t1 = float(run.t[a]), float(run.t[b])
-        far = a + int(np.argmax(radius[a : b + 1]))
-        inside = (run.td >= t0) & (run.td <= t1)
-        out.append(
-            Push(
-                start=t0,
-                farthest=float(run.t[far]),
-                end=t1,
-                entered=bool(np.any(in_zone[a : b + 1])),
-                entries=int(np.count_nonzero((entries >= t0) & (entries <= t1))),
-                warned=bool(np.any(zone[inside])),
-                caught=bool(np.any(held[a : far + 1])),
-            )
-        )
-    return out
 
 
 def check_warnings(run: analysis.Recording, section: dict[str, Any], sup: SupervisorConfig) -> list[Push]:
@@ -184,6 +122,13 @@ def test_push_accounting_needs_a_catch_for_a_push_short_of_the_zone() -> None:
     section = {"cartesian_damping_events": len(events), "holds": 1}
     ps = check_warnings(recording(holding), section, sup)
     assert [p.entered for p in ps] == [True, False, True, True] and ps[1].caught
+    said = accounting(ps)
+    assert said == {"pushes": 4, "entered_zone": 3, "short_after_hold": 1, "accounted": True}
+    # the demo's check says the same: three events owed, explained by the one hold; not without it
+    m = {**section, "crossed_kappa_low": False, "pushes": said}
+    assert demo._damped(m, 0.0) and not demo._damped({**m, "holds": 0}, 0.0)
+    assert not demo._damped({**m, "cartesian_damping_events": 4}, 0.0)
+    assert not accounting(pushes(recording(np.zeros(n, bool)), sup, LENGTHS))["accounted"]
     with pytest.raises(AssertionError, match="without a catch"):
         check_warnings(recording(np.zeros(n, bool)), section, sup)
     with pytest.raises(AssertionError):  # a warning lost on the way to the recording

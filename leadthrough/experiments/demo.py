@@ -178,8 +178,22 @@ def _at(summary: dict[str, Any], keys: tuple[str, ...]) -> Any:
 
 
 def _damped(m: dict[str, Any], _: float) -> bool:
-    """Four Cartesian damping events and kappa never below the lower band."""
-    return bool(m["cartesian_damping_events"] == 4 and not m["crossed_kappa_low"])
+    """Four Cartesian damping events, one per push (a push that a hold of the link watchdog turned
+    back short of the zone owes none: :mod:`~leadthrough.experiments.pushes`), and kappa never
+    below the lower band."""
+    p = m.get("pushes")
+    if p is None:
+        return bool(m["cartesian_damping_events"] == 4 and not m["crossed_kappa_low"])
+    explained = p["accounted"] and p["short_after_hold"] <= m.get("holds", 0)
+    events_owed = m["cartesian_damping_events"] == 4 - p["short_after_hold"]
+    return bool(explained and events_owed and not m["crossed_kappa_low"])
+
+
+def _pushes_said(m: dict[str, Any]) -> str:
+    p = m.get("pushes")
+    if p is None:
+        return ""
+    return f", {p['entered_zone']} of {p['pushes']} pushes into the zone, {p['short_after_hold']} turned back by a hold"
 
 
 def _per_joint(m: dict[str, Any], _: float) -> bool:
@@ -274,7 +288,7 @@ ACCEPTANCE: tuple[Check | ForEach, ...] = (
         f"singularity supervised: {_DAMPED}",
         ("singularity", "supervised"),
         _damped,
-        lambda m: f"{m['cartesian_damping_events']} events, min kappa {m['min_kappa']}",
+        lambda m: f"{m['cartesian_damping_events']} events, min kappa {m['min_kappa']}{_pushes_said(m)}",
     ),
     Check(
         "singularity baseline: kappa goes below the lower band",
@@ -287,7 +301,7 @@ ACCEPTANCE: tuple[Check | ForEach, ...] = (
         ("realtime", "singularity"),
         _damped,
         lambda m: (
-            f"{m['cartesian_damping_events']} events, min kappa {m['min_kappa']}, "
+            f"{m['cartesian_damping_events']} events, min kappa {m['min_kappa']}{_pushes_said(m)}, "
             f"deadline misses {m['deadline_misses']}"
         ),
     ),

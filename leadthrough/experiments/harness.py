@@ -29,7 +29,7 @@ from typing import Any
 
 import yaml
 
-from leadthrough.experiments import analysis
+from leadthrough.experiments import analysis, pushes
 from leadthrough.gains import load_gains
 from leadthrough.sandbox import Mode, PlantKind, isolated_deploy
 from services.common.deploy import DEFAULT_DEPLOY, load_deploy
@@ -291,6 +291,8 @@ def analyse(
         out = analysis.tracking_metrics(data)
     elif name == "singularity":
         out = analysis.singularity_metrics(data, gains.supervisor)
+        links = load_robot(loaded.robot_path).links
+        out["pushes"] = pushes.accounting(pushes.pushes(data, gains.supervisor, (links[0].length, links[1].length)))
     elif name == "joint_limit":
         out = analysis.joint_limit_metrics(data, gains.supervisor)
     elif name in ("stubborn_operator", "stubborn_hard"):
