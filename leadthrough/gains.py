@@ -53,17 +53,7 @@ class Gains(BaseModel):
         _, hi = self.supervisor.kappa_bands()
         if self.impedance.safety.kappa_min >= hi:
             raise ValueError(f"impedance.safety.kappa_min must be below the upper band {hi}")
-        fb = self.impedance.fallback_damping
-        sup = Supervisor(
-            self.supervisor.with_predictive(True) if self.supervisor.predictive else self.supervisor, (1.0, 1.0)
-        )
-        b_c_max = sup.b_c_max  # with the predictive rules counted even when off: switching them on stays safe
-        b_j_max = list(sup.b_j_max)
-        if fb.b_c < b_c_max or any(a < b for a, b in zip(fb.b_j, b_j_max, strict=False)):
-            raise ValueError(
-                f"impedance.fallback_damping ({fb.b_c}, {list(fb.b_j)}) must be at least the supervisors' "
-                f"largest outputs ({b_c_max}, {b_j_max}): a silent supervisor must never make the arm lighter"
-            )
+        check_fallback_damping(self.impedance, self.supervisor)
         return self
 
     def baseline(self) -> Gains:
@@ -73,6 +63,20 @@ class Gains(BaseModel):
     def with_predictive(self, enabled: bool) -> Gains:
         """These gains with the predictive supervisor rules on or off (``supervisor.predictive.enabled``)."""
         return self.model_copy(update={"supervisor": self.supervisor.with_predictive(enabled)})
+
+
+def check_fallback_damping(impedance: ImpedanceConfig, supervisor: SupervisorConfig) -> None:
+    """Raise :class:`ValueError` unless ``impedance.fallback_damping`` is at least the supervisors'
+    largest outputs (B_c [N*s/m], B_j [N*m*s/rad]), the predictive rules counted even when off so
+    that switching them on stays safe: a silent supervisor must never make the arm lighter."""
+    fb = impedance.fallback_damping
+    sup = Supervisor(supervisor.with_predictive(True) if supervisor.predictive else supervisor, (1.0, 1.0))
+    b_c_max, b_j_max = sup.b_c_max, list(sup.b_j_max)
+    if fb.b_c < b_c_max or any(a < b for a, b in zip(fb.b_j, b_j_max, strict=False)):
+        raise ValueError(
+            f"impedance.fallback_damping ({fb.b_c}, {list(fb.b_j)}) must be at least the supervisors' "
+            f"largest outputs ({b_c_max}, {b_j_max}): a silent supervisor must never make the arm lighter"
+        )
 
 
 def load_gains(path: Path | str = DEFAULT_GAINS) -> Gains:

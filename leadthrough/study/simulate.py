@@ -260,18 +260,6 @@ REDUCED_SPEED = 0.25  # m/s, ISO 10218-1's reduced hand-guiding speed at the too
 QUASI_STATIC_WINDOW = 0.5  # s, the moving average of the quasi-static force (ISO/TS 15066)
 
 
-def _q2_at_kappa(kappa: float) -> float:
-    """|q2| [rad] in [0, pi/2] where kappa2 equals ``kappa`` (kappa rises on that interval)."""
-    lo, hi = 0.0, math.pi / 2
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if kappa2(mid, LINKS[0], LINKS[1]) < kappa:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi)
-
-
 @dataclass(frozen=True)
 class _Edges:
     """|q| thresholds [rad] of the zones, the critical ends and the warning region, per run."""
@@ -288,8 +276,9 @@ def _edges(gains: Gains, loop: OperatorLoop, repulsion: Repulsion | None) -> _Ed
     rep = None
     if repulsion is not None:
         (r1, _), (r2, _) = repulsion.joint_zones
-        rep = (_q2_at_kappa(repulsion.kappa_band[1]), r1, r2)
-    return _Edges((_q2_at_kappa(hi_k), z1, z2), (_q2_at_kappa(lo_k), e1, e2), rep)
+        rep = (loop.arm.q2_at_kappa(repulsion.kappa_band[1]), r1, r2)
+    at = loop.arm.q2_at_kappa
+    return _Edges((at(hi_k), z1, z2), (at(lo_k), e1, e2), rep)
 
 
 def run_one(

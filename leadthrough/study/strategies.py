@@ -41,9 +41,9 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any, Literal
 
-from leadthrough.gains import Gains
+from leadthrough.gains import Gains, check_fallback_damping
 from services.common.robot import jac2, kappa2
-from services.supervisor.core import PredictiveConfig, Supervisor
+from services.supervisor.core import PredictiveConfig
 from services.supervisor.fuzzy import MembershipFunction
 
 Strategy = Literal["baseline", "layer", "paper", "paper-nolayer", "predictive", "predictive-nolayer", "repulsive"]
@@ -170,13 +170,10 @@ def _predictive(gains: Gains) -> Gains:
         return g
     assert g.supervisor.predictive is not None  # with_predictive(True) raises otherwise
     sup = g.supervisor.model_copy(update={"predictive": point.apply(g.supervisor.predictive)})
-    # the gains file's own check: the fallback damping must still cover the supervisors' largest outputs
-    fb, most = g.impedance.fallback_damping, Supervisor(sup, (1.0, 1.0))
-    if fb.b_c < most.b_c_max or any(a < b for a, b in zip(fb.b_j, most.b_j_max, strict=False)):
-        raise ValueError(
-            f"predictive point {point}: the supervisors' largest outputs ({most.b_c_max}, {list(most.b_j_max)}) "
-            f"exceed impedance.fallback_damping ({fb.b_c}, {list(fb.b_j)})"
-        )
+    try:  # the gains file's own check: the fallback damping must still cover the supervisors
+        check_fallback_damping(g.impedance, sup)
+    except ValueError as exc:
+        raise ValueError(f"predictive point {point}: {exc}") from None
     return g.model_copy(update={"supervisor": sup})
 
 
